@@ -84,7 +84,7 @@ class ActiveSetQP:
             return QPResult(np.full(H.shape[0], np.nan), QPStatus.INFEASIBLE, 0)
         Hinv_Mt = sla.cho_solve(chol, M.T)  # H^-1 M', reused by every subproblem
         slack = N - M @ x
-        W = [i for i in self._warm_active if abs(slack[i]) <= 1e-9]
+        W = [i for i in self._warm_active if i < slack.size and abs(slack[i]) <= 1e-9]
         W = self._independent(M, W)
         for it in range(1, self.max_iter + 1):
             if W:
