@@ -118,7 +118,20 @@ class Task(ABC):
                 self.counters.exceptions += 1
                 fault = f"{type(exc).__name__}: {exc}"
         self.counters.last_fault = f"t={t_s:.6f}s {fault}"
-        return self._fault_outputs()
+        out = self._fault_outputs()
+        try:
+            self.after_fault(t_s, out)
+        except Exception as exc:  # contained like step()
+            self.counters.exceptions += 1
+            self.counters.last_fault = f"t={t_s:.6f}s after_fault {type(exc).__name__}: {exc}"
+        return out
+
+    def after_fault(self, t_s: float, applied: Mapping[str, float]) -> None:
+        """Hook: the fault policy published ``applied`` instead of step()'s outputs.
+
+        Stateful controllers override it to keep their memory consistent with what was
+        actually sent to the plant. Default: nothing.
+        """
 
     def _check_inputs(self, inputs: Mapping[str, float]) -> str | None:
         for name in self.inputs:

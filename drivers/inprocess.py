@@ -1,0 +1,73 @@
+"""In-process driver: steps a plant model in lockstep with its rate group.
+
+``read(t)`` returns the plant outputs at t (with optional injected sensor faults);
+``write(t, commands)`` holds the commands and advances the plant by the group period.
+Actuator inputs of the plant that no task produces are held at configured constants.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+from drivers.base import Driver, DriverHealth
+from plants.base import Plant
+
+
+@dataclass(frozen=True)
+class SensorFault:
+    """Inject ``value`` (e.g. nan) into ``signal`` for t in [t_s, t_s + duration_s)."""
+
+    signal: str
+    t_s: float
+    duration_s: float
+    value: float = math.nan
+
+
+class InProcessPlantDriver(Driver):
+    def __init__(
+        self,
+        name: str,
+        plant: Plant,
+        period_s: float,
+        *,
+        held_inputs: Mapping[str, float] | None = None,
+        sensor_faults: list[SensorFault] | None = None,
+    ):
+        held = dict(held_inputs or {})
+        actuators = tuple(s for s in plant.inputs if s not in held)
+        super().__init__(name, tuple(plant.outputs), actuators)
+        plant.n_substeps(period_s)  # validates that the period is a multiple of the plant step
+        self.plant = plant
+        self.period_s = period_s
+        self._held = held
+        self._faults = list(sensor_faults or [])
+        self._injected = 0
+        self._nonfinite_outputs = 0
+
+    def configure(self) -> None:
+        self.plant.reset()
+
+    def read(self, t_s: float) -> dict[str, float]:
+        out = self.plant.output()
+        for f in self._faults:
+            if f.t_s <= t_s + 1e-12 < f.t_s + f.duration_s:
+                out[f.signal] = f.value
+                self._injected += 1
+        for v in out.values():
+            if not math.isfinite(v):
+                self._nonfinite_outputs += 1
+                break
+        return out
+
+    def write(self, t_s: float, commands: Mapping[str, float]) -> None:
+        inputs = dict(self._held)
+        inputs.update(commands)
+        self.plant.step(self.period_s, inputs)
+
+    def health(self) -> DriverHealth:
+        return DriverHealth(
+            ok=self._nonfinite_outputs == 0,
+            counters={"injected_sensor_faults": self._injected, "nonfinite_sensor_samples": self._nonfinite_outputs},
+        )

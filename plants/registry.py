@@ -1,0 +1,56 @@
+"""Plant types a scenario can name (``[[plant]] model = "..."``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from plants.base import Plant
+from plants.msd import MSDContinuous, MSDDiscrete, MSDParams, TwoMassMSD, TwoMassParams
+from rtctl.errors import ModelError
+
+
+def _params(cls, params: dict[str, Any], plant: str):
+    import dataclasses
+
+    names = {f.name for f in dataclasses.fields(cls)}
+    bad = [k for k in params if k not in names]
+    if bad:
+        raise ModelError(f"plant '{plant}': unknown parameter params.{bad[0]} (known: {', '.join(sorted(names))})")
+    for k, v in params.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ModelError(f"plant '{plant}': parameter params.{k} must be a number, got {v!r}")
+    return cls(**{k: float(v) for k, v in params.items()})
+
+
+def _msd_discrete(params: dict, name: str) -> Plant:
+    allowed = {"y0_mm"}
+    bad = [k for k in params if k not in allowed]
+    if bad:
+        raise ModelError(f"plant '{name}': unknown parameter params.{bad[0]} (known: y0_mm)")
+    return MSDDiscrete(**{k: float(v) for k, v in params.items()})
+
+
+def _msd_continuous(params: dict, name: str) -> Plant:
+    p = dict(params)
+    dt = float(p.pop("dt_s", 1e-3))
+    return MSDContinuous(_params(MSDParams, p, name), dt_s=dt)
+
+
+def _two_mass(params: dict, name: str) -> Plant:
+    p = dict(params)
+    dt = float(p.pop("dt_s", 1e-3))
+    return TwoMassMSD(_params(TwoMassParams, p, name), dt_s=dt)
+
+
+@dataclass(frozen=True)
+class PlantType:
+    build: Callable[[dict, str], Plant]
+    summary: str
+
+
+PLANT_TYPES: dict[str, PlantType] = {
+    "msd_discrete": PlantType(_msd_discrete, "mass-spring-damper, identified discrete model (3.25), Ts = 10 ms"),
+    "msd_continuous": PlantType(_msd_continuous, "mass-spring-damper m ÿ + c ẏ + k y = F (3.24), exact ZOH"),
+    "two_mass_msd": PlantType(_two_mass, "2-mass non-collocated MSD with motor gain (4.8-4.14)"),
+}

@@ -1,0 +1,29 @@
+"""Task types a scenario can name (``[[task]] type = "..."``).
+
+Each type has a typed config dataclass (parsed from the TOML table, unknown keys rejected)
+and a ``build(config) -> Task`` factory. Factories run inside the process that executes the
+task's rate group, so solvers are set up there (ros2_control's configure step).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from rtctl.tasklib.burn import BurnConfig, build_burn
+from rtctl.tasklib.epsac_task import EPSACTaskConfig, build_epsac
+from rtctl.tasklib.profile import ProfileConfig, build_profile
+
+
+@dataclass(frozen=True)
+class TaskType:
+    config_cls: type
+    build: Callable
+    summary: str
+
+
+TASK_TYPES: dict[str, TaskType] = {
+    "epsac": TaskType(EPSACTaskConfig, build_epsac, "constrained EPSAC controller (thesis section 2.2)"),
+    "profile": TaskType(ProfileConfig, build_profile, "piecewise-constant signal generator (set-points, disturbances)"),
+    "burn": TaskType(BurnConfig, build_burn, "CPU load of a fixed duration per release (preemption tests)"),
+}
