@@ -1,0 +1,196 @@
+"""The ``rtctl`` command line.
+
+    rtctl validate FILE                 check a scenario (exit 2 with the culprit named)
+    rtctl run [FILE]                    run a scenario (default: the embedded MSD scenario)
+    rtctl report RUN_DIR                print the timing/jitter table of a run
+    rtctl reproduce CASE [--json]       reproduce a thesis result
+    rtctl compile SPEC -o TABLE         explicit PWA table + certificate
+    rtctl certify SPEC                  print a certificate and write its plots
+    rtctl bench NAME                    run a benchmark tool (wakeup, preemption, ...)
+
+Errors in the user's input print one line ``rtctl: error: ...`` and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from rtctl.errors import ConfigError, RtctlError
+
+EXIT_USAGE = 2
+
+
+def _cmd_validate(args) -> int:
+    from rtctl.scenario import load_scenario
+
+    scen = load_scenario(args.file)
+    n_groups = len({scen.period_ticks(t.period_ms) for t in scen.tasks} | {scen.period_ticks(p.period_ms) for p in scen.plants})
+    print(f"{args.file}: ok — scenario '{scen.scenario.name}', {len(scen.plants)} plant(s), "
+          f"{len(scen.tasks)} task(s) in {n_groups} rate group(s), {scen.scenario.duration_s} s on the {scen.scenario.clock} clock")
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from rtctl.run import run_scenario
+    from rtctl.scenario import default_scenario_path, load_scenario
+
+    path = Path(args.file) if args.file else default_scenario_path()
+    scen = load_scenario(path)
+    result = run_scenario(
+        scen, clock=args.clock, duration_s=args.duration, output_dir=args.output_dir, progress=_progress(args.quiet)
+    )
+    print(result.summary_text())
+    return 0 if result.ok else 1
+
+
+def _cmd_report(args) -> int:
+    from rtctl.run import report_text
+
+    print(report_text(Path(args.run_dir)))
+    return 0
+
+
+def _cmd_reproduce(args) -> int:
+    import time
+
+    from rtctl.reproduce import load_case
+
+    mod = load_case(args.case)
+    out_dir = Path(args.output_dir) / args.case
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    result = mod.run(out_dir, _progress(args.json or args.quiet))
+    elapsed = time.perf_counter() - t0
+    (out_dir / "result.json").write_text(json.dumps(result, indent=2, default=_json_default))
+    if args.json:
+        print(json.dumps(result, default=_json_default))
+    else:
+        for k, v in result.items():
+            print(f"{k:32s} {json.dumps(v, default=_json_default)}")
+        print(f"(plots and result.json in {out_dir}; {elapsed:.1f} s)")
+    return 0
+
+
+def _cmd_compile(args) -> int:
+    from rtctl.certify.cli import compile_spec
+
+    return compile_spec(Path(args.spec), Path(args.output), progress=_progress(args.quiet))
+
+
+def _cmd_certify(args) -> int:
+    from rtctl.certify.cli import certify_spec
+
+    return certify_spec(Path(args.spec), Path(args.output_dir), progress=_progress(args.quiet))
+
+
+BENCHES = {
+    "wakeup": "tools.bench_wakeup",
+    "preemption": "tools.bench_preemption",
+    "table": "tools.bench_table",
+    "pampc": "tools.bench_pampc",
+    "nepsac": "tools.bench_nepsac",
+}
+
+
+def _cmd_bench(args) -> int:
+    import importlib
+    import runpy
+
+    if args.name not in BENCHES:
+        raise ConfigError(f"unknown benchmark '{args.name}' (known: {', '.join(sorted(BENCHES))})")
+    tools_dir = Path(__file__).resolve().parent.parent / "tools"
+    script = tools_dir / (BENCHES[args.name].split(".")[-1] + ".py")
+    if not script.is_file():
+        raise ConfigError(f"benchmark script {script} not found (benchmarks run from a source checkout)")
+    sys.argv = [str(script), *args.bench_args]
+    runpy.run_path(str(script), run_name="__main__")
+    del importlib
+    return 0
+
+
+def _progress(quiet: bool):
+    def emit(msg: str) -> None:
+        if not quiet:
+            print(f"  .. {msg}", file=sys.stderr, flush=True)
+
+    return emit
+
+
+def _json_default(o):
+    import numpy as np
+
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse's own convention too)
+        self.exit(EXIT_USAGE, f"rtctl: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="rtctl", description="Real-time predictive control runtime (see README.md).")
+    sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("validate", help="check a scenario file")
+    s.add_argument("file")
+    s.set_defaults(fn=_cmd_validate)
+
+    s = sub.add_parser("run", help="run a scenario (default: embedded MSD/EPSAC scenario)")
+    s.add_argument("file", nargs="?")
+    s.add_argument("--clock", choices=["real", "sim"], help="override the scenario's clock")
+    s.add_argument("--duration", type=float, help="override duration [s]")
+    s.add_argument("--output-dir", help="override the output directory")
+    s.add_argument("-q", "--quiet", action="store_true")
+    s.set_defaults(fn=_cmd_run)
+
+    s = sub.add_parser("report", help="print the timing/jitter table of a run directory")
+    s.add_argument("run_dir")
+    s.set_defaults(fn=_cmd_report)
+
+    s = sub.add_parser("reproduce", help="reproduce a thesis result")
+    s.add_argument("case")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--output-dir", default="runs/reproduce")
+    s.add_argument("-q", "--quiet", action="store_true")
+    s.set_defaults(fn=_cmd_reproduce)
+
+    s = sub.add_parser("compile", help="compile an explicit PWA table + certificate from a spec")
+    s.add_argument("spec")
+    s.add_argument("-o", "--output", required=True)
+    s.add_argument("-q", "--quiet", action="store_true")
+    s.set_defaults(fn=_cmd_compile)
+
+    s = sub.add_parser("certify", help="print the certificate of a spec and write its plots")
+    s.add_argument("spec")
+    s.add_argument("--output-dir", default="runs/certify")
+    s.add_argument("-q", "--quiet", action="store_true")
+    s.set_defaults(fn=_cmd_certify)
+
+    s = sub.add_parser("bench", help="run a benchmark (wakeup, preemption, table, pampc, nepsac)")
+    s.add_argument("name")
+    s.add_argument("bench_args", nargs=argparse.REMAINDER)
+    s.set_defaults(fn=_cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.fn(args)
+    except (RtctlError, ValueError, FileNotFoundError) as exc:
+        print(f"rtctl: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("rtctl: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
