@@ -9,12 +9,14 @@ Single writer (the producer group). ``publish``: ``seq`` odd -> write values and
 ``valid_from_tick`` -> ``seq`` even (+2 per write). Writes go round robin, so the writer
 always overwrites the *oldest* slot and never the newest ``n_slots - 1`` publications.
 
-Readers (any number, any process) call ``read(tick)``: take the newest slot whose
-``valid_from_tick <= tick`` (logical-execution-time semantics: release k of a producer with
-period P publishes with ``valid_from_tick = (k+1)*P``, its deadline), copy its values and
-re-check its ``seq``; if the slot changed meanwhile (a torn read) the read is retried. If no
-slot is old enough (a reader that is late by more than ``n_slots - 1`` producer periods) the
-oldest slot is returned and flagged ``underrun``.
+After each write the writer stores the slot index in a ``head`` word (a hint for readers).
+
+Readers (any number, any process) call ``read(tick)``: walking back from ``head``, take the
+newest slot whose ``valid_from_tick <= tick`` (logical-execution-time semantics: release k of
+a producer with period P publishes with ``valid_from_tick = (k+1)*P``, its deadline), copy its
+values and re-check its ``seq``; if the slot changed meanwhile (a torn read) the read is
+retried. If no slot is old enough (a reader that is late by more than ``n_slots - 1``
+producer periods) the oldest slot is returned and flagged ``underrun``.
 
 The same class runs on an in-process buffer (``SignalRing.local``, simulated clock) or on
 ``multiprocessing.shared_memory`` (``SignalRing.create_shared`` / ``SignalRing.attach``,
@@ -34,7 +36,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from multiprocessing import resource_tracker, shared_memory
-from typing import Mapping, Sequence
+from typing import Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -72,8 +74,9 @@ class SharedArrays:
     ``SharedArrays.local(specs)`` allocates a zeroed in-process buffer;
     ``SharedArrays.create(specs)`` a zeroed ``SharedMemory`` block (the creator owns it and
     must ``unlink()`` it); ``SharedArrays.attach(name, specs)`` maps an existing block in
-    another process. With the ``fork`` start method a child simply keeps using the parent's
-    object (the mapping is inherited).
+    another process; pickling a shared block (``spawn``) re-attaches it by name. With the
+    ``fork`` start method a child simply keeps using the parent's object (the mapping is
+    inherited).
     """
 
     def __init__(self, specs: Mapping[str, ArraySpec], buf, shm: shared_memory.SharedMemory | None, owner: bool):
@@ -88,7 +91,9 @@ class SharedArrays:
     @classmethod
     def local(cls, specs: Mapping[str, ArraySpec]) -> "SharedArrays":
         _, size = _layout(specs)
-        return cls(specs, bytearray(size), None, owner=True)
+        raw = np.zeros(size + _ALIGN, dtype=np.uint8)
+        skip = -raw.ctypes.data % _ALIGN
+        return cls(specs, raw[skip : skip + size], None, owner=True)
 
     @classmethod
     def create(cls, specs: Mapping[str, ArraySpec], name: str | None = None) -> "SharedArrays":
@@ -98,28 +103,27 @@ class SharedArrays:
         return cls(specs, shm.buf, shm, owner=True)
 
     @classmethod
-    def attach(cls, name: str, specs: Mapping[str, ArraySpec]) -> "SharedArrays":
-        shm = shared_memory.SharedMemory(name=name, create=False)
-        # Python < 3.13 registers attached blocks with the resource tracker, which would
-        # unlink them when this process exits; the creator owns the block, so undo that.
-        try:
-            resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
-        except Exception:  # pragma: no cover - tracker details differ between versions
-            pass
-        return cls(specs, shm.buf, shm, owner=False)
+    def attach(cls, name: str, specs: Mapping[str, ArraySpec], *, untrack: bool = False) -> "SharedArrays":
+        """Map an existing block.
 
-    @classmethod
-    def _attach_in_child(cls, name: str, specs: Mapping[str, ArraySpec]) -> "SharedArrays":
-        # A child of the creator shares the creator's resource tracker: attaching registers the
-        # name again (a no-op), and the creator's unlink() unregisters it once.
+        A child of the creating process shares its resource tracker: attaching registers the
+        name again (a no-op) and the creator's ``unlink()`` unregisters it once, so leave
+        ``untrack`` False. An *unrelated* process (a monitor attaching to a running run) must
+        pass ``untrack=True``, or its tracker would unlink the block when it exits (Python < 3.13).
+        """
         shm = shared_memory.SharedMemory(name=name, create=False)
+        if untrack:
+            try:
+                resource_tracker.unregister(shm._name, "shared_memory")  # type: ignore[attr-defined]
+            except Exception:  # pragma: no cover - tracker details differ between versions
+                pass
         return cls(specs, shm.buf, shm, owner=False)
 
     def __reduce__(self):
         """Pickle a shared block by name (``spawn`` children re-attach); local blocks refuse."""
         if self._shm is None:
             raise TypeError("a process-local SharedArrays block cannot be sent to another process")
-        return (SharedArrays._attach_in_child, (self._shm.name, self.specs))
+        return (SharedArrays.attach, (self._shm.name, self.specs))
 
     @property
     def name(self) -> str | None:
@@ -156,8 +160,7 @@ class TornReadError(RuntimeFault):
     """A ring read kept seeing a slot being rewritten (should never happen with >= 3 slots)."""
 
 
-@dataclass(frozen=True)
-class RingRead:
+class RingRead(NamedTuple):
     """Result of :meth:`SignalRing.read`."""
 
     valid_from_tick: int
@@ -180,13 +183,17 @@ class SignalRing:
         self._ints = words  # int64 view: [:, 0] seq, [:, 1] valid_from_tick
         self._floats = words.view(np.float64)[:, self.HEADER_WORDS :]  # float64 view of the values
         self._hdr = words[:, : self.HEADER_WORDS]
+        self._head = block["head"]
         self._next = 1  # slot the next publish goes to (slot 0 holds the initial values)
 
     # -- construction --------------------------------------------------------------------
     @staticmethod
     def specs(n_signals: int, n_slots: int) -> dict[str, ArraySpec]:
         """Memory layout of a ring (for callers that allocate the block themselves)."""
-        return {"slots": ArraySpec((n_slots, SignalRing.HEADER_WORDS + n_signals), "int64")}
+        return {
+            "head": ArraySpec((2,), "int64"),  # [index of the newest slot, number of publications]
+            "slots": ArraySpec((n_slots, SignalRing.HEADER_WORDS + n_signals), "int64"),
+        }
 
     @classmethod
     def _check(cls, signals: Sequence[str], n_slots: int) -> None:
@@ -222,13 +229,11 @@ class SignalRing:
         return ring
 
     @classmethod
-    def attach(cls, name: str, signals: Sequence[str], n_slots: int) -> "SignalRing":
-        """Map a ring created by another process (reader side, or a writer under ``spawn``)."""
+    def attach(cls, name: str, signals: Sequence[str], n_slots: int, *, untrack: bool = False) -> "SignalRing":
+        """Map a ring created by another process (see :meth:`SharedArrays.attach` for ``untrack``)."""
         cls._check(signals, n_slots)
-        ring = cls(signals, n_slots, SharedArrays.attach(name, cls.specs(len(signals), n_slots)))
-        # a writer that attaches continues after the newest publication
-        written = [(vf, i) for i, (seq, vf) in enumerate(ring._hdr.tolist()) if seq > 0]
-        ring._next = (max(written)[1] + 1) % n_slots if written else 0
+        ring = cls(signals, n_slots, SharedArrays.attach(name, cls.specs(len(signals), n_slots), untrack=untrack))
+        ring._next = (int(ring._head[0]) + 1) % n_slots  # a writer that attaches continues after the newest
         return ring
 
     def __reduce__(self):
@@ -248,6 +253,8 @@ class SignalRing:
         self._floats[0, :] = init
         self._ints[0, 1] = initial_tick
         self._ints[0, 0] = 2
+        self._head[0] = 0
+        self._head[1] = 0
         self._next = 1
 
     @property
@@ -264,41 +271,51 @@ class SignalRing:
         self._floats[i, :] = values
         ints[i, 1] = valid_from_tick
         ints[i, 0] = seq + 2  # even: slot consistent
+        head = self._head
+        head[0] = i  # readers start looking here
+        head[1] += 1
         self._next = (i + 1) % self.n_slots
 
     # -- reader --------------------------------------------------------------------------
     def read(self, tick: int) -> RingRead:
-        """Newest consistent publication with ``valid_from_tick <= tick``. Real-time safe."""
-        hdr = self._hdr
-        floats = self._floats
+        """Newest consistent publication with ``valid_from_tick <= tick``. Real-time safe.
+
+        Walks back from the newest slot (the writer's ``head`` hint), so the usual case looks
+        at one or two slots.
+        """
         ints = self._ints
+        floats = self._floats
+        n = self.n_slots
         for attempt in range(self.max_retries):
-            snap = hdr.tolist()  # [[seq, valid_from], ...]; each word an aligned 8-byte load
-            best = -1
-            best_vf = 0
-            oldest = -1
-            oldest_vf = 0
-            busy = False
-            for i, (seq, vf) in enumerate(snap):
-                if seq & 1:
-                    busy = True
+            h = int(self._head[0])
+            torn = False
+            for back in range(n):
+                i = (h - back) % n
+                seq = int(ints[i, 0])
+                if seq == 0 or seq & 1:  # never written / being rewritten (it is the oldest)
                     continue
-                if seq == 0:
+                vf = int(ints[i, 1])
+                if vf <= tick:
+                    values = floats[i].copy()
+                    if int(ints[i, 0]) == seq:
+                        return RingRead(vf, values, attempt, False)
+                    torn = True
+                    break
+            if torn:
+                continue
+            # no slot old enough: the reader is late by more than n_slots-1 publications
+            for fwd in range(1, n + 1):
+                i = (h + fwd) % n
+                seq = int(ints[i, 0])
+                if seq == 0 or seq & 1:
                     continue
-                if vf <= tick and (best < 0 or vf > best_vf):
-                    best, best_vf = i, vf
-                if oldest < 0 or vf < oldest_vf:
-                    oldest, oldest_vf = i, vf
-            underrun = False
-            if best < 0:
-                if busy:  # the slot we want may be the one being written: look again
-                    continue
-                if oldest < 0:
-                    raise TornReadError("signal ring has no published slot (not initialised?)")
-                best, best_vf, underrun = oldest, oldest_vf, True
-            values = floats[best].copy()
-            if int(ints[best, 0]) == snap[best][0]:
-                return RingRead(int(best_vf), values, attempt, underrun)
+                vf = int(ints[i, 1])
+                values = floats[i].copy()
+                if int(ints[i, 0]) == seq:
+                    return RingRead(vf, values, attempt, True)
+                break
+            else:
+                raise TornReadError("signal ring has no published slot (not initialised?)")
         raise TornReadError(f"signal ring read torn {self.max_retries} times in a row")
 
     def latest(self) -> RingRead:
