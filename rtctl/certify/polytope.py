@@ -195,12 +195,23 @@ def _implicit_rows(Az: np.ndarray, bz: np.ndarray, tol: float) -> np.ndarray:
 
 
 def _is_bounded_fulldim(Az: np.ndarray, tol: float) -> bool:
-    """Whether {z | Az z <= bz} (nonempty) is bounded: its recession cone is {0}."""
+    """Whether a nonempty {z | Az z <= bz} (unit rows) is bounded: recession cone {0}.
+
+    Equivalent to the origin lying strictly inside conv(rows of Az); tested with Qhull
+    (LP-free), falling back to the LP max{-1 @ Az d | -1 <= Az d <= 0} = 0 on Qhull trouble.
+    """
     m, k = Az.shape
     if k == 0:
         return True
     if m <= k or np.linalg.matrix_rank(Az, tol=_RANK_TOL) < k:
         return False
+    if k == 1:
+        return bool(np.any(Az[:, 0] > 0) and np.any(Az[:, 0] < 0))
+    try:
+        hull = ConvexHull(Az, qhull_options=_qhull_options(k))
+        return bool(np.all(hull.equations[:, -1] < -1e-10))
+    except QhullError:
+        pass
     res = _lp(Az.sum(axis=0), np.vstack([Az, -Az]), np.r_[np.zeros(m), np.ones(m)])
     if res.status != "optimal":
         raise SolverError(f"boundedness LP: {res.status}")
