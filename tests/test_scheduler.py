@@ -100,6 +100,8 @@ def sim(groups, duration_s, tmp_path, **kw):
 
 
 def real(groups, duration_s, tmp_path, name="real", **kw):
+    # Low SCHED_FIFO priorities: tests must not disturb a benchmark running on the same machine.
+    kw.setdefault("base_priority", 20)
     cfg = SchedulerConfig(duration_s=duration_s, clock="real", start_delay_ns=50_000_000, **kw)
     return Scheduler(cfg, groups).run(tmp_path / name)
 
