@@ -160,13 +160,7 @@ class CondensedQP:
         """Solve the QP at θ (OSQP by default). Not real-time safe unless a solver is passed."""
         solver = OSQPBackend() if solver is None else solver
         H, q, M, N = self.qp_at(theta)
-        th_rows = self.theta_rows
-        if th_rows.size and np.any(N[th_rows] < -1e-12):
-            # a constraint on θ alone is violated: no U can fix it
-            return QPResult(np.full(self.Nu, np.nan), QPStatus.INFEASIBLE, 0)
-        keep = np.setdiff1d(np.arange(M.shape[0]), th_rows)
-        res = solver.solve(H, q, M[keep], N[keep])
-        return res
+        return solver.solve(H, q, M, N)
 
     def _check_theta(self, theta) -> np.ndarray:
         th = np.asarray(theta, dtype=float).ravel()
