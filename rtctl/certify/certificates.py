@@ -1,0 +1,280 @@
+"""Persistent-feasibility certificates (thesis theorem 3.3.6, corollary 3.3.2).
+
+The MPC problem 3.1.2 with control horizon Nu and prediction horizon N2 (no terminal
+ingredients) is (robust) persistently feasible iff
+
+    R̃(X̃_F(X, Nu, N2)) ∩ X̃_F(X, Nu-1, N2-1) ⊆ X̃_F(X, Nu, N2)                (3.16)
+
+and for Nu = 1 the middle set is the tunnel set L̃_{N2-1}(X) (3.17). The left side is the
+set of successor states reachable with the first move of some feasible input sequence (its
+tail stays feasible), so a point of the left side outside X̃_F is a state the closed loop can
+reach, under *some* feasible selection, where the MPC is infeasible. When the test fails the
+certificate carries such a point (:class:`Counterexample`): a vertex of the left side that
+violates a facet of X̃_F by the most (one LP per facet), pulled slightly into the left side,
+with a predecessor state, first move and disturbance found by LP.
+
+A certificate is never issued for an empty or unbounded constraint set or an empty feasible
+set: those give ``certified=False`` with the reason (proposition 3.3.1 needs a bounded X̃_F
+for practical stability).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linprog
+
+from rtctl.certify.polytope import Polytope
+from rtctl.certify.sets import (
+    MAX_ITER,
+    ConstrainedSystem,
+    FeasibilitySets,
+    Progress,
+    reach_set,
+)
+from rtctl.errors import ModelError, SolverError
+
+__all__ = ["Certificate", "Counterexample", "persistent_feasibility", "subset_counterexample"]
+
+#: A left-side point counts as outside X_F when it violates a facet by more than this distance.
+VIOLATION_TOL: float = 1e-6
+
+
+@dataclass(frozen=True)
+class Counterexample:
+    """A reachable successor state where the MPC is infeasible.
+
+    ``x_next`` ∈ R̃(X̃_F) ∩ X̃_F(Nu-1, N2-1) but ``x_next`` ∉ X̃_F(Nu, N2) (distance
+    ``violation`` outside facet ``facet``). ``x`` ∈ X̃_F(Nu, N2), ``u`` ∈ U, ``w`` ∈ W with
+    x_next = A x + B u + E w (``w`` None for nominal systems); ``x``/``u`` are None if the
+    predecessor LP failed numerically.
+    """
+
+    x_next: np.ndarray
+    violation: float
+    facet: int
+    x: np.ndarray | None = None
+    u: np.ndarray | None = None
+    w: np.ndarray | None = None
+
+    def as_dict(self) -> dict:
+        def lst(v):
+            return None if v is None else [float(a) for a in np.ravel(v)]
+
+        return {
+            "x_next": lst(self.x_next),
+            "violation": float(self.violation),
+            "x": lst(self.x),
+            "u": lst(self.u),
+            "w": lst(self.w),
+        }
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """Outcome of a persistent-feasibility test.
+
+    ``kind``: "persistent" or "robust-persistent"; ``test``: which result was applied.
+    ``certified_set`` is X̃_F(X, Nu, N2) when ``certified`` (None otherwise);
+    ``feasibility_set`` is X̃_F(X, Nu, N2) whenever it was computed. ``volumes`` holds the
+    volumes (in the units of the state) of "X", "X_F", "X_F_next" (X̃_F(Nu-1, N2-1)),
+    "reach" and "lhs"; ``indices`` the determinedness indices that were asked for
+    ("i_L", "i_K"; None when not finitely determined within the cap).
+    """
+
+    kind: str
+    Nu: int
+    N2: int
+    certified: bool
+    reason: str
+    test: str
+    volumes: dict = field(default_factory=dict)
+    indices: dict = field(default_factory=dict)
+    certified_set: Polytope | None = None
+    feasibility_set: Polytope | None = None
+    next_set: Polytope | None = None
+    lhs: Polytope | None = None
+    counterexample: Counterexample | None = None
+    state_names: tuple[str, ...] = ()
+
+    @property
+    def horizons(self) -> tuple[int, int]:
+        return (self.Nu, self.N2)
+
+    def summary(self) -> dict:
+        """JSON-serialisable summary (no polytopes)."""
+        return {
+            "kind": self.kind,
+            "test": self.test,
+            "horizons": {"Nu": self.Nu, "N2": self.N2},
+            "certified": self.certified,
+            "reason": self.reason,
+            "volumes": {k: _num(v) for k, v in self.volumes.items()},
+            "indices": dict(self.indices),
+            "state_names": list(self.state_names),
+            "counterexample": None if self.counterexample is None else self.counterexample.as_dict(),
+        }
+
+
+def _num(v: float) -> float | None:
+    return None if v is None or (isinstance(v, float) and math.isnan(v)) else float(v)
+
+
+def _lp_max(d: np.ndarray, P: Polytope) -> tuple[float, np.ndarray | None]:
+    res = linprog(-d, A_ub=P.A if len(P.b) else None, b_ub=P.b if len(P.b) else None,
+                  A_eq=P.Ae if len(P.be) else None, b_eq=P.be if len(P.be) else None,
+                  bounds=(None, None), method="highs")
+    if res.status == 0:
+        return -float(res.fun), np.asarray(res.x)
+    if res.status == 3:
+        return math.inf, None
+    if res.status == 2:
+        return -math.inf, None
+    raise SolverError(f"HiGHS LP failed (status {res.status}): {res.message}")
+
+
+def subset_counterexample(P: Polytope, Q: Polytope, tol: float = VIOLATION_TOL) -> tuple[np.ndarray, float, int] | None:
+    """A point of P outside Q, or None when P ⊆ Q (within ``tol``).
+
+    One LP per facet a x ≤ b of Q: the maximiser of a x over P violating the most is taken,
+    then moved toward P's Chebyshev centre until it violates by half the maximum, so that it
+    lies in the relative interior of P (robust to round-off) and still outside Q.
+    Returns (point, violation distance, facet index of Q).
+    """
+    if P.dim != Q.dim:
+        raise ModelError(f"dimension mismatch {P.dim} vs {Q.dim}")
+    if P.is_empty():
+        return None
+    rows = np.vstack([Q.A, Q.Ae, -Q.Ae])
+    rhs = np.r_[Q.b, Q.be, -Q.be]
+    if Q.is_empty():
+        c, _ = P.chebyshev_ball(relative=True)
+        return c, math.inf, -1
+    best = (0.0, None, -1)
+    for j, (a, b) in enumerate(zip(rows, rhs)):
+        h, x = _lp_max(a, P)
+        if h == math.inf:
+            # P unbounded in a direction Q is bounded in: any far point works
+            x = P.chebyshev_ball(relative=True)[0]
+            return x, math.inf, j
+        if h - b > best[0]:
+            best = (h - b, x, j)
+    viol, x, j = best
+    if x is None or viol <= tol:
+        return None
+    c, _ = P.chebyshev_ball(relative=True)
+    v0 = float(rows[j] @ c - rhs[j])
+    s = 1.0 if viol - v0 <= 0 else min(1.0, (0.5 * viol - v0) / (viol - v0))
+    s = max(s, 0.0)
+    pt = c + s * (x - c)
+    return pt, float(rows[j] @ pt - rhs[j]), j
+
+
+def _predecessor(sys: ConstrainedSystem, XF: Polytope, x_next: np.ndarray):
+    """(x, u, w) with x ∈ XF, u ∈ U, w ∈ W and A x + B u + E w = x_next (LP), or None."""
+    n, m = sys.n, sys.m
+    q = 0 if sys.W is None else sys.W.dim
+    nv = n + m + q
+    blocks_ub, rhs_ub, blocks_eq, rhs_eq = [], [], [], []
+
+    def place(P: Polytope, start: int):
+        k = P.dim
+        if len(P.b):
+            M = np.zeros((len(P.b), nv))
+            M[:, start:start + k] = P.A
+            blocks_ub.append(M)
+            rhs_ub.append(P.b)
+        if len(P.be):
+            M = np.zeros((len(P.be), nv))
+            M[:, start:start + k] = P.Ae
+            blocks_eq.append(M)
+            rhs_eq.append(P.be)
+
+    place(XF, 0)
+    place(sys.U, n)
+    if q:
+        place(sys.W, n + m)
+    dyn = np.hstack([sys.A, sys.B] + ([sys.E] if q else []))
+    blocks_eq.append(dyn)
+    rhs_eq.append(np.asarray(x_next, dtype=float))
+    res = linprog(np.zeros(nv), A_ub=np.vstack(blocks_ub) if blocks_ub else None,
+                  b_ub=np.concatenate(rhs_ub) if rhs_ub else None,
+                  A_eq=np.vstack(blocks_eq), b_eq=np.concatenate(rhs_eq), bounds=(None, None), method="highs")
+    if res.status != 0:
+        return None
+    z = res.x
+    return z[:n], z[n:n + m], (z[n + m:] if q else None)
+
+
+def persistent_feasibility(
+    sys: ConstrainedSystem,
+    Nu: int,
+    N2: int,
+    *,
+    sets: FeasibilitySets | None = None,
+    compute_indices: bool = False,
+    max_iter: int = MAX_ITER,
+    progress: Progress | None = None,
+) -> Certificate:
+    """Test (robust) persistent feasibility of the MPC with horizons Nu, N2 (theorem 3.3.6).
+
+    For Nu = 1 this is corollary 3.3.2 (the middle set is L̃_{N2-1}). ``sets`` lets several
+    tests share cached sets. With ``compute_indices`` the determinedness indices i_L* (tunnel
+    sets) and i_K* (K̃_i(X, L̃_∞)) are computed too (capped at ``max_iter``).
+    """
+    if int(Nu) != Nu or int(N2) != N2 or Nu < 1 or N2 < Nu:
+        raise ModelError(f"horizons must satisfy 1 <= Nu <= N2, got Nu = {Nu}, N2 = {N2}")
+    Nu, N2 = int(Nu), int(N2)
+    kind = "robust-persistent" if sys.robust else "persistent"
+    test = "corollary 3.3.2" if Nu == 1 else "theorem 3.3.6"
+    names = tuple(sys.state_names)
+
+    def refuse(reason: str, **kw) -> Certificate:
+        return Certificate(kind, Nu, N2, False, reason, test, state_names=names, **kw)
+
+    if sys.X.is_empty():
+        return refuse("the state constraint set X is empty")
+    if not sys.X.is_bounded():
+        return refuse(
+            "the state constraint set X is unbounded (bound every output and input of the state): "
+            "persistent feasibility would not imply bounded trajectories (proposition 3.3.1)"
+        )
+    if sys.U.is_empty():
+        return refuse("the input constraint set U is empty")
+    if not sys.U.is_bounded():
+        return refuse("the input constraint set U is unbounded")
+    F = sets if sets is not None else FeasibilitySets(sys, progress=progress, max_iter=max_iter)
+    if F.sys is not sys:
+        raise ModelError("the FeasibilitySets cache belongs to another system")
+    indices: dict = {}
+    if compute_indices:
+        seq = F.tunnel_sequence(max_iter)
+        indices["i_L"] = seq.index
+        if seq.converged:
+            kseq = F.controllable_to_tunnel_limit(max_iter)
+            indices["i_K"] = kseq.index
+        else:
+            indices["i_K"] = None
+    XF = F.feasibility(Nu, N2)
+    volumes = {"X": sys.X.volume()}
+    if XF.is_empty():
+        volumes["X_F"] = 0.0
+        return refuse("the feasibility set X_F(X, Nu, N2) is empty: the MPC is infeasible everywhere",
+                      volumes=volumes, indices=indices, feasibility_set=XF)
+    XFn = F.feasibility(Nu - 1, N2 - 1)
+    R = reach_set(sys, XF)
+    lhs = (R & XFn).remove_redundancy()
+    volumes.update({"X_F": XF.volume(), "X_F_next": XFn.volume(), "reach": R.volume(), "lhs": lhs.volume()})
+    cx = subset_counterexample(lhs, XF)
+    if cx is None:
+        return Certificate(kind, Nu, N2, True,
+                           f"R(X_F({Nu},{N2})) ∩ X_F({Nu - 1},{N2 - 1}) ⊆ X_F({Nu},{N2}) ({test})",
+                           test, volumes, indices, XF, XF, XFn, lhs, None, names)
+    pt, viol, facet = cx
+    pred = _predecessor(sys, XF, pt)
+    ce = Counterexample(pt, viol, facet, *(pred if pred is not None else (None, None, None)))
+    return Certificate(kind, Nu, N2, False,
+                       f"subset test failed: a reachable successor state lies {viol:.3g} outside X_F({Nu},{N2})",
+                       test, volumes, indices, None, XF, XFn, lhs, ce, names)
