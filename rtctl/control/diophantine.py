@@ -444,44 +444,53 @@ def _hidden_modes(A: np.ndarray, I: np.ndarray, phi_c: np.ndarray, tol: float = 
 class PolynomialController:
     """Runs the polynomial law I u(t) = K w(t+N2) - J y(t) (eq. 2.18) from rest.
 
-    ``step(y, w)``: ``w`` scalar (a set-point held over the horizon, uses K_setpoint) or the
-    preview w(t+1..t+N2) (uses K on w(t+N2)); do not mix the two in one run. Real-time safe
-    (fixed-size buffers, no allocation beyond small temporaries).
+    K = A C Σκ_i q^-(N2-i) is applied in its factored form: s(t) = Σ_i κ_i w(t+i|t) from the
+    preview given at time t, then A C s(t). That is exact from rest (s = 0 before the first
+    step, as EPSAC's zero memory implies) and also for previews that change from step to step.
+    ``step(y, w)``: ``w`` scalar (a set-point held over the horizon: s = Σκ_i w) or the preview
+    w(t+1..t+N2). Real-time safe (fixed-size buffers). I may be unstable (an unstable
+    controller in a stable loop): when this law runs beside another controller, call
+    :meth:`commit_applied` with the input really applied, or its own history drifts.
     """
 
     def __init__(self, cl: ClosedLoop):
         self.cl = cl
         self.N2 = cl.config.horizons.N2
+        self._AC = mul(cl.model.A, cl.model.C)
+        self._kappa_sum = float(cl.kappa.sum())
         self._u = np.zeros(max(cl.I.size - 1, 1))  # u(t-1), u(t-2), ...
         self._y = np.zeros(cl.J.size)  # y(t), y(t-1), ...
-        nk = max(cl.K.size, cl.K_setpoint.size)
-        self._w = np.zeros(nk)  # newest first
+        self._s = np.zeros(self._AC.size)  # s(t), s(t-1), ...
         if abs(cl.I[0] - 1.0) > 1e-12:
             raise ModelError(f"I[0] = {cl.I[0]} but the law needs a monic I")
 
     def reset(self) -> None:
         self._u[:] = 0.0
         self._y[:] = 0.0
-        self._w[:] = 0.0
+        self._s[:] = 0.0
 
     def step(self, y: float, w) -> float:
         cl = self.cl
         self._y[1:] = self._y[:-1]
         self._y[0] = y
-        self._w[1:] = self._w[:-1]
         if np.ndim(w) == 0:
-            self._w[0] = float(w)
-            Kp = cl.K_setpoint
+            s = self._kappa_sum * float(w)
         else:
             w_arr = np.asarray(w, dtype=float)
             if w_arr.shape[0] < self.N2:
                 raise ModelError(f"set-point preview has {w_arr.shape[0]} samples, needs N2 = {self.N2}")
-            self._w[0] = w_arr[self.N2 - 1]
-            Kp = cl.K
-        u = Kp @ self._w[: Kp.size] - cl.J @ self._y - cl.I[1:] @ self._u[: cl.I.size - 1]
+            s = float(cl.kappa @ w_arr[: self.N2])
+        self._s[1:] = self._s[:-1]
+        self._s[0] = s
+        u = self._AC @ self._s - cl.J @ self._y - cl.I[1:] @ self._u[: cl.I.size - 1]
         self._u[1:] = self._u[:-1]
         self._u[0] = u
         return float(u)
+
+    def commit_applied(self, u: float) -> None:
+        """Replace the input just computed by the one actually applied (e.g. saturated, or
+        another controller's): the next steps then see the plant's true input history."""
+        self._u[0] = float(u)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -820,6 +829,8 @@ class MIMOClosedLoop:
     config: EPSACConfig
     Gamma: np.ndarray
     M: np.ndarray
+    kappa: np.ndarray  # (N2, nu, ny): κ_i, i = 1..N2
+    c: np.ndarray  # det C
     K: np.ndarray
     K_setpoint: np.ndarray
     J: np.ndarray
@@ -882,7 +893,7 @@ def mimo_closed_loop(model: MIMOIOModel, config: EPSACConfig, *, Lambda=None) ->
     phi = pm_det(big)
     poles = roots_in_z(phi)
     return MIMOClosedLoop(
-        model=model, config=config, Gamma=Gam, M=Mmat, K=K_pm, K_setpoint=K_set, J=J_pm, I=I_pm,
+        model=model, config=config, Gamma=Gam, M=Mmat, kappa=kappa, c=c, K=K_pm, K_setpoint=K_set, J=J_pm, I=I_pm,
         phi_c=phi, poles=poles, stable=bool(np.all(np.abs(poles) < 1.0)), predictor=pred,
     )
 
@@ -890,8 +901,9 @@ def mimo_closed_loop(model: MIMOIOModel, config: EPSACConfig, *, Lambda=None) ->
 class MIMOPolynomialController:
     """Runs I u(t) = K w(t+N2) - J y(t) with polynomial matrices from rest (I[0] = identity).
 
-    ``step(y, w)``: ``w`` of shape (ny,) (set-point held over the horizon) or (N2, ny)
-    (preview w(t+1..t+N2)). Real-time safe.
+    As in :class:`PolynomialController`, K = c Σκ_i q^-(N2-i) is applied as c·s(t) with
+    s(t) = Σ κ_i w(t+i|t). ``step(y, w)``: ``w`` of shape (ny,) (set-point held over the
+    horizon) or (N2, ny) (preview w(t+1..t+N2)). Real-time safe.
     """
 
     def __init__(self, cl: MIMOClosedLoop):
@@ -900,9 +912,10 @@ class MIMOPolynomialController:
         self.N2 = cl.config.horizons.N2
         if not np.allclose(cl.I[0], np.eye(m.nu), atol=1e-12):
             raise ModelError("I[0] must be the identity for the polynomial law")
+        self._kappa_sum = cl.kappa.sum(axis=0)
         self._u = np.zeros((max(cl.I.shape[0] - 1, 1), m.nu))
         self._y = np.zeros((cl.J.shape[0], m.ny))
-        self._w = np.zeros((max(cl.K.shape[0], cl.K_setpoint.shape[0]), m.ny))
+        self._s = np.zeros((cl.c.size, m.nu))
 
     def step(self, y, w) -> np.ndarray:
         cl = self.cl
@@ -910,16 +923,15 @@ class MIMOPolynomialController:
         w = np.asarray(w, dtype=float)
         self._y[1:] = self._y[:-1]
         self._y[0] = y
-        self._w[1:] = self._w[:-1]
         if w.ndim == 1:
-            self._w[0] = w
-            Kp = cl.K_setpoint
+            s = self._kappa_sum @ w
         else:
             if w.shape[0] < self.N2:
                 raise ModelError(f"set-point preview has {w.shape[0]} samples, needs N2 = {self.N2}")
-            self._w[0] = w[self.N2 - 1]
-            Kp = cl.K
-        u = np.einsum("kij,kj->i", Kp, self._w[: Kp.shape[0]])
+            s = np.einsum("kij,kj->i", cl.kappa, w[: self.N2])
+        self._s[1:] = self._s[:-1]
+        self._s[0] = s
+        u = cl.c @ self._s
         u -= np.einsum("kij,kj->i", cl.J, self._y[: cl.J.shape[0]])
         nI = cl.I.shape[0] - 1
         if nI:
@@ -927,3 +939,7 @@ class MIMOPolynomialController:
         self._u[1:] = self._u[:-1]
         self._u[0] = u
         return u.copy()
+
+    def commit_applied(self, u) -> None:
+        """Replace the input just computed by the one actually applied."""
+        self._u[0] = np.asarray(u, dtype=float).reshape(-1)
