@@ -123,7 +123,7 @@ class PAMPCConfig:
     variant: PenaltyVariant = PenaltyVariant.ONLINE
     lam_fixed: tuple[float, ...] | None = None  # initial (OFFLINE) or frozen (FIXED) diagonal
     lam_max: float = 1e12  # stands in for the "infinite penalty" of theorem 4.2.1
-    max_iter: int = 200  # adaptation iterations per sample
+    max_iter: int = 1000  # adaptation iterations per sample (then clip, flagged)
     tol: float = 1e-9  # constraint tolerance in input units
     rule: LimitRule = LimitRule.CONSISTENT
     tunnel: TunnelConfig = field(default_factory=TunnelConfig)
