@@ -32,6 +32,7 @@ __all__ = [
     "Margins",
     "stability_margins",
     "bandwidth",
+    "HALF_POWER_DB",
     "LoopAnalysis",
     "analyse",
 ]
@@ -261,8 +262,13 @@ def stability_margins(num, den, Ts_s: float) -> Margins:
     )
 
 
-def bandwidth(num, den, Ts_s: float, drop_db: float = 3.0) -> float:
+HALF_POWER_DB = 10.0 * math.log10(2.0)  # 3.0103 dB: |T| = |T(1)|/√2, the usual "-3 dB"
+
+
+def bandwidth(num, den, Ts_s: float, drop_db: float = HALF_POWER_DB) -> float:
     """First frequency (rad/s) where |T| falls ``drop_db`` below its DC value |T(1)|.
+
+    The default is the half-power point |T| = |T(1)|/√2 (the "-3 dB" bandwidth).
 
     ∞ if |T| stays above that level up to the Nyquist frequency. Raises ModelError when T has
     a pole at z = 1 or a zero DC gain (no reference level).
