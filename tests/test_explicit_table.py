@@ -130,7 +130,7 @@ def test_tree_and_vector_point_location_agree(tables, case):
 
 
 def test_save_load_roundtrip_and_hash(tables, tmp_path):
-    table, _ = tables[(2, True)]
+    table, cqp = tables[(2, True)]
     path = tmp_path / "msd.table"
     table.save(path)
     loaded = ExplicitTable.load(path)
@@ -147,6 +147,10 @@ def test_save_load_roundtrip_and_hash(tables, tmp_path):
     # θ from the runtime's state and set-point
     th = loaded.theta([0.1, 0.05, -0.2], w=0.5)
     np.testing.assert_array_equal(th, [0.1, 0.05, -0.2, 0.5])
+    # the online QP rebuilt from the provenance alone is the one the table was compiled from
+    q2 = loaded.condensed_qp()
+    for k in ("Phi", "Omega", "omega", "Xi", "f", "Pi"):
+        np.testing.assert_array_equal(getattr(q2, k), getattr(cqp, k))
 
     # tampering with an array is detected, naming the file
     with np.load(path, allow_pickle=False) as z:

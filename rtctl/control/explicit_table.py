@@ -34,7 +34,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from rtctl.certify.polytope import Polytope
-from rtctl.control.epsac import EPSACConfig
+from rtctl.control.epsac import Constraints, EPSACConfig, Horizons
 from rtctl.control.iomodel import IOModel
 from rtctl.control.mpqp import MPQPOptions, MPQPProblem, MPQPProgress, MPQPSolution, solve_mpqp
 from rtctl.control.realisation import realise
@@ -235,6 +235,7 @@ class ExplicitTable:
         else:
             self._cA = None
         self._nan_u = np.full(self.n_inputs, np.nan)
+        self._prepare_tree()
 
     # -- provenance -----------------------------------------------------------------------
     @property
@@ -283,6 +284,25 @@ class ExplicitTable:
         """θ from the state (and set-point / u(t-1) when they are parameters)."""
         return self.layout().theta(x, w=w, u_prev=u_prev)
 
+    def condensed_qp(self):
+        """Rebuild the online QP (ssmpc.CondensedQP) this table was compiled from, using only
+        the provenance in the metadata — the reference an online solver or a benchmark uses."""
+        m = self._meta
+        try:
+            mod = m["model"]
+            model = IOModel(A=mod["A"], B=mod["B"], C=mod["C"], D=mod["D"], delay=mod["delay"], Ts_s=mod["Ts_s"],
+                            u_unit=mod.get("u_unit", "1"), y_unit=mod.get("y_unit", "1"))
+            hz = m["horizons"]
+            cfg = EPSACConfig(horizons=Horizons(hz["N1"], hz["N2"], hz["Nu"]), penalty=m["penalty"], lam=m["lam"],
+                              ref_alpha=m["ref_alpha"], constraints=Constraints(**m["constraints"]))
+            sc = m["state_constraints"]
+            sc = None if sc is None else StateConstraints(np.array(sc["H"], float).reshape(-1, len(m["realisation"]["state_names"])), sc["h"], sc["k_min"])
+            real = realise(model, disturbance=m["realisation"]["disturbance"])
+            sp = None if m["setpoint"] == "parameter" else float(m["setpoint"])
+        except KeyError as exc:
+            raise ModelError(f"table metadata lacks {exc} needed to rebuild its QP") from None
+        return condense(real, cfg, setpoint=sp, state_constraints=sc)
+
     def with_certificate(self, kind: str, certified: bool, reason: str, sets: list = (), details: dict | None = None) -> "ExplicitTable":
         """A copy with the certificate filled in (the certification code calls this).
 
@@ -308,57 +328,86 @@ class ExplicitTable:
         return ExplicitTable(self._arr, meta)
 
     # -- online evaluation (real-time safe) ----------------------------------------------------
-    def locate(self, theta, method: str = "vector") -> int:
-        """Index of the region containing θ, -1 outside X_F (or for non-finite θ)."""
-        th = np.asarray(theta, dtype=float).ravel()
-        if th.shape[0] != self.n_params:
-            raise ModelError(f"θ has {th.shape[0]} entries, the table has {self.n_params} ({', '.join(self.parameter_names)})")
-        if not np.all(np.isfinite(th)):
-            return -1
-        if method == "vector":
-            return self._locate_vector(th)
-        if method == "tree":
-            return self._locate_tree(th)
-        raise ModelError(f"point-location method must be 'vector' or 'tree', got {method!r}")
+    def _prepare_tree(self) -> None:
+        """Per-node Python values and per-leaf stacked H-reps, so a query is a short loop of
+        small dot products plus one matrix product at the leaf."""
+        a = self._arr
+        self._t_a = [row for row in a["tree_a"]]
+        self._t_b = a["tree_b"].tolist()
+        self._t_left = a["tree_left"].tolist()
+        self._t_right = a["tree_right"].tolist()
+        lo_hi = a["tree_leaf_offsets"]
+        self._t_leaf = []
+        for leaf in range(len(lo_hi) - 1):
+            regs = a["tree_leaf_regions"][lo_hi[leaf] : lo_hi[leaf + 1]]
+            if len(regs) == 0:
+                self._t_leaf.append(None)
+                continue
+            rows = [np.arange(self.offsets[r], self.offsets[r + 1]) for r in regs]
+            starts = np.concatenate([[0], np.cumsum([len(x) for x in rows])[:-1]]).astype(np.intp)
+            idx = np.concatenate(rows)
+            self._t_leaf.append((np.ascontiguousarray(self.H[idx]), np.ascontiguousarray(self.K[idx]), starts, regs.copy()))
 
-    def _locate_vector(self, th: np.ndarray) -> int:
+    def _vector(self, th: np.ndarray) -> int:
         s = self.H @ th
         s -= self.K
         worst = np.maximum.reduceat(s, self._starts)
-        hit = np.flatnonzero(worst <= self.point_tol)
-        return int(hit[0]) if hit.size else -1
+        i = int(np.argmax(worst <= self.point_tol))
+        return i if worst[i] <= self.point_tol else -1
 
-    def _locate_tree(self, th: np.ndarray) -> int:
-        a, b = self._arr["tree_a"], self._arr["tree_b"]
-        left, right = self._arr["tree_left"], self._arr["tree_right"]
+    def _tree(self, th: np.ndarray) -> int:
         node = 0
+        a, b, left, right = self._t_a, self._t_b, self._t_left, self._t_right
         while node >= 0:
             node = left[node] if a[node] @ th <= b[node] else right[node]
-        leaf = -node - 1
-        lo, hi = self._arr["tree_leaf_offsets"][leaf], self._arr["tree_leaf_offsets"][leaf + 1]
-        H, K, off = self.H, self.K, self.offsets
-        for r in self._arr["tree_leaf_regions"][lo:hi]:
-            s, e = off[r], off[r + 1]
-            if np.max(H[s:e] @ th - K[s:e]) <= self.point_tol:
-                return int(r)
-        return -1
+        leaf = self._t_leaf[-node - 1]
+        if leaf is None:
+            return -1
+        H, K, starts, regs = leaf
+        s = H @ th
+        s -= K
+        worst = np.maximum.reduceat(s, starts)
+        i = int(np.argmax(worst <= self.point_tol))
+        return int(regs[i]) if worst[i] <= self.point_tol else -1
 
-    def in_certified(self, theta) -> bool:
+    def _theta(self, theta) -> np.ndarray:
+        th = np.asarray(theta, dtype=float).ravel()
+        if th.shape[0] != self.n_params:
+            raise ModelError(f"θ has {th.shape[0]} entries, the table has {self.n_params} ({', '.join(self.parameter_names)})")
+        return th
+
+    def _locate(self, th: np.ndarray, method: str) -> int:
+        if not np.isfinite(th).all():
+            return -1
+        if method == "vector":
+            return self._vector(th)
+        if method == "tree":
+            return self._tree(th)
+        raise ModelError(f"point-location method must be 'vector' or 'tree', got {method!r}")
+
+    def locate(self, theta, method: str = "vector") -> int:
+        """Index of the region containing θ, -1 outside X_F (or for non-finite θ)."""
+        return self._locate(self._theta(theta), method)
+
+    def _certified(self, th: np.ndarray) -> bool:
         if self._cA is None:
             return False
-        th = np.asarray(theta, dtype=float).ravel()
-        if not np.all(np.isfinite(th)):
-            return False
-        s = self._cA @ th - self._cb
-        return bool(np.any(np.maximum.reduceat(s, self._coff[:-1]) <= self.point_tol))
+        s = self._cA @ th
+        s -= self._cb
+        return bool((np.maximum.reduceat(s, self._coff[:-1]) <= self.point_tol).any())
+
+    def in_certified(self, theta) -> bool:
+        """Whether θ lies in the certified set (False when nothing is certified)."""
+        th = self._theta(theta)
+        return bool(np.isfinite(th).all()) and self._certified(th)
 
     def evaluate(self, theta, method: str = "vector") -> TableResult:
         """u(t) = F_r θ + G_r for the region r containing θ; outside X_F: (NaN, -1, False)."""
-        r = self.locate(theta, method)
+        th = self._theta(theta)
+        r = self._locate(th, method)
         if r < 0:
             return TableResult(self._nan_u.copy(), -1, False)
-        th = np.asarray(theta, dtype=float).ravel()
-        return TableResult(self._F0[r] @ th + self._G0[r], r, self.in_certified(th))
+        return TableResult(self._F0[r] @ th + self._G0[r], r, self._certified(th))
 
     def evaluate_sequence(self, theta, method: str = "vector") -> tuple[np.ndarray, int]:
         """The whole optimal sequence U*(θ) (n_U,) and the region; NaN/-1 outside X_F."""
