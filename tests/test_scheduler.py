@@ -426,19 +426,23 @@ def test_real_hung_group_is_terminated(tmp_path):
 
 @real_clock
 def test_real_ctrl_c_stops_cleanly_and_keeps_the_recording(tmp_path):
-    fast = Fn("ok", (), ("f[1]",), tick_of("f[1]"))
+    supervisor = os.getpid()
+
+    def ctrl_c_at_200(k, i):
+        if k == 200:  # what a terminal's Ctrl-C does to the supervisor (the groups ignore SIGINT)
+            os.kill(supervisor, signal.SIGINT)
+        return {"f[1]": float(k)}
+
+    fast = Fn("ok", (), ("f[1]",), ctrl_c_at_200)
     slow = Fn("s", (), ("s[1]",), tick_of("s[1]"))
-    timer = threading.Timer(0.5, lambda: os.kill(os.getpid(), signal.SIGINT))
-    timer.start()
-    try:
-        res = real([RateGroup("fast", 1, [fast]), RateGroup("slow", 10, [slow])], 5.0, tmp_path)
-    finally:
-        timer.cancel()
+    t0 = time.monotonic()
+    res = real([RateGroup("fast", 1, [fast]), RateGroup("slow", 10, [slow])], 10.0, tmp_path)
+    assert time.monotonic() - t0 < 8.0
     assert res.status == "interrupted"
     run = load_run(res.run_dir)
     n = len(run.signals["fast"].tick)
-    assert 0 < n < 5000 and run.status == "interrupted"
-    np.testing.assert_array_equal(run.signals["fast"]["f[1]"], np.arange(n))
+    assert 200 < n < 10_000 and run.status == "interrupted"
+    np.testing.assert_array_equal(run.signals["fast"]["f[1]"], run.signals["fast"].tick)
     assert run.task_counters["ok"]["exceptions"] == 0  # the groups reported before exiting
 
 

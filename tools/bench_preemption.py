@@ -7,18 +7,29 @@ deadline misses, release jitter p50/p99/max and execution time p99.
 
 Product acceptance: zero 1 ms deadline misses over 30 s. Exit status 0 when met, 1 when not.
 
+``--reference`` then runs the platform floor back to back: the same slow group alone, with
+``cyclictest`` (C, same priority, same CPU, 1 ms period) in place of the 1 ms group, and
+reports how many of its wake-ups came more than one period late. On a virtual machine whose
+vCPUs get descheduled by the host, that number is not zero either, and no user-space code
+can do better than it.
+
     python tools/bench_preemption.py                     # 30 s, defaults
     python tools/bench_preemption.py --duration 10 --no-affinity --json
+    python tools/bench_preemption.py --reference
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from rtctl.runtime.scheduler import RateGroup, Scheduler, SchedulerConfig
 from rtctl.runtime.timing import format_table
@@ -38,8 +49,8 @@ class FastTask(Task):
 class BurnTask(Task):
     """Burns ``burn_s`` of CPU per release (benchmark only: it reads the clock to do so)."""
 
-    def __init__(self, burn_s: float) -> None:
-        super().__init__("slow_burn", ("fast.u[1]",), ("slow.y[1]",))
+    def __init__(self, burn_s: float, inputs: tuple[str, ...] = ("fast.u[1]",)) -> None:
+        super().__init__("slow_burn", inputs, ("slow.y[1]",))
         self.burn_s = burn_s
 
     def step(self, t_s, inputs):
@@ -47,7 +58,7 @@ class BurnTask(Task):
         x = 0.0
         while time.perf_counter() < end:
             x += 1.0
-        return {"slow.y[1]": inputs["fast.u[1]"] + 1e-12 * x}
+        return {"slow.y[1]": sum(inputs.values()) + 1e-12 * x}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-fifo", action="store_true", help="no SCHED_FIFO (shows what the priorities buy)")
     p.add_argument("--run-dir", type=Path, default=None, help="keep the run directory here (default: a temp dir)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    p.add_argument("--reference", action="store_true", help="then run cyclictest next to the slow group alone")
     args = p.parse_args(argv)
 
     groups = [
@@ -77,7 +89,8 @@ def main(argv: list[str] | None = None) -> int:
         **kw,
     )
     run_dir = args.run_dir or Path(tempfile.mkdtemp(prefix="rtctl-bench-preemption-"))
-    res = Scheduler(cfg, groups).run(run_dir)
+    sched = Scheduler(cfg, groups)
+    res = sched.run(run_dir)
     f = res.stats.groups["fast"]
     ft = res.stats.tasks["fast_ctl"]
     s = res.stats.groups["slow"]
@@ -101,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
         "acceptance_zero_fast_misses": ok,
         "run_dir": str(run_dir),
     }
+    if args.reference:
+        summary["reference"] = _reference(args, cfg, sched)
     if args.json:
         print(json.dumps(summary))
     else:
@@ -115,7 +130,51 @@ def main(argv: list[str] | None = None) -> int:
             f"release exec p99 = {f.exec.p99 / 1e3:.1f} us (task update p99 = {ft.exec.p99 / 1e3:.1f} us)"
         )
         print(f"  acceptance (zero 1 ms deadline misses): {'PASS' if ok else 'FAIL'}; run dir {run_dir}")
+        ref = summary.get("reference")
+        if ref:
+            print(
+                f"reference, cyclictest (C) on CPU {ref['cpu']} at priority {ref['priority']} next to the same slow group: "
+                f"{ref['late_over_1ms']} wake-ups > 1 ms late, {ref['missing_cycles']} cycles lost, in {ref['samples']} cycles; "
+                f"p50/p99/max = {ref['p50_us']:.1f}/{ref['p99_us']:.1f}/{ref['max_us']:.1f} us"
+            )
     return 0 if ok else 1
+
+
+def _reference(args, cfg: SchedulerConfig, sched: Scheduler) -> dict:
+    """cyclictest on the fast group's CPU and priority while the slow group runs alone."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_wakeup import cyclictest_command, parse_cyclictest_samples, summarize
+
+    from rtctl.runtime.rt_os import available_cpus
+
+    cpus = available_cpus()
+    cpu = (sched.affinity.get("fast") or (cpus[-1],))[0]
+    rest = tuple(c for c in cpus if c != cpu)
+    prio = sched.priorities.get("fast") or 80
+    cmd = cyclictest_command(args.duration, prio, cpu, rest)
+    ct = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    slow_only = [RateGroup("slow", args.slow_period_ms, tasks=[BurnTask(args.burn_ms / 1e3, inputs=())])]
+    # the slow group keeps the priority and CPU set it had next to the fast group
+    slow_aff = sched.affinity.get("slow")
+    ref_cfg = dataclasses.replace(
+        cfg,
+        priorities={"slow": sched.priorities["slow"]} if sched.priorities.get("slow") else None,
+        cpu_affinity={"slow": slow_aff} if slow_aff else None,
+    )
+    Scheduler(ref_cfg, slow_only).run(Path(tempfile.mkdtemp(prefix="rtctl-bench-preemption-ref-")))
+    out, err = ct.communicate(timeout=args.duration + 60)
+    lat = parse_cyclictest_samples(out)
+    if lat.size == 0:
+        raise SystemExit(f"cyclictest failed: {err.decode(errors='replace')[-400:]}")
+    ref = summarize(lat)
+    ref.update(
+        cpu=cpu,
+        priority=prio,
+        late_over_1ms=int(np.count_nonzero(lat > 1_000_000)),
+        missing_cycles=max(0, int(round(args.duration * 1000)) - int(lat.size)),
+        command=" ".join(cmd),
+    )
+    return ref
 
 
 if __name__ == "__main__":

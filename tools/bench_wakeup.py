@@ -43,7 +43,7 @@ class Empty(Task):
         return {}
 
 
-def _summary(lat_ns: np.ndarray) -> dict:
+def summarize(lat_ns: np.ndarray) -> dict:
     us = np.asarray(lat_ns, dtype=np.float64) / 1e3
     p50, p99, p999 = np.percentile(us, [50, 99, 99.9])
     return {
@@ -69,7 +69,7 @@ def run_rtctl(duration_s: float, priority: int, spin_ns: int | None, cpu: int, r
     res = Scheduler(cfg, [RateGroup("wake", 1, tasks=[Empty()])]).run(run_dir)
     raw = load_run(run_dir).raw["wake"]
     lat = raw.start_ns - raw.tick * raw.tick_ns
-    out = _summary(lat)
+    out = summarize(lat)
     out["skipped"] = res.stats.groups["wake"].skipped
     out["spin_us"] = cfg.spin_ns / 1e3
     out["warnings"] = res.rt_os.get("warnings", [])
@@ -77,21 +77,35 @@ def run_rtctl(duration_s: float, priority: int, spin_ns: int | None, cpu: int, r
     return out
 
 
-def run_cyclictest(duration_s: float, priority: int, cpu: int, rest: tuple[int, ...]) -> dict:
+def cyclictest_command(duration_s: float, priority: int, cpu: int, rest: tuple[int, ...]) -> list[str]:
+    """cyclictest: 1 thread, 1 ms absolute period, SCHED_FIFO ``priority``, mlockall, on ``cpu``.
+
+    ``-d 0``: without it cyclictest 2.40 gives a single ``-a``-pinned thread a 1500 us interval.
+    """
     exe = shutil.which("cyclictest")
     if exe is None:
         raise SystemExit("cyclictest not found (Debian/Ubuntu: apt-get install rt-tests)")
     cmd = [
         exe, "-m", "-p", str(priority), "-i", "1000", "-d", "0", "-t", "1",
-        "-D", f"{int(round(duration_s))}", "-a", str(cpu), "-v", "-N", "-q",
+        "-D", f"{max(1, int(round(duration_s)))}", "-a", str(cpu), "-v", "-N", "-q",
     ]
     if rest:
         cmd += [f"--mainaffinity={','.join(map(str, rest))}"]
+    return cmd
+
+
+def parse_cyclictest_samples(stdout: bytes) -> np.ndarray:
+    """Per-cycle latencies [ns] from ``cyclictest -v -N`` output (lines ``thread: cycle: value``)."""
+    return np.array([int(m) for m in _SAMPLE_RE.findall(stdout)], dtype=np.int64)
+
+
+def run_cyclictest(duration_s: float, priority: int, cpu: int, rest: tuple[int, ...]) -> dict:
+    cmd = cyclictest_command(duration_s, priority, cpu, rest)
     proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, timeout=duration_s + 60)
-    samples = np.array([int(m) for m in _SAMPLE_RE.findall(proc.stdout)], dtype=np.int64)
+    samples = parse_cyclictest_samples(proc.stdout)
     if proc.returncode != 0 or samples.size == 0:
         raise SystemExit(f"cyclictest failed (exit {proc.returncode}): {proc.stderr.decode(errors='replace')[-500:]}")
-    out = _summary(samples)
+    out = summarize(samples)
     out["command"] = " ".join(cmd)
     return out
 

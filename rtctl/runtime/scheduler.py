@@ -167,7 +167,7 @@ class SchedulerConfig:
     timerslack_ns: int | None = 1_000
     cpu_dma_latency_us: int | None = 0
     initial_values: Mapping[str, float] = field(default_factory=dict)
-    ring_slots: int = 8
+    ring_slots: int = 8  # minimum ring depth per producer group (see Scheduler._ring_slots)
     start_delay_ns: int = 100_000_000
     startup_timeout_s: float = 60.0
     stop_timeout_s: float = 5.0
@@ -678,6 +678,14 @@ class Scheduler:
     def _deadline_ns(self, g: RateGroup) -> int:
         return g.deadline_ns if g.deadline_ns is not None else g.period_ticks * self.config.tick_ns
 
+    def _ring_slots(self, g: RateGroup) -> int:
+        """Ring depth of a producer group: deep enough for a consumer release that runs up to two
+        of its own periods late (LATE catch-up) to still find its LET value; at least
+        ``config.ring_slots``. Reads walk back from the newest slot, so depth costs no time."""
+        consumers = {c[2] for s in self.plan.produced[g.name] for c in self.plan.consumers.get(s, ())}
+        slowest = max((self.periods[c] for c in consumers if c != g.name), default=g.period_ticks)
+        return min(4096, max(self.config.ring_slots, -(-2 * slowest // g.period_ticks) + 3))
+
     def _capacity(self, g: RateGroup) -> int:
         return -(-self.config.end_tick // g.period_ticks)
 
@@ -793,7 +801,7 @@ class Scheduler:
         init = cfg.initial_values
         rings = {
             g.name: SignalRing.local(
-                self.plan.produced[g.name], cfg.ring_slots, [init.get(s, 0.0) for s in self.plan.produced[g.name]]
+                self.plan.produced[g.name], self._ring_slots(g), [init.get(s, 0.0) for s in self.plan.produced[g.name]]
             )
             for g in self.groups
         }
@@ -870,7 +878,7 @@ class Scheduler:
         try:
             for g in self.groups:
                 sigs = self.plan.produced[g.name]
-                rings[g.name] = SignalRing.create_shared(sigs, cfg.ring_slots, [init.get(s, 0.0) for s in sigs])
+                rings[g.name] = SignalRing.create_shared(sigs, self._ring_slots(g), [init.get(s, 0.0) for s in sigs])
                 logs[g.name] = GroupLog.create_shared(g.name, sigs, [t.name for t in g.tasks], self._capacity(g))
             ctrl = SharedArrays.create({"ctrl": ArraySpec((4,), "int64")})
             stop = ctrl["ctrl"]
