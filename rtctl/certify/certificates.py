@@ -217,17 +217,21 @@ def persistent_feasibility(
     compute_indices: bool = False,
     max_iter: int = MAX_ITER,
     progress: Progress | None = None,
+    kind: str | None = None,
 ) -> Certificate:
     """Test (robust) persistent feasibility of the MPC with horizons Nu, N2 (theorem 3.3.6).
 
     For Nu = 1 this is corollary 3.3.2 (the middle set is L̃_{N2-1}). ``sets`` lets several
     tests share cached sets. With ``compute_indices`` the determinedness indices i_L* (tunnel
-    sets) and i_K* (K̃_i(X, L̃_∞)) are computed too (capped at ``max_iter``).
+    sets) and i_K* (K̃_i(X, L̃_∞)) are computed too (capped at ``max_iter``). ``kind``
+    overrides the label (e.g. "robust-persistent" when an output disturbance was absorbed in
+    X by lemma 3.3.1, which leaves the dynamics nominal).
     """
     if int(Nu) != Nu or int(N2) != N2 or Nu < 1 or N2 < Nu:
         raise ModelError(f"horizons must satisfy 1 <= Nu <= N2, got Nu = {Nu}, N2 = {N2}")
     Nu, N2 = int(Nu), int(N2)
-    kind = "robust-persistent" if sys.robust else "persistent"
+    if kind is None:
+        kind = "robust-persistent" if sys.robust else "persistent"
     test = "corollary 3.3.2" if Nu == 1 else "theorem 3.3.6"
     names = tuple(sys.state_names)
 

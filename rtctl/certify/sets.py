@@ -593,15 +593,15 @@ class FeasibilitySets:
     def controllable_to_tunnel_limit(self, max_iter: int | None = None) -> SetSequence:
         """K̃_i(X, L̃_∞(X)), i = 0, 1, ... with its determinedness index i_K* (algorithm 4)."""
         cap = self.max_iter if max_iter is None else int(max_iter)
-        Linf = self.tunnel_sequence().limit
-        i_L = self._tunnel_index
+        i_L = self.tunnel_sequence().index
+        if i_L is None:
+            raise NotFinitelyDetermined(f"K_i(X, L_inf) needs L_inf: {self.tunnel_sequence().message}")
         sets = [self.feasibility(0, i_L)]
         for i in range(cap):
             nxt = self.feasibility(i + 1, i + 1 + i_L)
             if nxt.equals(sets[-1], CONVERGENCE_TOL):
                 return SetSequence("controllable sets K_i(X, L_inf)", tuple(sets), True, i, cap)
             sets.append(nxt)
-        del Linf
         return SetSequence("controllable sets K_i(X, L_inf)", tuple(sets), False, None, cap)
 
 
