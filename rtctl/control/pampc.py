@@ -268,7 +268,7 @@ def adapt_penalty(
     lo: np.ndarray,
     hi: np.ndarray,
     *,
-    rule: "LimitRule" = None,
+    rule: LimitRule | None = None,
     lam_max: float = 1e12,
     max_iter: int = 200,
     tol: float = 1e-9,
