@@ -415,10 +415,10 @@ def _direct_stacked_law(m: MIMOIOModel, cfg: EPSACConfig, u_past, e_past, w):
     return dU[: m.nu], y_now
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_mimo_law_equals_direct_stacked_prediction_in_closed_loop(seed):
+@pytest.mark.parametrize("seed,ny,nu", [(0, 2, 2), (1, 2, 1), (2, 1, 2), (3, 3, 2)])
+def test_mimo_law_equals_direct_stacked_prediction_in_closed_loop(seed, ny, nu):
     rng = np.random.default_rng(500 + seed)
-    m = _random_mimo(rng)
+    m = _random_mimo(rng, ny=ny, nu=nu)
     cfg = EPSACConfig(horizons=Horizons(1, 10, 3), penalty="increment", lam=0.2, ref_alpha=0.3 * seed)
     cl = mimo_closed_loop(m, cfg)
     ctrl = MIMOPolynomialController(cl)
@@ -435,10 +435,10 @@ def test_mimo_law_equals_direct_stacked_prediction_in_closed_loop(seed):
     assert worst <= 1e-9 * max(1.0, np.abs(u).max())
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_mimo_phi_c_equals_state_space_eigenvalues(seed):
+@pytest.mark.parametrize("seed,ny,nu", [(0, 2, 2), (1, 2, 1), (2, 3, 3)])
+def test_mimo_phi_c_equals_state_space_eigenvalues(seed, ny, nu):
     rng = np.random.default_rng(600 + seed)
-    m = _random_mimo(rng)
+    m = _random_mimo(rng, ny=ny, nu=nu)
     cfg = EPSACConfig(horizons=Horizons(1, 8, 2), penalty="increment", lam=0.1)
     cl = mimo_closed_loop(m, cfg)
     # plant: nominal realisation of AD^-1 B; controller: companion form of I u = -J y
@@ -467,7 +467,9 @@ def test_mimo_phi_c_equals_state_space_eigenvalues(seed):
             M[su + i * nu : su + (i + 1) * nu, su + (i - 1) * nu : su + i * nu] = np.eye(nu)
     assert _charpoly_matches(M, cl.phi_c) <= 1e-8
     coef_err, err_sep, _ = _pole_errors(M, cl.phi_c, cl.poles)
-    assert coef_err <= 1e-9 and err_sep <= 1e-7
+    # det C multiplies every row of [J I], so φ_c has near-repeated observer roots (clusters
+    # ~1e-4 apart) that make nearby eigenvalues ill-conditioned: a looser root bound here
+    assert coef_err <= 1e-9 and err_sep <= 1e-5
     assert cl.stable == bool(np.all(np.abs(np.linalg.eigvals(M)) < 1))
 
 

@@ -56,7 +56,6 @@ Polynomials are arrays in q^-1 as in ``rtctl.control.polynomial``; polynomial ma
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -65,7 +64,7 @@ from scipy import signal as sps
 
 from rtctl.control.epsac import EPSACConfig, Horizons, Penalty
 from rtctl.control.iomodel import IOModel, MIMOIOModel
-from rtctl.control.polynomial import DELTA, add, is_schur_stable, mul, poly_div_long, roots_in_z, shift, trim
+from rtctl.control.polynomial import DELTA, add, mul, poly_div_long, roots_in_z, shift, trim
 from rtctl.errors import ModelError
 
 __all__ = [
@@ -310,10 +309,14 @@ class ClosedLoop:
     C_MPC = J/I (eq. 2.22), loop L = C_MPC q^-d B/A.
 
     ``poles`` are the roots of φ_c (``stable``: all inside the unit circle, the test of
-    eq. 4.7). ``hidden_poles`` are roots of A that are also roots of I: they cancel from K, J,
-    I together (e.g. when D contains A, section 4.3.1); ``phi_c_min``/``stable_min`` describe
-    the loop after that cancellation (a minimal polynomial implementation), while φ_c
-    describes EPSAC as implemented, whose independent model keeps the modes of A.
+    eq. 4.7). Since φ_c = A C Ψ, A cancels from T_y/r, T_y/n, T_u/n and T_u/r, but not from the
+    input-disturbance response q^-d B I/φ_c unless A divides I: ``stable`` is internal
+    stability of EPSAC as implemented (its independent model runs the modes of A), so an
+    unstable A gives ``stable = False`` even when every output-disturbance and reference map is
+    stable. ``hidden_poles`` are the roots of A that are also roots of I: they are common to
+    K, J and I (e.g. when D contains A, section 4.3.1) and cancel from the controller itself;
+    ``phi_c_min``/``poles_min``/``stable_min`` describe the loop of the controller with that
+    factor removed (a minimal polynomial implementation).
     """
 
     model: IOModel

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.polynomial import chebyshev as cheb
 from scipy.optimize import brentq
 
-from rtctl.control.polynomial import add, mul
+from rtctl.control.polynomial import add
 from rtctl.errors import ModelError
 
 __all__ = [
