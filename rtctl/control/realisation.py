@@ -105,7 +105,6 @@ def realise(model: IOModel, *, disturbance: bool = True) -> Realisation:
     if len(a) < na:
         a = np.concatenate([a, np.zeros(na - len(a))])
     n_u = max(nb - 1, 0)
-    with_noise = disturbance and model.has_noise_model or disturbance
     if not disturbance:
         n_n = n_e = 0
     else:
