@@ -173,10 +173,14 @@ def subset_counterexample(P: Polytope, Q: Polytope, tol: float = VIOLATION_TOL) 
 
 
 def _predecessor(sys: ConstrainedSystem, XF: Polytope, x_next: np.ndarray):
-    """(x, u, w) with x ∈ XF, u ∈ U, w ∈ W and A x + B u + E w = x_next (LP), or None."""
+    """(x, u, w) with x ∈ XF, u ∈ U, w ∈ W and A x + B u + E w = x_next, or None.
+
+    One LP that maximises the common slack t of the (unit-norm) rows of XF, U and W, so the
+    predecessor sits as deep inside the sets as the dynamics allow.
+    """
     n, m = sys.n, sys.m
     q = 0 if sys.W is None else sys.W.dim
-    nv = n + m + q
+    nv = n + m + q + 1  # last variable: slack t
     blocks_ub, rhs_ub, blocks_eq, rhs_eq = [], [], [], []
 
     def place(P: Polytope, start: int):
@@ -184,6 +188,7 @@ def _predecessor(sys: ConstrainedSystem, XF: Polytope, x_next: np.ndarray):
         if len(P.b):
             M = np.zeros((len(P.b), nv))
             M[:, start:start + k] = P.A
+            M[:, -1] = 1.0
             blocks_ub.append(M)
             rhs_ub.append(P.b)
         if len(P.be):
@@ -196,16 +201,18 @@ def _predecessor(sys: ConstrainedSystem, XF: Polytope, x_next: np.ndarray):
     place(sys.U, n)
     if q:
         place(sys.W, n + m)
-    dyn = np.hstack([sys.A, sys.B] + ([sys.E] if q else []))
+    dyn = np.hstack([sys.A, sys.B] + ([sys.E] if q else []) + [np.zeros((n, 1))])
     blocks_eq.append(dyn)
     rhs_eq.append(np.asarray(x_next, dtype=float))
-    res = linprog(np.zeros(nv), A_ub=np.vstack(blocks_ub) if blocks_ub else None,
-                  b_ub=np.concatenate(rhs_ub) if rhs_ub else None,
-                  A_eq=np.vstack(blocks_eq), b_eq=np.concatenate(rhs_eq), bounds=(None, None), method="highs")
-    if res.status != 0:
+    c = np.zeros(nv)
+    c[-1] = -1.0
+    res = linprog(c, A_ub=np.vstack(blocks_ub), b_ub=np.concatenate(rhs_ub),
+                  A_eq=np.vstack(blocks_eq), b_eq=np.concatenate(rhs_eq),
+                  bounds=[(None, None)] * (nv - 1) + [(None, 1.0)], method="highs")
+    if res.status != 0 or res.x[-1] < -1e-9:
         return None
     z = res.x
-    return z[:n], z[n:n + m], (z[n + m:] if q else None)
+    return z[:n], z[n:n + m], (z[n + m:n + m + q] if q else None)
 
 
 def persistent_feasibility(

@@ -67,6 +67,7 @@ __all__ = [
     "reach_set",
     "tunnel_set",
     "tunnel_set_free_input",
+    "tunnel_sets_free_input",
     "tunnel_sets",
     "with_input_memory",
 ]
@@ -491,22 +492,40 @@ def tunnel_set(sys: ConstrainedSystem, i: int) -> Polytope:
     return tunnel_sets(sys, max_iter=i, stop=i).at(i)
 
 
-def tunnel_set_free_input(sys: ConstrainedSystem, i: int) -> Polytope:
-    """Lemma 3.2.1 read literally: ∃ u ∈ U held for i steps keeping x(t..t+i) ∈ X.
-
-    The projection onto x of the i-step robust positively invariant set of the augmented
-    system z = [x; u], z(t+1) = [[A, B], [0, I]] z + [E; 0] w, in X × U. Needs no input memory.
-    Equals K̃_1(X, L̃_{i-1}(X)) = X̃_F(X, 1, i) for i >= 1 when the state stores u(t-1).
-    """
-    _check_index(i, "i")
+def _free_input_augmented(sys: ConstrainedSystem):
     n, m = sys.n, sys.m
     Az = np.block([[sys.A, sys.B], [np.zeros((m, n)), np.eye(m)]])
     Ez = None if sys.E is None else np.vstack([sys.E, np.zeros((m, sys.E.shape[1]))])
-    Xz = _product(sys.X, sys.U)
+    return Az, Ez, _product(sys.X, sys.U)
+
+
+def tunnel_sets_free_input(
+    sys: ConstrainedSystem, max_iter: int = MAX_ITER, *, progress: Progress | None = None, stop: int | None = None
+) -> SetSequence:
+    """Lemma 3.2.1 read literally, with remark 3.2.2's index: a *free* input held constant.
+
+    The i-step robust positively invariant sets O_i of the augmented system z = [x; u],
+    z(t+1) = [[A, B], [0, I]] z + [E; 0] w in X × U (eq. A.6), projected onto x. The
+    determinedness index is that of the O_i recursion (O_i = O_{i+1}); comparing consecutive
+    projections would not do, since they are not a recursion of their own. Needs no input
+    memory; when the state stores u(t-1) the projections equal K̃_1(X, L̃_{i-1}(X)) =
+    X̃_F(X, 1, i) for i >= 1.
+    """
+    Az, Ez, Xz = _free_input_augmented(sys)
+    seq = positively_invariant_sets(Az, Xz, max_iter, E=Ez, W=sys.W, progress=progress, stop=stop)
+    n = sys.n
+    proj = tuple(Polytope.empty(n) if O.is_empty() else O.project(range(n)) for O in seq.sets)
+    return SetSequence("tunnel sets with a free held input (lemma 3.2.1)", proj, seq.converged, seq.index, max_iter)
+
+
+def tunnel_set_free_input(sys: ConstrainedSystem, i: int) -> Polytope:
+    """∃ u ∈ U held for i steps keeping x(t..t+i) ∈ X: the i-th set of :func:`tunnel_sets_free_input`."""
+    _check_index(i, "i")
+    Az, Ez, Xz = _free_input_augmented(sys)
     O = positively_invariant_sets(Az, Xz, max_iter=i, E=Ez, W=sys.W, stop=i).at(i)
     if O.is_empty():
-        return Polytope.empty(n)
-    return O.project(range(n))
+        return Polytope.empty(sys.n)
+    return O.project(range(sys.n))
 
 
 def _check_index(i: int, name: str) -> None:

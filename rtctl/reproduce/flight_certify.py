@@ -1,0 +1,118 @@
+"""``rtctl reproduce flight-certify``: persistent feasibility of the pitch MPC (section 3.5.2).
+
+Model used (stated exactly): the rotational equation (3.33) I_yy θ'' = M with I_yy = 1000 kg m²,
+i.e. the double integrator θ'' = M / I_yy, discretised with a zero-order hold at Ts = 0.05 s:
+
+    θ(t) = b (q^-1 + q^-2) / (1 - 2 q^-1 + q^-2) M(t),   b = Ts² / (2 I_yy) = 1.25e-6 rad/(N m)
+
+(IOModel(A = [1, -2, 1], B = [0, b, b], delay = 0, Ts = 0.05 s), from
+:func:`rtctl.control.identify.zoh_iomodel` and checked against the closed form), realised as
+x = [θ(t) rad, θ(t-1) rad, M(t-1) N m]; constraints |M| <= 5 N m, |θ| <= 0.1867 rad (on every
+θ entry of the state), nominal (no disturbance), regulation to θ = 0; Nu = 2, N2 = 12;
+X_F(X, 2, 12) = K_2(X, L_10(X)) (3.37) and the test (3.38)
+R(X_F(X,2,12)) ∩ X_F(X,1,11) ⊆ X_F(X,2,12). Volume in rad²·N m.
+
+Keys: ``persistent_2_12``, ``volume_XF``. Extra keys: the certificate summary (with a
+counterexample when the test fails), the tunnel-set index (a held moment makes θ drift, so
+the tunnel sets of a double integrator are not finitely determined), and the same test for
+a variant with unit gain θ'' = M (moment read in kN·m with I_yy = 1000 kg m², so |M| <= 5
+means 5 kN·m), with a scan over N2 for Nu = 2, since the physical moment bound (a
+0.005 rad/s² angular acceleration) cannot stop the pitch within a 0.6 s horizon.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from rtctl.certify.algorithm10 import certify_io_model
+from rtctl.certify.certificates import persistent_feasibility
+from rtctl.control.identify import zoh_iomodel
+
+IYY_KG_M2 = 1000.0
+TS_S = 0.05
+M_MAX_NM = 5.0
+THETA_MAX_RAD = 0.1867
+NU, N2 = 2, 12
+MAX_ITER = 60
+SCAN_N2 = range(3, 31)
+
+
+def pitch_model(gain: float = 1.0 / IYY_KG_M2):
+    """ZOH double integrator θ'' = gain · M at Ts = 0.05 s as an IOModel."""
+    return zoh_iomodel([[0.0, 1.0], [0.0, 0.0]], [0.0, gain], [1.0, 0.0], TS_S, u_unit="N m", y_unit="rad")
+
+
+def _plot(res, out_dir: Path, name: str, title: str) -> str:
+    from rtctl.reproduce._setplots import plot_sets_3d
+
+    cert = res.certificate
+    path = plot_sets_3d(
+        out_dir / name,
+        [(cert.feasibility_set, "red", f"X_F(X,{cert.Nu},{cert.N2})", 0.18),
+         (cert.lhs, "cyan", f"R(X_F) ∩ X_F(X,{cert.Nu - 1},{cert.N2 - 1})", 0.65)],
+        axis_labels=("θ(t) [rad]", "θ(t-1) [rad]", "M(t-1) [N m]"),
+        title=title,
+        points=[] if cert.counterexample is None else [
+            (cert.counterexample.x_next, "black", "counterexample x(t+1) (MPC infeasible)")],
+    )
+    return path.name
+
+
+def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
+    out_dir = Path(out_dir)
+    timing: dict = {}
+    model = pitch_model()
+    b = TS_S**2 / (2 * IYY_KG_M2)
+    if not (np.allclose(model.A, [1, -2, 1]) and np.allclose(model.B, [0, b, b], rtol=1e-9, atol=1e-15)):
+        raise RuntimeError(f"ZOH pitch model differs from the closed form: A={model.A}, B={model.B}")
+
+    t = time.perf_counter()
+    progress("pitch MPC (Nu = 2, N2 = 12): algorithm 10")
+    res = certify_io_model(model, u_bounds=(-M_MAX_NM, M_MAX_NM), y_bounds=(-THETA_MAX_RAD, THETA_MAX_RAD),
+                           Nu=NU, N2=N2, max_iter=MAX_ITER)
+    timing["certificate_s"] = round(time.perf_counter() - t, 3)
+    cert = res.certificate
+    result: dict = {
+        "persistent_2_12": cert.certified,
+        "volume_XF": cert.volumes.get("X_F"),
+        "model": {"A": [float(a) for a in model.A], "B": [float(v) for v in model.B], "delay": 0, "Ts_s": TS_S,
+                  "state": list(res.system.state_names), "u_bounds_Nm": [-M_MAX_NM, M_MAX_NM],
+                  "theta_bounds_rad": [-THETA_MAX_RAD, THETA_MAX_RAD]},
+        "i_L": cert.indices.get("i_L"),
+        "i_L_note": f"tunnel sets not finitely determined within {MAX_ITER} iterations"
+        if cert.indices.get("i_L") is None else None,
+        "certificate": cert.summary(),
+    }
+    progress(f"persistent_2_12 = {cert.certified} ({cert.reason})")
+
+    t = time.perf_counter()
+    progress("variant: unit gain θ'' = M (M in kN·m)")
+    var = certify_io_model(pitch_model(1.0), u_bounds=(-M_MAX_NM, M_MAX_NM),
+                           y_bounds=(-THETA_MAX_RAD, THETA_MAX_RAD), Nu=NU, N2=N2, max_iter=MAX_ITER,
+                           compute_indices=False)
+    scan = [n2 for n2 in SCAN_N2 if persistent_feasibility(var.system, NU, n2, sets=var.sets).certified]
+    timing["variant_s"] = round(time.perf_counter() - t, 3)
+    result["variant_unit_gain"] = {
+        "model_B": [float(v) for v in pitch_model(1.0).B],
+        "persistent_2_12": var.certificate.certified,
+        "volume_XF": var.certificate.volumes.get("X_F"),
+        "certificate": var.certificate.summary(),
+        f"certified_N2_for_Nu_2_in_{SCAN_N2.start}_{SCAN_N2.stop - 1}": scan,
+    }
+
+    t = time.perf_counter()
+    result["plots"] = [
+        _plot(res, out_dir, "fig3_6b_persistent_flight.png",
+              f"Fig. 3.6(b): R(X_F(X,2,12)) ∩ X_F(X,1,11) (cyan) vs X_F(X,2,12) (red) — "
+              f"{'certified' if cert.certified else 'NOT certified'}"),
+        _plot(var, out_dir, "fig3_6b_variant_unit_gain.png",
+              f"unit-gain variant: R(X_F(X,2,12)) ∩ X_F(X,1,11) (cyan) vs X_F(X,2,12) (red) — "
+              f"{'certified' if var.certificate.certified else 'NOT certified'}"),
+    ]
+    timing["plots_s"] = round(time.perf_counter() - t, 3)
+    result["timing_s"] = timing
+    return result
