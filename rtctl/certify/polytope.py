@@ -78,12 +78,20 @@ class _LPResult:
 
 
 def _lp(c, A_ub=None, b_ub=None, A_eq=None, b_eq=None, bounds=None) -> _LPResult:
-    """Minimise c @ x with HiGHS; variables free unless ``bounds`` says otherwise."""
+    """Minimise c @ x; variables free unless ``bounds`` says otherwise.
+
+    cddlib's dual simplex (C, ~50x cheaper per call than scipy's HiGHS wrapper) is tried
+    first and its answer accepted only with a numerically checked optimality certificate
+    (primal feasibility, dual feasibility, zero gap); anything else is decided by HiGHS.
+    """
     c = np.asarray(c, dtype=float)
     if A_ub is not None and len(A_ub) == 0:
         A_ub = b_ub = None
     if A_eq is not None and len(A_eq) == 0:
         A_eq = b_eq = None
+    quick = _lp_cdd_certified(c, A_ub, b_ub, A_eq, b_eq, bounds)
+    if quick is not None:
+        return quick
     res = linprog(
         c,
         A_ub=A_ub,
@@ -104,6 +112,57 @@ def _lp(c, A_ub=None, b_ub=None, A_eq=None, b_eq=None, bounds=None) -> _LPResult
     if res.status == 3:
         return _LPResult("unbounded", None, -np.inf)
     raise SolverError(f"HiGHS LP failed (status {res.status}): {res.message}")
+
+
+def _lp_cdd_certified(c, A_ub, b_ub, A_eq, b_eq, bounds) -> _LPResult | None:
+    """Optimal solution from cddlib if it comes with a valid certificate, else None."""
+    nv = len(c)
+    G = [np.zeros((0, nv))]
+    h = [np.zeros(0)]
+    if A_ub is not None:
+        G.append(np.asarray(A_ub, dtype=float))
+        h.append(np.asarray(b_ub, dtype=float))
+    if A_eq is not None:
+        Ae = np.asarray(A_eq, dtype=float)
+        G += [Ae, -Ae]
+        h += [np.asarray(b_eq, dtype=float), -np.asarray(b_eq, dtype=float)]
+    if bounds is not None:
+        bl = [bounds] * nv if isinstance(bounds, tuple) else list(bounds)
+        eye = np.eye(nv)
+        for j, (lo, hi) in enumerate(bl):
+            if lo is not None and np.isfinite(lo):
+                G.append(-eye[j : j + 1])
+                h.append(np.array([-lo]))
+            if hi is not None and np.isfinite(hi):
+                G.append(eye[j : j + 1])
+                h.append(np.array([hi]))
+    G = np.vstack(G)
+    h = np.concatenate(h)
+    if len(G) == 0:
+        return None
+    arr = np.vstack([np.hstack([h[:, None], -G]), np.r_[0.0, -c][None, :]])
+    try:
+        lp = cdd.linprog_from_array(arr, obj_type=cdd.LPObjType.MAX)
+        cdd.linprog_solve(lp)
+    except (RuntimeError, ValueError):
+        return None
+    if lp.status != cdd.LPStatusType.OPTIMAL:
+        return None
+    x = np.array(lp.primal_solution, dtype=float)
+    y = np.zeros(len(G))
+    for i, v in lp.dual_solution:
+        y[i] = v
+    sh = 1.0 + np.abs(h).max(initial=0.0)
+    sc = 1.0 + np.abs(c).max(initial=0.0)
+    obj = float(c @ x)
+    if (
+        np.max(G @ x - h) > _LP_FEAS_TOL * sh
+        or np.min(y) < -_LP_FEAS_TOL * sc
+        or np.max(np.abs(G.T @ y + c)) > _LP_FEAS_TOL * sc
+        or abs(h @ y + obj) > _LP_FEAS_TOL * sh * sc * (1.0 + abs(obj))
+    ):
+        return None
+    return _LPResult("optimal", x, obj)
 
 
 def _normalize_rows(A: np.ndarray, b: np.ndarray):
@@ -385,7 +444,7 @@ class Polytope:
     ``P & Q`` intersection, ``P + Q`` Minkowski sum, ``P + v`` translation, ``P - Q``
     Pontryagin difference, ``P - v`` translation, ``M @ P`` linear image, ``a * P``
     scaling, ``-P`` point reflection, ``P <= Q`` containment, ``P == Q`` set equality
-    (within ``TOL``), ``x in P`` point membership.
+    (within ``TOL``), ``x in P`` point membership, ``P | Q`` union (a PolytopeUnion).
     """
 
     __slots__ = ("_A", "_b", "_Ae", "_be", "_n", "_cache")
@@ -544,7 +603,7 @@ class Polytope:
     def _canon(self) -> _Canon:
         c = self._cache.get("canon")
         if c is None:
-            c = _compute_canon(self._A, self._b, self._Ae, self._be, TOL)
+            c = _compute_canon(self._A, self._b, self._Ae, self._be, TOL, self._cache.get("ambient_ball"))
             self._cache["canon"] = c
         return c
 
@@ -589,6 +648,9 @@ class Polytope:
 
     def is_empty(self) -> bool:
         """True iff no point satisfies the constraints (up to ``TOL``)."""
+        ball = self._cache.get("ambient_ball")
+        if "canon" not in self._cache and ball is not None and ball[1] > TOL:
+            return False
         return self._canon().empty
 
     def is_bounded(self) -> bool:
@@ -599,9 +661,41 @@ class Polytope:
         """Dimension of the affine hull; -1 for the empty set."""
         return self._canon().k
 
+    def affine_hull(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x0, N): the affine hull is {x0 + N z}, N an orthonormal (n, k) basis.
+
+        Raises ValueError for the empty set.
+        """
+        c = self._canon()
+        if c.empty:
+            raise ValueError("the empty set has no affine hull")
+        return c.x0.copy(), c.N.copy()
+
     def is_full_dimensional(self) -> bool:
-        """True iff the set has nonempty interior in R^n."""
-        return self._canon().k == self._n
+        """True iff the set has nonempty interior in R^n (one Chebyshev LP when not cached)."""
+        c = self._cache.get("canon")
+        if c is not None:
+            return c.k == self._n
+        if len(self._Ae):
+            return self._canon().k == self._n
+        ball = self._cache.get("ambient_ball")
+        if ball is None:
+            ball = _chebyshev_lp(self._A, self._b)
+            self._cache["ambient_ball"] = ball
+        return ball[1] > TOL
+
+    def overlaps(self, other: Polytope) -> bool:
+        """True iff self ∩ other has nonempty interior.
+
+        LP-free when both V-reps are cached and a facet of one has the other on its far
+        side; otherwise one Chebyshev LP on the intersection.
+        """
+        _check_same_dim(self, other)
+        for X, Y in ((self, other), (other, self)):
+            if "vrep" in Y._cache and len(X._A):
+                if Y._known_empty() or np.any(Y.support(-X._A, method="vertex") <= -X._b + TOL):
+                    return False
+        return self.intersect(other).is_full_dimensional()
 
     def chebyshev_ball(self, *, relative: bool = False) -> tuple[np.ndarray, float]:
         """(centre, radius) of the largest inscribed ball.
@@ -753,6 +847,16 @@ class Polytope:
             np.vstack([self._Ae, other._Ae]),
             np.r_[self._be, other._be],
         )
+
+    def __or__(self, other):
+        """P | Q: the (generally non-convex) union, a :class:`~rtctl.certify.union.PolytopeUnion`."""
+        from rtctl.certify.union import PolytopeUnion
+
+        if isinstance(other, Polytope):
+            return PolytopeUnion([self, other], dim=self._n)
+        if isinstance(other, PolytopeUnion):
+            return PolytopeUnion([self, *other.polytopes], dim=self._n)
+        return NotImplemented
 
     def __and__(self, other: Polytope) -> Polytope:
         if not isinstance(other, Polytope):
@@ -1058,9 +1162,14 @@ def _vcache(P: Polytope) -> dict:
     return {"vrep": P._cache["vrep"]} if "vrep" in P._cache else {}
 
 
-def _compute_canon(A, b, Ae, be, tol) -> _Canon:
-    """Affine hull, implicit equalities, relative Chebyshev ball and boundedness."""
+def _compute_canon(A, b, Ae, be, tol, ball=None) -> _Canon:
+    """Affine hull, implicit equalities, relative Chebyshev ball and boundedness.
+
+    ``ball``: the ambient Chebyshev ball of {A x <= b}, when known and Ae is empty.
+    """
     n = A.shape[1]
+    if len(Ae):
+        ball = None
     while True:
         par = _affine_param(Ae, be, n, tol)
         if par is None:
@@ -1078,7 +1187,11 @@ def _compute_canon(A, b, Ae, be, tol) -> _Canon:
         A_live, b_live = A[live], b[live]
         if k == 0:
             return _Canon(False, x0, N, W, Az, bz, np.zeros(0), 0.0, True)
-        centre, r = _chebyshev_lp(Az, bz)
+        if ball is not None and len(Az) == len(A):
+            centre, r = ball
+        else:
+            centre, r = _chebyshev_lp(Az, bz)
+        ball = None
         if r < -tol or centre is None:
             return _Canon(empty=True)
         if r > tol:
