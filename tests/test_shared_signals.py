@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import pickle
+import time
 
 import numpy as np
 import pytest
@@ -101,29 +102,22 @@ def _writer(ring: SignalRing, n: int, go) -> None:
         ring.publish(k, vals)
 
 
-def _reader(ring: SignalRing, n: int, go, out, checked: bool) -> None:
+def _reader(ring: SignalRing, n: int, go, out) -> None:
     go.wait()
     torn = reads = retries = 0
     last = 0
-    ints = ring._ints
-    floats = ring._floats
     while last < n:
-        if checked:
-            r = ring.read(10**12)
-            v, vf = r.values, r.valid_from_tick
-            retries += r.retries
-        else:  # the same copy without the seqlock check: the negative control
-            i = int(ring._head[0])
-            vf = int(ints[i, 1])
-            v = floats[i].copy()
+        r = ring.read(10**12)
+        v, vf = r.values, r.valid_from_tick
+        retries += r.retries
         reads += 1
-        if not np.all(v == v[0]) or (checked and v[0] != vf):
+        if not np.all(v == v[0]) or v[0] != vf:
             torn += 1
         last = max(last, vf)
     out.put((torn, reads, retries))
 
 
-def _run_concurrent(checked: bool, name_attach: bool = False) -> list[tuple[int, int, int]]:
+def _run_concurrent(name_attach: bool = False) -> list[tuple[int, int, int]]:
     ctx = mp.get_context("fork")
     sigs = tuple(f"w.s{i}[1]" for i in range(N_WIDE))
     ring = SignalRing.create_shared(sigs, 3)
@@ -132,7 +126,7 @@ def _run_concurrent(checked: bool, name_attach: bool = False) -> list[tuple[int,
         out = ctx.Queue()
         reader_ring = SignalRing.attach(ring.name, sigs, 3) if name_attach else ring
         procs = [ctx.Process(target=_writer, args=(ring, N_PUBLISH, go))]
-        procs += [ctx.Process(target=_reader, args=(reader_ring, N_PUBLISH, go, out, checked)) for _ in range(2)]
+        procs += [ctx.Process(target=_reader, args=(reader_ring, N_PUBLISH, go, out)) for _ in range(2)]
         for p in procs:
             p.start()
         go.set()
@@ -149,18 +143,44 @@ def _run_concurrent(checked: bool, name_attach: bool = False) -> list[tuple[int,
 
 
 def test_concurrent_writer_and_readers_never_see_a_torn_vector():
-    results = _run_concurrent(checked=True)
+    results = _run_concurrent()
     for torn, reads, _retries in results:
         assert reads > 0
         assert torn == 0
 
 
 def test_concurrent_readers_attached_by_name():
-    for torn, reads, _ in _run_concurrent(checked=True, name_attach=True):
+    for torn, reads, _ in _run_concurrent(name_attach=True):
         assert reads > 0 and torn == 0
 
 
+def _writer_until(ring: SignalRing, stop) -> None:
+    vals = np.empty(len(ring.signals))
+    k = 0
+    while not stop.is_set():
+        k += 1
+        vals.fill(float(k))
+        ring.publish(k, vals)
+
+
 def test_negative_control_unchecked_copies_do_tear():
-    """Without the seqlock check the same workload produces torn vectors: the test has teeth."""
-    results = _run_concurrent(checked=False)
-    assert sum(t for t, _, _ in results) > 0
+    """Without the seqlock check the same kind of workload produces torn vectors: the test has teeth."""
+    ctx = mp.get_context("fork")
+    sigs = tuple(f"w.s{i}[1]" for i in range(16 * N_WIDE))
+    ring = SignalRing.create_shared(sigs, 3)
+    stop = ctx.Event()
+    writer = ctx.Process(target=_writer_until, args=(ring, stop))
+    writer.start()
+    try:
+        torn = 0
+        deadline = time.monotonic() + 10.0
+        while torn == 0 and time.monotonic() < deadline:
+            i = int(ring._head[0])
+            v = ring._floats[i].copy()  # no seq check
+            torn += int(v[0] != v[-1])
+        assert torn > 0
+    finally:
+        stop.set()
+        writer.join(timeout=10)
+        ring.close()
+        ring.unlink()

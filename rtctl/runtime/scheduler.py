@@ -49,13 +49,11 @@ group process works on its own copy (inherited through ``fork``, or pickled unde
 from __future__ import annotations
 
 import gc
-import math
 import multiprocessing as mp
 import multiprocessing.connection as mpc
 import os
 import re
 import signal
-import sys
 import time
 import traceback
 from dataclasses import asdict, dataclass, field
@@ -673,7 +671,10 @@ class Scheduler:
             if not cs or bad:
                 raise ValueError(f"cpu_affinity of group '{g}': CPUs {list(cs)} not all available (available: {sorted(cpus)})")
             out[g] = cs
-        return out, None
+        # the supervisor keeps off the fastest group's CPUs when that leaves it any
+        fastest = min(self.periods, key=lambda g: self.periods[g])
+        rest = tuple(c for c in sorted(cpus) if c not in (out[fastest] or ()))
+        return out, (rest if out[fastest] and rest else None)
 
     def _deadline_ns(self, g: RateGroup) -> int:
         return g.deadline_ns if g.deadline_ns is not None else g.period_ticks * self.config.tick_ns
@@ -973,6 +974,10 @@ class Scheduler:
                             deadline = min(deadline, time.monotonic() + cfg.stop_timeout_s)
                     if errors:
                         status = "failed"
+        except KeyboardInterrupt:  # Ctrl-C outside the waits above: stop, still write what we have
+            status = "failed" if errors else "interrupted"
+            if ctrl is not None:
+                ctrl["ctrl"][0] = 1
         finally:
             for g, p in procs.items():
                 p.join(timeout=1.0)
