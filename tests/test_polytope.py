@@ -784,3 +784,67 @@ class TestThesisSetRecursions:
         Q = (K + (-(Bsys @ U))).preimage(Asys)
         assert K <= Q
         assert np.all(np.diff(vols) <= 1e-9)
+
+
+# ---------------------------------------------------------------------------------------
+# plotting: the PNG is read back and its pixels checked
+# ---------------------------------------------------------------------------------------
+
+
+class TestPlot:
+    @staticmethod
+    def fraction_of_colour(png, rgb, tol=0.04):
+        from matplotlib.image import imread
+
+        img = imread(png)[..., :3]
+        return float(np.mean(np.all(np.abs(img - np.asarray(rgb)) < tol, axis=-1)))
+
+    def test_2d_fill_colour_and_area(self, tmp_path):
+        from rtctl.certify.plot import plot_polytopes
+
+        big, small = Polytope.box([0, 0], [4, 4]), Polytope.box([1, 1], [2, 2])
+        out = plot_polytopes([big, small], ["feasible", "tunnel"], ["red", "cyan"], tmp_path / "a.png", "t", ["x", "y"])
+        assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        red = self.fraction_of_colour(out, (1.0, 0.65, 0.65))
+        # cyan with alpha 0.35 over the red fill
+        over = 0.35 * np.array([0.0, 1.0, 1.0]) + 0.65 * np.array([1.0, 0.65, 0.65])
+        mixed = self.fraction_of_colour(out, over)
+        assert red > 0.2 and mixed > 0.01
+        # the small box covers 1/16 of the big one: their pixel ratio says so (legend aside)
+        assert mixed / (red + mixed) == pytest.approx(1 / 16, rel=0.35)
+
+    def test_3d_projection_lower_dim_unbounded_union(self, tmp_path):
+        from rtctl.certify.plot import plot_polytopes
+        from rtctl.certify.union import PolytopeUnion
+
+        rng = np.random.default_rng(0)
+        P4 = random_hpoly(rng, 4, 20)
+        seg = Polytope.from_vertices([[0, 0, 0, 0], [0.5, 0.5, 0.5, 0]])
+        half = Polytope([[1.0, 0, 0, 0]], [-0.5])
+        U = PolytopeUnion([Polytope.box(-0.2 * np.ones(4), 0.2 * np.ones(4)), Polytope.point([0.5, 0.5, 0.5, 0.5])])
+        out = plot_polytopes([P4, seg, half, U], ["P", "segment", "halfspace", "union"], ["red", "black", "green", "blue"],
+                             tmp_path / "b.png", dims=[0, 1, 2])
+        from matplotlib.image import imread
+
+        img = imread(out)[..., :3]
+        reddish = (img[..., 0] > 0.8) & (img[..., 0] - img[..., 1] > 0.25) & (img[..., 0] - img[..., 2] > 0.25)
+        greenish = (img[..., 1] - img[..., 0] > 0.15) & (img[..., 1] - img[..., 2] > 0.15)
+        assert reddish.mean() > 0.05 and greenish.mean() > 0.02  # stacked faces: several shades
+        out2 = plot_polytopes(P4, path=tmp_path / "c.png")  # >3-D defaults to the first two coordinates
+        assert out2.exists()
+        out3 = plot_polytopes([Polytope.box([0], [1]), Polytope.point([2.0])], ["a", "b"], path=tmp_path / "d.png")
+        assert out3.exists()
+
+    def test_figure_without_path_and_bad_arguments(self):
+        from matplotlib.figure import Figure
+
+        from rtctl.certify.plot import plot_polytopes
+
+        B = Polytope.box([0, 0], [1, 1])
+        assert isinstance(plot_polytopes([B]), Figure)
+        with pytest.raises(ValueError):
+            plot_polytopes([B], labels=["a", "b"])
+        with pytest.raises(ValueError):
+            plot_polytopes([B, Polytope.box([0], [1])])
+        with pytest.raises(ValueError):
+            plot_polytopes([B], dims=[0, 1, 0, 1])
