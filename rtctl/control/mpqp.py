@@ -40,6 +40,7 @@ from typing import Callable
 import numpy as np
 import scipy.linalg as sla
 from scipy.optimize import nnls
+from scipy.spatial import ConvexHull, QhullError
 
 from rtctl.certify.polytope import Polytope
 from rtctl.control.qp import ActiveSetQP
@@ -238,6 +239,15 @@ def _norm_rows(H: np.ndarray, k: np.ndarray, tol: float):
     return H[keep] / nrm[keep, None], k[keep] / nrm[keep], True
 
 
+def _volume(P: Polytope) -> float:
+    """Volume; when Qhull's exact merging fails on a nearly degenerate vertex set (seen in
+    6-D), retry with joggled input, whose relative error is ~1e-11."""
+    try:
+        return P.volume()
+    except (QhullError, SolverError):
+        return float(ConvexHull(P.vertices, qhull_options="QJ").volume)
+
+
 def solve_mpqp(
     problem: MPQPProblem,
     options: MPQPOptions | None = None,
@@ -339,7 +349,9 @@ class _Explorer:
         lifted = Polytope(A, b)
         if lifted.is_empty():
             raise ParameterSetError("X_F is empty: no parameter in Θ admits a feasible input sequence")
-        XF = lifted.project(range(p)).remove_redundancy()
+        # Fourier-Motzkin eliminates the few input variables far faster than enumerating
+        # the vertices of the lifted set (seconds against minutes in 6-D)
+        XF = lifted.project(range(p), method="fourier" if nu <= 4 else "auto").remove_redundancy()
         if XF.is_empty():
             raise ParameterSetError("X_F is empty: no parameter in Θ admits a feasible input sequence")
         if not XF.is_full_dimensional():
@@ -609,9 +621,9 @@ class _Explorer:
         stats: dict = {}
         if opt.verify:
             rng = np.random.default_rng(12345)
-            vol_xf = self.XF.volume()
+            vol_xf = _volume(self.XF)
             for round_ in range(opt.max_repair_rounds + 1):
-                vols = np.array([Polytope(r.A, r.b).volume() for r in self.regions])
+                vols = np.array([_volume(Polytope(r.A, r.b)) for r in self.regions])
                 vol_sum = float(vols.sum())
                 rel = (vol_xf - vol_sum) / vol_xf
                 if abs(rel) <= opt.volume_rtol and not self.unresolved:
