@@ -77,7 +77,7 @@ def io_constrained_system(
     if not (math.isfinite(gamma) and gamma >= 0):
         raise ModelError(f"gamma (output-disturbance bound) must be finite and >= 0, got {gamma}")
     real = realise(model, disturbance=False)
-    lo, hi = state_bounds(real, y=yb, u=ub)
+    lo, hi = state_bounds(real, y=yb, u=ub if "u" in real.blocks else None)
     X = Polytope.box(lo, hi)
     U = Polytope.box([ub[0] if ub else -np.inf], [ub[1] if ub else np.inf])
     if gamma > 0:

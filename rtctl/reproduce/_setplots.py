@@ -8,6 +8,7 @@ Replace with ``rtctl.certify.plot`` once it lands.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +55,13 @@ def plot_sets_3d(
 ) -> Path:
     """Write a PNG of 3-D polytopes; ``layers`` are (set, colour, label, alpha), drawn in order,
     ``points`` (xyz, colour, label) are marked on top (e.g. a counterexample state)."""
+    with warnings.catch_warnings():
+        # mplot3d's autoscaling overflows on the empty initial data limits of a fresh axis
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _plot(path, layers, axis_labels, title, scale, points)
+
+
+def _plot(path, layers, axis_labels, title, scale, points) -> Path:
     fig = Figure(figsize=(7.0, 6.0), dpi=110)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(111, projection="3d")
@@ -91,6 +99,5 @@ def plot_sets_3d(
         ax.legend(handles=handles, loc="upper left", fontsize=8)
     ax.view_init(elev=22, azim=-60)
     path = Path(path)
-    with np.errstate(over="ignore", invalid="ignore"):
-        fig.savefig(path)
+    fig.savefig(path)
     return path
