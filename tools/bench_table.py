@@ -50,11 +50,29 @@ def msd_case(Nu: int, setpoint: bool, lam: float = 0.1) -> tuple[ExplicitTable, 
     return table, time.perf_counter() - t0
 
 
+CLUTCH_FILL = IOModel(A=[1, -2.736, 2.515, -0.7764], B=[0, 0.234], delay=1, D=[1, -1], Ts_s=0.001, u_unit="A", y_unit="bar")
+
+
+def clutch_fill_case() -> tuple[ExplicitTable, float]:
+    """Provisional clutch-fill EPSAC (5.33)/(5.34): N1 = 2, Nu = 1, N2 = 10, λ = 1e-3,
+    C/D = 1/(1 - q^-1), 0 ≤ I ≤ 0.8 A, 0 ≤ P ≤ 14 bar on y(t+N1..t+N2); θ = [P̂(t), P̂(t-1),
+    P̂(t-2), I(t-1), n(t), w] with n ∈ [-1, 1] bar and w ∈ [0, 14] bar. The certified
+    clutch-fill table of the reproduction replaces this through --table."""
+    real = realise(CLUTCH_FILL, disturbance=True)
+    lo, hi = state_bounds(real, y=(0, 14), u=(0, 0.8), n=(-1, 1))
+    cfg = EPSACConfig(horizons=Horizons(2, 10, 1), penalty="u", lam=1e-3,
+                      constraints=Constraints(u_min=0, u_max=0.8, y_min=0, y_max=14))
+    t0 = time.perf_counter()
+    table = build_table(CLUTCH_FILL, cfg, Polytope.box(np.r_[lo, 0.0], np.r_[hi, 14.0]), disturbance=True, setpoint=None)
+    return table, time.perf_counter() - t0
+
+
 CASES = {
     f"msd-nu{nu}{'-setpoint' if sp else ''}": (lambda nu=nu, sp=sp: msd_case(nu, sp))
     for sp in (False, True)
     for nu in (1, 2, 3)
 }
+CASES["clutch-fill"] = clutch_fill_case
 
 
 @contextmanager
