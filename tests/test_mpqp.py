@@ -12,6 +12,7 @@ import pytest
 from scipy.optimize import linprog
 
 from rtctl.certify.polytope import Polytope
+from rtctl.certify.union import regiondiff
 from rtctl.control.epsac import Constraints, EPSACConfig, Horizons
 from rtctl.control.iomodel import IOModel
 from rtctl.control.mpqp import (
@@ -168,6 +169,9 @@ def test_msd_partition_facets_continuity_disjointness(Nu, setpoint):
                 n_checked += 1
     assert n_checked > 0
     assert abs(sol.stats["volume_regions"] - XF.volume()) <= 1e-7 * XF.volume()
+    # no gaps: X_F minus the union of the regions (region difference) is empty
+    rest = regiondiff(XF, regs)
+    assert rest.volume() <= 1e-9 * XF.volume(), f"{len(rest)} uncovered pieces, volume {rest.volume():.3g}"
 
 
 def test_region_budget_raises():
