@@ -17,7 +17,9 @@ Per-task statistics use the releases in which the task published outputs (ran, r
 published its safe outputs); execution time uses only those in which it actually ran.
 Percentiles are ``numpy.percentile`` (linear interpolation) over every release, not a sample.
 Under the simulated clock the start of a release is its ideal time (jitter 0 by construction)
-and execution times are measured with ``perf_counter_ns``.
+and execution times are measured with ``perf_counter_ns``; a deadline miss there means the
+measured execution time exceeded the deadline (which includes any time the OS took the CPU
+away from the simulation); the simulated data flow is unaffected by it.
 """
 
 from __future__ import annotations
