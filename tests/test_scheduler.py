@@ -197,19 +197,22 @@ def test_tasks_get_ideal_release_time_from_integer_ticks(tmp_path):
     assert [t for t, _ in s.seen] == [(tick * 1_000_000) / 1e9 for tick in range(0, 50, 7)]
 
 
-def _let_groups():
+def _let_groups(policy: OverrunPolicy = OverrunPolicy.SKIP):
     """1/10/100-tick groups; every output is its release tick, every task reports what it read."""
     fast = Fn(
         "fast_t", ("mid.k[1]", "slow.k[1]"), ("fast.k[1]", "fast.saw_mid[1]", "fast.saw_slow[1]"),
         lambda k, i: {"fast.k[1]": k, "fast.saw_mid[1]": i["mid.k[1]"], "fast.saw_slow[1]": i["slow.k[1]"]},
+        overrun_policy=policy,
     )
     mid = Fn(
         "mid_t", ("fast.k[1]", "slow.k[1]"), ("mid.k[1]", "mid.saw_fast[1]", "mid.saw_slow[1]"),
         lambda k, i: {"mid.k[1]": k, "mid.saw_fast[1]": i["fast.k[1]"], "mid.saw_slow[1]": i["slow.k[1]"]},
+        overrun_policy=policy,
     )
     slow = Fn(
         "slow_t", ("fast.k[1]", "mid.k[1]"), ("slow.k[1]", "slow.saw_fast[1]", "slow.saw_mid[1]"),
         lambda k, i: {"slow.k[1]": k, "slow.saw_fast[1]": i["fast.k[1]"], "slow.saw_mid[1]": i["mid.k[1]"]},
+        overrun_policy=policy,
     )
     # listed slow first on purpose: the sim runs groups fastest-first whatever the list order
     return [RateGroup("slow", 100, [slow]), RateGroup("mid", 10, [mid]), RateGroup("fast", 1, [fast])]
@@ -290,19 +293,20 @@ def test_failing_task_is_contained_failing_driver_fails_the_group(tmp_path):
 
 @real_clock
 def test_real_clock_run_dir_complete_and_equal_to_sim(tmp_path):
-    res = real(_let_groups(), 1.2, tmp_path, initial_values=INIT)
+    # LATE: a release delayed by the machine still runs, so the logs have the same rows; LET
+    # makes the values the same unless a producer had not published when a consumer read.
+    res = real(_let_groups(OverrunPolicy.LATE), 1.2, tmp_path, initial_values=INIT)
     assert res.status == "completed"
     run = load_run(tmp_path / "real")
     for name in ("run.json", "timing.json", "timing_raw.npz", "rt_os.json", "task_counters.json", "driver_health.json"):
         assert (tmp_path / "real" / name).is_file()
     assert run.rt_os["clock"] == "real" and set(run.rt_os["groups"]) == {"fast", "mid", "slow"}
-    fast, slow = run.stats.groups["fast"], run.stats.groups["slow"]
-    assert fast.releases + fast.skipped == 1200 and slow.releases + slow.skipped == 12
+    assert run.stats.groups["fast"].releases == 1200 and run.stats.groups["slow"].releases == 12
     assert run.task_counters["fast_t"]["exceptions"] == 0
-    misses = sum(g.deadline_misses + g.stale_reads + g.ring_underruns for g in run.stats.groups.values())
-    if misses:
-        pytest.skip(f"machine too loaded for the equality check: {misses} deadline misses / stale reads")
-    sim(_let_groups(), 1.2, tmp_path, initial_values=INIT)
+    violations = sum(g.stale_reads + g.ring_underruns for g in run.stats.groups.values())
+    if violations:
+        pytest.skip(f"machine too loaded for the equality check: {violations} reads before the producer published")
+    sim(_let_groups(OverrunPolicy.LATE), 1.2, tmp_path, initial_values=INIT)
     ref = load_run(tmp_path / "sim")
     for g in ("fast", "mid", "slow"):
         np.testing.assert_array_equal(run.signals[g].tick, ref.signals[g].tick)
