@@ -266,7 +266,10 @@ def _gain_rows(S: np.ndarray, Lam: np.ndarray, P_u: np.ndarray, n_first: int, wh
             f"{what}: G'G + Λ is singular (rank-deficient step-response matrix G with no penalty): "
             "increase N2, decrease Nu or set lam > 0"
         ) from None
-    cond = np.linalg.cond(Hm)
+    # condition after symmetric diagonal scaling: large but finite penalties (PAMPC's Λ up to
+    # 1e12 standing in for "hold this move") make the raw matrix badly scaled, not singular
+    d = 1.0 / np.sqrt(np.diag(Hm))
+    cond = np.linalg.cond(Hm * d[:, None] * d[None, :])
     if not np.isfinite(cond) or cond > 1e13:
         raise ModelError(
             f"{what}: G'G + Λ is numerically singular (condition {cond:.3g}): increase N2, decrease Nu or set lam > 0"
