@@ -115,9 +115,8 @@ class ActiveSetQP:
                 if a_i < alpha:
                     alpha, block = max(a_i, 0.0), int(i)
             x = x + alpha * p
-            if block >= 0:
+            if block >= 0 and np.linalg.matrix_rank(M[W + [block]], tol=1e-10) == len(W) + 1:
                 W.append(block)
-                W = self._independent(M, W)
         return QPResult(x, QPStatus.MAX_ITER, self.max_iter, np.array(W, dtype=int))
 
     @staticmethod
