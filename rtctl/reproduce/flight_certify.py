@@ -47,18 +47,26 @@ def pitch_model(gain: float = 1.0 / IYY_KG_M2):
 
 
 def _plot(res, out_dir: Path, name: str, title: str) -> str:
-    from rtctl.reproduce._setplots import plot_sets_3d
+    import warnings
+
+    from rtctl.certify.plot import plot_polytopes
 
     cert = res.certificate
-    path = plot_sets_3d(
-        out_dir / name,
-        [(cert.feasibility_set, "red", f"X_F(X,{cert.Nu},{cert.N2})", 0.18),
-         (cert.lhs, "cyan", f"R(X_F) ∩ X_F(X,{cert.Nu - 1},{cert.N2 - 1})", 0.65)],
-        axis_labels=("θ(t) [rad]", "θ(t-1) [rad]", "M(t-1) [N m]"),
-        title=title,
-        points=[] if cert.counterexample is None else [
-            (cert.counterexample.x_next, "black", "counterexample x(t+1) (MPC infeasible)")],
+    fig = plot_polytopes(
+        [cert.feasibility_set, cert.lhs],
+        labels=[f"X_F(X,{cert.Nu},{cert.N2})", f"R(X_F) ∩ X_F(X,{cert.Nu - 1},{cert.N2 - 1})"],
+        colors=["red", "cyan"], title=title, axis_labels=("θ(t) [rad]", "θ(t-1) [rad]", "M(t-1) [N m]"),
+        figsize=(7.0, 6.0), alpha=0.15,
     )
+    ce = cert.counterexample
+    if ce is not None:  # mark the successor state where the MPC is infeasible
+        ax = fig.axes[0]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            ax.scatter([ce.x_next[0]], [ce.x_next[1]], [ce.x_next[2]], color="black", marker="x", s=60,
+                       label="counterexample x(t+1)")
+    path = out_dir / name
+    fig.savefig(path, format="png", bbox_inches="tight")
     return path.name
 
 

@@ -64,16 +64,15 @@ def _tuning(res, progress) -> dict:
 
 
 def _plot(res, out_dir: Path, name: str, title: str) -> str:
-    from rtctl.reproduce._setplots import plot_sets_3d
+    from rtctl.certify.plot import plot_polytopes
 
     cert = res.certificate
     XF = cert.feasibility_set
     lhs = cert.lhs if cert.lhs is not None else reach_set(res.system, XF) & cert.next_set
-    path = plot_sets_3d(
-        out_dir / name,
-        [(XF, "red", f"X_F(X,{cert.Nu},{cert.N2})", 0.18), (lhs, "cyan", f"R(X_F) ∩ L_{cert.N2 - 1}(X)", 0.65)],
-        axis_labels=("y(t) [mm]", "y(t-1) [mm]", "u(t-1) [N]"),
-        title=title,
+    path = plot_polytopes(
+        [XF, lhs], labels=[f"X_F(X,{cert.Nu},{cert.N2})", f"R(X_F) ∩ L_{cert.N2 - 1}(X)"],
+        colors=["red", "cyan"], path=out_dir / name, title=title,
+        axis_labels=("y(t) [mm]", "y(t-1) [mm]", "u(t-1) [N]"), figsize=(7.0, 6.0), alpha=0.15,
     )
     return path.name
 
