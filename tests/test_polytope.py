@@ -183,6 +183,21 @@ class TestConstruction:
         R = Polytope(Q.A, Q.b, Q.Ae, Q.be)  # forget the cached V-rep
         np.testing.assert_allclose(np.sort(R.vertices, axis=0), np.sort(P.vertices, axis=0), atol=1e-8)
 
+    @HYP
+    @given(seed=seeds, n=st.integers(2, 4))
+    def test_noisy_coplanar_points_give_exact_facets(self, seed, n):
+        """Points on the faces of a cube, perturbed by 1e-12: still exactly 2n facets."""
+        rng = np.random.default_rng(seed)
+        X = rng.uniform(-1, 1, size=(60 * n, n))
+        face = rng.integers(0, n, size=len(X))
+        X[np.arange(len(X)), face] = rng.choice([-1.0, 1.0], size=len(X))
+        corners = np.array(np.meshgrid(*[[-1.0, 1.0]] * n)).reshape(n, -1).T
+        X = np.vstack([X, corners]) + rng.normal(scale=1e-12, size=(len(X) + len(corners), n))
+        P = Polytope.from_vertices(X)
+        assert P.n_constraints == 2 * n
+        assert P == Polytope.box(-np.ones(n), np.ones(n))
+        assert P.remove_redundancy(method="lp").n_constraints == 2 * n
+
     def test_degenerate_vertices_cross_polytope(self):
         # 4-D cross-polytope: 16 facets, 8 vertices, each vertex on 8 facets
         signs = np.array(np.meshgrid(*[[-1, 1]] * 4)).reshape(4, -1).T

@@ -349,19 +349,36 @@ def _merge_facets(eqs: np.ndarray, tol: float) -> np.ndarray:
 
 
 def _vrep_to_hrep_fulldim(Vz, Rz, Lz, tol):
-    """H-rep (Az, bz) and extreme points of conv(Vz)+cone(Rz)+lin(Lz), full-dim in R^k."""
+    """H-rep (Az, bz) and extreme points (None if unbounded) of conv(Vz)+cone(Rz)+lin(Lz),
+    full-dimensional in R^k."""
     k = Vz.shape[1]
     if len(Rz) == 0 and len(Lz) == 0:
         if k == 1:
             lo, hi = Vz[:, 0].min(), Vz[:, 0].max()
             return np.array([[1.0], [-1.0]]), np.array([hi, -lo]), np.array([[lo], [hi]])
+        # centrum pre-merge: points coplanar up to float noise give one facet, not a fan
+        # of sliver facets with scattered normals
+        merge = 1e-9 * max(1.0, np.abs(Vz).max())
+        opts = f"{'Qx ' if k > 4 else ''}C{merge:.3g}"
         try:
-            hull = ConvexHull(Vz, qhull_options="Qx" if k > 4 else None)
-        except QhullError as exc:
-            raise SolverError(f"Qhull convex hull failed: {exc}") from exc
+            hull = ConvexHull(Vz, qhull_options=opts)
+        except QhullError:
+            Az, bz = _cdd_v_to_h(Vz, Rz, Lz, tol)
+            return Az, bz, None
         eqs = _merge_facets(hull.equations, tol * 1e-2)
         return eqs[:, :-1], -eqs[:, -1], Vz[np.sort(hull.vertices)]
-    # unbounded: cddlib, tried in a few row orders, each result verified
+    Az, bz = _cdd_v_to_h(Vz, Rz, Lz, tol)
+    return Az, bz, None
+
+
+def _cdd_v_to_h(Vz, Rz, Lz, tol):
+    """Facets of conv(Vz)+cone(Rz)+lin(Lz) with cddlib, tried in several row orders.
+
+    Each result is checked both ways: every generator satisfies every facet (nothing cut
+    off), and, for pointed sets, the vertices and extreme rays of the facets' polyhedron are
+    input generators (no facet missing; float cddlib can drop facets of degenerate inputs).
+    """
+    k = Vz.shape[1]
     G = np.vstack(
         [
             np.hstack([np.ones((len(Vz), 1)), Vz]),
@@ -370,6 +387,7 @@ def _vrep_to_hrep_fulldim(Vz, Rz, Lz, tol):
         ]
     )
     lin = set(range(len(Vz) + len(Rz), len(G)))
+    scale = max(1.0, np.abs(Vz).max(initial=0.0))
     last: Exception | None = None
     for order in (None, cdd.RowOrderType.LEX_MIN, cdd.RowOrderType.MAX_INDEX, cdd.RowOrderType.RANDOM_ROW):
         try:
@@ -379,21 +397,28 @@ def _vrep_to_hrep_fulldim(Vz, Rz, Lz, tol):
             last = exc
             continue
         Hm = np.array(H.array, dtype=float).reshape(-1, k + 1)
-        if H.lin_set:  # equalities in full-dim coordinates: split them into inequality pairs
+        if H.lin_set:  # equalities in full-dimensional coordinates: split into pairs
             L = sorted(H.lin_set)
             Hm = np.vstack([Hm, -Hm[L]])
         bz, Az = Hm[:, 0], -Hm[:, 1:]
         Az, bz, zero = _normalize_rows(Az, bz)
         Az, bz = Az[~zero], bz[~zero]
-        scale = max(1.0, np.abs(Vz).max(initial=0.0))
-        ok = (
+        sound = (
             np.max(Az @ Vz.T - bz[:, None], initial=0.0) <= tol * scale
             and np.max(Az @ Rz.T, initial=0.0) <= tol
             and np.max(np.abs(Az @ Lz.T), initial=0.0) <= tol
         )
-        if ok:
-            return Az, bz, None
-        last = SolverError("inconsistent facets")
+        if sound and len(Lz) == 0:
+            try:
+                pts, rays, _ = _cdd_h_to_v(Az, bz, tol)
+            except SolverError as exc:
+                last = exc
+                continue
+            near = lambda X, Y: len(Y) > 0 and np.all(cKDTree(Y).query(X)[0] <= 1e3 * tol * scale)
+            sound = (len(pts) == 0 or near(pts, Vz)) and (len(rays) == 0 or near(rays, Rz / np.linalg.norm(Rz, axis=1, keepdims=True)))
+        if sound:
+            return Az, bz
+        last = SolverError("cddlib facets do not match the generators")
     raise SolverError(f"cddlib facet enumeration failed: {last}")
 
 
@@ -904,7 +929,7 @@ class Polytope:
     def __add__(self, other) -> Polytope:
         if isinstance(other, Polytope):
             return self.minkowski_sum(other)
-        if isinstance(other, (np.ndarray, list, tuple, float, int)):
+        if isinstance(other, (np.ndarray, list, tuple)):
             return self.translate(other)
         return NotImplemented
 
@@ -933,7 +958,7 @@ class Polytope:
     def __sub__(self, other) -> Polytope:
         if isinstance(other, Polytope):
             return self.pontryagin_difference(other)
-        if isinstance(other, (np.ndarray, list, tuple, float, int)):
+        if isinstance(other, (np.ndarray, list, tuple)):
             return self.translate(-_as_vector(other, self._n))
         return NotImplemented
 
@@ -1017,8 +1042,9 @@ class Polytope:
 
         Equalities come out as an orthonormal basis of the affine hull's normal space and
         inequalities as unit normals within the affine hull. "qhull" (bounded sets: from the
-        halfspace intersection, LP-free), "lp" (one HiGHS LP per row), "cdd" (cddlib's
-        canonicalisation; falls back to "lp" on a cddlib numerical failure).
+        halfspace intersection, LP-free; the default for bounded sets), "lp" (one certified
+        LP per row; the default otherwise), "cdd" (cddlib's own floating-point redundancy
+        LPs, uncertified; falls back to "lp" on a cddlib numerical failure).
         """
         if self._cache.get("minimal") and method == "auto":
             return self
@@ -1030,11 +1056,13 @@ class Polytope:
             return Polytope._raw(np.zeros((0, n)), np.zeros(0), c.W.T, c.W.T @ c.x0,
                                  {"canon": c, "minimal": True, **_vcache(self)})
         if method == "auto":
-            method = "qhull" if c.bounded else "cdd"
+            method = "qhull" if c.bounded else "lp"
         if method == "qhull":
             if not c.bounded:
                 raise ValueError("the 'qhull' redundancy method needs a bounded set")
             keep = self._vrep().keep
+            if keep is None:  # V-rep came from the cddlib fallback
+                keep = _irredundant_lp(c.Az, c.bz, TOL)
         elif method == "lp":
             keep = _irredundant_lp(c.Az, c.bz, TOL)
         elif method == "cdd":
@@ -1149,10 +1177,7 @@ def _check_same_dim(P: Polytope, Q: Polytope) -> None:
 
 
 def _as_vector(v, n: int) -> np.ndarray:
-    v = np.asarray(v, dtype=float)
-    if v.ndim == 0:
-        v = np.full(n, float(v))
-    v = v.ravel()
+    v = np.asarray(v, dtype=float).ravel()
     if v.shape != (n,):
         raise ValueError(f"expected a vector of length {n}, got shape {v.shape}")
     return v
@@ -1216,8 +1241,8 @@ def _compute_vrep(c: _Canon, centre: np.ndarray | None, n: int, tol: float) -> _
     if c.bounded:
         try:
             Vz, keep = _hrep_to_vrep_bounded(c.Az, c.bz, centre, tol)
-        except QhullError as exc:
-            raise SolverError(f"Qhull halfspace intersection failed: {exc}") from exc
+        except (QhullError, SolverError):
+            Vz, keep = _cdd_h_to_v(c.Az, c.bz, tol)[0], None
         return _VRep(c.x0 + Vz @ c.N.T, np.zeros((0, n)), np.zeros((0, n)), keep)
     Vz, Rz, Lz = _cdd_h_to_v(c.Az, c.bz, tol)
     R = Rz @ c.N.T
