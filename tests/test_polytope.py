@@ -863,3 +863,57 @@ class TestPlot:
             plot_polytopes([B, Polytope.box([0], [1])])
         with pytest.raises(ValueError):
             plot_polytopes([B], dims=[0, 1, 0, 1])
+
+
+class TestDegenerateOperands:
+    """The remaining operation × degenerate-operand combinations."""
+
+    def test_intersection_with_lower_dimensional(self):
+        seg = Polytope.from_vertices([[-1, -1], [3, 3]])
+        B = Polytope.box([0, 0], [2, 2])
+        I = seg & B
+        assert I.affine_dim() == 1 and I == Polytope.from_vertices([[0, 0], [2, 2]])
+        assert (seg & Polytope.box([5, 5], [6, 6])).is_empty()
+        assert (seg & Polytope.point([1.0, 1.0])).affine_dim() == 0
+
+    def test_image_of_lower_dimensional_and_unbounded(self):
+        seg = Polytope.from_vertices([[0, 0], [1, 0]])
+        rot = np.array([[0.0, -1.0], [1.0, 0.0]])
+        assert rot @ seg == Polytope.from_vertices([[0, 0], [0, 1]])
+        assert np.array([[1.0, 1.0], [1.0, 1.0]]) @ seg == Polytope.from_vertices([[0, 0], [1, 1]])
+        cone = Polytope([[-1.0, 0.0], [0.0, -1.0]], [0.0, 0.0])  # first quadrant
+        sheared = np.array([[1.0, 1.0], [0.0, 1.0]]) @ cone
+        assert sheared == Polytope.from_vertices([[0, 0]], rays=[[1, 0], [1, 1]])
+        flat = np.array([[1.0, 0.0], [0.0, 0.0]]) @ cone  # singular: the ray {x >= 0, y = 0}
+        assert flat.affine_dim() == 1 and not flat.is_bounded()
+        assert flat == Polytope([[-1.0, 0.0]], [0.0], [[0.0, 1.0]], [0.0])
+
+    def test_preimage_degenerate(self):
+        B = Polytope.box([-1, -1], [1, 1])
+        M = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # only x1 matters: a slab in R^3
+        slab = B.preimage(M)
+        assert not slab.is_bounded() and slab == Polytope.box([-1, -np.inf, -np.inf], [1, np.inf, np.inf])
+        assert B.preimage(M, c=[0.0, 5.0]).is_empty()  # second coordinate fixed outside
+        seg = Polytope.from_vertices([[0, 0], [1, 1]])
+        pre = seg.preimage(np.array([[1.0], [1.0]]))  # {t | (t, t) in seg}
+        assert pre == Polytope.box([0], [1])
+        assert seg.preimage(np.array([[1.0], [2.0]])) == Polytope.point([0.0])
+
+    def test_redundancy_on_unbounded(self):
+        A = np.array([[1.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [1.0, 2.0]])
+        b = np.array([1.0, 2.0, 5.0, 1.0, 4.0])
+        P = Polytope(A, b)  # only x <= 1 and y <= 1 matter
+        assert Polytope(A[[0, 3]], b[[0, 3]]) & Polytope([[-1.0, 2.0]], [10.0]) != P  # not implied
+        for method in ("lp", "cdd", "auto"):
+            R = P.remove_redundancy(method=method)
+            assert R.n_constraints == 2 and R == P
+        with pytest.raises(ValueError):
+            P.remove_redundancy(method="qhull")
+
+    def test_pickle_roundtrip(self):
+        import pickle
+
+        for P in (Polytope.box([0, 0], [1, 2]), Polytope.from_vertices([[0, 0], [1, 1]]), Polytope.empty(2),
+                  Polytope([[1.0, 0.0]], [0.0])):
+            Q = pickle.loads(pickle.dumps(P))
+            assert Q == P and Q.dim == P.dim
