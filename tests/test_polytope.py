@@ -108,6 +108,8 @@ class TestConstruction:
             P.A[0, 0] = 1.0
         with pytest.raises(ValueError):
             P.b[0] = 1.0
+        with pytest.raises(ValueError):
+            P.vertices[0, 0] = 9.0  # the cached V-rep cannot be corrupted either
 
     def test_bad_arguments(self):
         with pytest.raises(ValueError):

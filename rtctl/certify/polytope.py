@@ -453,6 +453,10 @@ class _VRep:
     lines: np.ndarray
     keep: np.ndarray | None = None  # irredundant rows of canon.Az, when known
 
+    def __post_init__(self):
+        for name in ("vertices", "rays", "lines"):
+            object.__setattr__(self, name, _readonly(getattr(self, name)))
+
 
 # ---------------------------------------------------------------------------------------
 # the Polytope
