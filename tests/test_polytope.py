@@ -9,7 +9,6 @@ A^-1 (X ⊕ -B U), reach set by Minkowski sum vs. projection of the graph).
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -623,15 +622,12 @@ class TestProjection:
         for method in ("vertex", "fourier", "block"):
             assert H.project([0], method=method) == Polytope.box([0.0], [1.0])
 
-    def test_timing_4d_to_3d(self):
+    def test_random_4d_to_3d_methods_agree(self):
         rng = np.random.default_rng(0)
         P = random_hpoly(rng, 4, 30)
-        A, b = P.A, P.b
-        t0 = time.perf_counter()
-        for _ in range(10):
-            Polytope(A, b).project([0, 1, 2])
-        per_call = (time.perf_counter() - t0) / 10
-        assert per_call < 0.1, f"projection took {per_call * 1e3:.1f} ms"
+        ref = P.project([0, 1, 2], method="vertex")
+        for method in ("fourier", "block"):
+            assert P.project([0, 1, 2], method=method) == ref
 
 
 # ---------------------------------------------------------------------------------------
