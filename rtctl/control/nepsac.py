@@ -18,7 +18,9 @@ Within each sampling period EPSAC is iterated on the nonlinear prediction model
    candidate becomes the new base. If it rose, λ is multiplied by ``lam_up`` and the step is
    recomputed (remark 5.2.1, ``adapt``); when adaptation is off or λ would exceed
    ``lam_max``, the "infinite penalty" is imposed (``guard``): the previous iterate is kept and
-   the iteration stops. Accepted costs therefore never increase;
+   the iteration stops. Accepted costs therefore never increase by more than the cost's
+   resolution ``cost_rtol`` (relative; rises below it are rounding and finite-difference
+   noise, and refusing them would stop the iteration short of the optimum);
 5. stop when the step is below ``tol_u`` (``Termination.STEP``: U_base has converged, a
    stationary point of V) or, with ``Termination.SUPERPOSITION``, when the nonlinear response
    at the new base equals the superposition Ȳ + G·δU within ``tol_y`` (section 5.2, step 3);
@@ -121,7 +123,7 @@ class NEPSACConfig:
     g_update: GUpdate = GUpdate.EVERY_ITERATION
     warm_start: WarmStart = WarmStart.SHIFT
     cost_rtol: float = 1e-9  # a cost counts as increased above V_base·(1 + cost_rtol); a smaller
-    # rise is below the cost's resolution (rounding, finite-difference G): stationary, stop
+    # change is below the cost's resolution (rounding, finite-difference G) and is accepted
     diag_floor: float = 1e-9  # diag(GᵀG) entries floored at diag_floor·max(diag) (lemma 5.2.1)
 
     def __post_init__(self):
@@ -357,6 +359,24 @@ class NEPSAC:
         U[hz.Nu :] = moves[-1]
         return U
 
+    def _admissible(self, moves: np.ndarray) -> np.ndarray:
+        """Remove the QP's rounding-level violations of the input and rate bounds."""
+        cons = self.config.constraints
+        moves = moves.copy()
+        lo = -np.inf if cons.u_min is None else cons.u_min
+        hi = np.inf if cons.u_max is None else cons.u_max
+        prev = self.u_prev
+        for j in range(moves.size):
+            a, b = lo, hi
+            if cons.du_min is not None:
+                a = max(a, prev + cons.du_min)
+            if cons.du_max is not None:
+                b = min(b, prev + cons.du_max)
+            if a <= b:
+                moves[j] = min(max(moves[j], a), b)
+            prev = moves[j]
+        return moves
+
     def _fd_steps(self, U: np.ndarray) -> np.ndarray:
         cfg = self.config
         Nu = cfg.horizons.Nu
@@ -515,9 +535,7 @@ class NEPSAC:
             if step_norm <= cfg.tol_u:
                 converged = status is QPStatus.OPTIMAL
                 break
-            U_c = U.copy()
-            U_c[:Nu] += dU
-            U_c[Nu:] += dU[-1]
+            U_c = self._expand(self._admissible(U[:Nu] + dU))
             need_G = cfg.g_update is GUpdate.EVERY_ITERATION
             ev_c = self._evaluate(U_c, need_G=need_G)
             evaluations += 1
@@ -529,11 +547,6 @@ class NEPSAC:
             trials.append(V_c)
             lams.append(lam)
             increased = not (V_c <= V + cfg.cost_rtol * abs(V))
-            if not increased and V_c > V:
-                # a rise below the cost's resolution (rounding, finite-difference G): the
-                # iterate is stationary to working accuracy; stop without taking the step
-                converged = status is QPStatus.OPTIMAL
-                break
             if increased:
                 monotone = False
                 if cfg.adapt and lam * cfg.lam_up <= cfg.lam_max:
@@ -558,8 +571,10 @@ class NEPSAC:
             if superposition_ok:
                 converged = True
                 break
-        # without the guard the last accepted iterate may not be the best one
-        best = int(np.argmin(costs))
+        # without the guard the last accepted iterate may not be the best one; among iterates
+        # equal to the cost's resolution the latest is kept (it is the converged one)
+        c_arr = np.asarray(costs)
+        best = int(np.flatnonzero(c_arr <= c_arr.min() + cfg.cost_rtol * abs(c_arr.min()))[-1])
         if best != len(costs) - 1:
             U = self._expand(iterates[best - 1] if best > 0 else U_init)
             ev_b = self._evaluate(U, need_G=False)
