@@ -34,8 +34,12 @@ What section 5.3 does not give, and what was chosen:
   of M refined by a bounded Brent search).
 
 Plots (out_dir): ``fig5_2_cost_iterations.png`` — in-sample cost and NEPSAC iterates δU against
-the iteration at the switch-on sample for the three λ (guard off, to show the raw iteration),
-``fig5_3_height_control.png`` — z_e, θ and M against time (λ = 0.1), and the flight path.
+the iteration for the three λ with the guard off (the raw iteration), at the switch-on sample
+of the α = 0.99 design (monotone, converging) and at the first sample of the step-reference
+design whose guarded run refused a cost rise (the iterates jump between two inputs and the
+cost alternates: the non-convergence of fig. 5.2); ``fig5_3_height_control.png`` — z_e, θ and
+M against time (λ = 0.1, with the step-reference global optimum for comparison), and the
+flight path. Raw traces are in ``raw_iterations_*`` of the result.
 """
 
 from __future__ import annotations
@@ -206,7 +210,7 @@ def _plots(out_dir: pathlib.Path, main: dict, raw: dict, raw_step: dict, grid_st
         ax[0, 1].semilogy(range(len(tr["costs"])), tr["costs"], "o-", label=f"λ = {lam}")
         ax[1, 1].plot(range(1, len(tr["delta_u"]) + 1), tr["delta_u"], "o-", label=f"λ = {lam}")
     ax[0, 0].set_title(f"(a) in-sample cost V, t = {T_ON_S} s (α = {REF_ALPHA})")
-    ax[0, 1].set_title("(a') in-sample cost V, step reference (α = 0), bang-bang sample")
+    ax[0, 1].set_title("(a') cost V, step reference (α = 0)")
     ax[1, 0].set_title("(b) NEPSAC iterates δu")
     ax[1, 1].set_title("(b') NEPSAC iterates δu, step reference")
     for a in ax.flat:
