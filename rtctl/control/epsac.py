@@ -338,6 +338,12 @@ class EPSAC:
         res, relaxed, held = self._solve(qp)
         dU = res.x if not held else np.full(hz.Nu, self.mem.u[0]) - u_base[: hz.Nu]
         u = float(u_base[0] + dU[0])
+        c = cfg.constraints
+        # solver round-off can leave u a few ulps outside its box; never send that to a plant
+        if c.u_max is not None:
+            u = min(u, c.u_max)
+        if c.u_min is not None:
+            u = max(u, c.u_min)
         out = EPSACStep(
             u=u, dU=dU, u_base=u_base[: hz.Nu].copy(), y_base=y_base, y_pred=y_base + self.G @ dU, r=r,
             status=res.status, qp_iterations=res.iterations, relaxed=relaxed, held=held, yhat=yhat, n=n,
