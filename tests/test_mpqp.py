@@ -105,6 +105,9 @@ def test_random_mpqp_equals_active_set_qp(seed, degenerate):
     XF = lifted.project(range(p), method="fourier")
     vol = sum(Polytope(r.A, r.b).volume() for r in sol.regions)
     assert abs(vol - XF.volume()) <= 1e-7 * XF.volume()
+    # the exploration alone (no volume check / repair) finds the same partition
+    quick = solve_mpqp(prob, MPQPOptions(verify=False))
+    assert sorted(r.active for r in quick.regions) == sorted(r.active for r in sol.regions)
 
 
 def test_degenerate_licq_failure_resolved():

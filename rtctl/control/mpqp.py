@@ -126,11 +126,12 @@ class MPQPOptions:
     step: float = 1e-5  # facet step distance
     min_radius: float = 1e-9  # Chebyshev radius below which a set counts as lower-dimensional
     point_tol: float = 1e-9  # membership tolerance when locating points
-    verify: bool = True  # compare Σ vol(regions) with vol(X_F), repair gaps
+    verify: bool = True  # compare Σ vol(regions) with vol(X_F), repair gaps from samples
     volume_rtol: float = 1e-6
     repair_samples: int = 4000
     max_repair_rounds: int = 3
     max_subset_size: int = 12  # LICQ repair: largest degenerate active set searched exhaustively
+    max_pieces_per_facet: int = 200  # facet pieces (neighbour subtraction) before handing over to verification
 
     def __post_init__(self):
         if int(self.max_regions) != self.max_regions or self.max_regions < 1:
@@ -186,7 +187,7 @@ class CriticalRegion:
 class MPQPSolution:
     problem: MPQPProblem
     regions: list[CriticalRegion]
-    feasible_set: Polytope | None  # X_F (projection), None when verify=False
+    feasible_set: Polytope  # X_F (projection of the lifted feasible set)
     theta_set: Polytope  # Θ intersected with the constraints on θ alone
     stats: dict
 
@@ -330,7 +331,8 @@ class _Explorer:
         self.n_degenerate = 0
         self.queue: deque = deque()
         self.unresolved: list[np.ndarray] = []
-        self.XF: Polytope | None = None
+        self.pieces: dict[tuple[int, int], int] = {}
+        self.XF: Polytope = None  # set in run()
 
     # -- geometry helpers -----------------------------------------------------------------
     @property
@@ -349,9 +351,20 @@ class _Explorer:
         lifted = Polytope(A, b)
         if lifted.is_empty():
             raise ParameterSetError("X_F is empty: no parameter in Θ admits a feasible input sequence")
-        # Fourier-Motzkin eliminates the few input variables far faster than enumerating
-        # the vertices of the lifted set (seconds against minutes in 6-D)
-        XF = lifted.project(range(p), method="fourier" if nu <= 4 else "auto").remove_redundancy()
+        # eliminating one or two inputs by Fourier-Motzkin is far cheaper than enumerating the
+        # vertices of the lifted set (0.02 s against 112 s for the 6-D clutch-fill case); with
+        # more inputs FM blows up (48 s against 0.13 s for 4 inputs, 25 rows) and the vertex
+        # method is used; either falls back to the other if it fails
+        order = ("fourier", "vertex") if nu <= 2 else ("vertex", "fourier")
+        XF, err = None, None
+        for method in order:
+            try:
+                XF = lifted.project(range(p), method=method).remove_redundancy()
+                break
+            except (SolverError, ValueError, QhullError) as exc:  # numerical trouble in one engine
+                err = exc
+        if XF is None:
+            raise MPQPError(f"could not project the lifted feasible set onto θ: {err}") from err
         if XF.is_empty():
             raise ParameterSetError("X_F is empty: no parameter in Θ admits a feasible input sequence")
         if not XF.is_full_dimensional():
@@ -360,19 +373,6 @@ class _Explorer:
                 "a lower-dimensional feasible set"
             )
         return XF
-
-    def _lifted_centre(self) -> np.ndarray:
-        """Chebyshev centre (in θ) of the lifted feasible set, when X_F is not computed."""
-        p, nu = self.p, self.nu
-        A = np.vstack([np.hstack([-self.Pi, self.Xi]), np.hstack([self.thA, np.zeros((len(self.thb), nu))])])
-        b = np.concatenate([self.f, self.thb])
-        P = Polytope(A, b)
-        c, r = P.chebyshev_ball()
-        if not np.all(np.isfinite(c)):
-            raise ParameterSetError("X_F is empty: no parameter in Θ admits a feasible input sequence")
-        if r <= self.r_min:
-            raise ParameterSetError("X_F has no interior: the constraints leave a lower-dimensional feasible set")
-        return c[:p]
 
     # -- regions ----------------------------------------------------------------------------
     def _region(self, act: tuple[int, ...], theta: np.ndarray | None) -> CriticalRegion | None:
@@ -530,7 +530,7 @@ class _Explorer:
         labels = reg.facet_labels[j]
         if any(kind == "theta" for kind, _ in labels):
             return  # on the boundary of Θ' (hence of X_F)
-        if self.XF is not None and piece is None:
+        if piece is None:
             if self.XF.support(a) <= beta + self.ptol:
                 return  # the facet lies on the boundary of X_F
         if piece is None:
@@ -561,13 +561,16 @@ class _Explorer:
                     continue
                 idx = self._add(nreg)
             nb = self.regions[idx]
-            if np.max(nb.A @ centre - nb.b) <= 1e3 * self.ptol and idx != ridx:
+            # a true neighbour contains the piece's centre and has this hyperplane as a facet
+            # (reversed); a region meeting the facet only in a lower-dimensional set does not
+            shares = np.any((np.abs(nb.A + a).max(axis=1) <= 1e-7) & (np.abs(nb.b + beta) <= 1e-7 * max(1.0, abs(beta))))
+            if idx != ridx and shares and np.max(nb.A @ centre - nb.b) <= 1e3 * self.ptol:
                 nb_idx = idx
                 break
-            eps *= 0.25  # the found region does not touch the facet here: a thinner one lies between
+            eps *= 0.25  # the found region does not border the facet here: a thinner one lies between
         if nb_idx < 0:
             # no neighbour across this piece: either X_F's boundary or a gap left to verification
-            if self.XF is None or self.XF.contains(centre + 4 * self.ptol * a, tol=0.0):
+            if self.XF.contains(centre + 4 * self.ptol * a, tol=0.0):
                 self.unresolved.append(centre + 4 * self.ptol * a)
             return
         # subtract the neighbour from the piece; queue what is left
@@ -591,6 +594,12 @@ class _Explorer:
                 continue
             _, r = sub.chebyshev_ball(relative=True)
             if r > self.r_min:
+                n_pieces = self.pieces.get((ridx, j), 0) + 1
+                self.pieces[(ridx, j)] = n_pieces
+                if n_pieces > self.opt.max_pieces_per_facet:
+                    # pathological splitting: leave it to the coverage check
+                    self.unresolved.append(sub.chebyshev_ball(relative=True)[0] + 4 * self.ptol * a)
+                    continue
                 self.queue.append((ridx, j, sub.remove_redundancy()))
 
     def _explore(self) -> None:
@@ -610,11 +619,8 @@ class _Explorer:
     # -- top level ---------------------------------------------------------------------------
     def run(self) -> MPQPSolution:
         opt = self.opt
-        if opt.verify:
-            self.XF = self._feasible_set()
-            theta0, _ = self.XF.chebyshev_ball()
-        else:
-            theta0 = self._lifted_centre()
+        self.XF = self._feasible_set()
+        theta0, _ = self.XF.chebyshev_ball()
         if not self._seed(theta0):
             raise MPQPError(f"no critical region found at the centre of X_F θ = {np.round(theta0, 6).tolist()}")
         self._explore()
@@ -645,6 +651,11 @@ class _Explorer:
                     if self._seed(th):
                         self._explore()
             stats.update(volume_XF=vol_xf, volume_regions=vol_sum, volume_rel_gap=rel)
+        elif self.unresolved:
+            raise MPQPError(
+                f"{len(self.unresolved)} facet pieces inside X_F have no neighbouring region (first near "
+                f"θ = {np.round(self.unresolved[0], 6).tolist()}); run with verify=True to repair from samples"
+            )
         stats.update(
             n_regions=len(self.regions), qp_solves=self.n_qp, hint_hits=self.n_hint_hits,
             degenerate_points=self.n_degenerate, compile_time_s=time.perf_counter() - self.t0,
