@@ -217,3 +217,30 @@ def test_bad_queries_and_budget(tables):
     with pytest.raises(RegionBudgetExceeded):
         build_table(MSD, cfg, Polytope.box(LO, HI), state_constraints=StateConstraints.box(LO, HI),
                     options=MPQPOptions(max_regions=3))
+
+
+def test_tree_agrees_on_a_table_with_hundreds_of_regions():
+    """A random mp-QP with ~200 regions: the BSP tree must find the same regions as the
+    exhaustive vectorised search, inside and outside X_F."""
+    from rtctl.control.mpqp import MPQPProblem, solve_mpqp
+
+    rng = np.random.default_rng(3)
+    nu, p, m = 4, 3, 16
+    L = rng.normal(size=(nu, nu))
+    prob = MPQPProblem(
+        L @ L.T + 0.5 * np.eye(nu), rng.normal(size=(nu, p)), 0.3 * rng.normal(size=nu),
+        rng.normal(size=(m, nu)), rng.uniform(0.5, 2, m), 0.8 * rng.normal(size=(m, p)),
+        Polytope.box(-np.ones(p), np.ones(p)),
+    )
+    sol = solve_mpqp(prob)
+    assert sol.n_regions > 100
+    table = ExplicitTable.from_solution(sol, {"note": "random mp-QP"}, n_inputs=nu)
+    pts = rng.uniform(-1.1, 1.1, size=(5000, p))
+    u_v, r_v, _ = table.evaluate_batch(pts, "vector")
+    u_t, r_t, _ = table.evaluate_batch(pts, "tree")
+    assert np.array_equal(r_v >= 0, r_t >= 0)
+    inside = r_v >= 0
+    assert inside.sum() > 1000
+    assert np.max(np.abs(u_v[inside] - u_t[inside])) <= 1e-9
+    n_nodes = len(table.arrays["tree_b"])
+    assert n_nodes < 20 * sol.n_regions  # the tree stays compact

@@ -115,14 +115,18 @@ def build_tree(region_vertices: list[np.ndarray], H: np.ndarray, K: np.ndarray, 
     """Binary space partition over the region hyperplanes (offline).
 
     Each inner node holds a hyperplane a'θ = β taken from the facets of the regions it
-    contains, chosen to minimise the larger child; a region lies in a child if any of its
-    vertices does (regions cut by the hyperplane go to both). Leaves list candidate regions.
-    Returns arrays: ``tree_a`` (n_nodes, p), ``tree_b``, ``tree_left``/``tree_right`` (child
-    node index, or -(leaf+1) for a leaf), ``tree_leaf_offsets``, ``tree_leaf_regions``.
+    contains, chosen to minimise the larger child; a region goes to a child if one of its
+    vertices lies on that side by more than -tol (regions cut by or touching the hyperplane go
+    to both, so a point within tol of a region finds it either way). Leaves list candidate
+    regions. Returns arrays: ``tree_a`` (n_nodes, p), ``tree_b``, ``tree_left``/``tree_right``
+    (child node index, or -(leaf+1) for a leaf), ``tree_leaf_offsets``, ``tree_leaf_regions``.
     """
     p = H.shape[1]
     rng = np.random.default_rng(seed)
     R = len(region_vertices)
+    V_all = np.vstack(region_vertices)
+    v_off = np.zeros(R + 1, dtype=np.int64)
+    v_off[1:] = np.cumsum([len(v) for v in region_vertices])
     nodes_a: list[np.ndarray] = []
     nodes_b: list[float] = []
     left: list[int] = []
@@ -138,29 +142,24 @@ def build_tree(region_vertices: list[np.ndarray], H: np.ndarray, K: np.ndarray, 
             return make_leaf(regs)
         rows = np.concatenate([np.arange(offsets[r], offsets[r + 1]) for r in regs])
         pick = rows if len(rows) <= max_candidates else rng.choice(rows, max_candidates, replace=False)
-        best = None
-        for i in pick:
-            a, beta = H[i], K[i]
-            side_l = np.zeros(len(regs), dtype=bool)
-            side_r = np.zeros(len(regs), dtype=bool)
-            for j, r in enumerate(regs):
-                s = region_vertices[r] @ a - beta
-                side_l[j] = s.min() < tol  # regions touching the plane go to both sides, so
-                side_r[j] = s.max() > -tol  # points within tol of a region are found either way
-            nl, nr = int(side_l.sum()), int(side_r.sum())
-            score = (max(nl, nr), nl + nr)
-            if best is None or score < best[0]:
-                best = (score, i, side_l, side_r)
-        (worst, _), i, side_l, side_r = best
-        if worst >= len(regs):
+        vidx = np.concatenate([np.arange(v_off[r], v_off[r + 1]) for r in regs])
+        starts = np.concatenate([[0], np.cumsum([v_off[r + 1] - v_off[r] for r in regs])[:-1]])
+        S = V_all[vidx] @ H[pick].T - K[pick]  # (vertices, candidates)
+        side_l = np.minimum.reduceat(S, starts, axis=0) < tol  # (regions, candidates)
+        side_r = np.maximum.reduceat(S, starts, axis=0) > -tol
+        nl, nr = side_l.sum(axis=0), side_r.sum(axis=0)
+        score = np.maximum(nl, nr) * (2 * len(regs) + 1) + nl + nr
+        best = int(np.argmin(score))
+        if max(nl[best], nr[best]) > 0.85 * len(regs):  # too little progress: duplicates would bloat the tree
             return make_leaf(regs)
+        i = pick[best]
         me = len(nodes_a)
         nodes_a.append(H[i].copy())
         nodes_b.append(float(K[i]))
         left.append(0)
         right.append(0)
-        left[me] = split(regs[side_l], depth + 1)
-        right[me] = split(regs[side_r], depth + 1)
+        left[me] = split(regs[side_l[:, best]], depth + 1)
+        right[me] = split(regs[side_r[:, best]], depth + 1)
         return me
 
     root = split(np.arange(R), 0)
@@ -510,9 +509,6 @@ class ExplicitTable:
         verts = [Polytope(r.A, r.b).vertices for r in regs]
         tree = build_tree(verts, H, K, offsets, leaf_size=tree_leaf_size)
         XF = sol.feasible_set
-        if XF is None:
-            # without verification the table carries Θ' as its outer set (point location still exact)
-            XF = sol.theta_set
         arrays = {
             "H": H, "K": K, "offsets": offsets,
             "F": np.stack([r.F for r in regs]), "G": np.stack([r.G for r in regs]),
