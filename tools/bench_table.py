@@ -142,6 +142,40 @@ def bench(table: ExplicitTable, n_points: int = 2000, seed: int = 0, warmup: int
     return out
 
 
+def outside_check(table: ExplicitTable, n_points: int = 1000, seed: int = 1, widen: float = 1.3) -> dict:
+    """Sample θ in the parameter box widened by ``widen`` along the state coordinates and
+    compare the table's "outside X_F" with OSQP's status (and an LP feasibility margin)."""
+    from scipy.optimize import linprog
+
+    cqp = table.condensed_qp()
+    lo, hi = table.parameter_set.bounding_box()
+    c = 0.5 * (lo + hi)
+    n_s = table.metadata.get("layout", {}).get("n_states", len(lo))
+    half = 0.5 * (hi - lo)
+    half[:n_s] *= widen
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(c - half, c + half, size=(n_points, len(lo)))
+    osqp = OSQPBackend()
+    counts = {"both_feasible": 0, "both_infeasible": 0, "disagree": 0, "near_boundary_skipped": 0}
+    m, nu = cqp.Xi.shape
+    with _stdout_to_devnull():
+        for th in pts:
+            lp = linprog(np.r_[np.zeros(nu), -1.0], A_ub=np.hstack([cqp.Xi, np.ones((m, 1))]),
+                         b_ub=cqp.f + cqp.Pi @ th, bounds=[(None, None)] * nu + [(None, 1.0)], method="highs")
+            if abs(lp.fun) < 1e-6:
+                counts["near_boundary_skipped"] += 1
+                continue
+            feas_tab = table.evaluate(th).region >= 0
+            feas_qp = osqp.solve(*cqp.qp_at(th)).ok
+            if feas_tab and feas_qp:
+                counts["both_feasible"] += 1
+            elif not feas_tab and not feas_qp:
+                counts["both_infeasible"] += 1
+            else:
+                counts["disagree"] += 1
+    return counts
+
+
 def _print(name: str, res: dict, build_s: float | None) -> None:
     comp = f"{build_s:.3f} s" if build_s is not None else f"{res['compile_time_s']:.3f} s (stored)"
     print(f"\n{name}: {res['n_regions']} regions, θ ∈ R^{res['n_params']}, QP {res['qp_size']['n_U']} vars x "
@@ -151,6 +185,8 @@ def _print(name: str, res: dict, build_s: float | None) -> None:
         d = res["max_abs_diff_vs_osqp"].get(k)
         ds = f"{d:.2e}" if d is not None else "-"
         print(f"  {k:<14}{v['median']:>11.1f}{v['p99']:>10.1f}{v['max']:>10.1f}{ds:>18}")
+    if "outside" in res:
+        print(f"  feasibility (table vs OSQP) on widened box: {res['outside']}")
 
 
 def main(argv=None) -> int:
@@ -160,6 +196,7 @@ def main(argv=None) -> int:
     g.add_argument("--table", action="append", help="a compiled table file (repeatable)")
     ap.add_argument("-n", "--points", type=int, default=2000, help="calls per path (default 2000)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--outside", type=int, default=0, help="also check N points of a widened box for table/OSQP feasibility agreement")
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of the text table")
     args = ap.parse_args(argv)
     results = {}
@@ -172,6 +209,8 @@ def main(argv=None) -> int:
         table, build_s = make()
         res = bench(table, args.points, args.seed)
         res["build_time_s"] = build_s
+        if args.outside:
+            res["outside"] = outside_check(table, args.outside, args.seed + 1)
         results[name] = res
         if not args.json:
             _print(name, res, build_s)
