@@ -13,7 +13,7 @@ import pytest
 
 from rtctl.control.epsac import EPSAC, Constraints, EPSACConfig, Horizons, build_qp, reference_trajectory
 from rtctl.control.iomodel import IOModel
-from rtctl.control.qp import ActiveSetQP, OSQPBackend, QPStatus, solve_unconstrained
+from rtctl.control.qp import ActiveSetQP, QPStatus, solve_unconstrained
 from rtctl.control.realisation import realise, state_bounds
 from rtctl.control.ssmpc import StateConstraints, condense, prediction_matrices
 from rtctl.errors import ModelError

@@ -101,6 +101,7 @@ def bench(table: ExplicitTable, n_points: int = 2000, seed: int = 0, warmup: int
     times = {k: np.zeros(n_points) for k in names}
     u = {k: np.zeros(n_points) for k in names}
     clock = time.perf_counter_ns
+    fail_status: list[str] = []
     with _stdout_to_devnull():
         for i, th in enumerate(pts):
             j = i - warmup
@@ -121,6 +122,8 @@ def bench(table: ExplicitTable, n_points: int = 2000, seed: int = 0, warmup: int
             times["osqp"][j], times["active_set"][j] = t3 - t2, t4 - t3
             u["table_vector"][j], u["table_tree"][j] = r1.u[0], r2.u[0]
             u["osqp"][j] = s1.x[0] if s1.ok else np.nan
+            if not s1.ok:
+                fail_status.append(s1.status.value)
             u["active_set"][j] = s2.x[0] if s2.ok else np.nan
     out = {
         "n_points": n_points,
@@ -138,13 +141,16 @@ def bench(table: ExplicitTable, n_points: int = 2000, seed: int = 0, warmup: int
         },
         "max_abs_diff_vs_osqp": {k: float(np.nanmax(np.abs(u[k] - u["osqp"]))) for k in ("table_vector", "table_tree", "active_set")},
         "solver_failures": {k: int(np.isnan(u[k]).sum()) for k in names},
+        "osqp_failure_status": sorted({str(st) for st in fail_status}),
     }
     return out
 
 
 def outside_check(table: ExplicitTable, n_points: int = 1000, seed: int = 1, widen: float = 1.3) -> dict:
     """Sample θ in the parameter box widened by ``widen`` along the state coordinates and
-    compare the table's "outside X_F" with OSQP's status (and an LP feasibility margin)."""
+    compare the table's "outside X_F" with OSQP's status (points within 1e-6 of the QP's
+    feasibility boundary, by an LP margin, are skipped). Points outside Θ where the QP is
+    feasible are counted apart: the table's domain is X_F ∩ Θ and it never extrapolates."""
     from scipy.optimize import linprog
 
     cqp = table.condensed_qp()
@@ -156,7 +162,9 @@ def outside_check(table: ExplicitTable, n_points: int = 1000, seed: int = 1, wid
     rng = np.random.default_rng(seed)
     pts = rng.uniform(c - half, c + half, size=(n_points, len(lo)))
     osqp = OSQPBackend()
-    counts = {"both_feasible": 0, "both_infeasible": 0, "disagree": 0, "near_boundary_skipped": 0}
+    counts = {"both_feasible": 0, "both_infeasible": 0, "disagree": 0, "near_boundary_skipped": 0,
+              "outside_theta_qp_feasible": 0}
+    Theta = table.parameter_set
     m, nu = cqp.Xi.shape
     with _stdout_to_devnull():
         for th in pts:
@@ -167,7 +175,10 @@ def outside_check(table: ExplicitTable, n_points: int = 1000, seed: int = 1, wid
                 continue
             feas_tab = table.evaluate(th).region >= 0
             feas_qp = osqp.solve(*cqp.qp_at(th)).ok
-            if feas_tab and feas_qp:
+            if not Theta.contains(th, tol=0.0) and not feas_tab and feas_qp:
+                # the table covers X_F ∩ Θ only; beyond the caller's Θ it reports "outside" by design
+                counts["outside_theta_qp_feasible"] += 1
+            elif feas_tab and feas_qp:
                 counts["both_feasible"] += 1
             elif not feas_tab and not feas_qp:
                 counts["both_infeasible"] += 1
@@ -185,6 +196,9 @@ def _print(name: str, res: dict, build_s: float | None) -> None:
         d = res["max_abs_diff_vs_osqp"].get(k)
         ds = f"{d:.2e}" if d is not None else "-"
         print(f"  {k:<14}{v['median']:>11.1f}{v['p99']:>10.1f}{v['max']:>10.1f}{ds:>18}")
+    fails = {k: v for k, v in res["solver_failures"].items() if v}
+    if fails:
+        print(f"  non-optimal returns (excluded from max|du|): {fails}, OSQP status {res['osqp_failure_status']}")
     if "outside" in res:
         print(f"  feasibility (table vs OSQP) on widened box: {res['outside']}")
 

@@ -28,7 +28,6 @@ import io
 import json
 import math
 import os
-from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
 import numpy as np

@@ -230,16 +230,6 @@ class _Locator:
         return int(ok[0]) if ok.size else -1
 
 
-def _norm_rows(H: np.ndarray, k: np.ndarray, tol: float):
-    """Unit-norm rows; returns (H, k, ok) where ok=False means a zero row is violated."""
-    nrm = np.linalg.norm(H, axis=1)
-    zero = nrm <= 1e-12
-    if np.any(k[zero] < -tol):
-        return H, k, False
-    keep = ~zero
-    return H[keep] / nrm[keep, None], k[keep] / nrm[keep], True
-
-
 def _volume(P: Polytope) -> float:
     """Volume; when Qhull's exact merging fails on a nearly degenerate vertex set (seen in
     6-D), retry with joggled input, whose relative error is ~1e-11."""

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rtctl.control.epsac import EPSACConfig, Penalty
-from rtctl.control.qp import ActiveSetQP, OSQPBackend, QPResult, QPStatus
+from rtctl.control.qp import ActiveSetQP, OSQPBackend, QPResult
 from rtctl.control.realisation import Realisation
 from rtctl.errors import ModelError
 
