@@ -141,3 +141,13 @@ def test_infeasible_qp_relaxes_outputs_and_reports_it():
     step = ctrl.step(10.0, 0.0)
     assert step.relaxed and step.status.value == "infeasible"
     assert abs(step.u) <= 1 + 1e-9
+
+
+@pytest.mark.parametrize("capture", ["capsys", "capfd"])
+def test_osqp_prints_nothing(capture, request):
+    # osqp 1.x prints a polishing line per solve; the backend must keep stdout clean
+    cap = request.getfixturevalue(capture)
+    o = OSQPBackend()
+    for f in (np.ones(2), -np.ones(2) * 50):  # unconstrained optimum / active constraints
+        assert o.solve(np.eye(2), f, np.eye(2), np.ones(2) * 5).ok
+    assert cap.readouterr().out == ""

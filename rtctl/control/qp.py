@@ -12,7 +12,6 @@ Three independent solvers with one result type:
 from __future__ import annotations
 
 import enum
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -156,26 +155,34 @@ def _dense_csc(X: np.ndarray, upper: bool = False) -> sp.csc_matrix:
     return sp.csc_matrix((X[rows, cols], rows, indptr), shape=X.shape)
 
 
-class _quiet_stdout:
-    """Silence C-level stdout during a solve (osqp 1.x prints a polishing line per solve)."""
+class _NullWriter:
+    """A text sink that drops everything (cheaper than opening os.devnull)."""
 
-    def __init__(self, devnull_fd: int):
-        self._devnull = devnull_fd
+    def write(self, text: str) -> int:
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
+class _quiet_stdout:
+    """Silence OSQP's per-solve polishing line (osqp 1.x writes it through Python's
+    ``sys.stdout``, even with verbose=False), without touching file descriptors."""
+
+    def __init__(self, sink):
+        self._sink = sink
 
     def __enter__(self):
-        import os
         import sys
 
-        sys.stdout.flush()
-        self._saved = os.dup(1)
-        os.dup2(self._devnull, 1)
+        self._saved = sys.stdout
+        sys.stdout = self._sink
         return self
 
     def __exit__(self, *exc):
-        import os
+        import sys
 
-        os.dup2(self._saved, 1)
-        os.close(self._saved)
+        sys.stdout = self._saved
 
 
 class OSQPBackend:
@@ -192,13 +199,7 @@ class OSQPBackend:
         self._solver = None
         self._H = None
         self._M = None
-        self._devnull = os.open(os.devnull, os.O_WRONLY)
-
-    def __del__(self):
-        try:
-            os.close(self._devnull)
-        except (OSError, AttributeError):
-            pass
+        self._devnull = _NullWriter()
 
     def solve(self, H: np.ndarray, f: np.ndarray, M: np.ndarray, N: np.ndarray) -> QPResult:
         import osqp
