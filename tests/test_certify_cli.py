@@ -62,12 +62,16 @@ def test_region_budget_is_a_clear_error(tmp_path):
     assert "region" in p.stderr.lower() and not (tmp_path / "t").exists()
 
 
-def test_unstable_model_without_authority_is_not_certified_with_a_counterexample(tmp_path):
+def test_unstable_model_fails_the_persistent_test_with_a_counterexample(tmp_path):
+    # pole at z = 1.8 and |u| <= 0.05 N: the persistent test of corollary 3.3.2 fails
     text = MSD.replace("A = [1.0, -1.902, 0.9264]", "A = [1.0, -2.6, 1.44]").replace("u_max = 1.0", "u_max = 0.05").replace("u_min = -1.0", "u_min = -0.05")
+    text += '\n[certificate]\nkind = "persistent"\n'
     p = _rtctl("certify", _spec(tmp_path, text), "--output-dir", tmp_path, "-q")
-    assert p.returncode == 1 and "NOT CERTIFIED" in p.stdout
+    assert p.returncode == 1 and "NOT CERTIFIED" in p.stdout and "counterexample" in p.stdout
     cert = json.loads((tmp_path / "msd" / "certificate.json").read_text())
-    assert not cert["certified"] and cert["reason"]
+    assert not cert["certified"] and "outside X_F" in cert["reason"]
+    ce = np.array(cert["persistent"]["counterexample"]["x_next"])
+    assert ce.shape == (3,)
 
 
 @pytest.mark.parametrize("mutate, culprit", [

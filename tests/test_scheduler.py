@@ -443,8 +443,9 @@ def test_real_ctrl_c_stops_cleanly_and_keeps_the_recording(tmp_path):
     assert time.monotonic() - t0 < 8.0
     assert res.status == "interrupted"
     run = load_run(res.run_dir)
-    n = len(run.signals["fast"].tick)
-    assert 200 < n < 10_000 and run.status == "interrupted"
+    ticks = run.signals["fast"].tick
+    # stopped soon after tick 200 (rows, not ticks: a loaded machine may skip releases)
+    assert 200 <= ticks[-1] < 10_000 and run.status == "interrupted"
     np.testing.assert_array_equal(run.signals["fast"]["f[1]"], run.signals["fast"].tick)
     assert run.task_counters["ok"]["exceptions"] == 0  # the groups reported before exiting
 
