@@ -92,11 +92,11 @@ BENCHES = {
     "table": "tools.bench_table",
     "pampc": "tools.bench_pampc",
     "nepsac": "tools.bench_nepsac",
+    "polytope": "tools.bench_polytope",
 }
 
 
 def _cmd_bench(args) -> int:
-    import importlib
     import runpy
 
     if args.name not in BENCHES:
@@ -107,7 +107,6 @@ def _cmd_bench(args) -> int:
         raise ConfigError(f"benchmark script {script} not found (benchmarks run from a source checkout)")
     sys.argv = [str(script), *args.bench_args]
     runpy.run_path(str(script), run_name="__main__")
-    del importlib
     return 0
 
 
@@ -173,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-q", "--quiet", action="store_true")
     s.set_defaults(fn=_cmd_certify)
 
-    s = sub.add_parser("bench", help="run a benchmark (wakeup, preemption, table, pampc, nepsac)")
+    s = sub.add_parser("bench", help="run a benchmark (" + ", ".join(sorted(BENCHES)) + ")")
     s.add_argument("name")
     s.add_argument("bench_args", nargs=argparse.REMAINDER)
     s.set_defaults(fn=_cmd_bench)
