@@ -709,12 +709,16 @@ def persistent_feasibility(
     reach = reach_sets_by_mode(sys, XF)
     lhs, ok = [], []
     cex = None
+    viol_vol, viol_r = 0.0, 0.0
     for i, R in enumerate(reach):
         L = simplify(R.intersect(nxt), merge=False)
         lhs.append(L)
         rest = L.difference(XF)
         good = rest.is_empty()
         ok.append(good)
+        for P in rest:
+            viol_vol += float(P.volume())
+            viol_r = max(viol_r, float(P.chebyshev_ball()[1]))
         if not good and cex is None:
             piece = max(rest, key=lambda P: P.chebyshev_ball()[1])
             c, _ = piece.chebyshev_ball()
@@ -723,6 +727,8 @@ def persistent_feasibility(
     vols = {"X": sys.X.volume(), "X_F": _volume_disjoint(XF), "X_F_next": _volume_disjoint(nxt)}
     for i, L in enumerate(lhs):
         vols[f"lhs_mode_{i + 1}"] = _volume_disjoint(L)
+    vols["lhs_outside_X_F"] = viol_vol
+    vols["lhs_outside_X_F_max_chebyshev_radius"] = viol_r
     certified = all(ok)
     reason = ("every mode's reachable feasible successors lie in X_F^PWA (5.13 holds)" if certified else
               "modes " + ", ".join(str(i + 1) for i, g in enumerate(ok) if not g)

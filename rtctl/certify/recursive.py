@@ -43,6 +43,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import QhullError
 
 from rtctl.certify.polytope import Polytope
 from rtctl.certify.union import PolytopeUnion, regiondiff
@@ -236,7 +237,7 @@ class InvariantSubsetResult:
     _dim: int = 0
 
     def volume(self) -> float:
-        return float(sum(p.region.volume() for p in self.regions))
+        return float(sum(_safe_volume(p.region) for p in self.regions))
 
     def locate(self, X: np.ndarray) -> np.ndarray:
         """Index of the final region containing each point (-1: outside O)."""
@@ -284,6 +285,35 @@ class _Region:
     removed_at: int | None = None
 
 
+def _preimage(P: Polytope, M: AffineMap, tol: float = 1e-9) -> Polytope:
+    """{x | M(x) ∈ P}, with rows that the map annihilates up to round-off made exactly zero.
+
+    A singular closed-loop map (an active output constraint makes a predicted coordinate
+    constant) sends a row a of P to a A ≈ 0 with round-off entries; normalising such a row
+    would turn it into an arbitrary hyperplane. Rows with |a A| <= tol·|A| are constant on the
+    whole space: kept when a c <= b + tol (always satisfied) and otherwise the set is empty.
+    """
+    scale = max(1.0, float(np.abs(M.A).max()))
+    rows, rhs = P.A @ M.A, P.b - P.A @ M.c
+    small = np.linalg.norm(rows, axis=1) <= tol * scale
+    if np.any(rhs[small] < -tol * max(1.0, float(np.abs(P.b).max(initial=0.0)))):
+        return Polytope.empty(M.A.shape[1])
+    erows, erhs = P.Ae @ M.A, P.be - P.Ae @ M.c
+    esmall = np.linalg.norm(erows, axis=1) <= tol * scale
+    if np.any(np.abs(erhs[esmall]) > tol * max(1.0, float(np.abs(P.be).max(initial=0.0)))):
+        return Polytope.empty(M.A.shape[1])
+    n = M.A.shape[1]
+    return Polytope(rows[~small].reshape(-1, n), rhs[~small], erows[~esmall].reshape(-1, n), erhs[~esmall])
+
+
+def _safe_volume(P: Polytope) -> float:
+    """Volume, NaN when the hull computation fails numerically (callers must not rely on it)."""
+    try:
+        return float(P.volume())
+    except (QhullError, SolverError, ValueError):
+        return math.nan
+
+
 def _box(P: Polytope) -> tuple[np.ndarray, np.ndarray]:
     V = P.vertices
     return V.min(axis=0), V.max(axis=0)
@@ -317,6 +347,7 @@ class _Alg6:
             self.regions.append(_Region(P, pc.maps, pc.label, lo, hi, []))
         if not self.regions:
             raise ModelError("no full-dimensional region to compute an invariant subset of")
+        self.n0 = len(self.regions)
         self.scale = float(np.max(hi_all - lo_all))
         self.box_tol = 1e-9 * max(1.0, self.scale)
 
@@ -353,7 +384,7 @@ class _Alg6:
                 done: list[Polytope] = []
                 for v in self._candidates(piece, M, cand):
                     Pv = self.regions[v].poly
-                    S2 = piece & Pv.preimage(M.A, M.c)
+                    S2 = piece & _preimage(Pv, M)
                     if self._thin(S2):
                         continue
                     S2 = S2.remove_redundancy()
@@ -370,10 +401,10 @@ class _Alg6:
         return acc
 
     def _covers(self, P: Polytope, pieces: Sequence[Polytope]) -> bool:
-        vol = P.volume()
-        tot = sum(S.volume() for S in pieces)
-        if tot < vol * (1.0 - 1e-9) - 1e-15:
-            return False
+        vol = _safe_volume(P)
+        tot = sum(_safe_volume(S) for S in pieces)
+        if math.isfinite(vol) and math.isfinite(tot) and tot < vol * (1.0 - 1e-9) - 1e-15:
+            return False  # quick exit; equality is always confirmed by region difference
         return regiondiff(P, pieces).is_empty()
 
     # -- the iteration ---------------------------------------------------------------------
@@ -461,7 +492,7 @@ class _Alg6:
         return modified
 
     def _volume(self) -> float:
-        return float(sum(R.poly.volume() for R in self.regions if R.alive))
+        return float(sum(_safe_volume(R.poly) for R in self.regions if R.alive))
 
     def _result(self, converged, it, msg, history, n0, t0) -> InvariantSubsetResult:
         final = [R for R in self.regions if R.alive]
@@ -500,7 +531,7 @@ def _verify(regions: Sequence[ClosedLoopPiece]) -> tuple[bool, float]:
             pre = []
             for P, (l, h) in zip(polys, boxes):
                 if np.all(lo <= h + 1e-9) and np.all(hi >= l - 1e-9):
-                    pre.append(pc.region & P.preimage(M.A, M.c))
+                    pre.append(pc.region & _preimage(P, M))
             rest = regiondiff(pc.region, pre)
             if not rest.is_empty():
                 ok = False
@@ -523,7 +554,19 @@ def invariant_subset(
     """
     if not pieces:
         raise ModelError("invariant_subset needs at least one closed-loop piece")
-    return _Alg6(list(pieces), options or InvariantOptions(), progress or _quiet).run()
+    alg = _Alg6(list(pieces), options or InvariantOptions(), progress or _quiet)
+    t0 = time.perf_counter()
+    try:
+        return alg.run()
+    except (QhullError, SolverError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        res = InvariantSubsetResult(
+            converged=False, iterations=-1, verified=None, regions=[], removed=alg.removed,
+            message=f"not converged: numerical failure in a polytope operation ({first})",
+            initial_regions=alg.n0, elapsed_s=time.perf_counter() - t0,
+        )
+        res._dim = alg.n
+        return res
 
 
 def simulate_closed_loop(
