@@ -76,7 +76,10 @@ from rtctl.certify.recursive import (
     ClosedLoopPiece,
     InvariantOptions,
     InvariantSubsetResult,
+    _bbox_touch,
+    _vbox,
     invariant_subset,
+    merge_disjoint,
 )
 from rtctl.certify.union import PolytopeUnion, regiondiff
 from rtctl.errors import ModelError, SolverError
@@ -322,15 +325,6 @@ def _full(P: Polytope, r_min: float = 1e-9) -> bool:
     return P.chebyshev_ball()[1] > r_min
 
 
-def _bbox_touch(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray], tol: float = 1e-9) -> bool:
-    return bool(np.all(a[0] <= b[1] + tol) and np.all(b[0] <= a[1] + tol))
-
-
-def _vbox(P: Polytope) -> tuple[np.ndarray, np.ndarray]:
-    V = P.vertices
-    return V.min(axis=0), V.max(axis=0)
-
-
 def disjoint_pieces(S: PolytopeUnion) -> list[Polytope]:
     """Full-dimensional members made pairwise interior-disjoint (P_k minus P_1..P_{k-1})."""
     polys = [P.remove_redundancy() for P in S if _full(P)]
@@ -352,64 +346,6 @@ def disjoint_pieces(S: PolytopeUnion) -> list[Polytope]:
                 out.append(piece)
                 boxes.append(_vbox(piece))
     return out
-
-
-def _neighbour_pairs(polys: Sequence[Polytope], decimals: int = 6) -> set[tuple[int, int]]:
-    """Pairs (i, j) of polytopes with a common facet hyperplane on opposite sides."""
-    index: dict[tuple, list[int]] = {}
-    keys = []
-    for i, P in enumerate(polys):
-        ks = [tuple(np.round(np.r_[a, beta], decimals)) for a, beta in zip(P.A, P.b)]
-        keys.append(ks)
-        for k in ks:
-            index.setdefault(k, []).append(i)
-    pairs = set()
-    for i, ks in enumerate(keys):
-        for k in ks:
-            opp = tuple(-v if v != 0 else 0.0 for v in k)
-            for j in index.get(opp, ()):
-                if j != i:
-                    pairs.add((min(i, j), max(i, j)))
-    return pairs
-
-
-def merge_disjoint(polys: Sequence[Polytope], rtol: float = 1e-9) -> list[Polytope]:
-    """Greedy pairwise merging of interior-disjoint polytopes whose union is convex.
-
-    Only neighbours (a common facet hyperplane, opposite sides) are tried. The union of
-    disjoint P and Q is convex iff vol(conv(P ∪ Q)) = vol(P) + vol(Q) (the hull minus the
-    union is then of measure zero, and both are closed).
-    """
-    from rtctl.certify.polytope import convex_hull
-
-    items = [P.remove_redundancy() for P in polys]
-    vols = [P.volume() for P in items]
-    boxes = [_vbox(P) for P in items]
-    tried: set[tuple[int, int]] = set()
-    while len(items) > 1:
-        ids = [id(P) for P in items]
-        used: set[int] = set()
-        new_items: list[tuple[Polytope, float, tuple]] = []
-        for i, j in sorted(_neighbour_pairs(items)):
-            if i in used or j in used:
-                continue
-            key = (ids[i], ids[j])
-            if key in tried or not _bbox_touch(boxes[i], boxes[j]):
-                continue
-            tried.add(key)
-            H = convex_hull([items[i], items[j]])
-            vh = H.volume()
-            if vh <= (vols[i] + vols[j]) * (1.0 + rtol):
-                H = H.remove_redundancy()
-                used.update((i, j))
-                new_items.append((H, vh, _vbox(H)))
-        if not new_items:
-            break
-        keep = [k for k in range(len(items)) if k not in used]
-        items = [items[k] for k in keep] + [h for h, _, _ in new_items]
-        vols = [vols[k] for k in keep] + [v for _, v, _ in new_items]
-        boxes = [boxes[k] for k in keep] + [b for _, _, b in new_items]
-    return items
 
 
 def simplify(S: PolytopeUnion, *, merge: bool = True, disjoint: bool = False) -> PolytopeUnion:
@@ -653,6 +589,7 @@ class PWACertificate:
     volumes: dict = field(default_factory=dict)
     counterexample: PWACounterexample | None = None
     elapsed_s: float = 0.0
+    outside: PolytopeUnion | None = None  # the left side minus X_F (empty when certified)
 
     def summary(self) -> dict:
         return {
@@ -710,12 +647,14 @@ def persistent_feasibility(
     lhs, ok = [], []
     cex = None
     viol_vol, viol_r = 0.0, 0.0
+    outside: list[Polytope] = []
     for i, R in enumerate(reach):
         L = simplify(R.intersect(nxt), merge=False)
         lhs.append(L)
         rest = L.difference(XF)
         good = rest.is_empty()
         ok.append(good)
+        outside.extend(rest)
         for P in rest:
             viol_vol += float(P.volume())
             viol_r = max(viol_r, float(P.chebyshev_ball()[1]))
@@ -734,7 +673,7 @@ def persistent_feasibility(
               "modes " + ", ".join(str(i + 1) for i, g in enumerate(ok) if not g)
               + " reach feasible successors outside X_F^PWA (5.13 fails)")
     return PWACertificate(Nu, N2, certified, reason, XF, nxt, tuple(lhs), tuple(ok), vols, cex,
-                          time.perf_counter() - t0)
+                          time.perf_counter() - t0, PolytopeUnion(outside, dim=sys.n))
 
 
 # ---------------------------------------------------------------------------------------

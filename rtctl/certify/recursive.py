@@ -36,7 +36,6 @@ Implementation notes (beyond the printed algorithm):
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -45,7 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import QhullError
 
-from rtctl.certify.polytope import Polytope
+from rtctl.certify.polytope import Polytope, convex_hull
 from rtctl.certify.union import PolytopeUnion, regiondiff
 from rtctl.errors import ModelError, SolverError
 
@@ -243,6 +242,18 @@ class InvariantSubsetResult:
         """Index of the final region containing each point (-1: outside O)."""
         return _locate([p.region for p in self.regions], np.atleast_2d(X))
 
+    def merged(self) -> list[ClosedLoopPiece]:
+        """The partition with neighbouring regions of the same controller piece (label and
+        maps) merged wherever their union is convex (greedy, pairwise)."""
+        groups: dict = {}
+        for pc in self.regions:
+            groups.setdefault((pc.label, id(pc.maps)), []).append(pc)
+        out = []
+        for grp in groups.values():
+            for P in merge_disjoint([pc.region for pc in grp]):
+                out.append(ClosedLoopPiece(P, grp[0].maps, grp[0].label))
+        return out
+
     def summary(self) -> dict:
         return {
             "converged": self.converged,
@@ -266,6 +277,76 @@ def _locate(polys: Sequence[Polytope], X: np.ndarray, tol: float = 1e-9) -> np.n
         hit = P.contains(X[todo], tol)
         idx[np.flatnonzero(todo)[hit]] = i
     return idx
+
+
+# ---------------------------------------------------------------------------------------
+# merging regions of a partition
+# ---------------------------------------------------------------------------------------
+
+
+def _bbox_touch(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray], tol: float = 1e-9) -> bool:
+    return bool(np.all(a[0] <= b[1] + tol) and np.all(b[0] <= a[1] + tol))
+
+
+def _vbox(P: Polytope) -> tuple[np.ndarray, np.ndarray]:
+    V = P.vertices
+    return V.min(axis=0), V.max(axis=0)
+
+
+def _neighbour_pairs(polys: Sequence[Polytope], decimals: int = 6) -> set[tuple[int, int]]:
+    """Pairs (i, j) of polytopes with a common facet hyperplane on opposite sides."""
+    index: dict[tuple, list[int]] = {}
+    keys = []
+    for i, P in enumerate(polys):
+        ks = [tuple(np.round(np.r_[a, beta], decimals)) for a, beta in zip(P.A, P.b)]
+        keys.append(ks)
+        for k in ks:
+            index.setdefault(k, []).append(i)
+    pairs = set()
+    for i, ks in enumerate(keys):
+        for k in ks:
+            opp = tuple(-v if v != 0 else 0.0 for v in k)
+            for j in index.get(opp, ()):
+                if j != i:
+                    pairs.add((min(i, j), max(i, j)))
+    return pairs
+
+
+def merge_disjoint(polys: Sequence[Polytope], rtol: float = 1e-9) -> list[Polytope]:
+    """Greedy pairwise merging of interior-disjoint polytopes whose union is convex.
+
+    Only neighbours (a common facet hyperplane, opposite sides) are tried. The union of
+    disjoint P and Q is convex iff vol(conv(P ∪ Q)) = vol(P) + vol(Q) (the hull minus the
+    union is then of measure zero, and both are closed).
+    """
+    items = [P.remove_redundancy() for P in polys]
+    vols = [P.volume() for P in items]
+    boxes = [_vbox(P) for P in items]
+    tried: set[tuple[int, int]] = set()
+    while len(items) > 1:
+        ids = [id(P) for P in items]
+        used: set[int] = set()
+        new_items: list[tuple[Polytope, float, tuple]] = []
+        for i, j in sorted(_neighbour_pairs(items)):
+            if i in used or j in used:
+                continue
+            key = (ids[i], ids[j])
+            if key in tried or not _bbox_touch(boxes[i], boxes[j]):
+                continue
+            tried.add(key)
+            H = convex_hull([items[i], items[j]])
+            vh = H.volume()
+            if vh <= (vols[i] + vols[j]) * (1.0 + rtol):
+                H = H.remove_redundancy()
+                used.update((i, j))
+                new_items.append((H, vh, _vbox(H)))
+        if not new_items:
+            break
+        keep = [k for k in range(len(items)) if k not in used]
+        items = [items[k] for k in keep] + [h for h, _, _ in new_items]
+        vols = [vols[k] for k in keep] + [v for _, v, _ in new_items]
+        boxes = [boxes[k] for k in keep] + [b for _, _, b in new_items]
+    return items
 
 
 # ---------------------------------------------------------------------------------------

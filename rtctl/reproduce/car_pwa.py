@@ -61,10 +61,15 @@ def _plot_persistent(cert, out_dir: Path) -> str:
     from rtctl.certify.plot import plot_polytopes
 
     lhs = PolytopeUnion([P for L in cert.lhs_by_mode for P in L], dim=3)
+    sets = [cert.feasibility_set, lhs]
+    labels = ["X_F^PWA(X,1,10) (darker)", "∪_i A_i(χ_i ∩ X_F) ⊕ B_i U ⊕ f_i ∩ L_9 (lighter)"]
+    colors = ["tab:red", "tab:cyan"]
+    if cert.outside is not None and len(cert.outside):
+        sets.append(cert.outside)
+        labels.append("left side outside X_F (the test fails here)")
+        colors.append("black")
     path = plot_polytopes(
-        [cert.feasibility_set, lhs],
-        labels=["X_F^PWA(X,1,10) (darker)", "∪_i A_i(χ_i ∩ X_F) ⊕ B_i U ⊕ f_i ∩ L_9 (lighter)"],
-        colors=["tab:red", "tab:cyan"], path=out_dir / "fig5_5_car_persistent.png",
+        sets, labels=labels, colors=colors, path=out_dir / "fig5_5_car_persistent.png",
         title="Fig. 5.5: persistent feasibility test (5.20), Nu = 1, N2 = 10"
               + (" — fulfilled" if cert.certified else " — FAILS"),
         axis_labels=AXES, alpha=0.2, figsize=(7.0, 6.0),
@@ -144,6 +149,7 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
     timing["invariant_subset_s"] = round(time.perf_counter() - t, 3)
     details["invariant_1_4"] = {**inv.summary(), "volume_X_F": vol_cells,
                                 "removed_pieces": len(inv.removed),
+                                "regions_after_merging_same_law": len(inv.merged()) if inv.certified else None,
                                 "removed_volume": float(sum(P.volume() for P, _ in inv.removed))}
     progress(f"O^PWA: {inv.n_regions} regions, {inv.message}")
 

@@ -132,16 +132,34 @@ def disturbance_model_check(model: IOModel, table, n_points: int = 200, seed: in
             "max_abs_u_difference": float(np.max(diffs))}
 
 
-def _plot(table, inv, out_dir: Path) -> str:
-    from rtctl.certify.plot import plot_polytopes
+def _slice(P: Polytope, u1: float) -> Polytope:
+    """{(P(t), P(t-1), P(t-2)) | (.., I(t-1) = u1) ∈ P}."""
+    E = np.vstack([np.eye(3), np.zeros((1, 3))])
+    return P.preimage(E, np.array([0.0, 0.0, 0.0, u1]))
 
-    path = plot_polytopes(
-        [table.feasible_set, inv.union], labels=["X_F (explicit EPSAC)", f"O(X_F), {inv.n_regions} regions"],
-        colors=["tab:red", "tab:cyan"], dims=[0, 1, 3], path=out_dir / "fig5_11_clutch_invariant.png",
-        title=f"Fig. 5.11: positively invariant subset of X_F, w = {SETPOINT:g} bar (projection)",
+
+def _plot(table, inv, out_dir: Path) -> list[str]:
+    from rtctl.certify.plot import plot_polytopes
+    from rtctl.certify.union import PolytopeUnion
+
+    u_ss = SETPOINT / IOModel(**MODEL).dc_gain()
+    XF = table.feasible_set
+    sl_XF = _slice(XF, u_ss)
+    sl_O = PolytopeUnion([S for S in (_slice(pc.region, u_ss) for pc in inv.regions)
+                          if not S.is_empty() and S.is_full_dimensional()], dim=3)
+    a = plot_polytopes(
+        [sl_XF, sl_O], labels=["X_F (explicit EPSAC)", f"O(X_F) ({inv.n_regions} regions in R^4)"],
+        colors=["tab:red", "tab:cyan"], path=out_dir / "fig5_11_clutch_invariant.png",
+        title=f"Fig. 5.11: O(X_F) ⊂ X_F at I_c(t-1) = {u_ss:.4f} A (slice), w = {SETPOINT:g} bar",
+        axis_labels=("P_c(t) [bar]", "P_c(t-1) [bar]", "P_c(t-2) [bar]"), alpha=0.2, figsize=(7.0, 6.0),
+    )
+    b = plot_polytopes(
+        [XF, inv.union], labels=["X_F", "O(X_F)"], colors=["tab:red", "tab:cyan"], dims=[0, 1, 3],
+        path=out_dir / "fig5_11_clutch_invariant_projection.png",
+        title=f"O(X_F) and X_F projected on (P_c(t), P_c(t-1), I_c(t-1)), w = {SETPOINT:g} bar",
         axis_labels=AXES, alpha=0.2, figsize=(7.0, 6.0),
     )
-    return path.name
+    return [a.name, b.name]
 
 
 def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
@@ -163,7 +181,8 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
     timing["explicit_table_s"] = round(t_table, 3)
     timing["invariant_subset_s"] = round(t_inv, 3)
     vol_xf = float(table.feasible_set.volume())
-    details["recursive"] = {**inv.summary(), "volume_X_F": vol_xf}
+    details["recursive"] = {**inv.summary(), "volume_X_F": vol_xf,
+                            "regions_after_merging_same_law": len(inv.merged()) if inv.certified else None}
     progress(f"explicit table {table.n_regions} regions; O(X_F): {inv.n_regions} regions, {inv.message}")
 
     t = time.perf_counter()
@@ -183,7 +202,7 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
     details["other_setpoints"] = others
 
     t = time.perf_counter()
-    details["plots"] = [_plot(table, inv, out_dir)]
+    details["plots"] = _plot(table, inv, out_dir)
     timing["plots_s"] = round(time.perf_counter() - t, 3)
     timing["compile_time_s"] = round(timing["explicit_table_s"] + timing["invariant_subset_s"], 3)
     details["timing_s"] = timing
