@@ -233,6 +233,11 @@ class ExplicitTable:
         else:
             self._cA = None
         self._nan_u = np.full(self.n_inputs, np.nan)
+        # point location accepts θ within point_tol of a region, where the affine law may
+        # overshoot the input box by ~1e-7: clip to the box the table was compiled with
+        cons = self._meta.get("constraints") or {}
+        self._u_lo = -np.inf if cons.get("u_min") is None else float(cons["u_min"])
+        self._u_hi = np.inf if cons.get("u_max") is None else float(cons["u_max"])
         self._prepare_tree()
 
     # -- provenance -----------------------------------------------------------------------
@@ -405,7 +410,8 @@ class ExplicitTable:
         r = self._locate(th, method)
         if r < 0:
             return TableResult(self._nan_u.copy(), -1, False)
-        return TableResult(self._F0[r] @ th + self._G0[r], r, self._certified(th))
+        u = np.clip(self._F0[r] @ th + self._G0[r], self._u_lo, self._u_hi)
+        return TableResult(u, r, self._certified(th))
 
     def evaluate_sequence(self, theta, method: str = "vector") -> tuple[np.ndarray, int]:
         """The whole optimal sequence U*(θ) (n_U,) and the region; NaN/-1 outside X_F."""
@@ -448,7 +454,7 @@ class ExplicitTable:
         inside = reg >= 0
         if inside.any():
             r = reg[inside]
-            u[inside] = np.einsum("kij,kj->ki", self._F0[r], T[inside]) + self._G0[r]
+            u[inside] = np.clip(np.einsum("kij,kj->ki", self._F0[r], T[inside]) + self._G0[r], self._u_lo, self._u_hi)
         cert = np.zeros(k, dtype=bool)
         if self._cA is not None and inside.any():
             S = T[inside] @ self._cA.T - self._cb
