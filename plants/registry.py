@@ -43,6 +43,22 @@ def _two_mass(params: dict, name: str) -> Plant:
     return TwoMassMSD(_params(TwoMassParams, p, name), dt_s=dt)
 
 
+def _car(params: dict, name: str) -> Plant:
+    from plants.car_pwa import CarOnHill, CarParams
+
+    p = dict(params)
+    kw = {k: float(p.pop(k)) for k in ("y0_m", "v0_m_s", "dt_s") if k in p}
+    return CarOnHill(_params(CarParams, p, name), **kw)
+
+
+def _aircraft(params: dict, name: str) -> Plant:
+    from plants.aircraft import Aircraft, AircraftParams
+
+    p = dict(params)
+    kw = {k: float(p.pop(k)) for k in ("dt_s",) if k in p}
+    return Aircraft(_params(AircraftParams, p, name), **kw)
+
+
 @dataclass(frozen=True)
 class PlantType:
     build: Callable[[dict, str], Plant]
@@ -53,4 +69,6 @@ PLANT_TYPES: dict[str, PlantType] = {
     "msd_discrete": PlantType(_msd_discrete, "mass-spring-damper, identified discrete model (3.25), Ts = 10 ms"),
     "msd_continuous": PlantType(_msd_continuous, "mass-spring-damper m ÿ + c ẏ + k y = F (3.24), exact ZOH"),
     "two_mass_msd": PlantType(_two_mass, "2-mass non-collocated MSD with motor gain (4.8-4.14)"),
+    "car_on_hill": PlantType(_car, "car on the PWA hill (5.14, 5.17), RK4 with the true slope"),
+    "aircraft": PlantType(_aircraft, "longitudinal aircraft (3.31-3.36), RK4"),
 }

@@ -46,3 +46,22 @@ def test_sensor_faults_are_detected_counted_handled_and_the_run_stays_readable(t
     assert abs(y[np.searchsorted(t, 8.9)] - 1.8) < 1e-2  # and it still tracks afterwards
     assert data.driver_health["msd"]["counters"]["injected_sensor_faults"] == 7
     assert "nan_inputs=5" in report_text(run.result.run_dir)
+
+
+def test_every_registered_plant_runs_in_a_scenario(tmp_path):
+    """Each plant of the registry can be named in a scenario, stepped and recorded."""
+    from plants.registry import PLANT_TYPES
+    from rtctl.scenario import build_plant, PlantSection
+
+    for model in sorted(PLANT_TYPES):
+        plant = build_plant(PlantSection(name="p", model=model, period_ms=10.0))
+        data = {
+            "scenario": {"name": f"plant-{model}", "duration_s": 0.5, "clock": "sim"},
+            "plant": [{"name": "p", "model": model, "period_ms": 10.0, "held_inputs": {s: 0.0 for s in plant.inputs[1:]}}],
+            "task": [{"name": "drive", "type": "profile", "period_ms": 10.0, "output": plant.inputs[0],
+                      "times_s": [0.0, 0.2], "values": [0.0, 0.5]}],
+        }
+        run = run_scenario(parse_scenario(data, f"{model}.toml"), run_dir=tmp_path / model)
+        assert run.ok, model
+        t, y = load_run(run.result.run_dir).signal(plant.outputs[0])
+        assert len(t) == 50 and np.all(np.isfinite(y)), model
