@@ -36,6 +36,8 @@ from typing import Literal
 import cdd
 import numpy as np
 from scipy.optimize import linprog
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
 
 from rtctl.errors import SolverError
@@ -174,26 +176,53 @@ def _normalize_rows(A: np.ndarray, b: np.ndarray):
 
 
 def _unique_rows(X: np.ndarray, tol: float) -> np.ndarray:
-    """Indices of one representative per cluster of rows closer than ``tol``."""
-    if len(X) <= 1:
-        return np.arange(len(X))
-    pairs = cKDTree(X).query_pairs(r=tol, output_type="ndarray")
-    if len(pairs) == 0:
-        return np.arange(len(X))
-    parent = np.arange(len(X))
+    """Indices (ascending) of one representative per cluster of rows closer than ``tol``.
 
-    def find(i):
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    for i, j in pairs:
-        ri, rj = find(i), find(j)
-        if ri != rj:
-            parent[max(ri, rj)] = min(ri, rj)
-    roots = np.array([find(i) for i in range(len(X))])
-    return np.unique(roots)
+    Clusters are the connected components of the graph "distance <= tol" (single linkage),
+    each represented by its smallest index. Vectorised, without enumerating the pairs inside
+    a cluster (which is quadratic: Qhull returns tens of thousands of copies of a few
+    facets in 6-D): exact duplicates are collapsed with ``np.unique``, the rest is snapped to
+    grid cells of diameter tol/2 (whose members are all linked), and only cells whose
+    representatives lie within 2 tol are compared point by point.
+    """
+    m = len(X)
+    if m <= 1:
+        return np.arange(m)
+    U, first, inv = np.unique(X, axis=0, return_index=True, return_inverse=True)
+    inv = np.ravel(inv)
+    if len(U) == 1 or not tol > 0:
+        return np.sort(first)
+    d = X.shape[1]
+    keys = np.floor((U - U.min(axis=0)) * (2.0 * np.sqrt(d) / tol))
+    _, cfirst, cell = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    cell = np.ravel(cell).copy()
+    # members must lie within tol/2 of their cell's representative (pairwise within tol);
+    # the float grid can break that for huge coordinates: such points get their own cell
+    far = np.linalg.norm(U - U[cfirst[cell]], axis=1) > 0.5 * tol
+    if far.any():
+        cell[far] = len(cfirst) + np.arange(int(far.sum()))
+        cfirst = np.r_[cfirst, np.flatnonzero(far)]
+    nc = len(cfirst)
+    R = U[cfirst]
+    pairs = cKDTree(R).query_pairs(r=2.0 * tol, output_type="ndarray") if nc > 1 else np.zeros((0, 2), int)
+    if len(pairs):
+        linked = np.linalg.norm(R[pairs[:, 0]] - R[pairs[:, 1]], axis=1) <= tol
+        size = np.bincount(cell, minlength=nc)
+        check = np.flatnonzero(~linked & ((size[pairs[:, 0]] > 1) | (size[pairs[:, 1]] > 1)))
+        if len(check):
+            order = np.argsort(cell, kind="stable")
+            start = np.r_[0, np.cumsum(size)]
+            for k in check:
+                i, j = pairs[k]
+                Xi = U[order[start[i] : start[i + 1]]]
+                Xj = U[order[start[j] : start[j + 1]]]
+                linked[k] = cKDTree(Xi).count_neighbors(cKDTree(Xj), tol) > 0
+        pairs = pairs[linked]
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(nc, nc))
+    n_comp, comp = connected_components(graph, directed=False)
+    rep = np.full(n_comp, m)
+    np.minimum.at(rep, comp[cell[inv]], np.arange(m))
+    return np.sort(rep)
 
 
 def _affine_param(Ae: np.ndarray, be: np.ndarray, n: int, tol: float):
@@ -349,8 +378,13 @@ def _merge_facets(eqs: np.ndarray, tol: float) -> np.ndarray:
 
 
 def _vrep_to_hrep_fulldim(Vz, Rz, Lz, tol):
-    """H-rep (Az, bz) and extreme points (None if unbounded) of conv(Vz)+cone(Rz)+lin(Lz),
-    full-dimensional in R^k."""
+    """H-rep (Az, bz) and extreme points of conv(Vz)+cone(Rz)+lin(Lz), full-dimensional in R^k.
+
+    The extreme points (rows of Vz) are returned for bounded sets, None for unbounded ones;
+    for bounded sets the rows are irredundant. Qhull first; when its merging gives up on a
+    nearly degenerate point set (QH6271/QH6347 "wide merge", QH7088, ...), cddlib, whose
+    result is checked against the points and whose vertices are read back from its facets.
+    """
     k = Vz.shape[1]
     if len(Rz) == 0 and len(Lz) == 0:
         if k == 1:
@@ -363,12 +397,30 @@ def _vrep_to_hrep_fulldim(Vz, Rz, Lz, tol):
         try:
             hull = ConvexHull(Vz, qhull_options=opts)
         except QhullError:
-            Az, bz = _cdd_v_to_h(Vz, Rz, Lz, tol)
-            return Az, bz, None
-        eqs = _merge_facets(hull.equations, tol * 1e-2)
-        return eqs[:, :-1], -eqs[:, -1], Vz[np.sort(hull.vertices)]
-    Az, bz = _cdd_v_to_h(Vz, Rz, Lz, tol)
+            hull = None
+        if hull is not None:
+            eqs = _merge_facets(hull.equations, tol * 1e-2)
+            return eqs[:, :-1], -eqs[:, -1], Vz[np.sort(hull.vertices)]
+        Az, bz, ext = _cdd_v_to_h(Vz, Rz, Lz, tol)
+        Vext = Vz[ext]
+        rows = _facet_rows(Az, bz, Vext, tol * max(1.0, np.abs(Vz).max()))
+        return Az[rows], bz[rows], Vext
+    Az, bz, _ = _cdd_v_to_h(Vz, Rz, Lz, tol)
     return Az, bz, None
+
+
+def _facet_rows(Az: np.ndarray, bz: np.ndarray, V: np.ndarray, tol: float) -> np.ndarray:
+    """Rows of a valid H-rep of the full-dimensional conv(V) that are facets, one per
+    hyperplane: the points on row i (within ``tol``) must span a hyperplane (affine rank
+    k - 1). Any other row touches conv(V) in a lower-dimensional face and is redundant."""
+    k = Az.shape[1]
+    keep = np.zeros(len(bz), dtype=bool)
+    tight = np.abs(V @ Az.T - bz) <= tol
+    for i in np.flatnonzero(tight.sum(axis=0) >= k):
+        T = V[tight[:, i]]
+        keep[i] = np.linalg.matrix_rank(T[1:] - T[0], tol=tol) == k - 1
+    rows = np.flatnonzero(keep)
+    return rows[_unique_rows(np.hstack([Az[rows], bz[rows, None]]), tol)]
 
 
 def _cdd_v_to_h(Vz, Rz, Lz, tol):
@@ -377,6 +429,9 @@ def _cdd_v_to_h(Vz, Rz, Lz, tol):
     Each result is checked both ways: every generator satisfies every facet (nothing cut
     off), and, for pointed sets, the vertices and extreme rays of the facets' polyhedron are
     input generators (no facet missing; float cddlib can drop facets of degenerate inputs).
+    Returns (Az, bz, ext): ext indexes the rows of Vz that are the vertices of the facets'
+    polyhedron (each cddlib vertex matched to its nearest input point), None when there are
+    lines.
     """
     k = Vz.shape[1]
     G = np.vstack(
@@ -416,8 +471,11 @@ def _cdd_v_to_h(Vz, Rz, Lz, tol):
                 continue
             near = lambda X, Y: len(Y) > 0 and np.all(cKDTree(Y).query(X)[0] <= 1e3 * tol * scale)
             sound = (len(pts) == 0 or near(pts, Vz)) and (len(rays) == 0 or near(rays, Rz / np.linalg.norm(Rz, axis=1, keepdims=True)))
+            if sound:
+                ext = np.unique(cKDTree(Vz).query(pts)[1]) if len(pts) else np.zeros(0, dtype=int)
+                return Az, bz, ext
         if sound:
-            return Az, bz
+            return Az, bz, None
         last = SolverError("cddlib facets do not match the generators")
     raise SolverError(f"cddlib facet enumeration failed: {last}")
 
