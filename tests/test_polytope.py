@@ -915,3 +915,217 @@ class TestDegenerateOperands:
                   Polytope([[1.0, 0.0]], [0.0])):
             Q = pickle.loads(pickle.dumps(P))
             assert Q == P and Q.dim == P.dim
+
+
+# ---------------------------------------------------------------------------------------
+# regressions reported from the mp-QP work
+# ---------------------------------------------------------------------------------------
+
+
+def near_duplicate_facets(seed: int, n: int = 6):
+    """Random bounded polytope P0 = {A0 x <= 1} and P = P0 with n extra rows that are copies
+    of rows of A0 rotated by a random 1e-9..1e-5: P ⊆ P0 with almost the same volume, and P
+    has clusters of nearly coincident vertices where the near-parallel facets meet."""
+    rng = np.random.default_rng(seed)
+    A0 = rng.normal(size=(3 * n, n))
+    b0 = np.ones(3 * n)
+    e = 10.0 ** rng.uniform(-9, -5)
+    A = np.vstack([A0, A0[:n] + rng.normal(size=(n, n)) * e])
+    b = np.r_[b0, b0[:n]]
+    return Polytope(A, b), Polytope(A0, b0), A, b
+
+
+def single_linkage_oracle(X: np.ndarray, tol: float) -> np.ndarray:
+    """Smallest index of each connected component of {|x_i - x_j| <= tol}, by a dense
+    distance matrix and breadth-first search (independent of the library's clustering)."""
+    D = np.linalg.norm(X[:, None, :] - X[None, :, :], axis=2) <= tol
+    label = -np.ones(len(X), dtype=int)
+    for s in range(len(X)):
+        if label[s] >= 0:
+            continue
+        label[s] = s
+        stack = [s]
+        while stack:
+            i = stack.pop()
+            for j in np.flatnonzero(D[i] & (label < 0)):
+                label[j] = s
+                stack.append(j)
+    return np.unique(label)
+
+
+class TestDuplicateRowClustering:
+    """Facet merging clusters tens of thousands of Qhull facet rows (clutch-fill projection:
+    26 000 rows in 35 clusters); the vectorised clustering must equal single linkage."""
+
+    @HYP
+    @given(seed=seeds, d=st.integers(1, 7), spread=st.sampled_from([0.0, 1e-6, 0.3, 0.7, 2.0]))
+    def test_equals_single_linkage(self, seed, d, spread):
+        from rtctl.certify.polytope import _unique_rows
+
+        rng = np.random.default_rng(seed)
+        tol = 10.0 ** rng.uniform(-12, -1)
+        m = int(rng.integers(1, 90))
+        centres = rng.normal(size=(int(rng.integers(1, m + 1)), d)) * rng.choice([tol, 3 * tol, 1.0, 1e6])
+        X = centres[rng.integers(0, len(centres), m)] + rng.normal(size=(m, d)) * tol * spread
+        if rng.random() < 0.3:
+            X = np.round(X / tol) * tol  # points on the clustering grid's cell boundaries
+        np.testing.assert_array_equal(_unique_rows(X, tol), single_linkage_oracle(X, tol))
+
+    def test_chains_and_many_copies(self):
+        from rtctl.certify.polytope import _unique_rows
+
+        # a chain with steps just under tol is one cluster, just over tol is singletons
+        t = np.arange(30.0)[:, None] * np.array([[0.6, 0.8]])
+        np.testing.assert_array_equal(_unique_rows(t * 0.99e-3, 1e-3), [0])
+        np.testing.assert_array_equal(_unique_rows(t * 1.01e-3, 1e-3), np.arange(30))
+        # 35 hyperplanes, 800 noisy copies each, shuffled: one (the first) row per hyperplane
+        rng = np.random.default_rng(1)
+        H = rng.normal(size=(35, 7))
+        lab = rng.permutation(np.repeat(np.arange(35), 800))
+        X = H[lab] + rng.normal(size=(len(lab), 7)) * 1e-14
+        got = _unique_rows(X, 1e-9)
+        np.testing.assert_array_equal(got, np.sort([np.flatnonzero(lab == c)[0] for c in range(35)]))
+
+    def test_clutch_fill_projection_methods_agree(self):
+        """The set that took 42 s by the vertex method (EPSAC clutch fill, θ = 3 outputs,
+        u(t-1), disturbance, set-point: a 7-D lifted set projected onto 6-D)."""
+        from rtctl.control.epsac import Constraints, EPSACConfig, Horizons
+        from rtctl.control.iomodel import IOModel
+        from rtctl.control.realisation import realise, state_bounds
+        from rtctl.control.ssmpc import condense
+
+        model = IOModel(A=[1, -2.736, 2.515, -0.7764], B=[0, 0.234], delay=1, Ts_s=0.001)
+        cfg = EPSACConfig(horizons=Horizons(2, 10, 1), penalty="increment", lam=1e-3,
+                          constraints=Constraints(u_min=0, u_max=0.8, y_min=0, y_max=14))
+        real = realise(model, disturbance=True)
+        q = condense(real, cfg, setpoint=None)
+        lo, hi = state_bounds(real, y=(0, 14), u=(0, 0.8), n=(-1, 1))
+        lo, hi = np.r_[lo, [0.0] * q.layout.u_prev_extra, 0.0], np.r_[hi, [0.8] * q.layout.u_prev_extra, 14.0]
+        p, nu = q.Pi.shape[1], q.Xi.shape[1]
+        Th = Polytope.box(lo, hi)
+        A = np.vstack([np.hstack([-q.Pi, q.Xi]), np.hstack([Th.A, np.zeros((len(Th.b), nu))])])
+        b = np.r_[q.f, Th.b]
+        Xv = Polytope(A, b).project(range(p), method="vertex")
+        Xf = Polytope(A, b).project(range(p), method="fourier")
+        assert Xv == Xf
+        assert Xv.n_constraints == Xf.n_constraints  # both irredundant: the same facets
+        rng = np.random.default_rng(0)
+        for d in random_directions(rng, p, 10):  # support by an LP on the lifted set
+            assert Xv.support(d) == pytest.approx(lp_max(A, b, np.r_[d, np.zeros(nu)]), abs=1e-7)
+
+
+class TestNearlyDegenerateVertexSets:
+    """Clusters of nearly coincident vertices in 6-D make Qhull's merging give up
+    (QH6271 / QH6347 "wide merge")."""
+
+    def test_facets_of_clustered_vertices(self):
+        """V -> H fell back to cddlib and crashed on its missing vertices (ValueError from
+        ``Vext @ N.T``); cddlib's own completeness check had accepted a wrong result."""
+        P, _, A, b = near_duplicate_facets(6)
+        Q = Polytope.from_vertices(P.vertices)
+        assert Q == P
+        rng = np.random.default_rng(0)
+        for d in random_directions(rng, 6, 20):
+            assert Q.support(d) == pytest.approx(lp_max(A, b, d), abs=1e-6)
+        # the cached V-rep of Q describes Q's own H-rep
+        R = Polytope(Q.A, Q.b)
+        D = random_directions(rng, 6, 40)
+        np.testing.assert_allclose(R.support(D), Q.support(D), atol=1e-7)
+        assert np.all(Q.contains(Q.vertices, tol=1e-7))
+
+    def test_projection_when_qhull_refuses(self, monkeypatch):
+        """The mp-QP feasible-set projection (5 inputs, 3 parameters, 30 rows) with Qhull's
+        convex hull failing, as it did on that problem: the cddlib fallback must give the set."""
+        import rtctl.certify.polytope as poly
+        from scipy.spatial import QhullError
+
+        rng = np.random.default_rng(3)
+        Xi, Pi, f = rng.normal(size=(30, 5)), rng.normal(size=(30, 3)), rng.uniform(0.5, 1.5, 30)
+        box = Polytope.box(np.r_[-np.ones(3), np.full(5, -np.inf)], np.r_[np.ones(3), np.full(5, np.inf)])
+        L = Polytope(np.hstack([-Pi, Xi]), f) & box
+        Lv = Polytope(L.A, L.b)
+        Lv.vertices  # H -> V by the halfspace intersection, before Qhull is switched off
+
+        def refuse(*args, **kwargs):
+            raise QhullError("QH6271 qhull topology error (qh_check_dupridge): wide merge")
+
+        monkeypatch.setattr(poly, "ConvexHull", refuse)
+        X = Lv.project([0, 1, 2], method="vertex")
+        monkeypatch.undo()
+        for d in random_directions(rng, 3, 30):
+            assert X.support(d) == pytest.approx(lp_max(L.A, L.b, np.r_[d, np.zeros(5)]), abs=1e-7)
+        assert X == Polytope(L.A, L.b).project([0, 1, 2], method="vertex")
+        assert all(facet_is_supported(X, i) for i in range(X.n_constraints))
+
+    @pytest.mark.parametrize("seed", [50, 1])  # QH6347 and QH6271 in Qhull's exact merging
+    def test_volume_of_clustered_vertices(self, seed):
+        """P ⊆ P0 and P0 \\ P is a sliver of relative volume ~1e-6: vol(P0), from a
+        well-conditioned hull, brackets vol(P) (and Monte Carlo checks vol(P0))."""
+        P, P0, _, _ = near_duplicate_facets(seed)
+        v, v0 = P.volume(), P0.volume()
+        assert v0 * (1 - 1e-5) <= v <= v0 * (1 + 1e-7)
+        rng = np.random.default_rng(seed)
+        lo, hi = P0.bounding_box()
+        X = rng.uniform(lo, hi, size=(20000, 6))
+        frac = np.mean(P0.contains(X))
+        assert v0 == pytest.approx(frac * np.prod(hi - lo), rel=6 / np.sqrt(20000 * frac))
+
+    def test_volume_raises_instead_of_guessing(self, monkeypatch):
+        import rtctl.certify.polytope as poly
+        from scipy.spatial import QhullError
+
+        from rtctl.errors import SolverError
+
+        B = Polytope.box([0, 0, 0], [1, 2, 3])
+        B.vertices
+
+        def refuse(*args, **kwargs):
+            raise QhullError("QH6347 qhull precision error (qh_mergefacet): wide merge")
+
+        monkeypatch.setattr(poly, "ConvexHull", refuse)
+        with pytest.raises(SolverError):
+            B.volume()
+        assert Polytope.from_vertices([[0, 0, 0], [1, 0, 0], [0, 1, 0]]).volume() == 0.0  # flat: no Qhull
+
+
+class TestRedundancyIndices:
+    @HYP
+    @given(seed=seeds, n=st.integers(2, 4), method=st.sampled_from(["auto", "qhull", "lp", "cdd"]))
+    def test_kept_rows_are_the_irredundant_ones(self, seed, n, method):
+        rng = np.random.default_rng(seed)
+        A = rng.normal(size=(4 * n, n))
+        b = rng.uniform(0.5, 1.5, size=4 * n)
+        A, b = np.vstack([A, 2.0 * A[:2]]), np.r_[b, 2.0 * b[:2] + 1.0]  # scaled, looser copies
+        P = Polytope(A, b)
+        if not P.is_bounded():
+            return
+        Q, idx = P.remove_redundancy(method=method, return_indices=True)
+        np.testing.assert_allclose(Q.A, P.A[idx], atol=1e-12)
+        np.testing.assert_allclose(Q.b, P.b[idx], atol=1e-12)
+        assert Q == P and len(set(idx)) == len(idx)
+        # independent LPs: a row is redundant iff max of its normal over the other rows is <= b_i
+        for i in range(len(b)):
+            others = np.delete(np.arange(len(b)), i)
+            h = lp_max(P.A[others], P.b[others], P.A[i])
+            if abs(h - P.b[i]) > 1e-6:  # else undecidable at the tolerance
+                assert (i in idx) == (h > P.b[i]), (i, h, P.b[i])
+        assert Q.remove_redundancy(return_indices=True)[1].tolist() == list(range(Q.n_constraints))
+
+    def test_equalities_implicit_and_constant_rows(self):
+        A = np.array([[1.0, 0, 0], [0, 1, 0], [0, 0, 1], [-1, 0, 0], [0, -1, 0], [0, 0, -1],
+                      [1, 1, 0], [0, 0, 2]])
+        b = np.array([1.0, 1, 0, 1, 1, 0, 5, 0])  # z <= 0, -z <= 0, 2z <= 0: implicit z = 0
+        P = Polytope(A, b)
+        Q, idx = P.remove_redundancy(return_indices=True)
+        assert sorted(idx) == [0, 1, 3, 4] and Q == P and Q.affine_dim() == 2
+        np.testing.assert_allclose(Q.A, P.A[idx], atol=1e-12)
+        # explicit equality: rows are restricted to the affine hull {x = y}, rescaled
+        E = Polytope([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [1.0, 1.0]], [1.0, 1.0, 3.0, 10.0], [[1.0, -1.0]], [0.0])
+        R, jdx = E.remove_redundancy(return_indices=True)
+        assert sorted(jdx) == [0, 1] and R == E
+        hull_dir = np.array([1.0, 1.0]) / np.sqrt(2)
+        for j, i in enumerate(jdx):  # same constraint along the hull direction, unit norm
+            assert np.sign(R.A[j] @ hull_dir) == np.sign(E.A[i] @ hull_dir)
+        for S in (Polytope.empty(2), Polytope.point([1.0, 2.0])):
+            assert len(S.remove_redundancy(return_indices=True)[1]) == 0
+        assert isinstance(P.remove_redundancy(), Polytope)  # the default return is unchanged

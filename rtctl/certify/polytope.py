@@ -14,14 +14,18 @@ Engines, chosen for robustness in floating point:
   intersection about the Chebyshev centre (which also yields the irredundant rows
   without an LP per row); V -> H uses the convex hull. Lower-dimensional sets are
   handled in coordinates of their affine hull, so Qhull always sees a full-dimensional
-  problem.
+  problem. When Qhull's merging gives up on a nearly degenerate point set (clusters of
+  almost coincident vertices, "wide merge"), V -> H falls back to cddlib and then to Qhull
+  with wide merges allowed, each result checked against the points before it is used.
 * unbounded sets: cddlib's double description (``cdd``, floating point), with every
   result checked against the other representation.
 * LPs: HiGHS through :func:`scipy.optimize.linprog` with tightened feasibility tolerances.
 
-The floating-point build of cddlib is used for unbounded sets and projection by block
-elimination only: its V -> H conversion of degenerate point sets depends on the row order
-and can silently drop facets, which is why bounded sets never go through it.
+The floating-point build of cddlib is used for unbounded sets, projection by block
+elimination, and as a fallback for bounded sets only: its V -> H conversion of degenerate
+point sets depends on the row order and can silently drop facets (and its own vertex
+enumeration can then agree with the wrong facets), so a bounded result is accepted only
+after an independent check (``_verified_hull``).
 
 Nothing here performs I/O or keeps module-level mutable state; the constants below are
 immutable defaults and every method that decides something numerically takes ``tol``.
@@ -29,6 +33,7 @@ immutable defaults and every method that decides something numerically takes ``t
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -372,6 +377,34 @@ def _cdd_h_to_v(Az, bz, tol):
     return pts[_unique_rows(pts, tol)], rays, lines
 
 
+def _hull_volume(V: np.ndarray) -> float | None:
+    """Volume of the full-dimensional conv(V) (n >= 2); None if Qhull cannot triangulate it.
+
+    Qhull with exact merging first (its hull must contain every point). When that merging
+    gives up (QH6271/QH6347 "wide merge" on clusters of nearly coincident vertices, seen in
+    5-D and up), Qhull triangulates joggled points ("QJ") and the volume is the sum of the
+    cones from the centroid over that triangulation's facets, built from the *original*
+    points: the joggle then only decides the combinatorics, and the value is off by folds
+    of the joggle's size (relative 4e-8 or less on 40 random 6-D polytopes with near-parallel
+    facet pairs), where Qhull's own volume of the joggled points was off by up to 3e-5. Options that allow wide merges
+    (Q12) are not used: they returned volumes 1e-4 off with no outward sign of trouble.
+    """
+    n = V.shape[1]
+    try:
+        hull = ConvexHull(V, qhull_options=_qhull_options(n))
+    except QhullError:
+        hull = None
+    if hull is not None:
+        delta = 1e-9 * max(1.0, np.abs(V).max())
+        if np.max(V @ hull.equations[:, :-1].T + hull.equations[:, -1]) <= delta:
+            return float(hull.volume)
+    try:
+        hull = ConvexHull(V, qhull_options="QJ")
+    except QhullError:
+        return None
+    return float(np.abs(np.linalg.det(V[hull.simplices] - V.mean(axis=0))).sum() / math.factorial(n))
+
+
 def _merge_facets(eqs: np.ndarray, tol: float) -> np.ndarray:
     """Unique hyperplanes among Qhull's (normal, offset) rows."""
     return eqs[_unique_rows(eqs, tol)]
@@ -381,32 +414,95 @@ def _vrep_to_hrep_fulldim(Vz, Rz, Lz, tol):
     """H-rep (Az, bz) and extreme points of conv(Vz)+cone(Rz)+lin(Lz), full-dimensional in R^k.
 
     The extreme points (rows of Vz) are returned for bounded sets, None for unbounded ones;
-    for bounded sets the rows are irredundant. Qhull first; when its merging gives up on a
-    nearly degenerate point set (QH6271/QH6347 "wide merge", QH7088, ...), cddlib, whose
-    result is checked against the points and whose vertices are read back from its facets.
+    for bounded sets the rows are irredundant. Bounded sets go through Qhull with a centrum
+    pre-merge; when Qhull gives up on a nearly degenerate point set (QH6271/QH6347 "wide
+    merge", QH7088, ...), cddlib and then Qhull allowing wide merges are tried, each result
+    accepted only after :func:`_verified_hull` has checked it against the points.
     """
     k = Vz.shape[1]
-    if len(Rz) == 0 and len(Lz) == 0:
-        if k == 1:
-            lo, hi = Vz[:, 0].min(), Vz[:, 0].max()
-            return np.array([[1.0], [-1.0]]), np.array([hi, -lo]), np.array([[lo], [hi]])
-        # centrum pre-merge: points coplanar up to float noise give one facet, not a fan
-        # of sliver facets with scattered normals
-        merge = 1e-9 * max(1.0, np.abs(Vz).max())
-        opts = f"{'Qx ' if k > 4 else ''}C{merge:.3g}"
+    if len(Rz) or len(Lz):
+        Az, bz = _cdd_v_to_h(Vz, Rz, Lz, tol)
+        return Az, bz, None
+    if k == 1:
+        lo, hi = Vz[:, 0].min(), Vz[:, 0].max()
+        return np.array([[1.0], [-1.0]]), np.array([hi, -lo]), np.array([[lo], [hi]])
+    # centrum pre-merge: points coplanar up to float noise give one facet, not a fan of
+    # sliver facets with scattered normals
+    merge = 1e-9 * max(1.0, np.abs(Vz).max())
+    opts = f"{'Qx ' if k > 4 else ''}C{merge:.3g}"
+    try:
+        hull = ConvexHull(Vz, qhull_options=opts)
+    except QhullError as exc:
+        last: Exception = exc
+    else:
+        eqs = _merge_facets(hull.equations, tol * 1e-2)
+        return eqs[:, :-1], -eqs[:, -1], Vz[np.sort(hull.vertices)]
+    verify = lambda Az, bz: _verified_hull(Az, bz, Vz, tol)
+    attempts = [lambda: _cdd_v_to_h(Vz, Rz, Lz, tol, verify)]
+    for retry in (f"{opts} Q12", "Qx Q12", "Qx Q12 Q14"):
+        attempts.append(lambda o=retry: verify(*_qhull_facets(Vz, o, tol)))
+    for attempt in attempts:
         try:
-            hull = ConvexHull(Vz, qhull_options=opts)
-        except QhullError:
-            hull = None
-        if hull is not None:
-            eqs = _merge_facets(hull.equations, tol * 1e-2)
-            return eqs[:, :-1], -eqs[:, -1], Vz[np.sort(hull.vertices)]
-        Az, bz, ext = _cdd_v_to_h(Vz, Rz, Lz, tol)
-        Vext = Vz[ext]
-        rows = _facet_rows(Az, bz, Vext, tol * max(1.0, np.abs(Vz).max()))
-        return Az[rows], bz[rows], Vext
-    Az, bz, _ = _cdd_v_to_h(Vz, Rz, Lz, tol)
-    return Az, bz, None
+            return attempt()
+        except (QhullError, SolverError) as exc:
+            last = exc
+    raise SolverError(f"facet enumeration failed on a nearly degenerate point set: {last}")
+
+
+def _qhull_facets(Vz: np.ndarray, opts: str, tol: float):
+    """Unverified (Az, bz) of conv(Vz) from Qhull with options ``opts``."""
+    hull = ConvexHull(Vz, qhull_options=opts)
+    eqs = _merge_facets(hull.equations, tol * 1e-2)
+    return eqs[:, :-1], -eqs[:, -1]
+
+
+def _verified_hull(Az: np.ndarray, bz: np.ndarray, Vz: np.ndarray, tol: float):
+    """Check a candidate H-rep of the full-dimensional conv(Vz); return (Az, bz, Vext) with
+    the rows reduced to facets and Vext the extreme points, or raise SolverError.
+
+    Sound: every point satisfies every row (within tol * scale). Complete: every vertex of
+    {Az z <= bz}, enumerated independently (Qhull's halfspace intersection about the
+    centroid, cddlib if that fails), is an input point or lies in conv(Vz) (an LP; on
+    degenerate input the enumeration can return spurious inner points), so no facet is
+    missing. Vext are the input points at which the tight rows have rank k, and the rows
+    kept are those on which Vext spans a hyperplane (the others are implied).
+    """
+    k = Vz.shape[1]
+    scale = max(1.0, np.abs(Vz).max())
+    Az, bz, zero = _normalize_rows(np.asarray(Az, dtype=float), np.asarray(bz, dtype=float))
+    Az, bz = Az[~zero], bz[~zero]
+    if len(bz) <= k or np.max(Az @ Vz.T - bz[:, None], initial=0.0) > tol * scale:
+        raise SolverError("facets cut off generators")
+    try:
+        pts = _hrep_to_vrep_bounded(Az, bz, Vz.mean(axis=0), tol)[0]
+    except (QhullError, SolverError):
+        pts, rays, lines = _cdd_h_to_v(Az, bz, tol)
+        if len(rays) or len(lines):
+            raise SolverError("facets of a bounded point set describe an unbounded set") from None
+    far = pts[cKDTree(Vz).query(pts)[0] > 1e3 * tol * scale]
+    for x in far:
+        if _dist_to_hull_l1(Vz, x) > 1e3 * tol * scale:
+            raise SolverError("facets miss part of the generators' hull (a facet is missing)")
+    tight = np.abs(Vz @ Az.T - bz) <= tol * scale
+    is_vertex = np.zeros(len(Vz), dtype=bool)
+    for i in np.flatnonzero(tight.sum(axis=1) >= k):
+        is_vertex[i] = np.linalg.matrix_rank(Az[tight[i]]) == k
+    Vext = Vz[is_vertex]
+    rows = _facet_rows(Az, bz, Vext, tol * scale)
+    if len(rows) <= k:
+        raise SolverError("too few facets for a bounded full-dimensional set")
+    return Az[rows], bz[rows], Vext
+
+
+def _dist_to_hull_l1(V: np.ndarray, x: np.ndarray) -> float:
+    """L1 distance of x to conv(V) (LP: min |V^T l - x|_1, l >= 0, sum l = 1)."""
+    m, k = V.shape
+    A_eq = np.vstack([np.hstack([V.T, np.eye(k), -np.eye(k)]), np.r_[np.ones(m), np.zeros(2 * k)][None, :]])
+    # HiGHS directly: cddlib's simplex is slow on this wide LP (one column per point)
+    res = linprog(np.r_[np.zeros(m), np.ones(2 * k)], A_eq=A_eq, b_eq=np.r_[x, 1.0], bounds=(0.0, None), method="highs")
+    if res.status != 0:
+        raise SolverError(f"hull-distance LP failed: {res.message}")
+    return float(res.fun)
 
 
 def _facet_rows(Az: np.ndarray, bz: np.ndarray, V: np.ndarray, tol: float) -> np.ndarray:
@@ -423,15 +519,14 @@ def _facet_rows(Az: np.ndarray, bz: np.ndarray, V: np.ndarray, tol: float) -> np
     return rows[_unique_rows(np.hstack([Az[rows], bz[rows, None]]), tol)]
 
 
-def _cdd_v_to_h(Vz, Rz, Lz, tol):
+def _cdd_v_to_h(Vz, Rz, Lz, tol, verify=None):
     """Facets of conv(Vz)+cone(Rz)+lin(Lz) with cddlib, tried in several row orders.
 
     Each result is checked both ways: every generator satisfies every facet (nothing cut
     off), and, for pointed sets, the vertices and extreme rays of the facets' polyhedron are
     input generators (no facet missing; float cddlib can drop facets of degenerate inputs).
-    Returns (Az, bz, ext): ext indexes the rows of Vz that are the vertices of the facets'
-    polyhedron (each cddlib vertex matched to its nearest input point), None when there are
-    lines.
+    ``verify`` (bounded point sets) replaces the completeness check: it is called with each
+    sound (Az, bz), raises SolverError to reject it, and its result is returned.
     """
     k = Vz.shape[1]
     G = np.vstack(
@@ -463,6 +558,12 @@ def _cdd_v_to_h(Vz, Rz, Lz, tol):
             and np.max(Az @ Rz.T, initial=0.0) <= tol
             and np.max(np.abs(Az @ Lz.T), initial=0.0) <= tol
         )
+        if sound and verify is not None:
+            try:
+                return verify(Az, bz)
+            except (QhullError, SolverError) as exc:
+                last = exc
+                continue
         if sound and len(Lz) == 0:
             try:
                 pts, rays, _ = _cdd_h_to_v(Az, bz, tol)
@@ -471,11 +572,8 @@ def _cdd_v_to_h(Vz, Rz, Lz, tol):
                 continue
             near = lambda X, Y: len(Y) > 0 and np.all(cKDTree(Y).query(X)[0] <= 1e3 * tol * scale)
             sound = (len(pts) == 0 or near(pts, Vz)) and (len(rays) == 0 or near(rays, Rz / np.linalg.norm(Rz, axis=1, keepdims=True)))
-            if sound:
-                ext = np.unique(cKDTree(Vz).query(pts)[1]) if len(pts) else np.zeros(0, dtype=int)
-                return Az, bz, ext
         if sound:
-            return Az, bz, None
+            return Az, bz
         last = SolverError("cddlib facets do not match the generators")
     raise SolverError(f"cddlib facet enumeration failed: {last}")
 
@@ -498,6 +596,7 @@ class _Canon:
     centre: np.ndarray | None = None  # relative Chebyshev centre (z coordinates), None: not computed
     radius: float | None = None  # relative Chebyshev radius, None: not computed
     bounded: bool = True
+    rows: np.ndarray | None = None  # row of the polytope's A that each row of Az comes from
 
     @property
     def k(self) -> int:
@@ -803,7 +902,17 @@ class Polytope:
         return centre, float(r)
 
     def volume(self) -> float:
-        """n-dimensional volume: 0 for empty or lower-dimensional sets, inf if unbounded."""
+        """n-dimensional volume: 0 for empty or lower-dimensional sets, inf if unbounded.
+
+        Computed by Qhull from the vertices. On nearly degenerate vertex sets (clusters of
+        vertices where facets are almost parallel), where Qhull's exact merging gives up
+        with QH6271/QH6347 "wide merge", the volume is summed over a triangulation of
+        joggled points evaluated at the true vertices (relative error of the joggle's order,
+        ~1e-8; see ``_hull_volume``). Degenerate sets (no interior at ``TOL``: the canonical
+        description finds their implicit equalities) have volume exactly 0 without Qhull. If
+        Qhull cannot triangulate even the joggled points, :class:`~rtctl.errors.SolverError`
+        is raised rather than a number from a failed triangulation.
+        """
         c = self._canon()
         if c.empty or c.k < self._n:
             return 0.0
@@ -812,7 +921,10 @@ class Polytope:
         V = self.vertices
         if self._n == 1:
             return float(V.max() - V.min())
-        return float(ConvexHull(V, qhull_options=_qhull_options(self._n)).volume)
+        vol = _hull_volume(V - c.x0)
+        if vol is None:
+            raise SolverError(f"volume: Qhull could not triangulate the {len(V)} vertices, even joggled")
+        return vol
 
     # -- membership, support, containment -------------------------------------------------
 
@@ -1099,7 +1211,9 @@ class Polytope:
             return _project_block(self, dims)
         raise ValueError(f"unknown projection method {method!r}")
 
-    def remove_redundancy(self, *, method: Literal["auto", "qhull", "lp", "cdd"] = "auto") -> Polytope:
+    def remove_redundancy(
+        self, *, method: Literal["auto", "qhull", "lp", "cdd"] = "auto", return_indices: bool = False
+    ) -> Polytope | tuple[Polytope, np.ndarray]:
         """Same set with irredundant rows; implicit equalities become explicit equalities.
 
         Equalities come out as an orthonormal basis of the affine hull's normal space and
@@ -1107,16 +1221,29 @@ class Polytope:
         halfspace intersection, LP-free; the default for bounded sets), "lp" (one certified
         LP per row; the default otherwise), "cdd" (cddlib's own floating-point redundancy
         LPs, uncertified; falls back to "lp" on a cddlib numerical failure).
+
+        ``return_indices=True`` returns ``(P, idx)`` instead: ``P.A[j]``, ``P.b[j]`` is the
+        kept inequality row ``idx[j]`` of ``self.A``, ``self.b`` (the same row when ``self``
+        has no equalities, explicit or implicit; otherwise that row restricted to the affine
+        hull and rescaled to unit norm). Rows that are redundant, implicit equalities, or
+        constant on the affine hull are not in ``idx``; of several rows describing the same
+        facet one is kept. The empty set and points give an empty ``idx``.
         """
+        P, rows = self._irredundant(method)
+        return (P, rows) if return_indices else P
+
+    def _irredundant(self, method: str) -> tuple[Polytope, np.ndarray]:
         if self._cache.get("minimal") and method == "auto":
-            return self
+            return self, np.arange(len(self._b))
         c = self._canon()
         n = self._n
+        none = np.zeros(0, dtype=int)
         if c.empty:
-            return Polytope.empty(n)
+            return Polytope.empty(n), none
         if c.k == 0:
-            return Polytope._raw(np.zeros((0, n)), np.zeros(0), c.W.T, c.W.T @ c.x0,
-                                 {"canon": c, "minimal": True, **_vcache(self)})
+            P = Polytope._raw(np.zeros((0, n)), np.zeros(0), c.W.T, c.W.T @ c.x0,
+                              {"canon": c, "minimal": True, **_vcache(self)})
+            return P, none
         if method == "auto":
             method = "qhull" if c.bounded else "lp"
         if method == "qhull":
@@ -1134,15 +1261,17 @@ class Polytope:
                 keep = _irredundant_lp(c.Az, c.bz, TOL)
         else:
             raise ValueError(f"unknown redundancy method {method!r}")
+        keep = np.asarray(keep, dtype=int)
         Az, bz = c.Az[keep], c.bz[keep]
         A = Az @ c.N.T
         b = bz + A @ c.x0
-        canon = _Canon(**{**c.__dict__, "Az": Az, "bz": bz})
+        canon = _Canon(**{**c.__dict__, "Az": Az, "bz": bz, "rows": np.arange(len(keep))})
         cache = {"canon": canon, "minimal": True}
         vr = self._cache.get("vrep")
         if vr is not None:
             cache["vrep"] = _VRep(vr.vertices, vr.rays, vr.lines, np.arange(len(keep)))
-        return Polytope._raw(A, b, c.W.T, c.W.T @ c.x0, cache)
+        rows = c.rows[keep] if c.rows is not None else keep
+        return Polytope._raw(A, b, c.W.T, c.W.T @ c.x0, cache), rows
 
     # -- sampling ---------------------------------------------------------------------------
 
@@ -1257,6 +1386,7 @@ def _compute_canon(A, b, Ae, be, tol, ball=None) -> _Canon:
     n = A.shape[1]
     if len(Ae):
         ball = None
+    idx = np.arange(len(A))
     while True:
         par = _affine_param(Ae, be, n, tol)
         if par is None:
@@ -1271,9 +1401,9 @@ def _compute_canon(A, b, Ae, be, tol, ball=None) -> _Canon:
             return _Canon(empty=True)
         live = ~const
         Az, bz = Az[live] / norms[live, None], bz[live] / norms[live]
-        A_live, b_live = A[live], b[live]
+        A_live, b_live, idx = A[live], b[live], idx[live]
         if k == 0:
-            return _Canon(False, x0, N, W, Az, bz, np.zeros(0), 0.0, True)
+            return _Canon(False, x0, N, W, Az, bz, np.zeros(0), 0.0, True, idx)
         if ball is not None and len(Az) == len(A):
             centre, r = ball
         else:
@@ -1283,15 +1413,15 @@ def _compute_canon(A, b, Ae, be, tol, ball=None) -> _Canon:
             return _Canon(empty=True)
         if r > tol:
             bounded = r < np.inf and _is_bounded_fulldim(Az, tol)
-            return _Canon(False, x0, N, W, Az, bz, centre, r, bounded)
+            return _Canon(False, x0, N, W, Az, bz, centre, r, bounded, idx)
         imp = _implicit_rows(Az, bz, tol)
         if len(imp) == 0:  # thin but strictly feasible everywhere: keep as full-dimensional
             bounded = _is_bounded_fulldim(Az, tol)
-            return _Canon(False, x0, N, W, Az, bz, centre, max(r, 0.0), bounded)
+            return _Canon(False, x0, N, W, Az, bz, centre, max(r, 0.0), bounded, idx)
         rest = np.setdiff1d(np.arange(len(bz)), imp)
         Ae = np.vstack([Ae, A_live[imp]])
         be = np.r_[be, b_live[imp]]
-        A, b = A_live[rest], b_live[rest]
+        A, b, idx = A_live[rest], b_live[rest], idx[rest]
 
 
 def _compute_vrep(c: _Canon, centre: np.ndarray | None, n: int, tol: float) -> _VRep:
@@ -1333,7 +1463,9 @@ def _from_generators(V: np.ndarray, R: np.ndarray, L: np.ndarray, tol: float) ->
     V = V[_unique_rows(V, tol * 1e-2 * scale)]
     x0 = V.mean(axis=0)
     D = np.vstack([V - x0, R, L])
-    _, _, Vt = np.linalg.svd(D, full_matrices=True)
+    # right singular vectors of the tall D from its n x n QR triangle: a full SVD of D would
+    # also build the (m x m) left factor (35 s for 25 000 projected vertices)
+    _, _, Vt = np.linalg.svd(np.linalg.qr(D, mode="r") if len(D) > n else D, full_matrices=True)
     spread = np.ptp((V - x0) @ Vt.T, axis=0)
     moves = np.zeros(n, dtype=bool)
     if len(R) or len(L):
@@ -1344,7 +1476,7 @@ def _from_generators(V: np.ndarray, R: np.ndarray, L: np.ndarray, tol: float) ->
     k = N.shape[1]
     Ae, be = W.T, W.T @ x0
     if k == 0:
-        canon = _Canon(False, x0, N, W, np.zeros((0, 0)), np.zeros(0), np.zeros(0), 0.0, True)
+        canon = _Canon(False, x0, N, W, np.zeros((0, 0)), np.zeros(0), np.zeros(0), 0.0, True, np.zeros(0, dtype=int))
         vrep = _VRep(x0[None, :].copy(), np.zeros((0, n)), np.zeros((0, n)), np.zeros(0, dtype=int))
         return Polytope._raw(np.zeros((0, n)), np.zeros(0), Ae, be, {"canon": canon, "vrep": vrep, "minimal": True})
     Vz, Rz, Lz = (V - x0) @ N, R @ N, L @ N
@@ -1352,7 +1484,8 @@ def _from_generators(V: np.ndarray, R: np.ndarray, L: np.ndarray, tol: float) ->
     A = Az @ N.T
     b = bz + A @ x0
     bounded = len(R) == 0 and len(L) == 0
-    cache: dict = {"minimal": bounded, "canon": _Canon(False, x0, N, W, Az, bz, None, None, bounded)}
+    canon = _Canon(False, x0, N, W, Az, bz, None, None, bounded, np.arange(len(bz)))
+    cache: dict = {"minimal": bounded, "canon": canon}
     if bounded:
         cache["vrep"] = _VRep(x0 + Vext @ N.T, np.zeros((0, n)), np.zeros((0, n)), np.arange(len(bz)))
     return Polytope._raw(A, b, Ae, be, cache)
