@@ -15,8 +15,8 @@ Engines, chosen for robustness in floating point:
   without an LP per row); V -> H uses the convex hull. Lower-dimensional sets are
   handled in coordinates of their affine hull, so Qhull always sees a full-dimensional
   problem. When Qhull's merging gives up on a nearly degenerate point set (clusters of
-  almost coincident vertices, "wide merge"), V -> H falls back to cddlib and then to Qhull
-  with wide merges allowed, each result checked against the points before it is used.
+  almost coincident vertices, "wide merge"), V -> H falls back to Qhull with wide merges
+  allowed and then to cddlib, each result checked against the points before it is used.
 * unbounded sets: cddlib's double description (``cdd``, floating point), with every
   result checked against the other representation.
 * LPs: HiGHS through :func:`scipy.optimize.linprog` with tightened feasibility tolerances.
@@ -416,8 +416,9 @@ def _vrep_to_hrep_fulldim(Vz, Rz, Lz, tol):
     The extreme points (rows of Vz) are returned for bounded sets, None for unbounded ones;
     for bounded sets the rows are irredundant. Bounded sets go through Qhull with a centrum
     pre-merge; when Qhull gives up on a nearly degenerate point set (QH6271/QH6347 "wide
-    merge", QH7088, ...), cddlib and then Qhull allowing wide merges are tried, each result
-    accepted only after :func:`_verified_hull` has checked it against the points.
+    merge", QH7088, ...), Qhull allowing wide merges (Q12, then Q14) and then cddlib are
+    tried, each result accepted only after :func:`_verified_hull` has checked it against the
+    points (the wide-merge hulls are often wrong: points 0.8 outside a facet were seen).
     """
     k = Vz.shape[1]
     if len(Rz) or len(Lz):
@@ -438,9 +439,8 @@ def _vrep_to_hrep_fulldim(Vz, Rz, Lz, tol):
         eqs = _merge_facets(hull.equations, tol * 1e-2)
         return eqs[:, :-1], -eqs[:, -1], Vz[np.sort(hull.vertices)]
     verify = lambda Az, bz: _verified_hull(Az, bz, Vz, tol)
-    attempts = [lambda: _cdd_v_to_h(Vz, Rz, Lz, tol, verify)]
-    for retry in (f"{opts} Q12", "Qx Q12", "Qx Q12 Q14"):
-        attempts.append(lambda o=retry: verify(*_qhull_facets(Vz, o, tol)))
+    attempts = [lambda o=retry: verify(*_qhull_facets(Vz, o, tol)) for retry in (f"{opts} Q12", "Qx Q12 Q14")]
+    attempts.append(lambda: _cdd_v_to_h(Vz, Rz, Lz, tol, verify))
     for attempt in attempts:
         try:
             return attempt()
