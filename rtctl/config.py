@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import tomllib
 import types
 import typing
+from pathlib import Path
 from typing import Any, Mapping
 
 from rtctl.errors import ConfigError
@@ -97,3 +99,15 @@ def parse_section(cls, table: Mapping[str, Any], *, file: str, key: str = ""):
         raise
     except ValueError as exc:  # model/parameter validation inside the dataclass
         raise ConfigError(str(exc), file=file, key=key or cls.__name__) from None
+
+
+def read_toml(path: str | Path, what: str) -> tuple[dict, str]:
+    """Parse a TOML file; ConfigError naming the file if it is missing or not valid TOML."""
+    path = Path(path)
+    file = str(path)
+    if not path.is_file():
+        raise ConfigError(f"{what} file not found", file=file)
+    try:
+        return tomllib.loads(path.read_text()), file
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"not valid TOML: {exc}", file=file) from None

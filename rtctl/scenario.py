@@ -13,14 +13,13 @@ raises ``ConfigError`` naming the file and key.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from plants.registry import PLANT_TYPES
-from rtctl.config import parse_section
+from rtctl.config import parse_section, read_toml
 from rtctl.errors import ConfigError
 from rtctl.signals import parse_signal
 from rtctl.tasklib import TASK_TYPES
@@ -95,14 +94,7 @@ def default_scenario_path() -> Path:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    path = Path(path)
-    file = str(path)
-    if not path.is_file():
-        raise ConfigError("scenario file not found", file=file)
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"not valid TOML: {exc}", file=file) from None
+    data, file = read_toml(path, "scenario")
     return parse_scenario(data, file)
 
 

@@ -15,11 +15,10 @@ Unknown keys and wrong types are errors naming the key and the file (``ConfigErr
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rtctl.config import parse_section
+from rtctl.config import parse_section, read_toml
 from rtctl.control.epsac import Constraints, EPSACConfig, Horizons, Penalty
 from rtctl.errors import ConfigError
 from rtctl.tasklib.epsac_task import IOModelConfig
@@ -110,14 +109,7 @@ _REQUIRED = ("spec", "model", "horizons", "constraints")
 
 
 def load_spec(path: str | Path) -> ControllerSpec:
-    path = Path(path)
-    file = str(path)
-    if not path.is_file():
-        raise ConfigError("spec file not found", file=file)
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"not valid TOML: {exc}", file=file) from None
+    data, file = read_toml(path, "spec")
     unknown = [k for k in data if k not in _SECTIONS]
     if unknown:
         raise ConfigError(f"unknown section (known: {', '.join(_SECTIONS)})", file=file, key=unknown[0])
