@@ -14,6 +14,7 @@ Errors in the user's input print one line ``rtctl: error: ...`` and exit with st
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import sys
 from pathlib import Path
@@ -21,6 +22,11 @@ from pathlib import Path
 from rtctl.errors import ConfigError, RtctlError
 
 EXIT_USAGE = 2
+
+# Modules that add subcommands: each has ``add_commands(subparsers)``, which registers its
+# parsers with ``set_defaults(fn=...)``; ``fn(args) -> int`` is called like the ones below.
+# Keep the imports inside those modules' command functions light (``rtctl --help`` loads them).
+COMMAND_MODULES: tuple[str, ...] = ()
 
 
 def _cmd_validate(args) -> int:
@@ -176,6 +182,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("name")
     s.add_argument("bench_args", nargs=argparse.REMAINDER)
     s.set_defaults(fn=_cmd_bench)
+
+    for module in COMMAND_MODULES:
+        importlib.import_module(module).add_commands(sub)
     return p
 
 
