@@ -14,11 +14,16 @@ from typing import Mapping
 
 @dataclass
 class DriverHealth:
-    """Health counters of a driver (stale frames, plant faults, ...)."""
+    """Health counters of a driver (stale frames, plant faults, ...).
+
+    ``counters`` are integer fault/traffic counts (the report prints the non-zero ones);
+    ``details`` is free-form structured data (e.g. per-frame latency of a CAN driver).
+    """
 
     ok: bool = True
     counters: dict = field(default_factory=dict)
     message: str = ""
+    details: dict = field(default_factory=dict)
 
 
 class Driver(ABC):

@@ -3,6 +3,13 @@
 ``read(t)`` returns the plant outputs at t (with optional injected sensor faults);
 ``write(t, commands)`` holds the commands and advances the plant by the group period.
 Actuator inputs of the plant that no task produces are held at configured constants.
+
+With ``frames`` (the plant ECU's :class:`~drivers.frames.FrameSet`) the driver applies what the
+CAN path does to the values, through the same cantools encode/decode: every signal a frame
+carries is quantised and saturated by its DBC scaling, and refreshed only at the releases
+where its frame is due (every ``cycle / period`` releases, sample-and-hold in between), for
+sensors and for commands alike. Outputs no frame carries (ground truth) pass unchanged. This
+is the reference a lockstep run over a bus must reproduce exactly.
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ from dataclasses import dataclass
 from typing import Mapping
 
 from drivers.base import Driver, DriverHealth
+from drivers.frames import FrameSet
 from plants.base import Plant
 
 
@@ -34,6 +42,7 @@ class InProcessPlantDriver(Driver):
         *,
         held_inputs: Mapping[str, float] | None = None,
         sensor_faults: list[SensorFault] | None = None,
+        frames: FrameSet | None = None,
     ):
         held = dict(held_inputs or {})
         actuators = tuple(s for s in plant.inputs if s not in held)
@@ -45,12 +54,27 @@ class InProcessPlantDriver(Driver):
         self._faults = list(sensor_faults or [])
         self._injected = 0
         self._nonfinite_outputs = 0
+        self.frames = frames
+        if frames is not None:
+            self._out_frames = [(f, f.cycle_steps(period_s)) for f in frames.frames_for(plant.outputs)]
+            self._in_frames = [(f, f.cycle_steps(period_s)) for f in frames.frames_for(plant.inputs)]
 
     def configure(self) -> None:
         self.plant.reset()
+        self._q_out: dict[str, float] = {}
+        self._q_in: dict[str, float] = {}
+
+    def _step_of(self, t_s: float) -> int:
+        return int(round(t_s / self.period_s))
 
     def read(self, t_s: float) -> dict[str, float]:
         out = self.plant.output()
+        if self.frames is not None:
+            k = self._step_of(t_s)
+            for f, m in self._out_frames:
+                if k % m == 0:
+                    self._q_out.update(self.frames.quantise(f, out))
+            out.update(self._q_out)
         for f in self._faults:
             if f.t_s <= t_s + 1e-12 < f.t_s + f.duration_s:
                 out[f.signal] = f.value
@@ -64,6 +88,12 @@ class InProcessPlantDriver(Driver):
     def write(self, t_s: float, commands: Mapping[str, float]) -> None:
         inputs = dict(self._held)
         inputs.update(commands)
+        if self.frames is not None:
+            k = self._step_of(t_s)
+            for f, m in self._in_frames:
+                if k % m == 0:
+                    self._q_in.update(self.frames.quantise(f, inputs))
+            inputs.update(self._q_in)
         self.plant.step(self.period_s, inputs)
 
     def health(self) -> DriverHealth:

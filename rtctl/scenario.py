@@ -1,8 +1,10 @@
 """Scenario files (TOML): plants, drivers, tasks, rates, duration, output directory.
 
     [scenario]   name, duration_s, clock = "real" | "sim", tick_ms, output_dir
-    [[plant]]    name, model (see plants.registry), driver = "inprocess", period_ms,
-                 params = {...}, held_inputs = {signal = value}, [[plant.sensor_faults]]
+    [can]        bus = "auto" | spec | "simtime", mode, bitrate, stuffing, ... (CanSection)
+    [[plant]]    name, model (see plants.registry), driver = "inprocess" | "can", period_ms,
+                 params = {...}, held_inputs = {signal = value}, [[plant.sensor_faults]],
+                 dbc_quantise (inprocess), [[plant.can_faults]] and ecu_phase_ms (can)
     [[task]]     name, type (see rtctl.tasklib), period_ms, type-specific keys
 
 ``load_scenario(path)`` parses and validates everything that can be checked before a run
@@ -59,6 +61,32 @@ class SensorFaultConfig:
 
 
 @dataclass(frozen=True)
+class CanFaultConfig:
+    """A transmit fault of a plant ECU (plants.ecu.EcuFault): drop, delay, duplicate, bad_crc,
+    counter_jump, unknown_id; ``t_s`` is run time."""
+
+    kind: str
+    t_s: float
+    frame: str = ""
+    count: int = 1
+    delay_ms: float = 0.0
+    jump: int = 4
+    frame_id: int = 0x6FF
+
+    def __post_init__(self):
+        self.fault()  # validates
+
+    def fault(self):
+        from plants.ecu import EcuFault
+
+        return EcuFault(self.kind, self.t_s, self.frame, self.count, self.delay_ms, self.jump, self.frame_id)
+
+    def cli(self) -> str:
+        return (f"kind={self.kind},t={self.t_s!r},count={self.count},delay_ms={self.delay_ms!r},jump={self.jump},"
+                f"id={self.frame_id}" + (f",frame={self.frame}" if self.frame else ""))
+
+
+@dataclass(frozen=True)
 class PlantSection:
     name: str
     model: str
@@ -67,6 +95,45 @@ class PlantSection:
     params: dict[str, Any] = field(default_factory=dict)
     held_inputs: dict[str, Any] = field(default_factory=dict)
     sensor_faults: list[SensorFaultConfig] = field(default_factory=list)
+    dbc_quantise: bool = False  # inprocess: apply the ECU frames' DBC scaling and cycles (the CAN path's values)
+    can_faults: list[CanFaultConfig] = field(default_factory=list)  # can: faults the ECU injects when sending
+    ecu_phase_ms: float = 0.0  # can on the simulated-time bus: the ECU's tick phase
+
+
+@dataclass(frozen=True)
+class CanSection:
+    """[can]: how CAN plants are reached.
+
+    ``bus``: "auto" (vcan0 if present or creatable, else a local hub started for the run and
+    stopped after it), a bus spec (socketcan:IFACE, remote:ws://HOST:PORT/, virtual:NAME) or
+    "simtime" (simulated-time CAN with in-process ECUs; sim clock only). ``mode``: "free"
+    (ECU processes on the real clock) or "lockstep" (deterministic); default free on the real
+    clock and lockstep on the simulated one.
+    """
+
+    bus: str = "auto"
+    mode: str = ""
+    bitrate: int = 500_000
+    stuffing: str = "worst"
+    startup_timeout_s: float = 20.0
+    lockstep_timeout_s: float = 2.0
+    ecu_rt_priority: int = 0
+    ecu_cpus: list[int] = field(default_factory=list)
+
+    def __post_init__(self):
+        if self.mode not in ("", "free", "lockstep"):
+            raise ValueError(f"mode must be 'free' or 'lockstep', got {self.mode!r}")
+        if self.stuffing not in ("worst", "exact", "none"):
+            raise ValueError(f"stuffing must be 'worst', 'exact' or 'none', got {self.stuffing!r}")
+        if self.bus not in ("auto", "simtime"):
+            from drivers.canlink import parse_bus_spec
+
+            parse_bus_spec(self.bus)
+        if not 0 <= self.ecu_rt_priority <= 99:
+            raise ValueError(f"ecu_rt_priority must be 0..99, got {self.ecu_rt_priority}")
+
+    def resolved_mode(self, clock: str) -> str:
+        return self.mode or ("lockstep" if clock == "sim" else "free")
 
 
 @dataclass
@@ -77,6 +144,11 @@ class Scenario:
     scenario: ScenarioSection
     plants: list[PlantSection]
     tasks: list[Any]
+    can: CanSection | None = None
+
+    @property
+    def can_plants(self) -> list[PlantSection]:
+        return [p for p in self.plants if p.driver == "can"]
 
     def period_ticks(self, period_ms: float) -> int:
         return period_to_ticks(period_ms, self.scenario.tick_ms)
@@ -99,12 +171,18 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def parse_scenario(data: dict, file: str) -> Scenario:
-    unknown = [k for k in data if k not in ("scenario", "plant", "task")]
+    unknown = [k for k in data if k not in ("scenario", "can", "plant", "task")]
     if unknown:
-        raise ConfigError("unknown top-level key (known: scenario, plant, task)", file=file, key=unknown[0])
+        raise ConfigError("unknown top-level key (known: scenario, can, plant, task)", file=file, key=unknown[0])
     if "scenario" not in data:
         raise ConfigError("missing [scenario] table", file=file, key="scenario")
     sc = parse_section(ScenarioSection, data["scenario"], file=file, key="scenario")
+    can = parse_section(CanSection, data["can"], file=file, key="can") if "can" in data else None
+    if can is not None and can.bus == "simtime" and sc.clock != "sim":
+        raise ConfigError("bus 'simtime' (simulated-time CAN) needs clock = \"sim\"", file=file, key="can.bus")
+    if can is not None and sc.clock == "sim" and can.mode == "free" and can.bus != "simtime":
+        raise ConfigError("free-running ECU processes need the real clock (use mode = \"lockstep\" or bus = \"simtime\")",
+                          file=file, key="can.mode")
     plants_raw = data.get("plant", [])
     tasks_raw = data.get("task", [])
     if not isinstance(plants_raw, list) or not isinstance(tasks_raw, list):
@@ -115,8 +193,12 @@ def parse_scenario(data: dict, file: str) -> Scenario:
         ps = parse_section(PlantSection, p, file=file, key=key)
         if ps.model not in PLANT_TYPES:
             raise ConfigError(f"unknown plant model '{ps.model}' (known: {', '.join(sorted(PLANT_TYPES))})", file=file, key=f"{key}.model")
-        if ps.driver != "inprocess":
-            raise ConfigError(f"unknown driver '{ps.driver}' (known: inprocess)", file=file, key=f"{key}.driver")
+        if ps.driver not in ("inprocess", "can"):
+            raise ConfigError(f"unknown driver '{ps.driver}' (known: inprocess, can)", file=file, key=f"{key}.driver")
+        if ps.driver == "can" and ps.sensor_faults:
+            raise ConfigError("sensor_faults are for the in-process driver; a CAN plant takes can_faults", file=file, key=f"{key}.sensor_faults")
+        if ps.driver == "inprocess" and (ps.can_faults or ps.ecu_phase_ms):
+            raise ConfigError("can_faults / ecu_phase_ms need driver = \"can\"", file=file, key=f"{key}.can_faults")
         _check_period(ps.period_ms, sc, file, f"{key}.period_ms")
         plants.append(ps)
     tasks = []
@@ -130,7 +212,7 @@ def parse_scenario(data: dict, file: str) -> Scenario:
         cfg = parse_section(TASK_TYPES[ttype].config_cls, t, file=file, key=key)
         _check_period(cfg.period_ms, sc, file, f"{key}.period_ms")
         tasks.append(cfg)
-    scen = Scenario(file, sc, plants, tasks)
+    scen = Scenario(file, sc, plants, tasks, can)
     _check_names_and_signals(scen)
     return scen
 
@@ -147,12 +229,44 @@ def build_plant(ps: PlantSection):
     return PLANT_TYPES[ps.model].build(dict(ps.params), ps.name)
 
 
-def build_driver(ps: PlantSection):
+def plant_frames_of(ps: PlantSection, plant=None):
+    """The ECU frames (drivers.frames.FrameSet) of a plant section."""
+    from drivers.frames import plant_frames
+
+    plant = plant if plant is not None else build_plant(ps)
+    return plant_frames(ps.model, plant.inputs, plant.outputs, ps.period_ms * 1e-3)
+
+
+@dataclass(frozen=True)
+class CanBinding:
+    """How CAN drivers reach their ECUs in a run: a bus spec or a SimCanNetwork, and the mode."""
+
+    bus: Any = "virtual:rtctl-validate"
+    mode: str = "free"
+    startup_timeout_s: float = 20.0
+    lockstep_timeout_s: float = 2.0
+
+
+def build_driver(ps: PlantSection, can: CanBinding | None = None, ecu_index: int = 0):
+    """The driver of a plant section (not configured: no bus is opened here)."""
     from drivers.inprocess import InProcessPlantDriver, SensorFault
 
     plant = build_plant(ps)
+    if ps.driver == "can":
+        from drivers.can_driver import CanDriver
+
+        can = can or CanBinding()
+        frames = plant_frames_of(ps, plant)
+        sensors = tuple(s for s in plant.outputs if s in frames.by_signal)
+        actuators = tuple(s for s in plant.inputs if s not in ps.held_inputs)
+        held = {k: float(v) for k, v in ps.held_inputs.items()}
+        return CanDriver(ps.name, frames, sensors=sensors, actuators=actuators, period_s=ps.period_ms * 1e-3,
+                         bus=can.bus, held_inputs=held, mode=can.mode, ecu_index=ecu_index,
+                         startup_timeout_s=can.startup_timeout_s, lockstep_timeout_s=can.lockstep_timeout_s)
     faults = [SensorFault(f.signal, f.t_s, f.duration_s, f.value) for f in ps.sensor_faults]
-    return InProcessPlantDriver(ps.name, plant, ps.period_ms * 1e-3, held_inputs=ps.held_inputs, sensor_faults=faults)
+    frames = plant_frames_of(ps, plant) if ps.dbc_quantise else None
+    return InProcessPlantDriver(ps.name, plant, ps.period_ms * 1e-3, held_inputs=ps.held_inputs, sensor_faults=faults,
+                                frames=frames)
 
 
 def build_task(cfg):
@@ -170,12 +284,27 @@ def _check_names_and_signals(scen: Scenario) -> None:
             raise ConfigError(f"name '{ps.name}' is used twice", file=file, key=f"{key}.name")
         names[ps.name] = key
         try:
-            drv = build_driver(ps)
+            plant = build_plant(ps)
         except ValueError as exc:
             raise ConfigError(str(exc), file=file, key=key) from None
         for s in list(ps.held_inputs):
-            if s not in drv.plant.inputs:
-                raise ConfigError(f"plant '{ps.name}' has no input '{s}' (inputs: {', '.join(drv.plant.inputs)})", file=file, key=f"{key}.held_inputs")
+            if s not in plant.inputs:
+                raise ConfigError(f"plant '{ps.name}' has no input '{s}' (inputs: {', '.join(plant.inputs)})", file=file, key=f"{key}.held_inputs")
+        try:
+            drv = build_driver(ps, CanBinding(mode=(scen.can or CanSection()).resolved_mode(scen.scenario.clock)))
+            if ps.driver == "can":
+                frames = drv.frames
+                sent = {f.name for f in frames.frames_for(plant.outputs)}
+                for f in ps.can_faults:
+                    if f.kind != "unknown_id" and f.frame not in sent:
+                        raise ConfigError(f"plant '{ps.name}': can_faults frame '{f.frame}' is not one its ECU sends "
+                                          f"(it sends: {', '.join(sorted(sent))})", file=file, key=f"{key}.can_faults")
+        except ConfigError as exc:
+            if exc.file:
+                raise
+            raise ConfigError(str(exc), file=file, key=key) from None
+        except ValueError as exc:
+            raise ConfigError(str(exc), file=file, key=key) from None
         for f in ps.sensor_faults:
             if f.signal not in drv.sensors:
                 raise ConfigError(f"plant '{ps.name}' has no sensor '{f.signal}' (sensors: {', '.join(drv.sensors)})", file=file, key=f"{key}.sensor_faults")

@@ -139,6 +139,16 @@ def apply_timerslack(ns: int | None) -> FeatureResult:
     return FeatureResult(ns, True, f"timer slack {ns} ns")
 
 
+def set_process_name(name: str) -> bool:
+    """Name the calling thread (``prctl(PR_SET_NAME)``, 15 chars) so ps/top and CPU reports show it."""
+    try:
+        libc = _libc()
+        libc.prctl.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
+        return libc.prctl(15, name.encode()[:15], 0, 0, 0) == 0  # PR_SET_NAME
+    except (OSError, AttributeError):
+        return False
+
+
 def apply_sched_fifo(priority: int | None) -> FeatureResult:
     if priority is None:
         return FeatureResult(None, True, "not requested (SCHED_OTHER)")

@@ -1,0 +1,304 @@
+"""The CAN driver: a plant ECU (or another node) reached over a python-can bus.
+
+``read(t)`` returns the newest accepted value of every sensor signal, or NaN when the signal
+is stale (older than its DBC time-out, or never received), so the consuming task's fault
+policy takes over (``fault_policy = "safe"`` gives the task's safe output). ``write(t, cmds)``
+encodes the actuator frames that are due at this release (one frame every
+``cycle / period`` releases) with a fresh rolling counter and CRC.
+
+Receive checks, each counted in ``health()``: CRC, frame length, counter (repeated, wrong
+sequence, jumps with the frames lost), frames older than their time-out on arrival (late;
+only on buses that carry the sender's stamp), ids that no rtctl DBC defines (unknown), error
+frames, send failures, disconnects and reconnections (:class:`~drivers.canlink.CanLink`).
+Known ids meant for other nodes are ignored. Per rx frame id the driver keeps a latency
+histogram (arrival - sender stamp, see :mod:`drivers.canlink`).
+
+Modes:
+- ``free``: free-running ECU on the real clock; ages are measured on the link's clock.
+- ``lockstep``: the ECU advances one step per ``RTCTL_LOCKSTEP`` frame. ``configure()``
+  resets it (step 0 outputs published), ``write`` at step k sends the commands then STEP(k),
+  ``read`` at step k waits until every sensor frame due at k has arrived (or
+  ``lockstep_timeout_s``). Ages are measured in step time, so runs are deterministic. After
+  3 consecutive step time-outs the driver stops waiting (the ECU is taken as lost) and reads
+  what arrives.
+- a :class:`~drivers.simbus.SimCanNetwork` as ``bus``: simulated time; the driver advances the
+  network to each release time and ages are measured in simulated time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Literal, Mapping, Sequence
+
+import can
+
+from drivers.base import Driver, DriverHealth
+from drivers.canlink import CanLink, SimLink, parse_bus_spec
+from drivers.e2e import COUNTER_MODULO
+from drivers.frames import LOCKSTEP_DBC, FrameSet, load_dbc
+from drivers.rxtx import Receiver, Transmitter
+from rtctl.errors import ConfigError, RuntimeFault
+
+LOCKSTEP_RESET = 1
+LOCKSTEP_STEP = 2
+LOST_AFTER_TIMEOUTS = 3
+
+
+def lockstep_frame():
+    return load_dbc(LOCKSTEP_DBC).by_name["RTCTL_LOCKSTEP"]
+
+
+def lockstep_message(spec, command: int, step: int, ecu: int, counter: int) -> can.Message:
+    """A ``RTCTL_LOCKSTEP`` frame (``command`` LOCKSTEP_RESET or LOCKSTEP_STEP) for ECU ``ecu``."""
+    payload, _ = FrameSet.encode(
+        spec, {"lockstep.step[1]": float(step), "lockstep.command[1]": float(command), "lockstep.ecu[1]": float(ecu)}, counter
+    )
+    return can.Message(arbitration_id=spec.frame_id, data=payload, is_extended_id=False)
+
+
+class CanDriver(Driver):
+    """See the module docstring. Construction is cheap (no bus); ``configure()`` connects."""
+
+    def __init__(
+        self,
+        name: str,
+        frames: FrameSet,
+        *,
+        sensors: Sequence[str],
+        actuators: Sequence[str],
+        period_s: float,
+        bus,
+        held_inputs: Mapping[str, float] | None = None,
+        mode: Literal["free", "lockstep"] = "free",
+        ecu_index: int = 0,
+        known_ids: frozenset[int] | None = None,
+        startup_timeout_s: float = 10.0,
+        lockstep_timeout_s: float = 2.0,
+    ):
+        super().__init__(name, tuple(sensors), tuple(actuators))
+        if mode not in ("free", "lockstep"):
+            raise ConfigError(f"CAN driver '{name}': mode must be 'free' or 'lockstep', got {mode!r}")
+        if not 0 <= ecu_index <= 255:
+            raise ConfigError(f"CAN driver '{name}': ecu_index must be 0..255, got {ecu_index}")
+        self.frames = frames
+        self.period_s = float(period_s)
+        self.mode = mode
+        self.ecu_index = ecu_index
+        self.held = {k: float(v) for k, v in (held_inputs or {}).items()}
+        self.bus = bus
+        if isinstance(bus, str):
+            parse_bus_spec(bus)  # validate early
+        self.known_ids = known_ids
+        self.startup_timeout_s = startup_timeout_s
+        self.lockstep_timeout_s = lockstep_timeout_s
+        for s in self.sensors:
+            if s not in frames.by_signal:
+                raise ConfigError(f"CAN driver '{name}': no frame carries sensor {s}", file=frames.source)
+        for s in (*self.actuators, *self.held):
+            if s not in frames.by_signal:
+                raise ConfigError(f"CAN driver '{name}': no frame carries actuator {s}", file=frames.source)
+        rx = frames.frames_for(self.sensors)
+        tx = frames.frames_for((*self.actuators, *self.held))
+        both = {f.name for f in rx} & {f.name for f in tx}
+        if both:
+            raise ConfigError(f"CAN driver '{name}': frame(s) {sorted(both)} would be both sent and received")
+        self._rx_specs = rx
+        self._tx_specs = tx
+        for f in (*rx, *tx):
+            f.cycle_steps(self.period_s)  # validates cycle vs period
+        self._link = None
+        self._network = None
+
+    # -- lifecycle --------------------------------------------------------------------------
+    def configure(self) -> None:
+        """Connect, then wait for the ECU (free: every sensor frame seen once; lockstep: reset)."""
+        if self.known_ids is None:
+            from drivers.frames import network_frame_ids
+
+            self.known_ids = network_frame_ids([self.frames])
+        if isinstance(self.bus, str):
+            self._link = CanLink(self.bus)
+            late_check = self.mode == "free" and self._link.spec.stamp_clock == "monotonic"
+            self._latency_kind = self._link.spec.latency_kind
+        else:
+            self._network = self.bus
+            self._link = SimLink(self.bus, f"rtctl:{self.name}")
+            late_check = False
+            self._latency_kind = SimLink.latency_kind
+        self.rx = Receiver(self.frames, self._rx_specs, self.period_s, self.known_ids, late_check=late_check)
+        self.tx = Transmitter(self.frames, self._tx_specs, self.period_s)
+        self._lockstep_timeouts = 0
+        self._consecutive_timeouts = 0
+        self._ecu_lost = False
+        self._got_step = {fid: -1 for fid in self.rx.by_id}
+        self._k = 0
+        if self.mode == "lockstep":
+            self._lock = lockstep_frame()
+            self._lock_counter = 0
+        self._link.open(timeout_s=self.startup_timeout_s)
+        if self.mode == "lockstep":
+            self._lockstep_reset()
+        elif self._network is None:
+            self._wait_first_frames()
+
+    def _do_shutdown(self) -> None:
+        if self._link is not None:
+            self._link.close()
+
+    # -- hot path ------------------------------------------------------------------------------
+    def _step_of(self, t_s: float) -> int:
+        return int(round(t_s / self.period_s))
+
+    def read(self, t_s: float) -> dict[str, float]:
+        if self._network is not None:
+            self._network.advance_to(t_s)
+            now = self._network.now_s
+        elif self.mode == "lockstep":
+            now = t_s
+        else:
+            now = self._link.now()
+        if self.mode == "lockstep":
+            self._k = self._step_of(t_s)
+            self._lockstep_wait(self._k, t_s)
+        else:
+            self._drain(now)
+        rx = self.rx
+        return {s: rx.value(s, now) for s in self.sensors}
+
+    def write(self, t_s: float, commands: Mapping[str, float]) -> None:
+        k = self._step_of(t_s)
+        if self._network is not None:
+            self._network.advance_to(t_s)
+        values = self.held if not commands else {**self.held, **commands}
+        for tf in self.tx.due(k):
+            if self._link.send(self.tx.message(tf, values)):
+                tf.sent += 1
+            else:
+                tf.failed += 1
+        if self.mode == "lockstep":
+            self._send_lockstep(LOCKSTEP_STEP, k)
+
+    # -- receive -------------------------------------------------------------------------------
+    def _drain(self, now: float) -> None:
+        link = self._link
+        while True:
+            item = link.poll()
+            if item is None:
+                return
+            self._process(item[0], item[1], now)
+
+    def _process(self, t_rx: float, msg: can.Message, now: float) -> None:
+        stale_clock = now if self.mode == "lockstep" else t_rx
+        rf = self.rx.process(t_rx, msg, stale_clock)
+        if rf is not None and self.mode == "lockstep":
+            k = self._k
+            if k % rf.cycle_steps == 0 and rf.counter == (k // rf.cycle_steps) % COUNTER_MODULO:
+                self._got_step[rf.spec.frame_id] = k
+
+    # -- lockstep ------------------------------------------------------------------------------
+    def _send_lockstep(self, command: int, step: int) -> None:
+        self._link.send(lockstep_message(self._lock, command, step, self.ecu_index, self._lock_counter))
+        self._lock_counter = (self._lock_counter + 1) % COUNTER_MODULO
+
+    def _due(self, k: int) -> list[int]:
+        return [fid for fid, rf in self.rx.by_id.items() if k % rf.cycle_steps == 0]
+
+    def _lockstep_wait(self, k: int, t_s: float) -> None:
+        due = self._due(k)
+        deadline = time.monotonic() + (self.lockstep_timeout_s if not self._ecu_lost else 0.0)
+        while True:
+            if all(self._got_step[fid] == k for fid in due):
+                self._consecutive_timeouts = 0
+                self._ecu_lost = False
+                self._drain(t_s)  # anything else that is already there
+                return
+            item = self._link.wait(max(0.0, deadline - time.monotonic()))
+            if item is not None:
+                self._process(item[0], item[1], t_s)
+                continue
+            if time.monotonic() >= deadline:
+                if not self._ecu_lost:
+                    self._lockstep_timeouts += 1
+                    self._consecutive_timeouts += 1
+                    if self._consecutive_timeouts >= LOST_AFTER_TIMEOUTS:
+                        self._ecu_lost = True
+                return
+
+    def _lockstep_reset(self) -> None:
+        self.rx.reset()
+        self._got_step = {fid: -1 for fid in self.rx.by_id}
+        self._k = 0
+        deadline = time.monotonic() + self.startup_timeout_s
+        due = self._due(0)
+        while time.monotonic() < deadline:
+            self._send_lockstep(LOCKSTEP_RESET, 0)
+            retry = time.monotonic() + 0.5
+            while time.monotonic() < retry:
+                item = self._link.wait(max(0.0, retry - time.monotonic()))
+                if item is not None:
+                    self._process(item[0], item[1], 0.0)
+                if all(self._got_step[fid] == 0 for fid in due):
+                    return
+        missing = [self.rx.by_id[fid].spec.name for fid in due if self._got_step[fid] != 0]
+        raise RuntimeFault(
+            f"CAN driver '{self.name}': no lockstep answer from ECU {self.ecu_index} on {self._bus_text()} "
+            f"within {self.startup_timeout_s:g} s (missing frames {missing}); is `rtctl plant ... --mode lockstep` running?"
+        )
+
+    def _wait_first_frames(self) -> None:
+        deadline = time.monotonic() + self.startup_timeout_s
+        while time.monotonic() < deadline:
+            if all(rf.n["accepted"] for rf in self.rx.all):
+                return
+            item = self._link.wait(0.05)
+            if item is not None:
+                self._process(item[0], item[1], self._link.now())
+        missing = [rf.spec.name for rf in self.rx.all if not rf.n["accepted"]]
+        raise RuntimeFault(
+            f"CAN driver '{self.name}': no frames {missing} on {self._bus_text()} within {self.startup_timeout_s:g} s; "
+            f"is the plant ECU (`rtctl plant ...`) running on that bus?"
+        )
+
+    def _bus_text(self) -> str:
+        return self.bus if isinstance(self.bus, str) else "the simulated-time bus"
+
+    # -- reporting -----------------------------------------------------------------------------
+    def health(self) -> DriverHealth:
+        if not hasattr(self, "rx"):
+            return DriverHealth(ok=True, counters={}, message="not configured")
+        tot = self.rx.totals()
+        lc = self._link.counters
+        counters = {
+            "frames_rx": tot["rx"],
+            "frames_accepted": tot["accepted"],
+            "crc_errors": tot["crc_errors"],
+            "bad_length_frames": tot["bad_length"],
+            "repeated_frames": tot["repeated"],
+            "wrong_sequence_frames": tot["wrong_sequence"],
+            "counter_jumps": tot["counter_jumps"],
+            "frames_lost": tot["frames_lost"],
+            "late_frames": tot["late"],
+            "resyncs": tot["resyncs"],
+            "unknown_id_frames": sum(self.rx.unknown.values()),
+            "stale_reads": sum(self.rx.stale.values()),
+            "frames_tx": sum(tf.sent for tf in self.tx.all),
+            "tx_failures": sum(tf.failed for tf in self.tx.all),
+            "saturated_values": sum(tf.saturated for tf in self.tx.all),
+            "lockstep_timeouts": self._lockstep_timeouts,
+            "error_frames": lc.error_frames,
+            "rx_errors": lc.rx_errors,
+            "disconnects": lc.disconnects,
+            "reconnects": lc.reconnects,
+        }
+        traffic = ("frames_rx", "frames_accepted", "frames_tx", "resyncs")
+        faults = {k: v for k, v in counters.items() if k not in traffic and v}
+        details = {
+            "bus": self._bus_text(),
+            "mode": self.mode if self._network is None else "simulated time",
+            "latency_kind": self._latency_kind,
+            **self.rx.details(),
+            "tx_frames": self.tx.details(),
+            "link_last_error": lc.last_error,
+        }
+        return DriverHealth(ok=not faults, counters=counters, message=", ".join(f"{k}={v}" for k, v in faults.items()), details=details)

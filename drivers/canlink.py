@@ -1,0 +1,305 @@
+"""Bus spec strings and one node's link to a python-can bus.
+
+A bus is chosen by one spec string (python-can's interface registry style: the backend is
+named, imported only when chosen):
+
+    socketcan:vcan0            SocketCAN (Linux, kernel CAN: vcan or a real can0)
+    remote:ws://127.0.0.1:PORT/ a python-can-remote hub (``rtctl bus up`` starts one)
+    virtual:NAME               python-can's in-process virtual bus (tests)
+
+:class:`CanLink` owns one bus object: an I/O thread receives frames as they arrive and stamps
+them on arrival, detects errors and disconnects (any exception from the backend, an error
+frame) and reconnects; ``send`` is called from the owner's real-time thread and never raises.
+:class:`SimLink` is the same interface over a simulated-time node (no thread, no clock).
+
+Sender stamps: remote and virtual buses carry the sender's ``Message.timestamp`` (rtctl nodes
+set it to ``time.monotonic()`` when sending; the hub preserves it), so ``arrival - timestamp``
+is the one-way transport latency. SocketCAN replaces it by the kernel's receive stamp
+(CLOCK_REALTIME): there the latency is kernel-to-application only (``LinkInfo.latency_kind``).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Literal
+from urllib.parse import urlparse
+
+import can
+
+from rtctl.errors import ConfigError, RtctlError
+
+
+class BusOpenError(RtctlError):
+    """The bus named by a spec could not be opened."""
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    kind: Literal["socketcan", "remote", "virtual"]
+    channel: str
+    text: str
+
+    @property
+    def stamp_clock(self) -> Literal["monotonic", "realtime"]:
+        return "realtime" if self.kind == "socketcan" else "monotonic"
+
+    @property
+    def latency_kind(self) -> str:
+        return "kernel receive stamp -> application" if self.kind == "socketcan" else "sender -> receiver (one way)"
+
+
+def parse_bus_spec(text: str) -> BusSpec:
+    """Parse ``socketcan:IFACE`` | ``remote:ws://HOST:PORT/`` | ``virtual:NAME`` (ValueError naming the text)."""
+    if not isinstance(text, str) or ":" not in text:
+        raise ConfigError(f"bus spec {text!r} must be socketcan:IFACE, remote:ws://HOST:PORT/ or virtual:NAME")
+    kind, _, rest = text.partition(":")
+    if kind == "socketcan":
+        if not rest or "/" in rest or len(rest) > 15:
+            raise ConfigError(f"bus spec {text!r}: socketcan needs an interface name such as vcan0 or can0")
+        return BusSpec("socketcan", rest, text)
+    if kind == "remote":
+        u = urlparse(rest)
+        if u.scheme not in ("ws", "wss") or not u.hostname or not u.port:
+            raise ConfigError(f"bus spec {text!r}: remote needs a hub address ws://HOST:PORT/")
+        return BusSpec("remote", rest, text)
+    if kind == "virtual":
+        if not rest:
+            raise ConfigError(f"bus spec {text!r}: virtual needs a channel name")
+        return BusSpec("virtual", rest, text)
+    raise ConfigError(f"bus spec {text!r}: unknown bus kind '{kind}' (known: socketcan, remote, virtual)")
+
+
+def is_loopback_host(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def open_bus(spec: BusSpec | str) -> can.BusABC:
+    """Open the python-can bus of ``spec`` (BusOpenError on failure)."""
+    spec = parse_bus_spec(spec) if isinstance(spec, str) else spec
+    try:
+        if spec.kind == "socketcan":
+            return can.Bus(interface="socketcan", channel=spec.channel, receive_own_messages=False)
+        if spec.kind == "virtual":
+            return can.Bus(interface="virtual", channel=spec.channel, preserve_timestamps=True)
+        return _RemoteBus(spec.channel)
+    except Exception as exc:  # each backend raises its own types (OSError, CanError, RemoteError, ...)
+        raise BusOpenError(f"cannot open bus {spec.text}: {type(exc).__name__}: {exc}") from exc
+
+
+def _remote_bus_class():
+    from can_remote import RemoteBus
+    from can_remote.websocket import WebsocketClosed
+
+    class RemoteBusBounded(RemoteBus):
+        """python-can-remote's client with a shutdown that cannot hang on a dead hub."""
+
+        def __init__(self, channel: str):
+            super().__init__(channel, receive_own_messages=False, preserve_timestamps=True)
+
+        def shutdown(self) -> None:
+            if self._is_shutdown:
+                return
+            try:
+                self.remote_protocol.close()
+                deadline = time.monotonic() + 0.5
+                while time.monotonic() < deadline:
+                    self.remote_protocol.recv(0.05)
+            except (WebsocketClosed, OSError, ValueError, can.CanError):
+                pass
+            finally:
+                try:
+                    self.socket.close()
+                except OSError:
+                    pass
+                can.BusABC.shutdown(self)
+
+    return RemoteBusBounded
+
+
+def _RemoteBus(channel: str) -> can.BusABC:
+    return _remote_bus_class()(channel)
+
+
+@dataclass
+class LinkCounters:
+    rx_frames: int = 0
+    tx_frames: int = 0
+    tx_errors: int = 0
+    rx_errors: int = 0
+    error_frames: int = 0
+    disconnects: int = 0
+    reconnects: int = 0
+    open_failures: int = 0
+    last_error: str = ""
+
+
+class CanLink:
+    """A node's connection to a real bus (see the module docstring). Not picklable once open."""
+
+    def __init__(self, spec: BusSpec | str, *, reconnect_interval_s: float = 0.1,
+                 opener: Callable[[BusSpec], can.BusABC] = open_bus):
+        self.spec = parse_bus_spec(spec) if isinstance(spec, str) else spec
+        self._opener = opener
+        self.reconnect_interval_s = reconnect_interval_s
+        self.clock = time.time if self.spec.stamp_clock == "realtime" else time.monotonic
+        self.counters = LinkCounters()
+        self._bus: can.BusABC | None = None
+        self._rx: queue.SimpleQueue = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._up = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    @property
+    def up(self) -> bool:
+        return self._up.is_set()
+
+    def open(self, timeout_s: float = 5.0) -> None:
+        """Connect (retrying until ``timeout_s``) and start the I/O thread. Not real-time safe."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self._bus = self._opener(self.spec)
+                break
+            except BusOpenError as exc:
+                self.counters.open_failures += 1
+                if time.monotonic() >= deadline:
+                    raise
+                self.counters.last_error = str(exc)
+                time.sleep(self.reconnect_interval_s)
+        self._up.set()
+        self._thread = threading.Thread(target=self._io_loop, name=f"can-io-{self.spec.text}", daemon=True)
+        self._thread.start()
+
+    # -- owner thread ----------------------------------------------------------------------
+    def now(self) -> float:
+        return self.clock()
+
+    def send(self, msg: can.Message) -> bool:
+        """Send (stamping ``msg.timestamp`` with the link clock); False if it failed. Never raises."""
+        bus = self._bus
+        if bus is None or not self._up.is_set():
+            self.counters.tx_errors += 1
+            return False
+        msg.timestamp = self.clock()
+        try:
+            bus.send(msg)
+        except Exception as exc:  # backend-specific: CanOperationError, OSError, RemoteError ...
+            self.counters.tx_errors += 1
+            self.counters.last_error = f"send: {type(exc).__name__}: {exc}"
+            if isinstance(exc, ConnectionError) or type(exc).__name__ == "WebsocketClosed":
+                self.counters.disconnects += 1
+                self._up.clear()  # the connection is gone: the I/O thread reconnects
+            return False
+        self.counters.tx_frames += 1
+        return True
+
+    def poll(self) -> tuple[float, can.Message] | None:
+        """Next received ``(arrival, message)`` or None. Real-time safe."""
+        try:
+            return self._rx.get_nowait()
+        except queue.Empty:
+            return None
+
+    def wait(self, timeout_s: float) -> tuple[float, can.Message] | None:
+        try:
+            return self._rx.get(timeout=max(timeout_s, 0.0))
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        """Stop the I/O thread and shut the bus down; safe to call twice."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        self._close_bus()
+
+    # -- I/O thread --------------------------------------------------------------------------
+    def _close_bus(self) -> None:
+        bus, self._bus = self._bus, None
+        self._up.clear()
+        if bus is not None:
+            try:
+                bus.shutdown()
+            except Exception:
+                pass
+
+    def _io_loop(self) -> None:
+        c = self.counters
+        while not self._stop.is_set():
+            bus = self._bus
+            if bus is None or not self._up.is_set():
+                if bus is not None:
+                    self._close_bus()
+                try:
+                    self._bus = self._opener(self.spec)
+                    self._up.set()
+                    c.reconnects += 1
+                except BusOpenError as exc:
+                    c.last_error = str(exc)
+                    self._stop.wait(self.reconnect_interval_s)
+                continue
+            try:
+                msg = bus.recv(0.05)
+            except Exception as exc:  # WebsocketClosed, RemoteError, CanOperationError, OSError ...
+                if self._stop.is_set():
+                    break
+                c.rx_errors += 1
+                c.disconnects += 1
+                c.last_error = f"receive: {type(exc).__name__}: {exc}"
+                self._up.clear()
+                continue
+            if msg is None:
+                continue
+            t = self.clock()
+            if msg.is_error_frame:
+                c.error_frames += 1
+                continue
+            c.rx_frames += 1
+            self._rx.put((t, msg))
+
+
+class SimLink:
+    """:class:`CanLink`'s interface over a simulated-time node; ``now`` is the network's time."""
+
+    def __init__(self, network, name: str):
+        self.network = network
+        self.node = network.node(name)
+        self.counters = LinkCounters()
+        self.spec = None
+
+    up = True
+    latency_kind = "queued -> received (simulated wire time)"
+
+    def open(self, timeout_s: float = 0.0) -> None:
+        pass
+
+    def now(self) -> float:
+        return self.network.now_s
+
+    def send(self, msg: can.Message) -> bool:
+        msg.timestamp = self.network.now_s
+        self.node.send(msg)
+        self.counters.tx_frames += 1
+        return True
+
+    def poll(self) -> tuple[float, can.Message] | None:
+        item = self.node.recv_stamped()
+        if item is not None:
+            self.counters.rx_frames += 1
+        return item
+
+    def wait(self, timeout_s: float) -> tuple[float, can.Message] | None:
+        return self.poll()
+
+    def close(self) -> None:
+        self.node.shutdown()

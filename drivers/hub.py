@@ -1,0 +1,68 @@
+"""The local CAN hub: a python-can-remote server with a ``virtual`` backend (one process).
+
+    python -m drivers.hub [--host 127.0.0.1] [--port 0] [--port-file FILE] [--allow-non-loopback]
+
+Every client gets its own python-can ``virtual`` bus on one channel, so a frame one client
+sends reaches all the others, with the sender's timestamp preserved (``preserve_timestamps``)
+so receivers can measure the one-way latency. The hub binds 127.0.0.1 unless told otherwise;
+a non-loopback address needs ``--allow-non-loopback`` (the hub has no authentication).
+Port 0 picks a free port; the chosen spec (``remote:ws://HOST:PORT/``) is printed on stdout
+and written to ``--port-file``. SIGTERM / SIGINT stop it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from drivers.canlink import is_loopback_host
+
+
+def make_server(host: str, port: int, channel: str):
+    from can_remote import RemoteServer
+
+    return RemoteServer(host, port, interface="virtual", channel=channel, preserve_timestamps=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m drivers.hub", description="local python-can-remote CAN hub")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=0)
+    p.add_argument("--port-file")
+    p.add_argument("--allow-non-loopback", action="store_true")
+    args = p.parse_args(argv)
+    if not is_loopback_host(args.host) and not args.allow_non_loopback:
+        print(f"rtctl: error: refusing to bind the CAN hub to non-loopback address {args.host} "
+              f"without --allow-non-loopback", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=logging.WARNING)
+    logging.getLogger("can_remote").setLevel(logging.WARNING)
+    server = make_server(args.host, args.port, f"rtctl-hub-{os.getpid()}")
+    host, port = server.server_address[:2]
+    spec = f"remote:ws://{host}:{port}/"
+    if args.port_file:
+        f = Path(args.port_file)
+        tmp = f.with_name(f.name + ".tmp")
+        tmp.write_text(spec + "\n")
+        tmp.replace(f)
+    print(spec, flush=True)
+
+    def stop(*_):
+        threading.Thread(target=server.shutdown, daemon=True).start()
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    try:
+        server.serve_forever(poll_interval=0.2)
+    finally:
+        server.server_close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

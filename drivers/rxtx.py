@@ -1,0 +1,163 @@
+"""Receive and transmit sides of a CAN node, shared by the CAN driver and the plant ECU.
+
+:class:`Receiver` checks every received frame (length, CRC, counter, age on arrival), keeps
+the newest accepted values with their receive time on the caller's staleness clock, and
+answers ``value(signal, now)`` with NaN when the signal is older than its time-out.
+:class:`Transmitter` builds due frames with their rolling counters. Both are real-time safe
+after construction (bounded work per frame, no I/O).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Iterable, Mapping, Sequence
+
+import can
+
+from drivers.e2e import COUNTER_MODULO, E2EReceiver, E2EStatus
+from drivers.frames import FrameSet, FrameSpec
+from drivers.latency import LatencyHistogram
+
+RX_COUNTERS = ("rx", "accepted", "crc_errors", "bad_length", "repeated", "wrong_sequence", "counter_jumps",
+               "frames_lost", "late", "resyncs")
+
+
+@dataclass
+class RxFrame:
+    spec: FrameSpec
+    cycle_steps: int
+    timeout_s: float  # shortest signal time-out of the frame
+    receiver: E2EReceiver = field(default_factory=E2EReceiver)
+    values: dict = field(default_factory=dict)
+    last_rx: float = -math.inf  # on the owner's staleness clock
+    counter: int = -1  # of the last accepted frame
+    hist: LatencyHistogram = field(default_factory=LatencyHistogram)
+    n: dict = field(default_factory=lambda: dict.fromkeys(RX_COUNTERS, 0))
+
+    def reset(self) -> None:
+        self.receiver.reset()
+        self.values = {}
+        self.last_rx = -math.inf
+        self.counter = -1
+
+
+class Receiver:
+    """The receive side of a node for the frames ``frames`` (see the module docstring).
+
+    ``late_check``: drop frames whose sender stamp is older than their time-out on arrival
+    (only meaningful when the bus carries the sender's stamp on the receiver's clock).
+    """
+
+    def __init__(self, frames: FrameSet, rx: Sequence[FrameSpec], period_s: float, known_ids: Iterable[int],
+                 *, late_check: bool):
+        self.frames = frames
+        self.by_id = {
+            f.frame_id: RxFrame(f, f.cycle_steps(period_s), min((s.timeout_s for s in f.signals), default=math.inf))
+            for f in rx
+        }
+        self.all = list(self.by_id.values())
+        self.known_ids = frozenset(known_ids)
+        self.late_check = late_check
+        self._frame_of = {s.name: self.by_id[f.frame_id] for f in rx for s in f.signals}
+        self._timeout = {s.name: s.timeout_s for f in rx for s in f.signals}
+        self.stale = {s: 0 for s in self._frame_of}
+        self.unknown: dict[int, int] = {}
+        self.foreign = 0
+
+    def reset(self) -> None:
+        for rf in self.all:
+            rf.reset()
+
+    def process(self, t_rx: float, msg: can.Message, stale_clock: float) -> RxFrame | None:
+        """Check one frame; returns its :class:`RxFrame` if it was accepted (values updated)."""
+        fid = msg.arbitration_id
+        rf = self.by_id.get(fid)
+        if rf is None:
+            if fid in self.known_ids and not msg.is_extended_id:
+                self.foreign += 1
+            else:
+                self.unknown[fid] = self.unknown.get(fid, 0) + 1
+            return None
+        n = rf.n
+        n["rx"] += 1
+        latency = t_rx - msg.timestamp
+        rf.hist.add(latency)
+        values, counter, crc_ok = self.frames.decode(rf.spec, msg.data)
+        if counter < 0:
+            n["bad_length"] += 1
+            return None
+        if self.late_check and latency > rf.timeout_s:
+            n["late"] += 1  # already older than its time-out when it arrived: not used
+            return None
+        status, lost = rf.receiver.check(counter, crc_ok, stale_clock, rf.timeout_s)
+        if not status.accepted:
+            key = {E2EStatus.BAD_CRC: "crc_errors", E2EStatus.REPEATED: "repeated"}.get(status, "wrong_sequence")
+            n[key] += 1
+            return None
+        if status is E2EStatus.OK_SOME_LOST:
+            n["counter_jumps"] += 1
+            n["frames_lost"] += lost
+        elif status is E2EStatus.INITIAL and n["accepted"]:
+            n["resyncs"] += 1
+        n["accepted"] += 1
+        rf.values = values
+        rf.last_rx = stale_clock
+        rf.counter = counter
+        return rf
+
+    def fresh(self, signal: str, now: float) -> bool:
+        return now - self._frame_of[signal].last_rx <= self._timeout[signal] + 1e-9
+
+    def value(self, signal: str, now: float) -> float:
+        """Newest value, or NaN (counted) when stale or never received."""
+        rf = self._frame_of[signal]
+        if now - rf.last_rx <= self._timeout[signal] + 1e-9:
+            return rf.values[signal]
+        self.stale[signal] += 1
+        return math.nan
+
+    def totals(self) -> dict[str, int]:
+        return {k: sum(rf.n[k] for rf in self.all) for k in RX_COUNTERS}
+
+    def details(self) -> dict:
+        return {
+            "rx_frames": {f"0x{fid:03X}": {"name": rf.spec.name, **rf.n, "latency": rf.hist.summary()} for fid, rf in self.by_id.items()},
+            "stale_reads": dict(self.stale),
+            "unknown_ids": {f"0x{k:03X}": v for k, v in sorted(self.unknown.items())},
+            "foreign_frames": self.foreign,
+        }
+
+
+@dataclass
+class TxFrame:
+    spec: FrameSpec
+    cycle_steps: int
+    counter: int = 0
+    sent: int = 0
+    failed: int = 0
+    saturated: int = 0
+
+
+class Transmitter:
+    def __init__(self, frames: FrameSet, tx: Sequence[FrameSpec], period_s: float):
+        self.frames = frames
+        self.all = [TxFrame(f, f.cycle_steps(period_s)) for f in tx]
+
+    def reset(self) -> None:
+        for tf in self.all:
+            tf.counter = 0
+
+    def due(self, step: int) -> list[TxFrame]:
+        return [tf for tf in self.all if step % tf.cycle_steps == 0]
+
+    def message(self, tf: TxFrame, values: Mapping[str, float]) -> can.Message:
+        """The next frame of ``tf`` with ``values`` (counter advanced)."""
+        payload, sat = self.frames.encode(tf.spec, values, tf.counter)
+        tf.counter = (tf.counter + 1) % COUNTER_MODULO
+        tf.saturated += sat
+        return can.Message(arbitration_id=tf.spec.frame_id, data=payload, is_extended_id=False)
+
+    def details(self) -> dict:
+        return {f"0x{tf.spec.frame_id:03X}": {"name": tf.spec.name, "sent": tf.sent, "failed": tf.failed, "saturated": tf.saturated}
+                for tf in self.all}
