@@ -75,8 +75,14 @@ class CanDriver(Driver):
         known_ids: frozenset[int] | None = None,
         startup_timeout_s: float = 10.0,
         lockstep_timeout_s: float = 2.0,
+        latency_signals: bool = True,
     ):
-        super().__init__(name, tuple(sensors), tuple(actuators))
+        self.plant_sensors = tuple(sensors)
+        rx_frames = frames.frames_for(self.plant_sensors)
+        # one diagnostic sensor per received frame: transport latency of the newest frame
+        # accepted since the previous read (NaN if none), so it is recorded with the run
+        self.latency_names = {f.frame_id: f"{name}.latency_0x{f.frame_id:03X}[us]" for f in rx_frames} if latency_signals else {}
+        super().__init__(name, (*self.plant_sensors, *self.latency_names.values()), tuple(actuators))
         if mode not in ("free", "lockstep"):
             raise ConfigError(f"CAN driver '{name}': mode must be 'free' or 'lockstep', got {mode!r}")
         if not 0 <= ecu_index <= 255:
@@ -92,13 +98,13 @@ class CanDriver(Driver):
         self.known_ids = known_ids
         self.startup_timeout_s = startup_timeout_s
         self.lockstep_timeout_s = lockstep_timeout_s
-        for s in self.sensors:
+        for s in self.plant_sensors:
             if s not in frames.by_signal:
                 raise ConfigError(f"CAN driver '{name}': no frame carries sensor {s}", file=frames.source)
         for s in (*self.actuators, *self.held):
             if s not in frames.by_signal:
                 raise ConfigError(f"CAN driver '{name}': no frame carries actuator {s}", file=frames.source)
-        rx = frames.frames_for(self.sensors)
+        rx = rx_frames
         tx = frames.frames_for((*self.actuators, *self.held))
         both = {f.name for f in rx} & {f.name for f in tx}
         if both:
@@ -132,6 +138,7 @@ class CanDriver(Driver):
         self._consecutive_timeouts = 0
         self._ecu_lost = False
         self._got_step = {fid: -1 for fid in self.rx.by_id}
+        self._seen = {fid: 0 for fid in self.rx.by_id}
         self._k = 0
         if self.mode == "lockstep":
             self._lock = lockstep_frame()
@@ -164,7 +171,13 @@ class CanDriver(Driver):
         else:
             self._drain(now)
         rx = self.rx
-        return {s: rx.value(s, now) for s in self.sensors}
+        out = {s: rx.value(s, now) for s in self.plant_sensors}
+        for fid, sig in self.latency_names.items():
+            rf = rx.by_id[fid]
+            n = rf.n["accepted"]
+            out[sig] = rf.last_latency_s * 1e6 if n != self._seen[fid] else math.nan
+            self._seen[fid] = n
+        return out
 
     def write(self, t_s: float, commands: Mapping[str, float]) -> None:
         k = self._step_of(t_s)

@@ -32,6 +32,7 @@ class RxFrame:
     values: dict = field(default_factory=dict)
     last_rx: float = -math.inf  # on the owner's staleness clock
     counter: int = -1  # of the last accepted frame
+    last_latency_s: float = math.nan  # of the last accepted frame
     hist: LatencyHistogram = field(default_factory=LatencyHistogram)
     n: dict = field(default_factory=lambda: dict.fromkeys(RX_COUNTERS, 0))
 
@@ -104,6 +105,7 @@ class Receiver:
         rf.values = values
         rf.last_rx = stale_clock
         rf.counter = counter
+        rf.last_latency_s = latency
         return rf
 
     def fresh(self, signal: str, now: float) -> bool:

@@ -19,15 +19,20 @@ import numpy as np
 from rtctl.runtime.recorder import load_run
 from rtctl.runtime.scheduler import RateGroup, RunResult, Scheduler, SchedulerConfig
 from rtctl.runtime.timing import format_table
-from rtctl.scenario import Scenario, build_driver, build_task
+from rtctl.scenario import CanBinding, Scenario, build_driver, build_task
 
 
-def build_groups(scen: Scenario) -> list[RateGroup]:
-    """One rate group per period, named ``g<period>ms``, drivers before tasks."""
+def build_groups(scen: Scenario, can: CanBinding | None = None) -> list[RateGroup]:
+    """One rate group per period, named ``g<period>ms``, drivers before tasks.
+
+    ``can``: how the CAN plants' drivers reach their ECUs (from :class:`~rtctl.can_rig.CanRig`).
+    """
     by_ticks: dict[int, dict] = {}
+    can_index = {ps.name: i for i, ps in enumerate(scen.can_plants)}
     for ps in scen.plants:
         k = scen.period_ticks(ps.period_ms)
-        by_ticks.setdefault(k, {"drivers": [], "tasks": [], "ms": ps.period_ms})["drivers"].append(build_driver(ps))
+        drv = build_driver(ps, can, can_index.get(ps.name, 0))
+        by_ticks.setdefault(k, {"drivers": [], "tasks": [], "ms": ps.period_ms})["drivers"].append(drv)
     for cfg in scen.tasks:
         k = scen.period_ticks(cfg.period_ms)
         by_ticks.setdefault(k, {"drivers": [], "tasks": [], "ms": cfg.period_ms})["tasks"].append(build_task(cfg))
@@ -67,16 +72,29 @@ def run_scenario(
     if run_dir is None:
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
         run_dir = Path(output_dir or sc.output_dir) / f"{sc.name}-{stamp}"
-    groups = build_groups(scen)
     config = SchedulerConfig(duration_s=duration, tick_ns=sc.tick_ns, clock=clock, spin_ns=round(sc.spin_us * 1e3))
-    progress(
-        f"running '{sc.name}' for {duration:g} s on the {clock} clock: "
-        + ", ".join(f"{g.name} ({len(g.drivers)} driver(s), {len(g.tasks)} task(s))" for g in groups)
-    )
-    result = Scheduler(config, groups).run(run_dir)
-    (Path(result.run_dir) / "scenario.json").write_text(json.dumps({"file": scen.file, "name": sc.name}, indent=2))
+    run_dir = Path(run_dir)
+    if scen.can_plants:
+        from rtctl.can_rig import CanRig
+
+        with CanRig(scen, clock=clock, run_dir=run_dir, progress=progress) as rig:
+            groups = build_groups(scen, rig.binding)
+            rig.run_starts()
+            result = _run_groups(scen, config, groups, run_dir, progress, clock, duration)
+    else:
+        result = _run_groups(scen, config, build_groups(scen), run_dir, progress, clock, duration)
     progress(f"run directory: {result.run_dir}")
     return ScenarioRun(scen, result)
+
+
+def _run_groups(scen: Scenario, config: SchedulerConfig, groups, run_dir: Path, progress, clock: str, duration: float) -> RunResult:
+    progress(
+        f"running '{scen.scenario.name}' for {duration:g} s on the {clock} clock: "
+        + ", ".join(f"{g.name} ({len(g.drivers)} driver(s), {len(g.tasks)} task(s))" for g in groups)
+    )
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "scenario.json").write_text(json.dumps({"file": scen.file, "name": scen.scenario.name}, indent=2))
+    return Scheduler(config, groups).run(run_dir)
 
 
 def _constraint_lines(run) -> list[str]:
@@ -124,4 +142,7 @@ def report_text(run_dir: Path) -> str:
         if nz:
             out.append(f"  driver {drv}: " + ", ".join(f"{k}={v}" for k, v in nz.items()))
     out.extend(_constraint_lines(run))
+    from rtctl.can_report import can_report_lines
+
+    out.extend(can_report_lines(run))
     return "\n".join(out)

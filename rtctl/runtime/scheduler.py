@@ -75,6 +75,7 @@ from rtctl.runtime.rt_os import (
     available_cpus,
     default_affinity,
     rate_monotonic_priorities,
+    set_process_name,
     system_info,
     warn_failed_features,
 )
@@ -561,6 +562,7 @@ class _ChildSpec:
 def _group_process_main(spec: _ChildSpec, conn) -> None:
     """Entry point of a rate-group process."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the supervisor handles Ctrl-C and stops us
+    set_process_name(f"rtctl-{spec.group.name}")  # shows in ps/top and in per-process CPU reports
     phase = "setup"
     runner: _GroupRunner | None = None
     try:
