@@ -130,7 +130,7 @@ class CanDriver(Driver):
         else:
             self._network = self.bus
             self._link = SimLink(self.bus, f"rtctl:{self.name}")
-            late_check = False
+            late_check = True  # simulated time is the one clock of every node
             self._latency_kind = SimLink.latency_kind
         self.rx = Receiver(self.frames, self._rx_specs, self.period_s, self.known_ids, late_check=late_check)
         self.tx = Transmitter(self.frames, self._tx_specs, self.period_s)

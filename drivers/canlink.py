@@ -184,12 +184,17 @@ class CanLink:
         return self.clock()
 
     def send(self, msg: can.Message) -> bool:
-        """Send (stamping ``msg.timestamp`` with the link clock); False if it failed. Never raises."""
+        """Send; False if it failed. Never raises.
+
+        ``msg.timestamp`` is set to the link clock unless the caller set it (a frame whose data
+        is older than its sending, e.g. a delayed frame, keeps its creation time).
+        """
         bus = self._bus
         if bus is None or not self._up.is_set():
             self.counters.tx_errors += 1
             return False
-        msg.timestamp = self.clock()
+        if not msg.timestamp:
+            msg.timestamp = self.clock()
         try:
             bus.send(msg)
         except Exception as exc:  # backend-specific: CanOperationError, OSError, RemoteError ...
@@ -287,7 +292,8 @@ class SimLink:
         return self.network.now_s
 
     def send(self, msg: can.Message) -> bool:
-        msg.timestamp = self.network.now_s
+        if not msg.timestamp:
+            msg.timestamp = self.network.now_s
         self.node.send(msg)
         self.counters.tx_frames += 1
         return True

@@ -8,8 +8,11 @@ as profile 1's "both bytes" Data ID mode) followed by every payload byte except 
 The receiver classifies each frame (:class:`E2EStatus`) from the counter difference to the
 last accepted frame: 1 is OK; 2..``MAX_DELTA`` is OK with ``delta - 1`` frames lost (a counter
 jump, accepted and counted); 0 is a repeated frame (discarded); anything else is a wrong
-sequence (discarded; the receiver re-synchronises on it so the following frames are
-accepted). The first frame, or the first after the frame's time-out, is accepted as INITIAL.
+sequence (discarded). The first frame, or the first after the frame's time-out, is accepted as
+INITIAL (with the frames lost in the gap, as far as the counter can tell).
+A wrong-sequence frame does not move the reference counter: a late old frame does not make
+the next good one look like a jump, and a sender that really jumped is accepted again after
+the time-out (the signal is stale meanwhile: safety before availability).
 """
 
 from __future__ import annotations
@@ -62,7 +65,7 @@ class E2EStatus(IntEnum):
     OK = 1
     OK_SOME_LOST = 2  # counter jumped by 2..MAX_DELTA: accepted, delta - 1 frames lost
     REPEATED = 3  # same counter as the last accepted frame: discarded
-    WRONG_SEQUENCE = 4  # counter jumped backwards or too far: discarded, re-synchronised
+    WRONG_SEQUENCE = 4  # counter jumped backwards or too far: discarded
     BAD_CRC = 5  # discarded
 
     @property
@@ -86,17 +89,18 @@ class E2EReceiver:
         if not crc_ok:
             return E2EStatus.BAD_CRC, 0
         if self.last_counter < 0 or now_s - self.last_accept_s > timeout_s:
+            # re-synchronise; the counter still tells how many frames went missing (if it did not wrap)
+            delta = (counter - self.last_counter) % COUNTER_MODULO if self.last_counter >= 0 else 1
             self.last_counter = counter
             self.last_accept_s = now_s
-            return E2EStatus.INITIAL, 0
+            return E2EStatus.INITIAL, (delta - 1 if 1 <= delta <= MAX_DELTA else 0)
         delta = (counter - self.last_counter) % COUNTER_MODULO
         if delta == 0:
             return E2EStatus.REPEATED, 0
+        if delta > MAX_DELTA:
+            return E2EStatus.WRONG_SEQUENCE, 0
         self.last_counter = counter
+        self.last_accept_s = now_s
         if delta == 1:
-            self.last_accept_s = now_s
             return E2EStatus.OK, 0
-        if delta <= MAX_DELTA:
-            self.last_accept_s = now_s
-            return E2EStatus.OK_SOME_LOST, delta - 1
-        return E2EStatus.WRONG_SEQUENCE, 0
+        return E2EStatus.OK_SOME_LOST, delta - 1

@@ -101,6 +101,7 @@ class Receiver:
             n["frames_lost"] += lost
         elif status is E2EStatus.INITIAL and n["accepted"]:
             n["resyncs"] += 1
+            n["frames_lost"] += lost
         n["accepted"] += 1
         rf.values = values
         rf.last_rx = stale_clock

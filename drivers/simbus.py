@@ -221,7 +221,8 @@ class SimCanNetwork:
             if n is p.node and not n.receive_own_messages:
                 continue
             m = copy(p.msg)
-            m.timestamp = p.ready_ns / 1e9  # the sender's stamp: when the frame was queued
+            if not m.timestamp:
+                m.timestamp = p.ready_ns / 1e9  # the sender's stamp: when the frame was queued
             m.is_rx = n is not p.node
             n._rx.append((t, m))
         p.node.tx_done += 1

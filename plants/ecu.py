@@ -202,6 +202,7 @@ class PlantEcu:
                 elif k == "bad_crc":
                     msg.data[tf.spec.crc_byte] ^= 0xFF
                 elif k == "delay":
+                    msg.timestamp = now  # the data's time: the receiver sees the delay as latency
                     self._delayed.append((now + fs.fault.delay_ms * 1e-3, msg))
                     copies = 0
                 if k != "counter_jump":

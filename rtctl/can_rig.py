@@ -166,7 +166,7 @@ class CanRig:
             plant = build_plant(ps)
             frames = plant_frames_of(ps, plant)
             ecu = PlantEcu(ps.name, plant, frames, ps.period_ms * 1e-3, ecu_index=i,
-                           faults=[f.fault() for f in ps.can_faults])
+                           faults=[f.fault() for f in ps.can_faults], late_check=True)
             self._sim_links.append(attach_sim(ecu, net, phase_s=ps.ecu_phase_ms * 1e-3))
             self._sim_ecus.append(ecu)
         self.binding = CanBinding(bus=net, mode="free", startup_timeout_s=can.startup_timeout_s)
