@@ -134,7 +134,8 @@ def _is_our_hub(pid: int) -> bool:
 
 def start_hub(*, host: str = "127.0.0.1", port: int = 0, allow_non_loopback: bool = False,
               detached: bool = False, timeout_s: float = 15.0, log_path: str | Path | None = None) -> BusHandle:
-    """Start a hub process; ``detached`` keeps it running after this process exits.
+    """Start a hub process; ``detached`` keeps it running after this process exits (otherwise it
+    gets SIGTERM when the *thread* that started it ends: Linux's parent-death signal).
 
     Its stderr goes to ``log_path`` (default: ``hub-<pid>.log`` in the state directory).
     """

@@ -1,0 +1,271 @@
+"""CAN with real processes over a local python-can-remote hub (127.0.0.1 only).
+
+Acceptance 1 (lockstep over the hub == in-process with the same DBC quantisation), the
+process faults of acceptance 3 (a plant process killed mid-run, the hub stopped and restarted,
+Ctrl-C), bus bring-up, and acceptance 6: every process a test starts is stopped by it, checked
+by the ``no_leftovers`` fixture even when the test fails.
+"""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+import tomllib
+
+from rtctl.run import report_text, run_scenario
+from rtctl.runtime.recorder import load_run
+from rtctl.scenario import default_scenario_path, parse_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+RIG = ROOT / "rtctl" / "scenarios" / "can_msd_rig.toml"
+
+
+def _env():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    return env
+
+
+def _rtctl(*args, timeout=120, **kw):
+    return subprocess.run([sys.executable, "-m", "rtctl", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, env=_env(), cwd=ROOT, **kw)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.Error:
+        return False
+
+
+def _infrastructure(p: psutil.Process) -> bool:
+    """multiprocessing's resource tracker: one per interpreter, started by the first shared memory."""
+    try:
+        return any("resource_tracker" in a for a in p.cmdline())
+    except psutil.Error:
+        return True
+
+
+@pytest.fixture
+def no_leftovers():
+    """Fails the test if a process it started is still alive afterwards (and kills it)."""
+    me = psutil.Process()
+    before = {p.pid for p in me.children(recursive=True)}
+    extra: list[int] = []  # pids started detached (not our children), registered by the test
+    yield extra
+    time.sleep(0.2)
+    left = [p for p in me.children(recursive=True) if p.pid not in before and _alive(p.pid) and not _infrastructure(p)]
+    left += [psutil.Process(pid) for pid in extra if _alive(pid)]
+    for p in left:
+        try:
+            p.kill()
+        except psutil.Error:
+            pass
+    assert not left, f"processes left running: {[(p.pid, p.name()) for p in left]}"
+
+
+def _msd_can(duration_s, clock, **can):
+    data = tomllib.loads(default_scenario_path().read_text())
+    data["scenario"].update(duration_s=duration_s, clock=clock)
+    data["plant"][0]["driver"] = "can"
+    if can:
+        data["can"] = can
+    for t in data["task"]:
+        if t["type"] == "epsac":
+            t["fault_policy"] = "safe"
+    return data
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# -- bus bring-up ---------------------------------------------------------------------------------
+
+
+def test_bus_up_prints_a_loopback_spec_last_and_bus_down_stops_it(no_leftovers):
+    name = f"test{os.getpid()}"
+    up = _rtctl("bus", "up", "--name", name, "--no-vcan")
+    assert up.returncode == 0, up.stderr
+    spec = up.stdout.strip().splitlines()[-1]
+    assert spec.startswith("remote:ws://127.0.0.1:") and spec.endswith("/")
+    state = json.loads(Path(up.stderr.split("(state ")[1].split(")")[0]).read_text())
+    no_leftovers.append(state["pid"])
+    try:
+        st = _rtctl("bus", "status", "--name", name)
+        assert st.returncode == 0 and st.stdout.strip().splitlines()[-1] == spec
+        again = _rtctl("bus", "up", "--name", name, "--no-vcan")  # idempotent: the same bus
+        assert again.stdout.strip().splitlines()[-1] == spec
+        conns = [c for c in psutil.Process(state["pid"]).net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
+        assert conns and all(c.laddr.ip == "127.0.0.1" for c in conns)
+    finally:
+        down = _rtctl("bus", "down", "--name", name)
+    assert "stopped" in down.stdout and not _alive(state["pid"])
+    assert _rtctl("bus", "status", "--name", name).returncode == 1
+
+
+def test_the_hub_refuses_a_non_loopback_address_unless_asked():
+    r = subprocess.run([sys.executable, "-m", "drivers.hub", "--host", "0.0.0.0", "--port", "0"], capture_output=True,
+                       text=True, env=_env(), cwd=ROOT, timeout=60)
+    assert r.returncode == 2 and "non-loopback" in r.stderr
+    r = _rtctl("bus", "up", "--name", f"nl{os.getpid()}", "--no-vcan", "--host", "192.0.2.1")
+    assert r.returncode == 2 and r.stderr.startswith("rtctl: error:") and "non-loopback" in r.stderr
+
+
+def test_plant_cli_errors_are_one_line_exit_2():
+    r = _rtctl("plant", "no_such_plant", "--bus", "virtual:x")
+    assert r.returncode == 2 and "unknown plant 'no_such_plant'" in r.stderr
+    r = _rtctl("plant", "msd", "--bus", "tcp:1.2.3.4")
+    assert r.returncode == 2 and "unknown bus kind 'tcp'" in r.stderr
+    r = _rtctl("plant", "msd", "--bus", "virtual:x", "--fault", "kind=drop,t=1")
+    assert r.returncode == 2 and "needs frame" in r.stderr
+
+
+# -- acceptance 1 -----------------------------------------------------------------------------------
+
+
+def test_lockstep_over_the_hub_equals_in_process_with_the_same_quantisation(tmp_path, no_leftovers):
+    data = tomllib.loads(RIG.read_text())
+    data["scenario"].update(duration_s=1.3, clock="sim")  # lockstep: ECU processes over a hub started for the run
+    run_a = run_scenario(parse_scenario(data, "rig-lockstep.toml"), run_dir=tmp_path / "lockstep")
+    q = tomllib.loads(RIG.read_text())
+    q["scenario"].update(duration_s=1.3, clock="sim")
+    q.pop("can")
+    for p in q["plant"]:
+        p.update(driver="inprocess", dbc_quantise=True)
+    run_b = run_scenario(parse_scenario(q, "rig-quantised.toml"), run_dir=tmp_path / "inprocess")
+    raw = tomllib.loads(RIG.read_text())
+    raw["scenario"].update(duration_s=1.3, clock="sim")
+    raw.pop("can")
+    for p in raw["plant"]:
+        p["driver"] = "inprocess"
+    run_c = run_scenario(parse_scenario(raw, "rig-raw.toml"), run_dir=tmp_path / "raw")
+    a, b, c = (load_run(r.result.run_dir) for r in (run_a, run_b, run_c))
+    assert a.meta["status"] == "completed"
+    assert "hub" in json.loads((tmp_path / "lockstep" / "can" / "can.json").read_text())["bus"]
+    for s in ("msd2.y1[mm]", "msd2.y2[mm]", "msd2.u[V]", "msd.y[mm]", "msd.u[N]"):
+        ya, yb, yc = a.signal(s)[1], b.signal(s)[1], c.signal(s)[1]
+        assert len(ya) == len(yb) and np.all(np.isfinite(ya))
+        assert np.max(np.abs(ya - yb)) == 0.0, s  # bit-identical
+        assert s.endswith("u[V]") or s.endswith("u[N]") or np.max(np.abs(yb - yc)) > 0.0, s  # quantisation is real
+    h = a.driver_health["msd2"]["counters"]
+    assert h["frames_accepted"] == h["frames_rx"] == 1300 and h["lockstep_timeouts"] == 0
+
+
+# -- acceptance 3: process faults ---------------------------------------------------------------------
+
+
+def test_a_plant_process_killed_mid_run_is_detected_and_the_run_completes(tmp_path, no_leftovers):
+    killed = {}
+
+    def progress(msg):
+        if msg.startswith("ECU msd: ready"):
+            pid = int(msg.rsplit("pid ", 1)[1].rstrip(")"))
+            killed["pid"] = pid
+            threading.Timer(2.5, lambda: os.kill(pid, signal.SIGKILL)).start()
+
+    run = run_scenario(parse_scenario(_msd_can(5.0, "real"), "kill.toml"), run_dir=tmp_path / "kill", progress=progress)
+    assert run.ok and "pid" in killed and not _alive(killed["pid"])
+    d = load_run(run.result.run_dir)
+    t, y = d.signal("msd.y[mm]")
+    _, u = d.signal("msd.u[N]")
+    nan = ~np.isfinite(y)
+    assert nan[-1] and nan.sum() >= 100  # from the kill to the end
+    first = int(np.flatnonzero(nan & (t > 1.0))[0])
+    assert np.all(nan[first:])  # stays stale: the ECU is gone
+    assert np.all(u[first:] == 0.0) and np.all(np.isfinite(u))  # the safe output, every release
+    assert d.task_counters["epsac"]["safe_output_releases"] >= nan[first:].sum()
+    can = json.loads((tmp_path / "kill" / "can" / "can.json").read_text())
+    assert can["ecus"]["msd"]["exit_code"] == -signal.SIGKILL
+    text = report_text(run.result.run_dir)
+    assert "ECU msd:" in text and "exit code -9" in text and "stale_reads=" in text
+
+
+def test_the_hub_stopped_and_restarted_mid_run_is_detected_and_recovered(tmp_path, no_leftovers):
+    from drivers.busup import start_hub
+
+    port = _free_port()
+    # detached: a parent-death signal would follow the (short-lived) thread that starts it
+    hub = start_hub(port=port, log_path=tmp_path / "hub1.log", detached=True)
+    no_leftovers.append(hub.pid)
+    spec = hub.spec
+    events = {}
+
+    def outage():
+        events["stop"] = hub.stop()
+        time.sleep(1.0)
+        h2 = start_hub(port=port, log_path=tmp_path / "hub2.log", detached=True)
+        no_leftovers.append(h2.pid)
+        events["second"] = h2
+
+    def progress(msg):
+        if msg.startswith("running "):
+            threading.Timer(2.0, outage).start()
+
+    try:
+        run = run_scenario(parse_scenario(_msd_can(6.0, "real", bus=spec), "hub.toml"), run_dir=tmp_path / "hub",
+                           progress=progress)
+    finally:
+        if "second" in events:
+            events["second"].stop()
+        hub.stop()
+    assert run.ok and "stopped" in events["stop"] and "second" in events
+    d = load_run(run.result.run_dir)
+    c = d.driver_health["msd"]["counters"]
+    assert c["disconnects"] >= 1 and c["reconnects"] >= 1 and c["stale_reads"] > 0
+    t, y = d.signal("msd.y[mm]")
+    assert np.isfinite(y[t > 5.0]).mean() > 0.5  # frames flow again after the restart (load may stale a few)
+    assert not np.all(np.isfinite(y[(t > 2.5) & (t < 3.0)]))  # and were missing during the outage
+    ecu = json.loads((tmp_path / "hub" / "can" / "can.json").read_text())["ecus"]["msd"]
+    assert ecu["link"]["disconnects"] >= 1 and ecu["link"]["reconnects"] >= 1
+
+
+def test_ctrl_c_stops_every_process_and_keeps_the_run_directory(tmp_path, no_leftovers):
+    text = default_scenario_path().read_text()
+    text = text.replace('driver = "inprocess"', 'driver = "can"').replace("duration_s = 10.0", "duration_s = 60.0")
+    text = text.replace('output_dir = "runs"', f'output_dir = "{tmp_path / "runs"}"')
+    f = tmp_path / "ctrlc.toml"
+    f.write_text(text)
+    p = subprocess.Popen([sys.executable, "-m", "rtctl", "run", str(f)], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, env=_env(), cwd=ROOT)
+    pids, lines = {}, []
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            line = p.stderr.readline()
+            if not line:
+                break
+            lines.append(line)
+            if "hub (virtual backend) pid" in line:
+                pids["hub"] = int(line.split("hub (virtual backend) pid ")[1].split(",")[0])
+            if "ECU msd: ready" in line:
+                pids["ecu"] = int(line.rsplit("pid ", 1)[1].split(")")[0])
+            if line.lstrip(" .").startswith("running "):
+                break
+        assert set(pids) == {"hub", "ecu"}, lines
+        time.sleep(2.0)
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 1, err  # interrupted: what was recorded is kept
+    run_dir = [ln.split("run directory: ")[1].strip() for ln in (lines + err.splitlines()) if "run directory: " in ln][0]
+    d = load_run(run_dir)
+    assert d.status == "interrupted"
+    t, y = d.signal("msd.y[mm]")
+    assert 0.5 < t[-1] < 30 and np.isfinite(y[-1])
+    assert not _alive(pids["hub"]) and not _alive(pids["ecu"])
+    assert "bus down: hub pid" in err
