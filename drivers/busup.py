@@ -133,7 +133,8 @@ def _is_our_hub(pid: int) -> bool:
 
 
 def start_hub(*, host: str = "127.0.0.1", port: int = 0, allow_non_loopback: bool = False,
-              detached: bool = False, timeout_s: float = 15.0, log_path: str | Path | None = None) -> BusHandle:
+              detached: bool = False, timeout_s: float = 15.0, log_path: str | Path | None = None,
+              rt_priority: int = 0, cpus: list[int] | None = None) -> BusHandle:
     """Start a hub process; ``detached`` keeps it running after this process exits (otherwise it
     gets SIGTERM when the *thread* that started it ends: Linux's parent-death signal).
 
@@ -148,6 +149,10 @@ def start_hub(*, host: str = "127.0.0.1", port: int = 0, allow_non_loopback: boo
     cmd = [sys.executable, "-m", "drivers.hub", "--host", host, "--port", str(port), "--port-file", port_file]
     if allow_non_loopback:
         cmd.append("--allow-non-loopback")
+    if rt_priority:
+        cmd += ["--rt-priority", str(rt_priority)]
+    if cpus:
+        cmd += ["--cpus", ",".join(map(str, cpus))]
     log_path = Path(log_path) if log_path else state_dir() / f"hub-{os.getpid()}-{time.time_ns()}.log"
     with open(log_path, "ab") as log:
         proc = subprocess.Popen(
@@ -174,7 +179,8 @@ def start_hub(*, host: str = "127.0.0.1", port: int = 0, allow_non_loopback: boo
 
 
 def bus_up(*, prefer_vcan: bool = True, create_vcan: bool = True, host: str = "127.0.0.1", port: int = 0,
-           allow_non_loopback: bool = False, detached: bool = False) -> BusHandle:
+           allow_non_loopback: bool = False, detached: bool = False, rt_priority: int = 0,
+           cpus: list[int] | None = None, log_path: str | Path | None = None) -> BusHandle:
     """Bring a bus up (see the module docstring)."""
     notes = []
     if prefer_vcan:
@@ -185,7 +191,8 @@ def bus_up(*, prefer_vcan: bool = True, create_vcan: bool = True, host: str = "1
             if ok:
                 return BusHandle(spec=f"socketcan:{VCAN}", kind="socketcan", created_vcan=VCAN, note=msg)
             notes.append(f"no {VCAN} ({msg})")
-    h = start_hub(host=host, port=port, allow_non_loopback=allow_non_loopback, detached=detached)
+    h = start_hub(host=host, port=port, allow_non_loopback=allow_non_loopback, detached=detached,
+                  rt_priority=rt_priority, cpus=cpus, log_path=log_path)
     if notes:
         h.note = "; ".join([*notes, h.note])
     return h

@@ -139,6 +139,7 @@ class CanDriver(Driver):
         self._ecu_lost = False
         self._got_step = {fid: -1 for fid in self.rx.by_id}
         self._seen = {fid: 0 for fid in self.rx.by_id}
+        self._started = False
         self._k = 0
         if self.mode == "lockstep":
             self._lock = lockstep_frame()
@@ -158,6 +159,8 @@ class CanDriver(Driver):
         return int(round(t_s / self.period_s))
 
     def read(self, t_s: float) -> dict[str, float]:
+        if not self._started:
+            self._start_run()
         if self._network is not None:
             self._network.advance_to(t_s)
             now = self._network.now_s
@@ -191,6 +194,15 @@ class CanDriver(Driver):
                 tf.failed += 1
         if self.mode == "lockstep":
             self._send_lockstep(LOCKSTEP_STEP, k)
+
+    def _start_run(self) -> None:
+        """First release (free-running): what was received while the run was being set up (process
+        start, mlockall, other groups' configure) is taken in, then the statistics start from zero."""
+        self._started = True
+        if self.mode != "lockstep" and self._network is None:  # lockstep and simulated time start with the run
+            self._drain(self._link.now())
+            self.rx.clear_statistics()
+            self._seen = {fid: 0 for fid in self.rx.by_id}
 
     # -- receive -------------------------------------------------------------------------------
     def _drain(self, now: float) -> None:

@@ -10,6 +10,10 @@ named, imported only when chosen):
 :class:`CanLink` owns one bus object: an I/O thread receives frames as they arrive and stamps
 them on arrival, detects errors and disconnects (any exception from the backend, an error
 frame) and reconnects; ``send`` is called from the owner's real-time thread and never raises.
+The I/O thread follows its owner's real-time scheduling: when the thread that opened the link
+runs SCHED_FIFO/RR at priority p (set after ``open``, as a rate-group process does), the I/O
+thread takes the same policy at p - 1, so frames are taken in at arrival under load without
+ever preempting the control loop.
 :class:`SimLink` is the same interface over a simulated-time node (no thread, no clock).
 
 Sender stamps: remote and virtual buses carry the sender's ``Message.timestamp`` (rtctl nodes
@@ -21,6 +25,7 @@ is the one-way transport latency. SocketCAN replaces it by the kernel's receive 
 from __future__ import annotations
 
 import ipaddress
+import os
 import queue
 import threading
 import time
@@ -157,6 +162,8 @@ class CanLink:
         self._stop = threading.Event()
         self._up = threading.Event()
         self._thread: threading.Thread | None = None
+        self._owner_tid: int | None = None
+        self.io_policy = "SCHED_OTHER"
 
     @property
     def up(self) -> bool:
@@ -176,6 +183,7 @@ class CanLink:
                 self.counters.last_error = str(exc)
                 time.sleep(self.reconnect_interval_s)
         self._up.set()
+        self._owner_tid = threading.get_native_id()
         self._thread = threading.Thread(target=self._io_loop, name=f"can-io-{self.spec.text}", daemon=True)
         self._thread.start()
 
@@ -238,9 +246,29 @@ class CanLink:
             except Exception:
                 pass
 
+    def _follow_owner_priority(self) -> None:
+        """Take the owner thread's real-time policy at one priority below (see the module docstring)."""
+        if not hasattr(os, "sched_getscheduler") or self._owner_tid is None:
+            return
+        try:
+            policy = os.sched_getscheduler(self._owner_tid)
+            if policy not in (os.SCHED_FIFO, os.SCHED_RR):
+                return
+            prio = max(1, os.sched_getparam(self._owner_tid).sched_priority - 1)
+            if os.sched_getscheduler(0) != policy or os.sched_getparam(0).sched_priority != prio:
+                os.sched_setscheduler(0, policy, os.sched_param(prio))
+                self.io_policy = f"{'SCHED_FIFO' if policy == os.SCHED_FIFO else 'SCHED_RR'} {prio}"
+        except OSError:
+            pass
+
     def _io_loop(self) -> None:
         c = self.counters
+        next_check = 0.0
         while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= next_check:
+                self._follow_owner_priority()
+                next_check = now + 0.25
             bus = self._bus
             if bus is None or not self._up.is_set():
                 if bus is not None:

@@ -1,13 +1,16 @@
 """The local CAN hub: a python-can-remote server with a ``virtual`` backend (one process).
 
     python -m drivers.hub [--host 127.0.0.1] [--port 0] [--port-file FILE] [--allow-non-loopback]
+                          [--rt-priority P] [--cpus 0,1]
 
 Every client gets its own python-can ``virtual`` bus on one channel, so a frame one client
 sends reaches all the others, with the sender's timestamp preserved (``preserve_timestamps``)
 so receivers can measure the one-way latency. The hub binds 127.0.0.1 unless told otherwise;
 a non-loopback address needs ``--allow-non-loopback`` (the hub has no authentication).
 Port 0 picks a free port; the chosen spec (``remote:ws://HOST:PORT/``) is printed on stdout
-and written to ``--port-file``. SIGTERM / SIGINT stop it.
+and written to ``--port-file``. SIGTERM / SIGINT stop it. ``--rt-priority`` runs it (every
+thread: they inherit it) at SCHED_FIFO, ``--cpus`` pins it: the hub stands for bus hardware,
+which other load on the machine does not slow down.
 """
 
 from __future__ import annotations
@@ -35,11 +38,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--port", type=int, default=0)
     p.add_argument("--port-file")
     p.add_argument("--allow-non-loopback", action="store_true")
+    p.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority (0: normal scheduling)")
+    p.add_argument("--cpus", type=lambda s: [int(c) for c in s.split(",")], help="CPU affinity")
     args = p.parse_args(argv)
     if not is_loopback_host(args.host) and not args.allow_non_loopback:
         print(f"rtctl: error: refusing to bind the CAN hub to non-loopback address {args.host} "
               f"without --allow-non-loopback", file=sys.stderr)
         return 2
+    from rtctl.runtime.rt_os import apply_affinity, apply_sched_fifo, set_process_name
+
+    set_process_name("rtctl-can-hub")
+    notes = []
+    if args.cpus:
+        notes.append(apply_affinity(args.cpus).detail)
+    if args.rt_priority:  # before any thread exists: the server's threads inherit it
+        r = apply_sched_fifo(args.rt_priority)
+        notes.append(r.detail)
+    if notes:
+        print("hub: " + "; ".join(notes), file=sys.stderr, flush=True)
     logging.basicConfig(level=logging.WARNING)
     logging.getLogger("can_remote").setLevel(logging.WARNING)
     server = make_server(args.host, args.port, f"rtctl-hub-{os.getpid()}")

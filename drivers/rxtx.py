@@ -70,6 +70,15 @@ class Receiver:
         for rf in self.all:
             rf.reset()
 
+    def clear_statistics(self) -> None:
+        """Forget counts and latencies so far (values and E2E state stay): statistics of the run."""
+        for rf in self.all:
+            rf.n = dict.fromkeys(RX_COUNTERS, 0)
+            rf.hist = LatencyHistogram()
+        self.stale = dict.fromkeys(self.stale, 0)
+        self.unknown = {}
+        self.foreign = 0
+
     def process(self, t_rx: float, msg: can.Message, stale_clock: float) -> RxFrame | None:
         """Check one frame; returns its :class:`RxFrame` if it was accepted (values updated)."""
         fid = msg.arbitration_id

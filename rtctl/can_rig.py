@@ -179,7 +179,9 @@ class CanRig:
             return can.bus
         from drivers.busup import bus_up
 
-        self._handle = bus_up(detached=False, host="127.0.0.1")
+        hub_prio, _ = can.emulator_priorities()
+        self._handle = bus_up(detached=False, host="127.0.0.1", rt_priority=hub_prio, cpus=can.emulator_cpu_list(),
+                              log_path=self.can_dir / "hub.log")
         if self._handle.pid:
             self._monitor.watch(self._handle.pid, "hub")
         self.bus_note = f"{self._handle.spec}: {self._handle.note} (brought up for this run)"
@@ -198,10 +200,12 @@ class CanRig:
                    "--connect-timeout", repr(can.startup_timeout_s)]
             for f in ps.can_faults:
                 cmd += ["--fault", f.cli()]
-            if can.ecu_rt_priority:
-                cmd += ["--rt-priority", str(can.ecu_rt_priority)]
-            if can.ecu_cpus:
-                cmd += ["--cpus", ",".join(str(c) for c in can.ecu_cpus)]
+            _, ecu_prio = can.emulator_priorities()
+            if ecu_prio:
+                cmd += ["--rt-priority", str(ecu_prio)]
+            cpus = can.emulator_cpu_list()
+            if cpus:
+                cmd += ["--cpus", ",".join(str(c) for c in cpus)]
             with open(log, "ab") as lf:
                 proc = subprocess.Popen(cmd, env=child_env(), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                         stderr=lf, start_new_session=True, preexec_fn=_pdeathsig)

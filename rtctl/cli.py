@@ -1,7 +1,7 @@
 """The ``rtctl`` command line.
 
     rtctl validate FILE                 check a scenario (exit 2 with the culprit named)
-    rtctl run [FILE]                    run a scenario (default: the embedded MSD scenario)
+    rtctl run [FILE]                    run a scenario (default: the CAN rig, rtctl/scenarios/can_msd_rig.toml)
     rtctl report RUN_DIR                print the timing/jitter table of a run
     rtctl reproduce CASE [--json]       reproduce a thesis result
     rtctl compile SPEC -o TABLE         explicit PWA table + certificate
@@ -41,9 +41,9 @@ def _cmd_validate(args) -> int:
 
 def _cmd_run(args) -> int:
     from rtctl.run import run_scenario
-    from rtctl.scenario import default_scenario_path, load_scenario
+    from rtctl.scenario import default_run_path, load_scenario
 
-    path = Path(args.file) if args.file else default_scenario_path()
+    path = Path(args.file) if args.file else default_run_path()
     scen = load_scenario(path)
     result = run_scenario(
         scen, clock=args.clock, duration_s=args.duration, output_dir=args.output_dir, progress=_progress(args.quiet)
@@ -99,6 +99,7 @@ BENCHES = {
     "pampc": "tools.bench_pampc",
     "nepsac": "tools.bench_nepsac",
     "polytope": "tools.bench_polytope",
+    "can": "tools.measure_can",
 }
 
 
@@ -147,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("file")
     s.set_defaults(fn=_cmd_validate)
 
-    s = sub.add_parser("run", help="run a scenario (default: embedded MSD/EPSAC scenario)")
+    s = sub.add_parser("run", help="run a scenario (default: the CAN rig: plant ECU processes on a local bus)")
     s.add_argument("file", nargs="?")
     s.add_argument("--clock", choices=["real", "sim"], help="override the scenario's clock")
     s.add_argument("--duration", type=float, help="override duration [s]")

@@ -26,7 +26,10 @@ from rtctl.errors import ConfigError
 from rtctl.signals import parse_signal
 from rtctl.tasklib import TASK_TYPES
 
-DEFAULT_SCENARIO = "msd_epsac.toml"
+DEFAULT_SCENARIO = "msd_epsac.toml"  # the in-process reference scenario (tests, examples)
+# what `rtctl run` runs without a file: the CAN rig (plant-ECU processes on a bus brought up
+# for the run). Until the clutch and hydrostat rigs are on main it is the MSD rig.
+DEFAULT_RUN = "can_msd_rig.toml"
 
 
 @dataclass(frozen=True)
@@ -109,6 +112,13 @@ class CanSection:
     "simtime" (simulated-time CAN with in-process ECUs; sim clock only). ``mode``: "free"
     (ECU processes on the real clock) or "lockstep" (deterministic); default free on the real
     clock and lockstep on the simulated one.
+
+    The processes that stand for hardware (the hub and the ECUs) run at SCHED_FIFO
+    ``hub_rt_priority`` / ``ecu_rt_priority`` (0: normal scheduling) on ``emulator_cpus``:
+    "auto" = every CPU but the last, which the scheduler gives the 1 ms group alone (with one
+    CPU: no pinning and no real-time priority), "all", or a list like "0" / "0,1". Their
+    default priorities are above the rate groups' (80 and below), which is harmless on CPUs
+    the 1 ms group does not use and keeps a long slow-group computation from delaying the bus.
     """
 
     bus: str = "auto"
@@ -117,8 +127,9 @@ class CanSection:
     stuffing: str = "worst"
     startup_timeout_s: float = 20.0
     lockstep_timeout_s: float = 2.0
-    ecu_rt_priority: int = 0
-    ecu_cpus: list[int] = field(default_factory=list)
+    ecu_rt_priority: int = 85
+    hub_rt_priority: int = 86
+    emulator_cpus: str = "auto"
 
     def __post_init__(self):
         if self.mode not in ("", "free", "lockstep"):
@@ -129,8 +140,34 @@ class CanSection:
             from drivers.canlink import parse_bus_spec
 
             parse_bus_spec(self.bus)
-        if not 0 <= self.ecu_rt_priority <= 99:
-            raise ValueError(f"ecu_rt_priority must be 0..99, got {self.ecu_rt_priority}")
+        for k in ("ecu_rt_priority", "hub_rt_priority"):
+            if not 0 <= getattr(self, k) <= 99:
+                raise ValueError(f"{k} must be 0..99, got {getattr(self, k)}")
+        self.emulator_cpu_list()  # validates
+
+    def emulator_cpu_list(self) -> list[int] | None:
+        """CPUs for the hub and the ECUs (None: no pinning)."""
+        from rtctl.runtime.rt_os import available_cpus
+
+        cpus = list(available_cpus())
+        if self.emulator_cpus == "all":
+            return None
+        if self.emulator_cpus == "auto":
+            return cpus[:-1] if len(cpus) >= 2 else None
+        try:
+            want = [int(c) for c in self.emulator_cpus.split(",")]
+        except ValueError:
+            raise ValueError(f"emulator_cpus must be 'auto', 'all' or a CPU list like '0,1', got {self.emulator_cpus!r}") from None
+        bad = [c for c in want if c not in cpus]
+        if bad:
+            raise ValueError(f"emulator_cpus {want}: CPUs {bad} not available (available: {cpus})")
+        return want
+
+    def emulator_priorities(self) -> tuple[int, int]:
+        """(hub, ecu) SCHED_FIFO priorities; 0 when the emulators would share the 1 ms group's CPU."""
+        if self.emulator_cpus == "auto" and self.emulator_cpu_list() is None:
+            return 0, 0
+        return self.hub_rt_priority, self.ecu_rt_priority
 
     def resolved_mode(self, clock: str) -> str:
         return self.mode or ("lockstep" if clock == "sim" else "free")
@@ -163,6 +200,11 @@ def period_to_ticks(period_ms: float, tick_ms: float) -> int:
 
 def default_scenario_path() -> Path:
     return Path(str(resources.files("rtctl") / "scenarios" / DEFAULT_SCENARIO))
+
+
+def default_run_path() -> Path:
+    """The scenario `rtctl run` runs when given no file (the CAN rig)."""
+    return Path(str(resources.files("rtctl") / "scenarios" / DEFAULT_RUN))
 
 
 def load_scenario(path: str | Path) -> Scenario:
