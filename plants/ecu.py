@@ -99,7 +99,8 @@ class EcuStats:
     ticks: int = 0
     steps: int = 0
     overruns: int = 0
-    command_timeouts: int = 0
+    command_timeouts: int = 0  # a command went stale (events: fresh -> stale)
+    safe_command_ticks: int = 0  # ticks run on a command's safe start value after it went stale
     lockstep_resets: int = 0
     lockstep_out_of_step: int = 0
     faults_injected: dict = field(default_factory=lambda: dict.fromkeys(FAULT_KINDS, 0))
@@ -136,6 +137,7 @@ class PlantEcu:
         self.lock = lockstep_frame()
         self.stats = EcuStats()
         self._delayed: list[tuple[float, can.Message]] = []
+        self._stale_cmd: set[str] = set()
         self.k = 0
         self.commands = dict(self.start_values)
 
@@ -145,6 +147,7 @@ class PlantEcu:
         self.transmitter.reset()
         self.commands = dict(self.start_values)
         self._delayed.clear()
+        self._stale_cmd.clear()
         self.k = 0
 
     # -- receive -------------------------------------------------------------------------------
@@ -169,12 +172,16 @@ class PlantEcu:
         for s in self.plant.inputs:
             if rx.fresh(s, now):
                 self.commands[s] = rx.by_id[self.frames.by_signal[s].frame_id].values[s]
+                self._stale_cmd.discard(s)
             elif not hold:
                 if rx.by_id[self.frames.by_signal[s].frame_id].n["accepted"]:
                     timed_out = True
+                    if s not in self._stale_cmd:
+                        self._stale_cmd.add(s)
+                        self.stats.command_timeouts += 1
                 self.commands[s] = self.start_values[s]
         if timed_out:
-            self.stats.command_timeouts += 1
+            self.stats.safe_command_ticks += 1
         return self.commands
 
     # -- transmit ------------------------------------------------------------------------------

@@ -74,7 +74,8 @@ def can_report_lines(run) -> list[str]:
             timing = (rep.get("timing") or {}).get("wakeup_lateness_us") or {}
             tl = f", wake-up lateness p99 {timing['p99']:.0f} us" if timing.get("p99") is not None else ""
             out.append(f"  ECU {ecu}: {st.get('steps', 0)} steps, {st.get('overruns', 0)} overruns, "
-                       f"{st.get('command_timeouts', 0)} command time-outs{tl}{extra}{ended}")
+                       f"{st.get('command_timeouts', 0)} command time-outs ({st.get('safe_command_ticks', 0)} steps on safe commands, "
+                       f"including after the controller stopped){tl}{extra}{ended}")
         sim = can.get("simtime")
         if sim:
             loads = ", ".join(f"{fid} {100 * f['load']:.1f} %" for fid, f in sim["frames"].items())
