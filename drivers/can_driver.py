@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from typing import Literal, Mapping, Sequence
 
 import can
@@ -76,6 +77,8 @@ class CanDriver(Driver):
         startup_timeout_s: float = 10.0,
         lockstep_timeout_s: float = 2.0,
         latency_signals: bool = True,
+        ecu_owner: bool = True,
+        rx_lag: Mapping[int, int] | None = None,
     ):
         self.plant_sensors = tuple(sensors)
         rx_frames = frames.frames_for(self.plant_sensors)
@@ -96,6 +99,8 @@ class CanDriver(Driver):
         if isinstance(bus, str):
             parse_bus_spec(bus)  # validate early
         self.known_ids = known_ids
+        self.ecu_owner = ecu_owner  # lockstep: this driver resets and steps the ECU
+        self.rx_lag = dict(rx_lag or {})  # lockstep: frame id -> 1 when its sender runs after us in a step
         self.startup_timeout_s = startup_timeout_s
         self.lockstep_timeout_s = lockstep_timeout_s
         for s in self.plant_sensors:
@@ -118,7 +123,12 @@ class CanDriver(Driver):
 
     # -- lifecycle --------------------------------------------------------------------------
     def configure(self) -> None:
-        """Connect, then wait for the ECU (free: every sensor frame seen once; lockstep: reset)."""
+        """Connect, then wait for the ECU (free: every sensor frame seen once; lockstep: reset).
+
+        Calling it again on a configured driver does nothing (a node process connects before
+        its simulated-clock scheduler starts, so that no lockstep frame is missed)."""
+        if self._link is not None:
+            return
         if self.known_ids is None:
             from drivers.frames import network_frame_ids
 
@@ -138,6 +148,8 @@ class CanDriver(Driver):
         self._consecutive_timeouts = 0
         self._ecu_lost = False
         self._got_step = {fid: -1 for fid in self.rx.by_id}
+        self._lock_q = {fid: deque() for fid in self.rx.by_id}
+        self._lock_n = {fid: 0 for fid in self.rx.by_id}
         self._seen = {fid: 0 for fid in self.rx.by_id}
         self._started = False
         self._k = 0
@@ -146,8 +158,9 @@ class CanDriver(Driver):
             self._lock_counter = 0
         self._link.open(timeout_s=self.startup_timeout_s)
         if self.mode == "lockstep":
-            self._lockstep_reset()
-        elif self._network is None:
+            if self.ecu_owner:
+                self._lockstep_reset()
+        elif self._network is None and self.ecu_owner:
             self._wait_first_frames()
 
     def _do_shutdown(self) -> None:
@@ -214,12 +227,28 @@ class CanDriver(Driver):
             self._process(item[0], item[1], now)
 
     def _process(self, t_rx: float, msg: can.Message, now: float) -> None:
-        stale_clock = now if self.mode == "lockstep" else t_rx
-        rf = self.rx.process(t_rx, msg, stale_clock)
-        if rf is not None and self.mode == "lockstep":
-            k = self._k
-            if k % rf.cycle_steps == 0 and rf.counter == (k // rf.cycle_steps) % COUNTER_MODULO:
-                self._got_step[rf.spec.frame_id] = k
+        if self.mode != "lockstep":
+            self.rx.process(t_rx, msg, t_rx)
+            return
+        # lockstep: queue each accepted transmission; a read applies the one of its step
+        rf = self.rx.process(t_rx, msg, now, apply=False)
+        if rf is not None:
+            fid = rf.spec.frame_id
+            self._lock_q[fid].append((self._lock_n[fid], rf.last_values))
+            self._lock_n[fid] += 1
+
+    def _apply_lockstep(self, k: int, now: float) -> None:
+        """Make the transmission each due frame has for step k the current value (if it came)."""
+        for fid in self._due(k):
+            rf = self.rx.by_id[fid]
+            want = (k - self.rx_lag.get(fid, 0)) // rf.cycle_steps  # transmission index
+            q = self._lock_q[fid]
+            while q and q[0][0] < want:
+                q.popleft()  # older than wanted: superseded
+            if q and q[0][0] == want:
+                rf.values = q.popleft()[1]
+                rf.last_rx = now
+                self._got_step[fid] = k
 
     # -- lockstep ------------------------------------------------------------------------------
     def _send_lockstep(self, command: int, step: int) -> None:
@@ -227,16 +256,22 @@ class CanDriver(Driver):
         self._lock_counter = (self._lock_counter + 1) % COUNTER_MODULO
 
     def _due(self, k: int) -> list[int]:
-        return [fid for fid, rf in self.rx.by_id.items() if k % rf.cycle_steps == 0]
+        out = []
+        for fid, rf in self.rx.by_id.items():
+            j = k - self.rx_lag.get(fid, 0)
+            if j >= 0 and j % rf.cycle_steps == 0:
+                out.append(fid)
+        return out
 
     def _lockstep_wait(self, k: int, t_s: float) -> None:
         due = self._due(k)
-        deadline = time.monotonic() + (self.lockstep_timeout_s if not self._ecu_lost else 0.0)
+        wait = self.lockstep_timeout_s if k or self.ecu_owner else self.startup_timeout_s  # a node's first step waits for the rig
+        deadline = time.monotonic() + (wait if not self._ecu_lost else 0.0)
         while True:
+            self._apply_lockstep(k, t_s)
             if all(self._got_step[fid] == k for fid in due):
                 self._consecutive_timeouts = 0
                 self._ecu_lost = False
-                self._drain(t_s)  # anything else that is already there
                 return
             item = self._link.wait(max(0.0, deadline - time.monotonic()))
             if item is not None:
@@ -253,6 +288,8 @@ class CanDriver(Driver):
     def _lockstep_reset(self) -> None:
         self.rx.reset()
         self._got_step = {fid: -1 for fid in self.rx.by_id}
+        self._lock_q = {fid: deque() for fid in self.rx.by_id}
+        self._lock_n = {fid: 0 for fid in self.rx.by_id}
         self._k = 0
         deadline = time.monotonic() + self.startup_timeout_s
         due = self._due(0)
@@ -263,6 +300,7 @@ class CanDriver(Driver):
                 item = self._link.wait(max(0.0, retry - time.monotonic()))
                 if item is not None:
                     self._process(item[0], item[1], 0.0)
+                self._apply_lockstep(0, 0.0)
                 if all(self._got_step[fid] == 0 for fid in due):
                     return
         missing = [self.rx.by_id[fid].spec.name for fid in due if self._got_step[fid] != 0]

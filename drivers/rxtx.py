@@ -33,6 +33,7 @@ class RxFrame:
     last_rx: float = -math.inf  # on the owner's staleness clock
     counter: int = -1  # of the last accepted frame
     last_latency_s: float = math.nan  # of the last accepted frame
+    last_values: dict = field(default_factory=dict)  # of the last accepted frame (applied or not)
     hist: LatencyHistogram = field(default_factory=LatencyHistogram)
     n: dict = field(default_factory=lambda: dict.fromkeys(RX_COUNTERS, 0))
 
@@ -79,8 +80,11 @@ class Receiver:
         self.unknown = {}
         self.foreign = 0
 
-    def process(self, t_rx: float, msg: can.Message, stale_clock: float) -> RxFrame | None:
-        """Check one frame; returns its :class:`RxFrame` if it was accepted (values updated)."""
+    def process(self, t_rx: float, msg: can.Message, stale_clock: float, apply: bool = True) -> RxFrame | None:
+        """Check one frame; returns its :class:`RxFrame` if it was accepted.
+
+        ``apply``: make its values the current ones (``values``, ``last_rx``); without, the
+        caller applies ``last_values`` itself (lockstep: a frame may arrive a step early)."""
         fid = msg.arbitration_id
         rf = self.by_id.get(fid)
         if rf is None:
@@ -112,8 +116,10 @@ class Receiver:
             n["resyncs"] += 1
             n["frames_lost"] += lost
         n["accepted"] += 1
-        rf.values = values
-        rf.last_rx = stale_clock
+        rf.last_values = values
+        if apply:
+            rf.values = values
+            rf.last_rx = stale_clock
         rf.counter = counter
         rf.last_latency_s = latency
         return rf

@@ -103,6 +103,7 @@ class EcuStats:
     safe_command_ticks: int = 0  # ticks run on a command's safe start value after it went stale
     lockstep_resets: int = 0
     lockstep_out_of_step: int = 0
+    lockstep_missing_commands: int = 0  # stepped without every command frame due (time-out)
     faults_injected: dict = field(default_factory=lambda: dict.fromkeys(FAULT_KINDS, 0))
     tx_failures: int = 0
 
@@ -159,6 +160,14 @@ class PlantEcu:
         if not crc_ok or int(values["lockstep.ecu[1]"]) != self.ecu_index:
             return None
         return int(values["lockstep.command[1]"]), int(values["lockstep.step[1]"])
+
+    def commands_complete(self, step: int) -> bool:
+        """Lockstep: has every command frame due at ``step`` (its transmission of that step) arrived?"""
+        for rf in self.receiver.all:
+            m = rf.cycle_steps
+            if step % m == 0 and (not rf.n["accepted"] or rf.counter != (step // m) % 16):
+                return False
+        return True
 
     def receive(self, t_rx: float, msg: can.Message, stale_clock: float) -> None:
         if msg.arbitration_id == self.lock.frame_id:
@@ -310,34 +319,48 @@ def run_free(ecu: PlantEcu, link, stop: threading.Event, *, duration_s: float | 
     }
 
 
-def run_lockstep(ecu: PlantEcu, link, stop: threading.Event) -> dict:
-    """Deterministic lockstep (see the module docstring) until ``stop``."""
+def run_lockstep(ecu: PlantEcu, link, stop: threading.Event, *, command_timeout_s: float = 5.0) -> dict:
+    """Deterministic lockstep (see the module docstring) until ``stop``.
+
+    STEP(k) is carried out once every command frame due at step k has arrived (they may come
+    from several processes, before or after the STEP frame), or after ``command_timeout_s``
+    (counted as ``lockstep_missing_commands``; the commands are then held).
+    """
     ecu.reset()
     started = False
+    pending: int | None = None
+    pending_deadline = 0.0
     while not stop.is_set():
-        item = link.wait(0.1)
-        if item is None:
-            continue
-        t_rx, msg = item
-        cmd = ecu.lockstep_command(msg)
-        if cmd is None:
-            ecu.receive(t_rx, msg, ecu.k * ecu.period_s)
-            continue
-        command, step = cmd
-        if command == LOCKSTEP_RESET:
-            ecu.reset()
-            ecu.stats.lockstep_resets += 1
-            started = True
-            ecu.publish(0, 0.0, link.send, 0.0)
-        elif command == LOCKSTEP_STEP and started:
-            if step != ecu.k:
-                ecu.stats.lockstep_out_of_step += 1
-                continue
-            t = ecu.k * ecu.period_s
-            ecu.step(ecu.sample_commands(t, hold=True))
-            ecu.k += 1
-            t = ecu.k * ecu.period_s
-            ecu.publish(ecu.k, t, link.send, t)
+        item = link.wait(0.05)
+        if item is not None:
+            t_rx, msg = item
+            cmd = ecu.lockstep_command(msg)
+            if cmd is None:
+                ecu.receive(t_rx, msg, ecu.k * ecu.period_s)
+            else:
+                command, step = cmd
+                if command == LOCKSTEP_RESET:
+                    ecu.reset()
+                    ecu.stats.lockstep_resets += 1
+                    started, pending = True, None
+                    ecu.publish(0, 0.0, link.send, 0.0)
+                elif command == LOCKSTEP_STEP and started:
+                    if step != ecu.k or pending is not None:
+                        ecu.stats.lockstep_out_of_step += 1
+                    else:
+                        pending = step
+                        pending_deadline = time.monotonic() + command_timeout_s
+        if pending is not None:
+            complete = ecu.commands_complete(pending)
+            if complete or time.monotonic() > pending_deadline:
+                if not complete:
+                    ecu.stats.lockstep_missing_commands += 1
+                t = ecu.k * ecu.period_s
+                ecu.step(ecu.sample_commands(t, hold=True))
+                ecu.k += 1
+                pending = None
+                t = ecu.k * ecu.period_s
+                ecu.publish(ecu.k, t, link.send, t)
     return {}
 
 

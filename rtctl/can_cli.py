@@ -7,6 +7,8 @@
     rtctl plant MODEL --bus SPEC [--mode free|lockstep] [--period-ms P] [--param K=V ...]
                 [--fault kind=drop,frame=F,t=2.0,count=3 ...] [--duration S] [--stats FILE]
         run one plant as a CAN ECU (MODEL: clutch, hydrostat or any registered plant model)
+    rtctl node FILE --name NODE --bus SPEC --out DIR [--mode free|lockstep] [--t0-ns T]
+        run the tasks of one [[node]] of a scenario as a process on the bus (rtctl run does this)
 """
 
 from __future__ import annotations
@@ -165,6 +167,68 @@ def _cmd_plant(args) -> int:
     return 0
 
 
+def _cmd_node(args) -> int:
+    import os
+    import signal
+
+    from rtctl.errors import ConfigError
+    from rtctl.run import build_groups
+    from rtctl.runtime.rt_os import rate_monotonic_priorities, set_process_name
+    from rtctl.runtime.scheduler import Scheduler, SchedulerConfig
+    from rtctl.scenario import CanBinding, CanSection, load_scenario
+
+    if args.file.endswith(".pickle"):  # written by the rig (the scenario may have no TOML file)
+        import pickle
+
+        scen = pickle.loads(Path(args.file).read_bytes())
+    else:
+        scen = load_scenario(args.file)
+    node = next((n for n in scen.nodes if n.name == args.name), None)
+    if node is None:
+        raise ConfigError(f"scenario has no node '{args.name}' (nodes: {', '.join(n.name for n in scen.nodes) or 'none'})",
+                          file=scen.file, key="node")
+    can = scen.can or CanSection()
+    binding = CanBinding(bus=args.bus, mode=args.mode, startup_timeout_s=can.startup_timeout_s,
+                         lockstep_timeout_s=can.lockstep_timeout_s)
+    groups = build_groups(scen, binding, process=node.name)
+    set_process_name(f"node-{node.name}")
+
+    def terminate(*_):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, terminate)
+    duration = args.duration if args.duration is not None else scen.scenario.duration_s
+    sc = scen.scenario
+    if args.mode == "lockstep":
+        for g in groups:  # connect before the run: the supervisor resets the ECU only after "ready"
+            for d in g.drivers:
+                d.configure()
+        cfg = SchedulerConfig(duration_s=duration, tick_ns=sc.tick_ns, clock="sim")
+    else:
+        if args.t0_ns is None:
+            raise ConfigError("a free-running node needs --t0-ns (the rig's common start time)")
+        # rate-monotonic among all the run's periods, as if the node's group were one of main's
+        periods = {f"main-{t.period_ms:g}": scen.period_ticks(t.period_ms) for t in scen.tasks}
+        periods.update({f"main-plant-{p.period_ms:g}": scen.period_ticks(p.period_ms) for p in scen.plants})
+        mine = {g.name: g.period_ticks for g in groups}
+        rm = rate_monotonic_priorities({**periods, **mine}, 80)
+        cpus = can.emulator_cpu_list()
+        cfg = SchedulerConfig(
+            duration_s=duration, tick_ns=sc.tick_ns, clock="real", spin_ns=round(sc.spin_us * 1e3),
+            priorities={g: rm[g] for g in mine}, cpu_affinity={g: tuple(cpus) for g in mine} if cpus else None,
+            t0_ns=int(args.t0_ns) + round(node.phase_ms * 1e6),
+        )
+    print(f"ready node {node.name} ({', '.join(node.tasks)}) {args.mode} on {args.bus}", flush=True)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        res = Scheduler(cfg, groups).run(out)
+    except KeyboardInterrupt:
+        return 1
+    print(f"node {node.name}: {res.status}, run directory {out} (pid {os.getpid()})", file=sys.stderr)
+    return 0 if res.status == "completed" else 1
+
+
 def add_commands(sub) -> None:
     b = sub.add_parser("bus", help="bring a CAN bus up or down (vcan0, else a local python-can-remote hub)")
     bsub = b.add_subparsers(dest="bus_cmd", required=True, parser_class=type(b))
@@ -201,3 +265,13 @@ def add_commands(sub) -> None:
     p.add_argument("--connect-timeout", type=float, default=10.0)
     p.add_argument("--dump-dbc", action="store_true", help="print the ECU's DBC file and exit")
     p.set_defaults(fn=_cmd_plant)
+
+    n = sub.add_parser("node", help="run the tasks of one [[node]] of a scenario as a process on the CAN bus")
+    n.add_argument("file")
+    n.add_argument("--name", required=True)
+    n.add_argument("--bus", required=True)
+    n.add_argument("--mode", choices=["free", "lockstep"], default="free")
+    n.add_argument("--out", required=True, help="the node's run directory")
+    n.add_argument("--t0-ns", type=int, help="free: CLOCK_MONOTONIC start time shared with the supervisor")
+    n.add_argument("--duration", type=float)
+    n.set_defaults(fn=_cmd_node)

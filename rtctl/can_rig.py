@@ -127,6 +127,8 @@ class CanRig:
     _network: object = None
     _monitor: CpuMonitor | None = None
     _exited: bool = False
+    _nodes: list = field(default_factory=list)
+    t0_ns: int | None = None  # common start time of the supervisor's and the nodes' schedulers (free-running nodes)
 
     @property
     def can(self) -> CanSection:
@@ -151,6 +153,8 @@ class CanRig:
                 self.binding = CanBinding(bus=spec, mode=mode, startup_timeout_s=can.startup_timeout_s,
                                           lockstep_timeout_s=can.lockstep_timeout_s)
                 self._start_ecus(spec, mode, can)
+                if self.scenario.nodes:
+                    self._start_nodes(spec, mode, can)
         except BaseException:
             self.__exit__(*sys.exc_info())
             raise
@@ -225,6 +229,38 @@ class CanRig:
         if self._monitor is not None:
             self._monitor.rebase()
 
+    def _start_nodes(self, spec: str, mode: str, can: CanSection) -> None:
+        """One `rtctl node` process per [[node]] (the scenario goes to them pickled)."""
+        import pickle
+
+        from drivers.busup import _pdeathsig, child_env
+        from rtctl.can_nodes import node_run_dir
+
+        pick = self.can_dir / "scenario.pickle"
+        pick.write_bytes(pickle.dumps(self.scenario))
+        if mode == "free":
+            self.t0_ns = time.monotonic_ns() + round(can.node_start_margin_s * 1e9)
+        for n in self.scenario.nodes:
+            out = node_run_dir(self.run_dir, n.name)
+            log = self.can_dir / f"node_{n.name}.log"
+            cmd = [sys.executable, "-m", "rtctl", "node", str(pick), "--name", n.name, "--bus", spec, "--mode", mode,
+                   "--out", str(out)]
+            if self.t0_ns is not None:
+                cmd += ["--t0-ns", str(self.t0_ns)]
+            with open(log, "ab") as lf:
+                proc = subprocess.Popen(cmd, env=child_env(), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                        stderr=lf, start_new_session=True, preexec_fn=_pdeathsig)
+            self._nodes.append(_EcuProcess(n.name, proc, out, log))
+            self._monitor.watch(proc.pid, f"node {n.name}")
+        deadline = time.monotonic() + can.startup_timeout_s
+        for e in self._nodes:
+            line = _readline_until(e.proc, deadline)
+            if not line.startswith("ready"):
+                tail = e.log_path.read_text(errors="replace").strip().splitlines()[-3:]
+                raise RuntimeFault(f"node '{e.name}' did not start (exit {e.proc.poll()}): {' | '.join(tail)}")
+            self.progress(f"node {e.name}: {line.strip()} (pid {e.proc.pid})")
+            e.proc.stdout.close()
+
     def ecu_pids(self) -> dict[str, int]:
         return {e.name: e.proc.pid for e in self._ecus}
 
@@ -233,6 +269,21 @@ class CanRig:
         if self._exited:
             return
         self._exited = True
+        node_deadline = time.monotonic() + (15.0 if exc[0] is None else 0.0)  # nodes end with the run
+        for e in self._nodes:
+            try:
+                e.proc.wait(timeout=max(0.01, node_deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                e.proc.send_signal(signal.SIGTERM)
+        for e in self._nodes:
+            try:
+                e.proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                e.proc.kill()
+                e.proc.wait()
+            e.exit_code = e.proc.returncode
+            if e.proc.stdout and not e.proc.stdout.closed:
+                e.proc.stdout.close()
         for e in self._ecus:
             if e.proc.poll() is None:
                 e.proc.send_signal(signal.SIGTERM)
@@ -268,10 +319,12 @@ class CanRig:
             ecus[e.name]["exit_code"] = e.exit_code
         for ecu in self._sim_ecus:
             ecus[ecu.name] = {**ecu.report(), "mode": "simulated time", "latency_kind": "queued -> received (simulated wire time)"}
+        nodes = {e.name: {"exit_code": e.exit_code, "run_dir": str(e.stats_path), "log": str(e.log_path)} for e in self._nodes}
         report = {
             "bus": self.bus_note,
             "hub": hub_msg,
             "ecus": ecus,
+            "nodes": nodes,
             "cpu": cpu,
         }
         if self._network is not None:

@@ -8,6 +8,7 @@ the chosen clock and returns a :class:`ScenarioRun` whose ``summary_text()`` is 
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import json
 from dataclasses import dataclass
@@ -22,20 +23,46 @@ from rtctl.runtime.timing import format_table
 from rtctl.scenario import CanBinding, Scenario, build_driver, build_task
 
 
-def build_groups(scen: Scenario, can: CanBinding | None = None) -> list[RateGroup]:
+def build_groups(scen: Scenario, can: CanBinding | None = None, process: str = "main") -> list[RateGroup]:
     """One rate group per period, named ``g<period>ms``, drivers before tasks.
 
     ``can``: how the CAN plants' drivers reach their ECUs (from :class:`~rtctl.can_rig.CanRig`).
+    ``process``: with ``[[node]]`` sections, the process whose tasks and CAN drivers to build
+    ("main": the supervisor's; or a node's name), see :mod:`rtctl.can_nodes`.
     """
     by_ticks: dict[int, dict] = {}
-    can_index = {ps.name: i for i, ps in enumerate(scen.can_plants)}
-    for ps in scen.plants:
-        k = scen.period_ticks(ps.period_ms)
-        drv = build_driver(ps, can, can_index.get(ps.name, 0))
-        by_ticks.setdefault(k, {"drivers": [], "tasks": [], "ms": ps.period_ms})["drivers"].append(drv)
-    for cfg in scen.tasks:
-        k = scen.period_ticks(cfg.period_ms)
-        by_ticks.setdefault(k, {"drivers": [], "tasks": [], "ms": cfg.period_ms})["tasks"].append(build_task(cfg))
+
+    def add(period_ms: float, kind: str, obj) -> None:
+        k = scen.period_ticks(period_ms)
+        by_ticks.setdefault(k, {"drivers": [], "tasks": [], "ms": period_ms})[kind].append(obj)
+
+    if scen.nodes:
+        from rtctl.can_nodes import build_can_driver, plan_processes
+
+        plan = plan_processes(scen)
+        binding = can or CanBinding()
+        if process == "main":
+            for ps in scen.plants:
+                if ps.driver != "can":
+                    add(ps.period_ms, "drivers", build_driver(ps))
+        for spec in plan.drivers[process]:
+            add(spec.period_ms, "drivers", build_can_driver(spec, binding))
+        cfgs = [cfg for cfg in scen.tasks if plan.task_process[cfg.name] == process]
+    else:
+        can_index = {ps.name: i for i, ps in enumerate(scen.can_plants)}
+        for ps in scen.plants:
+            add(ps.period_ms, "drivers", build_driver(ps, can, can_index.get(ps.name, 0)))
+        cfgs = list(scen.tasks)
+    quantise = None
+    if scen.quantised_outputs:
+        from rtctl.can_nodes import exchange_frames, quantise_outputs
+
+        quantise = exchange_frames()
+    for cfg in cfgs:
+        task = build_task(cfg)
+        if quantise is not None and cfg.name in scen.quantised_outputs:
+            task = quantise_outputs(task, scen.quantised_outputs[cfg.name], quantise)
+        add(cfg.period_ms, "tasks", task)
     groups = []
     for k in sorted(by_ticks):
         g = by_ticks[k]
@@ -79,6 +106,8 @@ def run_scenario(
 
         with CanRig(scen, clock=clock, run_dir=run_dir, progress=progress) as rig:
             groups = build_groups(scen, rig.binding)
+            if rig.t0_ns is not None:
+                config = dataclasses.replace(config, t0_ns=rig.t0_ns)
             rig.run_starts()
             result = _run_groups(scen, config, groups, run_dir, progress, clock, duration)
     else:

@@ -6,6 +6,7 @@
                  params = {...}, held_inputs = {signal = value}, [[plant.sensor_faults]],
                  dbc_quantise (inprocess), [[plant.can_faults]] and ecu_phase_ms (can)
     [[task]]     name, type (see rtctl.tasklib), period_ms, type-specific keys
+    [[node]]     name, tasks, phase_ms: tasks that run as a separate process on the CAN bus
 
 ``load_scenario(path)`` parses and validates everything that can be checked before a run
 (keys, types, periods against the tick, plant steps, signal producers and consumers) and
@@ -130,6 +131,7 @@ class CanSection:
     ecu_rt_priority: int = 85
     hub_rt_priority: int = 86
     emulator_cpus: str = "auto"
+    node_start_margin_s: float = 6.0  # free-running nodes: the common start time is this far after they are launched
 
     def __post_init__(self):
         if self.mode not in ("", "free", "lockstep"):
@@ -182,6 +184,8 @@ class Scenario:
     plants: list[PlantSection]
     tasks: list[Any]
     can: CanSection | None = None
+    nodes: list[Any] = field(default_factory=list)  # rtctl.can_nodes.NodeSection
+    quantised_outputs: dict[str, list[str]] = field(default_factory=dict)  # task -> outputs published through their frame
 
     @property
     def can_plants(self) -> list[PlantSection]:
@@ -213,9 +217,9 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def parse_scenario(data: dict, file: str) -> Scenario:
-    unknown = [k for k in data if k not in ("scenario", "can", "plant", "task")]
+    unknown = [k for k in data if k not in ("scenario", "can", "plant", "task", "node")]
     if unknown:
-        raise ConfigError("unknown top-level key (known: scenario, can, plant, task)", file=file, key=unknown[0])
+        raise ConfigError("unknown top-level key (known: scenario, can, plant, task, node)", file=file, key=unknown[0])
     if "scenario" not in data:
         raise ConfigError("missing [scenario] table", file=file, key="scenario")
     sc = parse_section(ScenarioSection, data["scenario"], file=file, key="scenario")
@@ -254,8 +258,24 @@ def parse_scenario(data: dict, file: str) -> Scenario:
         cfg = parse_section(TASK_TYPES[ttype].config_cls, t, file=file, key=key)
         _check_period(cfg.period_ms, sc, file, f"{key}.period_ms")
         tasks.append(cfg)
-    scen = Scenario(file, sc, plants, tasks, can)
+    from rtctl.can_nodes import NodeSection
+
+    nodes_raw = data.get("node", [])
+    if not isinstance(nodes_raw, list):
+        raise ConfigError("node must be an array of tables ([[node]])", file=file, key="node")
+    nodes = [parse_section(NodeSection, n, file=file, key=f"node[{i}]") for i, n in enumerate(nodes_raw)]
+    if len({n.name for n in nodes}) != len(nodes):
+        raise ConfigError("node names must be unique", file=file, key="node")
+    scen = Scenario(file, sc, plants, tasks, can, nodes)
     _check_names_and_signals(scen)
+    if nodes:
+        from rtctl.can_nodes import plan_processes
+
+        if not scen.can_plants:
+            raise ConfigError("nodes talk over the CAN bus: the scenario needs a plant with driver = \"can\"", file=file, key="node")
+        if can is not None and can.bus == "simtime":
+            raise ConfigError("nodes are processes: they need a real bus, not \"simtime\"", file=file, key="can.bus")
+        plan_processes(scen)  # validates the routing of every cross-process signal
     return scen
 
 

@@ -168,6 +168,7 @@ class SchedulerConfig:
     initial_values: Mapping[str, float] = field(default_factory=dict)
     ring_slots: int = 8  # minimum ring depth per producer group (see Scheduler._ring_slots)
     start_delay_ns: int = 100_000_000
+    t0_ns: int | None = None  # absolute CLOCK_MONOTONIC time of tick 0 (real clock; processes sharing an epoch)
     startup_timeout_s: float = 60.0
     stop_timeout_s: float = 5.0
     start_method: Literal["fork", "spawn"] | None = None
@@ -196,6 +197,8 @@ class SchedulerConfig:
             raise ValueError(f"ring_slots must be an integer >= 3, got {self.ring_slots!r}")
         if not _is_int(self.start_delay_ns) or self.start_delay_ns < 0:
             raise ValueError(f"start_delay_ns must be a non-negative integer, got {self.start_delay_ns!r}")
+        if self.t0_ns is not None and (not _is_int(self.t0_ns) or self.t0_ns <= 0):
+            raise ValueError(f"t0_ns must be a positive integer (CLOCK_MONOTONIC ns), got {self.t0_ns!r}")
         for k in ("startup_timeout_s", "stop_timeout_s"):
             v = getattr(self, k)
             if not isinstance(v, (int, float)) or not v > 0:
@@ -931,6 +934,12 @@ class Scheduler:
                     )
                 except KeyboardInterrupt:
                     interrupted = True
+                if not errors and not interrupted and cfg.t0_ns is not None and cfg.t0_ns < monotonic_ns() + 1_000_000:
+                    late_ms = (monotonic_ns() - cfg.t0_ns) / 1e6
+                    errors[self.groups[self.order[0]].name] = {
+                        "phase": "start", "tick": -1,
+                        "error": f"the common start time t0_ns passed {late_ms:.1f} ms before every group was ready",
+                    }
                 if errors or interrupted:
                     # abort: every healthy group gets "abort" (read after it is ready) and
                     # answers "done" with its counters; a group stuck in configure() is
@@ -957,10 +966,10 @@ class Scheduler:
                         {g: _report_from_dict(r) for g, r in rt_reports.items()},
                         [("cpu_dma_latency", dma.result)],
                     )
-                    t0 = monotonic_ns() + cfg.start_delay_ns
+                    t0 = cfg.t0_ns if cfg.t0_ns is not None else monotonic_ns() + cfg.start_delay_ns
                     for c in conns.values():
                         c.send(("start", t0))
-                    deadline = time.monotonic() + cfg.start_delay_ns / 1e9 + cfg.duration_s + cfg.stop_timeout_s
+                    deadline = time.monotonic() + max(0, t0 - monotonic_ns()) / 1e9 + cfg.duration_s + cfg.stop_timeout_s
                     pending = set(procs)
                     while pending:
                         try:
