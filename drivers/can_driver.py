@@ -310,14 +310,17 @@ class CanDriver(Driver):
         )
 
     def _wait_first_frames(self) -> None:
+        """Free-running: wait until the ECU's frames flow (those of later processes, rx_lag 1,
+        start with the run)."""
+        first = [rf for fid, rf in self.rx.by_id.items() if not self.rx_lag.get(fid, 0)]
         deadline = time.monotonic() + self.startup_timeout_s
         while time.monotonic() < deadline:
-            if all(rf.n["accepted"] for rf in self.rx.all):
+            if all(rf.n["accepted"] for rf in first):
                 return
             item = self._link.wait(0.05)
             if item is not None:
                 self._process(item[0], item[1], self._link.now())
-        missing = [rf.spec.name for rf in self.rx.all if not rf.n["accepted"]]
+        missing = [rf.spec.name for rf in first if not rf.n["accepted"]]
         raise RuntimeFault(
             f"CAN driver '{self.name}': no frames {missing} on {self._bus_text()} within {self.startup_timeout_s:g} s; "
             f"is the plant ECU (`rtctl plant ...`) running on that bus?"

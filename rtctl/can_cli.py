@@ -205,8 +205,8 @@ def _cmd_node(args) -> int:
                 d.configure()
         cfg = SchedulerConfig(duration_s=duration, tick_ns=sc.tick_ns, clock="sim")
     else:
-        if args.t0_ns is None:
-            raise ConfigError("a free-running node needs --t0-ns (the rig's common start time)")
+        if args.t0_ns is None and not args.t0_from_stdin:
+            raise ConfigError("a free-running node needs --t0-ns or --t0-from-stdin (the rig's common start time)")
         # rate-monotonic among all the run's periods, as if the node's group were one of main's
         periods = {f"main-{t.period_ms:g}": scen.period_ticks(t.period_ms) for t in scen.tasks}
         periods.update({f"main-plant-{p.period_ms:g}": scen.period_ticks(p.period_ms) for p in scen.plants})
@@ -216,9 +216,19 @@ def _cmd_node(args) -> int:
         cfg = SchedulerConfig(
             duration_s=duration, tick_ns=sc.tick_ns, clock="real", spin_ns=round(sc.spin_us * 1e3),
             priorities={g: rm[g] for g in mine}, cpu_affinity={g: tuple(cpus) for g in mine} if cpus else None,
-            t0_ns=int(args.t0_ns) + round(node.phase_ms * 1e6),
         )
     print(f"ready node {node.name} ({', '.join(node.tasks)}) {args.mode} on {args.bus}", flush=True)
+    if args.mode != "lockstep":
+        t0 = args.t0_ns
+        if t0 is None:  # the supervisor sends "start T0" once its own groups are ready
+            line = sys.stdin.readline().split()
+            if len(line) != 2 or line[0] != "start":
+                print(f"node {node.name}: no start time received; not running", file=sys.stderr)
+                return 1
+            t0 = int(line[1])
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, t0_ns=int(t0) + round(node.phase_ms * 1e6))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     try:
@@ -273,5 +283,6 @@ def add_commands(sub) -> None:
     n.add_argument("--mode", choices=["free", "lockstep"], default="free")
     n.add_argument("--out", required=True, help="the node's run directory")
     n.add_argument("--t0-ns", type=int, help="free: CLOCK_MONOTONIC start time shared with the supervisor")
+    n.add_argument("--t0-from-stdin", action="store_true", help="free: read 'start T0' from stdin (rtctl run does this)")
     n.add_argument("--duration", type=float)
     n.set_defaults(fn=_cmd_node)

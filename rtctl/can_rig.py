@@ -238,18 +238,17 @@ class CanRig:
 
         pick = self.can_dir / "scenario.pickle"
         pick.write_bytes(pickle.dumps(self.scenario))
-        if mode == "free":
-            self.t0_ns = time.monotonic_ns() + round(can.node_start_margin_s * 1e9)
+        self._node_margin_ns = round(can.node_start_margin_s * 1e9)
         for n in self.scenario.nodes:
             out = node_run_dir(self.run_dir, n.name)
             log = self.can_dir / f"node_{n.name}.log"
             cmd = [sys.executable, "-m", "rtctl", "node", str(pick), "--name", n.name, "--bus", spec, "--mode", mode,
                    "--out", str(out)]
-            if self.t0_ns is not None:
-                cmd += ["--t0-ns", str(self.t0_ns)]
+            if mode == "free":
+                cmd += ["--t0-from-stdin"]
             with open(log, "ab") as lf:
-                proc = subprocess.Popen(cmd, env=child_env(), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                        stderr=lf, start_new_session=True, preexec_fn=_pdeathsig)
+                proc = subprocess.Popen(cmd, env=child_env(), stdin=subprocess.PIPE if mode == "free" else subprocess.DEVNULL,
+                                        stdout=subprocess.PIPE, stderr=lf, start_new_session=True, preexec_fn=_pdeathsig)
             self._nodes.append(_EcuProcess(n.name, proc, out, log))
             self._monitor.watch(proc.pid, f"node {n.name}")
         deadline = time.monotonic() + can.startup_timeout_s
@@ -260,6 +259,21 @@ class CanRig:
                 raise RuntimeFault(f"node '{e.name}' did not start (exit {e.proc.poll()}): {' | '.join(tail)}")
             self.progress(f"node {e.name}: {line.strip()} (pid {e.proc.pid})")
             e.proc.stdout.close()
+
+    def on_ready(self) -> int | None:
+        """The supervisor's groups are ready: choose the common start time and send it to the
+        free-running nodes (they start their own groups meanwhile)."""
+        nodes = [e for e in self._nodes if e.proc.stdin is not None]
+        if not nodes:
+            return None
+        self.t0_ns = time.monotonic_ns() + self._node_margin_ns
+        for e in nodes:
+            try:
+                e.proc.stdin.write(f"start {self.t0_ns}\n".encode())
+                e.proc.stdin.close()
+            except OSError:
+                pass
+        return self.t0_ns
 
     def ecu_pids(self) -> dict[str, int]:
         return {e.name: e.proc.pid for e in self._ecus}

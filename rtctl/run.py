@@ -8,7 +8,6 @@ the chosen clock and returns a :class:`ScenarioRun` whose ``summary_text()`` is 
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as _dt
 import json
 from dataclasses import dataclass
@@ -67,6 +66,8 @@ def build_groups(scen: Scenario, can: CanBinding | None = None, process: str = "
     for k in sorted(by_ticks):
         g = by_ticks[k]
         name = f"g{g['ms']:g}ms".replace(".", "p")
+        if process != "main":
+            name = f"{process}-{name}"  # a node's groups (process names, reports)
         groups.append(RateGroup(name=name, period_ticks=k, tasks=g["tasks"], drivers=g["drivers"]))
     return groups
 
@@ -106,24 +107,23 @@ def run_scenario(
 
         with CanRig(scen, clock=clock, run_dir=run_dir, progress=progress) as rig:
             groups = build_groups(scen, rig.binding)
-            if rig.t0_ns is not None:
-                config = dataclasses.replace(config, t0_ns=rig.t0_ns)
             rig.run_starts()
-            result = _run_groups(scen, config, groups, run_dir, progress, clock, duration)
+            result = _run_groups(scen, config, groups, run_dir, progress, clock, duration, on_ready=rig.on_ready)
     else:
         result = _run_groups(scen, config, build_groups(scen), run_dir, progress, clock, duration)
     progress(f"run directory: {result.run_dir}")
     return ScenarioRun(scen, result)
 
 
-def _run_groups(scen: Scenario, config: SchedulerConfig, groups, run_dir: Path, progress, clock: str, duration: float) -> RunResult:
+def _run_groups(scen: Scenario, config: SchedulerConfig, groups, run_dir: Path, progress, clock: str, duration: float,
+                on_ready=None) -> RunResult:
     progress(
         f"running '{scen.scenario.name}' for {duration:g} s on the {clock} clock: "
         + ", ".join(f"{g.name} ({len(g.drivers)} driver(s), {len(g.tasks)} task(s))" for g in groups)
     )
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "scenario.json").write_text(json.dumps({"file": scen.file, "name": scen.scenario.name}, indent=2))
-    return Scheduler(config, groups).run(run_dir)
+    return Scheduler(config, groups).run(run_dir, on_ready=on_ready)
 
 
 def _constraint_lines(run) -> list[str]:

@@ -269,3 +269,58 @@ def test_ctrl_c_stops_every_process_and_keeps_the_run_directory(tmp_path, no_lef
     assert 0.5 < t[-1] < 30 and np.isfinite(y[-1])
     assert not _alive(pids["hub"]) and not _alive(pids["ecu"])
     assert "bus down: hub pid" in err
+
+
+# -- tasks as separate processes (nodes) ----------------------------------------------------------
+
+
+def _node_scenario(duration_s, clock, tasks=("setpoint", "disturbance", "epsac"), **node):
+    data = _msd_can(duration_s, clock)
+    data["node"] = [{"name": "ctl", "tasks": list(tasks), **node}]
+    return data
+
+
+def test_a_node_in_lockstep_equals_the_in_process_reference(tmp_path, no_leftovers):
+    from rtctl.can_nodes import inprocess_reference
+
+    scen = parse_scenario(_node_scenario(1.0, "sim"), "node.toml")
+    run = run_scenario(scen, run_dir=tmp_path / "dist")
+    ref = run_scenario(inprocess_reference(scen), run_dir=tmp_path / "ref")
+    a, r = load_run(run.result.run_dir), load_run(ref.result.run_dir)
+    node = load_run(tmp_path / "dist" / "nodes" / "ctl")
+    assert node.status == "completed" and a.status == "completed"
+    assert np.array_equal(a.signal("msd.y[mm]")[1], r.signal("msd.y[mm]")[1])
+    for s in ("msd.u[N]", "epsac.n[mm]", "epsac.yhat[mm]"):
+        assert np.array_equal(node.signal(s)[1], r.signal(s)[1]), s
+    # the supervisor records the node's command as the bus carried it: one step later, quantised
+    _, u_main = a.signal("msd.u[N]")
+    _, u_ref = r.signal("msd.u[N]")
+    assert np.isnan(u_main[0]) and np.max(np.abs(u_main[1:] - u_ref[:-1])) <= 0.5e-5
+    assert json.loads((tmp_path / "dist" / "can" / "can.json").read_text())["nodes"]["ctl"]["exit_code"] == 0
+
+
+def test_a_free_running_node_completes_on_the_common_start_time(tmp_path, no_leftovers):
+    scen = parse_scenario(_node_scenario(3.0, "real", phase_ms=3.0), "node-free.toml")
+    run = run_scenario(scen, run_dir=tmp_path / "free")
+    assert run.ok
+    node = load_run(tmp_path / "free" / "nodes" / "ctl")
+    assert node.status == "completed" and node.meta["groups"]["ctl-g10ms"]["period_ns"] == 10_000_000
+    t, y = node.signal("msd.y[mm]")
+    assert len(t) >= 250 and np.isfinite(y).mean() > 0.5
+    # both schedulers started on the same epoch, the node 3 ms after the supervisor
+    assert node.meta["t0_monotonic_ns"] - load_run(run.result.run_dir).meta["t0_monotonic_ns"] == 3_000_000
+
+
+def test_node_routing_errors_name_the_signal_or_the_frame():
+    from rtctl.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="msd.w\\[mm\\]' goes from the supervisor \\(main\\) to node 'ctl' but no frame carries it"):
+        parse_scenario(_node_scenario(1.0, "sim", tasks=("epsac",)), "bad1.toml")
+    with pytest.raises(ConfigError, match="'disturbance' \\(main\\) comes after a task of a later node"):
+        parse_scenario(_node_scenario(1.0, "sim", tasks=("setpoint", "epsac")), "bad2.toml")
+    data = _node_scenario(1.0, "sim", tasks=("setpoint", "epsac"))
+    data["task"] = [data["task"][1], data["task"][0], data["task"][2]]  # disturbance (main) first
+    with pytest.raises(ConfigError, match="frame MSD_CMD carries signals from .* a frame has one sender"):
+        parse_scenario(data, "bad2b.toml")
+    with pytest.raises(ConfigError, match="names task 'nope'"):
+        parse_scenario(_node_scenario(1.0, "sim", tasks=("nope",)), "bad3.toml")

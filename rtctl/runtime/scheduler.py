@@ -788,11 +788,14 @@ class Scheduler:
         return result
 
     # -- run -----------------------------------------------------------------------------
-    def run(self, run_dir: str | Path) -> RunResult:
+    def run(self, run_dir: str | Path, on_ready: Callable[[], int | None] | None = None) -> RunResult:
         """Run for ``config.duration_s`` and write ``run_dir``.
 
         Returns the :class:`RunResult` (status "completed", or "interrupted" after Ctrl-C);
         raises :class:`GroupError` (after writing the run directory) if a group failed.
+        ``on_ready`` (real clock): called once every group is configured; it may return the
+        CLOCK_MONOTONIC time of tick 0 (e.g. one shared with other processes) instead of
+        ``t0_ns`` / now + ``start_delay_ns``.
         """
         run_dir = Path(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -800,7 +803,7 @@ class Scheduler:
         write_json(run_dir / "run.json", self._meta("running", None, {}, started))
         if self.config.clock == "sim":
             return self._run_sim(run_dir, started)
-        return self._run_real(run_dir, started)
+        return self._run_real(run_dir, started, on_ready)
 
     def _run_sim(self, run_dir: Path, started: float) -> RunResult:
         cfg = self.config
@@ -863,7 +866,7 @@ class Scheduler:
         rt_os = {"clock": "sim", "system": system_info(), "groups": {}, "supervisor": {}, "warnings": []}
         return self._finish(run_dir, logs, status, None, rt_os, reports, errors, started)
 
-    def _run_real(self, run_dir: Path, started: float) -> RunResult:
+    def _run_real(self, run_dir: Path, started: float, on_ready=None) -> RunResult:
         cfg = self.config
         method = cfg.start_method or ("fork" if "fork" in mp.get_all_start_methods() else "spawn")
         ctx = mp.get_context(method)
@@ -934,8 +937,11 @@ class Scheduler:
                     )
                 except KeyboardInterrupt:
                     interrupted = True
-                if not errors and not interrupted and cfg.t0_ns is not None and cfg.t0_ns < monotonic_ns() + 1_000_000:
-                    late_ms = (monotonic_ns() - cfg.t0_ns) / 1e6
+                t0_fixed = cfg.t0_ns
+                if not errors and not interrupted and on_ready is not None:
+                    t0_fixed = on_ready() or t0_fixed
+                if not errors and not interrupted and t0_fixed is not None and t0_fixed < monotonic_ns() + 1_000_000:
+                    late_ms = (monotonic_ns() - t0_fixed) / 1e6
                     errors[self.groups[self.order[0]].name] = {
                         "phase": "start", "tick": -1,
                         "error": f"the common start time t0_ns passed {late_ms:.1f} ms before every group was ready",
@@ -966,7 +972,7 @@ class Scheduler:
                         {g: _report_from_dict(r) for g, r in rt_reports.items()},
                         [("cpu_dma_latency", dma.result)],
                     )
-                    t0 = cfg.t0_ns if cfg.t0_ns is not None else monotonic_ns() + cfg.start_delay_ns
+                    t0 = t0_fixed if t0_fixed is not None else monotonic_ns() + cfg.start_delay_ns
                     for c in conns.values():
                         c.send(("start", t0))
                     deadline = time.monotonic() + max(0, t0 - monotonic_ns()) / 1e9 + cfg.duration_s + cfg.stop_timeout_s
