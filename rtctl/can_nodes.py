@@ -226,8 +226,6 @@ def build_can_driver(spec: CanDriverSpec, binding):
 
 def inprocess_reference(scen):
     """The same scenario in one process with the CAN path's quantisation (module docstring)."""
-    from rtctl.scenario import Scenario
-
     plan = plan_processes(scen) if scen.nodes else None
     plants = [dataclasses.replace(p, driver="inprocess", dbc_quantise=True, can_faults=[], ecu_phase_ms=0.0)
               if p.driver == "can" else p for p in scen.plants]
@@ -238,7 +236,7 @@ def inprocess_reference(scen):
             if who in plan.order and any(c != who for c in _consumer_processes(scen, plan, s)):
                 task = next(cfg.name for cfg in scen.tasks if s in _outputs_of(cfg))
                 quantised.setdefault(task, []).append(s)
-    return Scenario(scen.file, scen.scenario, plants, list(scen.tasks), None, [], quantised)
+    return dataclasses.replace(scen, plants=plants, can=None, nodes=[], quantised_outputs=quantised)
 
 
 def _outputs_of(cfg) -> tuple[str, ...]:

@@ -266,7 +266,7 @@ def parse_scenario(data: dict, file: str) -> Scenario:
     nodes = [parse_section(NodeSection, n, file=file, key=f"node[{i}]") for i, n in enumerate(nodes_raw)]
     if len({n.name for n in nodes}) != len(nodes):
         raise ConfigError("node names must be unique", file=file, key="node")
-    scen = Scenario(file, sc, plants, tasks, can, nodes)
+    scen = Scenario(file, sc, plants, tasks, can=can, nodes=nodes)
     _check_names_and_signals(scen)
     if nodes:
         from rtctl.can_nodes import plan_processes
