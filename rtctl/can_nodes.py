@@ -199,8 +199,33 @@ def plan_processes(scen) -> ProcessPlan:
                     sensors=rx, actuators=tx, held={}, period_ms=node_period, ecu_index=0, ecu_owner=False,
                     rx_lag={f.frame_id: _lag(plan, proc, f, producer) for f in xf.frames_for(rx)},
                 ))
-        plan.drivers[proc] = specs
+        plan.drivers[proc] = _merge_by_period(specs, proc)
     return plan
+
+
+def _merge_by_period(specs: list[CanDriverSpec], proc: str) -> list[CanDriverSpec]:
+    """One driver (one bus connection) per period: fewer hub clients, each frame copied fewer
+    times. A period with two ECU owners keeps them apart (each resets and steps its ECU)."""
+    from drivers.frames import FrameSet
+
+    out = []
+    by_period: dict[float, list[CanDriverSpec]] = {}
+    for sp in specs:
+        by_period.setdefault(sp.period_ms, []).append(sp)
+    for period, group in by_period.items():
+        owners = [sp for sp in group if sp.ecu_owner]
+        if len(group) == 1 or len(owners) > 1:
+            out.extend(group)
+            continue
+        head = owners[0] if owners else group[0]
+        name = head.name if owners else (f"{proc}_can" if proc != MAIN else "can")
+        out.append(CanDriverSpec(
+            name=name, plant=head.plant, frames=FrameSet([f for sp in group for f in sp.frames.frames]),
+            sensors=tuple(s for sp in group for s in sp.sensors), actuators=tuple(s for sp in group for s in sp.actuators),
+            held={k: v for sp in group for k, v in sp.held.items()}, period_ms=period, ecu_index=head.ecu_index,
+            ecu_owner=bool(owners), rx_lag={k: v for sp in group for k, v in sp.rx_lag.items()},
+        ))
+    return out
 
 
 def _desc(who: str) -> str:
