@@ -238,7 +238,16 @@ class CanDriver(Driver):
             self._lock_n[fid] += 1
 
     def _apply_lockstep(self, k: int, now: float) -> None:
-        """Make the transmission each due frame has for step k the current value (if it came)."""
+        """Make the transmission each due frame has for step k the current value (if it came).
+
+        A frame from a process that runs later in the step (rx_lag 1) has not been sent at
+        step 0: its signals read 0.0, the scheduler's initial value, as they do in-process."""
+        if k == 0:
+            for fid, lag in self.rx_lag.items():
+                if lag and fid in self.rx.by_id:
+                    rf = self.rx.by_id[fid]
+                    rf.values = {sg.name: 0.0 for sg in rf.spec.signals}
+                    rf.last_rx = now
         for fid in self._due(k):
             rf = self.rx.by_id[fid]
             want = (k - self.rx_lag.get(fid, 0)) // rf.cycle_steps  # transmission index
