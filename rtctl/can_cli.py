@@ -218,21 +218,22 @@ def _cmd_node(args) -> int:
             priorities={g: rm[g] for g in mine}, cpu_affinity={g: tuple(cpus) for g in mine} if cpus else None,
         )
     print(f"ready node {node.name} ({', '.join(node.tasks)}) {args.mode} on {args.bus}", flush=True)
+    on_ready = None
     if args.mode != "lockstep":
-        t0 = args.t0_ns
-        if t0 is None:  # the supervisor sends "start T0" once its own groups are ready
+        def on_ready() -> int | None:
+            """Our groups are configured: say so, then take the common start time from the supervisor."""
+            if args.t0_ns is not None:
+                return int(args.t0_ns) + round(node.phase_ms * 1e6)
+            print("groups ready", flush=True)
             line = sys.stdin.readline().split()
             if len(line) != 2 or line[0] != "start":
-                print(f"node {node.name}: no start time received; not running", file=sys.stderr)
-                return 1
-            t0 = int(line[1])
-        import dataclasses
+                raise KeyboardInterrupt  # the supervisor gave up: end without running
+            return int(line[1]) + round(node.phase_ms * 1e6)
 
-        cfg = dataclasses.replace(cfg, t0_ns=int(t0) + round(node.phase_ms * 1e6))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     try:
-        res = Scheduler(cfg, groups).run(out)
+        res = Scheduler(cfg, groups).run(out, on_ready=on_ready)
     except KeyboardInterrupt:
         return 1
     print(f"node {node.name}: {res.status}, run directory {out} (pid {os.getpid()})", file=sys.stderr)

@@ -258,14 +258,22 @@ class CanRig:
                 tail = e.log_path.read_text(errors="replace").strip().splitlines()[-3:]
                 raise RuntimeFault(f"node '{e.name}' did not start (exit {e.proc.poll()}): {' | '.join(tail)}")
             self.progress(f"node {e.name}: {line.strip()} (pid {e.proc.pid})")
-            e.proc.stdout.close()
+            if mode != "free":
+                e.proc.stdout.close()
 
     def on_ready(self) -> int | None:
-        """The supervisor's groups are ready: choose the common start time and send it to the
-        free-running nodes (they start their own groups meanwhile)."""
+        """The supervisor's groups are ready: wait until the free-running nodes' groups are
+        (they configure meanwhile), then choose the common start time and send it to them."""
         nodes = [e for e in self._nodes if e.proc.stdin is not None]
         if not nodes:
             return None
+        deadline = time.monotonic() + self.can.startup_timeout_s
+        for e in nodes:
+            line = _readline_until(e.proc, deadline)
+            if not line.startswith("groups ready"):
+                tail = e.log_path.read_text(errors="replace").strip().splitlines()[-2:]
+                raise RuntimeFault(f"node '{e.name}' did not get its groups ready (exit {e.proc.poll()}): {' | '.join(tail)}")
+            e.proc.stdout.close()
         self.t0_ns = time.monotonic_ns() + self._node_margin_ns
         for e in nodes:
             try:

@@ -131,7 +131,7 @@ class CanSection:
     ecu_rt_priority: int = 85
     hub_rt_priority: int = 86
     emulator_cpus: str = "auto"
-    node_start_margin_s: float = 3.0  # free-running nodes: the common start time is this long after the supervisor is ready
+    node_start_margin_s: float = 0.3  # free-running nodes: the common start time is this long after every group is ready
 
     def __post_init__(self):
         if self.mode not in ("", "free", "lockstep"):

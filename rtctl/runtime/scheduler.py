@@ -939,7 +939,14 @@ class Scheduler:
                     interrupted = True
                 t0_fixed = cfg.t0_ns
                 if not errors and not interrupted and on_ready is not None:
-                    t0_fixed = on_ready() or t0_fixed
+                    try:
+                        t0_fixed = on_ready() or t0_fixed
+                    except KeyboardInterrupt:
+                        interrupted = True
+                    except Exception as exc:  # e.g. another process of the rig did not get ready
+                        errors[self.groups[self.order[0]].name] = {
+                            "phase": "start", "tick": -1, "error": f"{type(exc).__name__}: {exc}",
+                        }
                 if not errors and not interrupted and t0_fixed is not None and t0_fixed < monotonic_ns() + 1_000_000:
                     late_ms = (monotonic_ns() - t0_fixed) / 1e6
                     errors[self.groups[self.order[0]].name] = {
