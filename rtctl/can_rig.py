@@ -95,7 +95,10 @@ class CpuMonitor:
                     p = self._procs[pid] = ps.Process(pid)
                 ct = p.cpu_times()
                 cpu = ct.user + ct.system
-                self._names[pid] = "supervisor" if pid == self.me else p.name()
+                if pid not in self._names:
+                    parent = self.labels.get(p.ppid())  # a rate group of a node: "node agent1: rtctl-agent1-g1"
+                    name = "supervisor" if pid == self.me else p.name()
+                    self._names[pid] = f"{parent}: {name}" if parent else name
             except ps.Error:
                 continue
             if pid not in self._first:
