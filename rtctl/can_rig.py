@@ -188,7 +188,7 @@ class CanRig:
 
         hub_prio, _ = can.emulator_priorities()
         self._handle = bus_up(detached=False, host="127.0.0.1", rt_priority=hub_prio, cpus=can.emulator_cpu_list(),
-                              log_path=self.can_dir / "hub.log")
+                              log_path=self.can_dir / "hub.log", create_vcan=can.create_vcan)
         if self._handle.pid:
             self._monitor.watch(self._handle.pid, "hub")
         self.bus_note = f"{self._handle.spec}: {self._handle.note} (brought up for this run)"

@@ -100,6 +100,7 @@ BENCHES = {
     "nepsac": "tools.bench_nepsac",
     "polytope": "tools.bench_polytope",
     "can": "tools.measure_can",
+    "can-lockstep": "tools.compare_can_lockstep",
 }
 
 

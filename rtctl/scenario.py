@@ -124,6 +124,7 @@ class CanSection:
 
     bus: str = "auto"
     mode: str = ""
+    create_vcan: bool = True  # "auto": try `ip link add dev vcan0 type vcan` when vcan0 is missing
     bitrate: int = 500_000
     stuffing: str = "worst"
     startup_timeout_s: float = 20.0

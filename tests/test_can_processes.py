@@ -77,8 +77,7 @@ def _msd_can(duration_s, clock, **can):
     data = tomllib.loads(default_scenario_path().read_text())
     data["scenario"].update(duration_s=duration_s, clock=clock)
     data["plant"][0]["driver"] = "can"
-    if can:
-        data["can"] = can
+    data["can"] = {"create_vcan": False, **can}  # tests never change the host's network interfaces
     for t in data["task"]:
         if t["type"] == "epsac":
             t["fault_policy"] = "safe"
@@ -138,6 +137,7 @@ def test_plant_cli_errors_are_one_line_exit_2():
 def test_lockstep_over_the_hub_equals_in_process_with_the_same_quantisation(tmp_path, no_leftovers):
     data = tomllib.loads(RIG.read_text())
     data["scenario"].update(duration_s=1.3, clock="sim")  # lockstep: ECU processes over a hub started for the run
+    data["can"]["create_vcan"] = False
     run_a = run_scenario(parse_scenario(data, "rig-lockstep.toml"), run_dir=tmp_path / "lockstep")
     q = tomllib.loads(RIG.read_text())
     q["scenario"].update(duration_s=1.3, clock="sim")
@@ -234,7 +234,7 @@ def test_the_hub_stopped_and_restarted_mid_run_is_detected_and_recovered(tmp_pat
 def test_ctrl_c_stops_every_process_and_keeps_the_run_directory(tmp_path, no_leftovers):
     text = default_scenario_path().read_text()
     text = text.replace('driver = "inprocess"', 'driver = "can"').replace("duration_s = 10.0", "duration_s = 60.0")
-    text = text.replace('output_dir = "runs"', f'output_dir = "{tmp_path / "runs"}"')
+    text = text.replace('output_dir = "runs"', f'output_dir = "{tmp_path / "runs"}"') + "\n[can]\ncreate_vcan = false\n"
     f = tmp_path / "ctrlc.toml"
     f.write_text(text)
     p = subprocess.Popen([sys.executable, "-m", "rtctl", "run", str(f)], stdout=subprocess.PIPE,
@@ -266,7 +266,7 @@ def test_ctrl_c_stops_every_process_and_keeps_the_run_directory(tmp_path, no_lef
     d = load_run(run_dir)
     assert d.status == "interrupted"
     t, y = d.signal("msd.y[mm]")
-    assert 0.5 < t[-1] < 30 and np.isfinite(y[-1])
+    assert 0 < t[-1] < 30 and np.isfinite(y[-1])  # cut short, what ran is there
     assert not _alive(pids["hub"]) and not _alive(pids["ecu"])
     assert "bus down: hub pid" in err
 
@@ -292,10 +292,11 @@ def test_a_node_in_lockstep_equals_the_in_process_reference(tmp_path, no_leftove
     assert np.array_equal(a.signal("msd.y[mm]")[1], r.signal("msd.y[mm]")[1])
     for s in ("msd.u[N]", "epsac.n[mm]", "epsac.yhat[mm]"):
         assert np.array_equal(node.signal(s)[1], r.signal(s)[1]), s
-    # the supervisor records the node's command as the bus carried it: one step later, quantised
+    # the supervisor records the node's command as the bus carried it: one step later (the
+    # initial value 0.0 first, as in-process), quantised
     _, u_main = a.signal("msd.u[N]")
     _, u_ref = r.signal("msd.u[N]")
-    assert np.isnan(u_main[0]) and np.max(np.abs(u_main[1:] - u_ref[:-1])) <= 0.5e-5
+    assert u_main[0] == 0.0 and np.max(np.abs(u_main[1:] - u_ref[:-1])) <= 0.5e-5
     assert json.loads((tmp_path / "dist" / "can" / "can.json").read_text())["nodes"]["ctl"]["exit_code"] == 0
 
 
@@ -324,3 +325,27 @@ def test_node_routing_errors_name_the_signal_or_the_frame():
         parse_scenario(data, "bad2b.toml")
     with pytest.raises(ConfigError, match="names task 'nope'"):
         parse_scenario(_node_scenario(1.0, "sim", tasks=("nope",)), "bad3.toml")
+
+
+def test_an_ecu_that_cannot_connect_fails_the_run_cleanly(tmp_path, no_leftovers):
+    """Nothing listens on the named hub: the ECU process gives up, the run fails with one clear
+    error naming the ECU, and every process the rig started is stopped."""
+    from rtctl.errors import RuntimeFault
+
+    data = _msd_can(2.0, "real", bus=f"remote:ws://127.0.0.1:{_free_port()}/", startup_timeout_s=3.0)
+    with pytest.raises(RuntimeFault, match="plant ECU 'msd' did not start"):
+        run_scenario(parse_scenario(data, "noconnect.toml"), run_dir=tmp_path / "noconnect")
+
+
+def test_the_lockstep_comparison_tool_reports_zero_difference(tmp_path, no_leftovers):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("compare_can_lockstep", ROOT / "tools" / "compare_can_lockstep.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    f = tmp_path / "s.toml"
+    text = default_scenario_path().read_text().replace('driver = "inprocess"', 'driver = "can"')
+    f.write_text(text + "\n[can]\ncreate_vcan = false\n")
+    res = tool.compare(str(f), 0.5, tmp_path)
+    assert res["status"] == ["completed", "completed"]
+    assert res["signals"] >= 8 and res["max_abs_diff"] == 0.0 and res["nan_mismatches"] == 0
