@@ -59,6 +59,33 @@ def _aircraft(params: dict, name: str) -> Plant:
     return Aircraft(_params(AircraftParams, p, name), **kw)
 
 
+def _hydrostat(params: dict, name: str) -> Plant:
+    from plants.hydrostat import Hydrostat, HydrostatParams
+
+    p = dict(params)
+    prefix = p.pop("signal_prefix", "hydro")
+    if not isinstance(prefix, str) or not prefix.isidentifier():
+        raise ModelError(f"plant '{name}': params.signal_prefix must be an identifier, got {prefix!r}")
+    seed = p.pop("noise_seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ModelError(f"plant '{name}': params.noise_seed must be an integer, got {seed!r}")
+    kw = {}
+    for k in ("dt_s", "stroke1_init_pct", "stroke2_init_pct", "load1_init_Nm", "load2_init_Nm"):
+        if k in p:
+            v = p.pop(k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ModelError(f"plant '{name}': parameter params.{k} must be a number, got {v!r}")
+            kw[k] = float(v)
+    try:
+        hp = _params(HydrostatParams, p, name)
+    except ModelError as exc:
+        if "unknown parameter" in str(exc):
+            raise ModelError(f"{exc}, signal_prefix, noise_seed, dt_s, stroke1_init_pct, stroke2_init_pct, "
+                             "load1_init_Nm, load2_init_Nm") from None
+        raise
+    return Hydrostat(hp, prefix=prefix, noise_seed=seed, **kw)
+
+
 @dataclass(frozen=True)
 class PlantType:
     build: Callable[[dict, str], Plant]
@@ -71,4 +98,5 @@ PLANT_TYPES: dict[str, PlantType] = {
     "two_mass_msd": PlantType(_two_mass, "2-mass non-collocated MSD with motor gain (4.8-4.14)"),
     "car_on_hill": PlantType(_car, "car on the PWA hill (5.14, 5.17), RK4 with the true slope"),
     "aircraft": PlantType(_aircraft, "longitudinal aircraft (3.31-3.36), RK4"),
+    "hydrostat": PlantType(_hydrostat, "pump-controlled two-motor hydrostatic drivetrain (6.24-6.27), RK4"),
 }

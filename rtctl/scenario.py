@@ -176,6 +176,10 @@ def _check_names_and_signals(scen: Scenario) -> None:
         for s in list(ps.held_inputs):
             if s not in drv.plant.inputs:
                 raise ConfigError(f"plant '{ps.name}' has no input '{s}' (inputs: {', '.join(drv.plant.inputs)})", file=file, key=f"{key}.held_inputs")
+            rng = getattr(drv.plant, "input_ranges", {}).get(s)
+            v = ps.held_inputs[s]
+            if rng is not None and not (isinstance(v, (int, float)) and rng[0] <= v <= rng[1]):
+                raise ConfigError(f"held input {s} = {v!r} is outside its range {rng[0]:g}..{rng[1]:g}", file=file, key=f"{key}.held_inputs")
         for f in ps.sensor_faults:
             if f.signal not in drv.sensors:
                 raise ConfigError(f"plant '{ps.name}' has no sensor '{f.signal}' (sensors: {', '.join(drv.sensors)})", file=file, key=f"{key}.sensor_faults")

@@ -17,6 +17,8 @@ CASES: dict[str, str] = {
     "pampc-msd2": "rtctl.reproduce.pampc_msd2",
     "nepsac-flight": "rtctl.reproduce.nepsac_flight",
     "relay-pid-msd2": "rtctl.reproduce.relay_pid_msd2",
+    "hydrostat-openloop": "rtctl.reproduce.hydrostat_openloop",
+    "hydrostat-dnmpc": "rtctl.reproduce.hydrostat_dnmpc",
 }
 
 

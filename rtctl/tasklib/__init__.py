@@ -12,6 +12,17 @@ from typing import Callable
 
 from rtctl.tasklib.burn import BurnConfig, build_burn
 from rtctl.tasklib.epsac_task import EPSACTaskConfig, build_epsac
+from rtctl.tasklib.hydrostat_tasks import (
+    HydroCNMPCConfig,
+    HydroDNMPCAgentConfig,
+    HydroDNMPCConfig,
+    HydroPIDConfig,
+    build_cnmpc,
+    build_dnmpc,
+    build_dnmpc_agent,
+    build_pid,
+)
+from rtctl.tasklib.link import LinkConfig, build_link
 from rtctl.tasklib.profile import ProfileConfig, build_profile
 
 
@@ -26,4 +37,10 @@ TASK_TYPES: dict[str, TaskType] = {
     "epsac": TaskType(EPSACTaskConfig, build_epsac, "constrained EPSAC controller (thesis section 2.2)"),
     "profile": TaskType(ProfileConfig, build_profile, "piecewise-constant signal generator (set-points, disturbances)"),
     "burn": TaskType(BurnConfig, build_burn, "CPU load of a fixed duration per release (preemption tests)"),
+    "link": TaskType(LinkConfig, build_link, "signal link (transport stand-in) with optional drop windows"),
+    "hydro_dnmpc_agent": TaskType(HydroDNMPCAgentConfig, build_dnmpc_agent,
+                                  "one hydrostat DNMPC agent of algorithm 9 (+ its distributed RLS)"),
+    "hydro_dnmpc": TaskType(HydroDNMPCConfig, build_dnmpc, "both hydrostat DNMPC agents in one task (sweeps: lemma 6.2.1)"),
+    "hydro_cnmpc": TaskType(HydroCNMPCConfig, build_cnmpc, "centralised multivariable NEPSAC baseline (hydrostat)"),
+    "hydro_pid": TaskType(HydroPIDConfig, build_pid, "sum/ratio decoupled PID pair (6.28-6.31, hydrostat)"),
 }
