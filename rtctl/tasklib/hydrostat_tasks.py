@@ -111,6 +111,15 @@ class HydroDNMPCCommon(HydroModelCommon):
     rls_P_max: float = 100.0  # covariance trace cap (windup guard)
     damping_min: float = 0.01  # projection of the estimate [N·m·s/rad]
     damping_max: float = 20.0
+    rls_regressor: str = "torque"  # "torque": eq. 6.26 with the measured line pressures;
+    #   "model": one-sample prediction of the plant-wide model (the coupled form of eq. 6.14)
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.rls_regressor not in ("torque", "model"):
+            raise ModelError(f"task '{self.name}': rls_regressor must be 'torque' or 'model', got {self.rls_regressor!r}")
+        self.dnmpc_config()  # validate the controller and learner settings at load time
+        self.rls_config()
 
     def dnmpc_config(self, sweeps: int = 1, sweep_tol: float = 1e-6) -> DNMPCConfig:
         return DNMPCConfig(horizons=self.horizons, lam=self.lam, lam_up=self.lam_up, lam_retries=self.lam_retries,
@@ -157,7 +166,20 @@ class SetpointGovernor:
 
 
 class _AgentCore:
-    """One hydrostat agent: its DNMPC agent, its RLS (optional) and its set-point governor."""
+    """One hydrostat agent: its DNMPC agent, its RLS (optional) and its set-point governor.
+
+    The RLS regression of agent i (section 6.2.2) over the sample t−1 → t, either
+
+    * ``torque`` (default): the torque balance (6.26) of motor i with the measured line
+      pressures, trapezoidal over the sample,
+      J (ω_i(t) − ω_i(t−1))/T_s − S_i ΔP̄ + T̄_f + T̄_l = −B_i ω̄_i, i.e. φ_i = −ω̄_i. The
+      neighbour acts through the measured pressure, so φ_{i−} of eq. 6.14 is zero; or
+    * ``model``: the plant-wide model's one-sample prediction of ω_i(t) from the measured
+      state (ω_i, ω_j = ŷ_j + n_j, P1) and its sensitivity to B_i, with the neighbour's latest
+      B_j inside (the coupled form of 6.14). It also sees every error of the model's flow
+      balance: with the oil at 30 °C (true B = 1.04, leakage 47 % lower than the model's) it
+      settles near 0.52 — measured in tests/test_hydrostat_tasks.py — so it is not the default.
+    """
 
     def __init__(self, cfg: HydroDNMPCCommon, i: int, order: list[int], dcfg: DNMPCConfig):
         self.cfg = cfg
@@ -168,6 +190,9 @@ class _AgentCore:
         self.rls = RLS([cfg.damping_init], cfg.rls_config()) if cfg.learn_damping else None
         self.gov = SetpointGovernor(cfg.governor_params(), self.model.output(self.model.x0), cfg.check_setpoints)
         self._prev = None  # (k, y_own, P1 [Pa], d) of the last sample
+        mp = HydrostatParams()
+        self._J, self._ks = mp.J_motor_kgm2, mp.S_m_max_m3_per_rad / 100.0
+        self._cfS, self._wf = mp.friction_coeff * mp.S_m_max_m3_per_rad, mp.friction_speed_rad_s
         self.last_rls = None
         self.w_used = self.gov.w_ok.copy()
         self.feasible = True
@@ -176,20 +201,38 @@ class _AgentCore:
         prev = self.agent.receive(k, inbox)
         theta_own = None
         self.last_rls = None
+        P1 = p_hp_bar * BAR_TO_PA
+        d = np.asarray(d, dtype=float)
         if self.rls is not None and self._prev is not None and self._prev[0] == k - 1:
             _, y_prev, P1_prev, d_prev = self._prev
-            z = np.array([prev.y[0], prev.y[1], 0.0]) * RPM_TO_RAD_S
-            z[self.i] = y_prev * RPM_TO_RAD_S
-            z[2] = P1_prev
-            yhat, phi = one_step_regressor(self.model, z, prev.u, d_prev, prev.theta, self.i, [self.i])
-            self.last_rls = self.rls.update(phi, y_own - yhat)
+            if self.cfg.rls_regressor == "torque":
+                phi, e = self._torque_regression(y_prev, y_own, P1_prev, P1, d_prev, d, prev.u[self.i])
+            else:
+                z = np.array([prev.y[0], prev.y[1], 0.0]) * RPM_TO_RAD_S
+                z[self.i] = y_prev * RPM_TO_RAD_S
+                z[2] = P1_prev
+                yhat, phi = one_step_regressor(self.model, z, prev.u, d_prev, prev.theta, self.i, [self.i])
+                e = y_own - yhat
+            self.last_rls = self.rls.update(phi, e)
             theta_own = self.rls.theta
         damping = self.agent.theta.copy()
         if theta_own is not None:
             damping[self.i] = theta_own[0]
         self.w_used, self.feasible = self.gov(w_req, d, damping)
         self.agent.observe(y_own, self.w_used, d, theta_own)
-        self._prev = (k, y_own, p_hp_bar * BAR_TO_PA, np.asarray(d, dtype=float).copy())
+        self._prev = (k, y_own, P1, d.copy())
+
+    def _torque_regression(self, y0_rpm, y1_rpm, P1_0, P1_1, d0, d1, stroke_pct) -> tuple[np.ndarray, float]:
+        """(φ_i, ε_i) of the torque balance of motor i over one sample (class docstring)."""
+        i = self.i
+        w0, w1 = y0_rpm * RPM_TO_RAD_S, y1_rpm * RPM_TO_RAD_S
+        wm = 0.5 * (w0 + w1)
+        dP = 0.5 * ((P1_0 - d0[2]) + (P1_1 - d1[2]))
+        Psum = 0.5 * ((P1_0 + d0[2]) + (P1_1 + d1[2]))
+        T = 0.5 * (d0[i] + d1[i])
+        z = self._J * (w1 - w0) / self.cfg.period_s - self._ks * stroke_pct * dP + self._cfS * Psum * math.tanh(wm / self._wf) + T
+        phi = np.array([-wm])
+        return phi, float(z - phi[0] * self.rls.theta[0])
 
     @property
     def theta_own(self) -> float:
@@ -318,6 +361,10 @@ class HydroDNMPCConfig(HydroDNMPCCommon):
     sweeps: int = 1
     sweep_tol: float = 1e-3  # [%]
 
+    def __post_init__(self):
+        super().__post_init__()
+        self.dnmpc_config(self.sweeps, self.sweep_tol)
+
 
 class HydroDNMPCTask(Task):
     def __init__(self, cfg: HydroDNMPCConfig):
@@ -401,6 +448,10 @@ class HydroCNMPCConfig(HydroModelCommon):
     max_iter: int = 10
     tol_u: float = 1e-3  # [%]
     lam_retries: int = 4
+
+    def __post_init__(self):
+        super().__post_init__()
+        self.cnmpc_config()  # validate at load time
 
     def cnmpc_config(self) -> CNMPCConfig:
         return CNMPCConfig(horizons=self.horizons, lam=self.lam, lam_up=self.lam_up, lam_retries=self.lam_retries,
