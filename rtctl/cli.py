@@ -99,6 +99,7 @@ BENCHES = {
     "pampc": "tools.bench_pampc",
     "nepsac": "tools.bench_nepsac",
     "polytope": "tools.bench_polytope",
+    "hydrostat": "tools.bench_hydrostat",
 }
 
 
