@@ -261,3 +261,40 @@ def test_cnmpc_cost_trace_is_monotone_and_inputs_stay_in_bounds():
         assert np.all((res.u >= 12.0 - 1e-12) & (res.u <= 100.0 + 1e-12))
         o = plant.step(0.1, {plant.in_stroke1: res.u[0], plant.in_stroke2: res.u[1], plant.in_load1: 20.0, plant.in_load2: 20.0})
     assert res.u == pytest.approx([12.0, 12.0])  # the bounds are active
+
+
+def _sp_change_at_loss(k):
+    return (105.0, 105.0) if k < 20 else ((130.0, 110.0) if k < 100 else (100.0, 120.0))
+
+
+def _loss_run(rebase: bool, drop_window=(100, 120), n=400):
+    """A set-point change at the start of the loss (k = 100), so the agents must act on estimates."""
+    plant, ref = Hydrostat(P, noise_seed=3), Hydrostat(P, noise_seed=3)
+    model = HydrostatModel(P)
+    cfg = DNMPCConfig(rebase_disturbance=rebase)
+    a = SequentialDNMPC(model, cfg, u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
+    b = SequentialDNMPC(model, DNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
+    o, oref = plant.output(), ref.output()
+    dev, ua = [], []
+    for k in range(n):
+        drop = (0, 1) if drop_window[0] <= k < drop_window[1] else ()
+        y, d = _meas(o)
+        ra = a.step(k, y, _sp_change_at_loss(k), d, drop=drop)
+        y, d = _meas(oref)
+        rb = b.step(k, y, _sp_change_at_loss(k), d)
+        ua.append(ra.u.copy())
+        o = plant.step(0.1, {plant.in_stroke1: ra.u[0], plant.in_stroke2: ra.u[1], plant.in_load1: 20.0, plant.in_load2: 20.0})
+        oref = ref.step(0.1, {ref.in_stroke1: rb.u[0], ref.in_stroke2: rb.u[1], ref.in_load1: 20.0, ref.in_load2: 20.0})
+        dev.append(abs(o["hydro.w1_true[rpm]"] - oref["hydro.w1_true[rpm]"])
+                   + abs(o["hydro.w2_true[rpm]"] - oref["hydro.w2_true[rpm]"]))
+    return np.array(dev), np.array(ua)
+
+
+def test_rebasing_the_disturbance_changes_nothing_nominally_and_shortens_the_recovery():
+    d_on, u_on = _loss_run(True, drop_window=(0, 0), n=150)
+    d_off, u_off = _loss_run(False, drop_window=(0, 0), n=150)
+    assert np.max(np.abs(u_on - u_off)) < 1e-9  # identical while the copies agree
+    d_on, _ = _loss_run(True)
+    d_off, _ = _loss_run(False)
+    last = lambda dev: int(np.flatnonzero(dev > 1.0)[-1])  # noqa: E731  last sample > 1 rpm off
+    assert last(d_on) < last(d_off) - 30 and d_on.max() < d_off.max()

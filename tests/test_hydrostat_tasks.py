@@ -99,7 +99,7 @@ def test_two_agent_tasks_over_signals_equal_the_in_memory_exchange(tmp_path):
 def test_communication_loss_through_links_is_flagged_bounded_and_recovers(tmp_path):
     pa, la = _loop("hx")
     pb, lb = _loop("hy")
-    msg = lambda a: [f"{a}.U0[%]", f"{a}.n[rpm]", f"{a}.theta[Nm*s/rad]", f"{a}.seq[1]"]  # noqa: E731
+    msg = lambda a: [f"{a}.U0[%]", f"{a}.n[rpm]", f"{a}.yhat[rpm]", f"{a}.theta[Nm*s/rad]", f"{a}.seq[1]"]  # noqa: E731
     link = lambda name, a, drop: {"name": name, "type": "link", "period_ms": 100.0, "inputs": msg(a),  # noqa: E731
                                   "outputs": [s.replace(f"{a}.", f"{name}.", 1) for s in msg(a)], "drop_windows_s": drop}
     tasks = _setpoints((0.0, 5.0), (105.0, 130.0), (0.0, 5.0), (105.0, 110.0)) + la + lb + [

@@ -55,9 +55,11 @@ def test_every_registered_plant_runs_in_a_scenario(tmp_path):
 
     for model in sorted(PLANT_TYPES):
         plant = build_plant(PlantSection(name="p", model=model, period_ms=10.0))
+        lo = {s: r[0] for s, r in getattr(plant, "input_ranges", {}).items()}  # held inputs inside their ranges
         data = {
             "scenario": {"name": f"plant-{model}", "duration_s": 0.5, "clock": "sim"},
-            "plant": [{"name": "p", "model": model, "period_ms": 10.0, "held_inputs": {s: 0.0 for s in plant.inputs[1:]}}],
+            "plant": [{"name": "p", "model": model, "period_ms": 10.0,
+                       "held_inputs": {s: max(0.0, lo.get(s, 0.0)) for s in plant.inputs[1:]}}],
             "task": [{"name": "drive", "type": "profile", "period_ms": 10.0, "output": plant.inputs[0],
                       "times_s": [0.0, 0.2], "values": [0.0, 0.5]}],
         }

@@ -30,8 +30,11 @@ C/D = 1/(1 − q⁻¹)), until messages come again (section 6.2.1, after algorit
 Model copies are independent (parallel) models driven by the applied inputs: an agent knows
 its own and receives the others' (the first move of their U_base); in nominal operation all
 copies are identical, so every agent evaluates the same V. During a communication loss the
-copies drift apart (each uses its estimate of the other inputs); the drift decays with the
-plant's own dynamics after recovery and enters n(t) meanwhile.
+copies drift apart (each uses its estimate of the other inputs). A message therefore also
+carries the sender's ŷ_j(t), and with ``rebase_disturbance`` (default) the receiver uses
+n_j = (ŷ_j + n_j)_sender − ŷ_j(own copy) = y_j(t) − ŷ_j(own copy): identical to the sent n_j
+while the copies agree, and consistent with the receiver's copy after they drifted (without
+it the drift decays only with the plant's slow mode; both are measured in the tests).
 
 :class:`SequentialDNMPC` runs M agents in one place, passing messages in order, and with
 ``sweeps > 1`` iterates the exchange within the sample until no agent moves (coordinate
@@ -67,6 +70,7 @@ class DNMPCConfig:
     fd_scale: float = 1.0
     sweeps: int = 1  # exchanges per sample (coordinator only); > 1: lemma 6.2.1
     sweep_tol: float = 1e-6  # stop sweeping when no agent moved more than this
+    rebase_disturbance: bool = True  # n_j on the receiver's own copy: y_j − ŷ_j(own copy) (module doc)
 
     def __post_init__(self):
         if not isinstance(self.horizons, Horizons):
@@ -93,6 +97,7 @@ class Message:
     U: np.ndarray  # U_i,base after the update, u_i(t..t+Nu−1); U[0] is what it applies
     n: float  # its disturbance estimate n_i(t)
     theta: np.ndarray  # the model parameters it owns (learned by its RLS), may be empty
+    yhat: float = math.nan  # its copy's model output ŷ_i(t), so that ŷ_i + n_i = y_i(t)
 
     @classmethod
     def empty(cls, Nu: int, n_theta: int = 0) -> "Message":
@@ -258,8 +263,9 @@ class DNMPCAgent:
                 msg = inbox[j]
                 self.u_cur[j] = float(msg.U[0])
                 self.traj[j] = np.asarray(msg.U, dtype=float)
-                prev_noise[j] = float(msg.n)
-                self.noise[j] = float(msg.n)
+                nj = self._rebased(msg, self.yhat[j])
+                prev_noise[j] = nj
+                self.noise[j] = nj
                 self._store_theta(j, msg, self.theta_cur)
                 self._store_theta(j, msg, self.theta)
         prev = PreviousSample(self.u_cur.copy(), self.yhat + prev_noise, self.d_cur.copy(), self.theta_cur.copy())
@@ -273,6 +279,7 @@ class DNMPCAgent:
             for _ in range(k):  # first sample later than t = 0: the plant held u0 until now
                 self.x = self.model.advance(self.x, self.u_cur, self.d_cur, self.theta_cur)
         self.k = k
+        yhat_k = self.model.output(self.x)
         # what sample k brings: earlier agents' fresh trajectories, everyone else shifted
         moves = np.empty_like(self.traj)
         for j in range(self.model.n_inputs):
@@ -281,7 +288,7 @@ class DNMPCAgent:
                 msg = inbox[j]
                 moves[j] = np.asarray(msg.U, dtype=float)
                 self.u_cur[j] = float(msg.U[0])
-                self.noise[j] = float(msg.n)
+                self.noise[j] = self._rebased(msg, yhat_k[j])
                 self._store_theta(j, msg, self.theta)
             elif st == "startup":
                 moves[j] = self.traj[j]
@@ -291,6 +298,12 @@ class DNMPCAgent:
         self.status = status
         self.msgs_prev = dict(inbox)
         return prev
+
+    def _rebased(self, msg: Message, own_yhat: float) -> float:
+        """The sender's disturbance estimate, re-based on this agent's copy if configured."""
+        if self.cfg.rebase_disturbance and math.isfinite(msg.yhat) and math.isfinite(own_yhat):
+            return float(msg.yhat + msg.n - own_yhat)
+        return float(msg.n)
 
     def _store_theta(self, j: int, msg: Message, target: np.ndarray) -> None:
         owned = [p for p, o in enumerate(self.param_owner) if o == j]
@@ -348,7 +361,7 @@ class DNMPCAgent:
             msg = inbox.get(j)
             if msg is not None and int(msg.seq) == self.k + 1:
                 self.moves[j] = np.asarray(msg.U, dtype=float)
-                self.noise[j] = float(msg.n)
+                self.noise[j] = self._rebased(msg, self.yhat[j])
         self.ctx = self._context(self._w)
         return coordinate_step(self.pred, self.ctx, self.moves, self.i, self.cfg)
 
@@ -358,7 +371,8 @@ class DNMPCAgent:
         # inputs of this sample as known now: own, received or estimated; later agents' entries
         # are placeholders until their messages arrive at the next receive()
         self.u_cur = self.moves[:, 0].copy()
-        return Message(self.k + 1, self.moves[self.i].copy(), float(self.noise[self.i]), self.theta[self.own_params].copy())
+        return Message(self.k + 1, self.moves[self.i].copy(), float(self.noise[self.i]), self.theta[self.own_params].copy(),
+                       float(self.yhat[self.i]))
 
     def hold(self, k: int, u_applied: float) -> None:
         """The runtime applied ``u_applied`` at sample k without this agent's update (a fault

@@ -153,7 +153,7 @@ def scenario_dict(gains: dict) -> dict:
         _agent("learn1", "hydrol", 1, "learn2", learn_damping=True, damping_init=DRLS_INIT),
         _agent("learn2", "hydrol", 2, "learn1", learn_damping=True, damping_init=DRLS_INIT),
     ]
-    msg = lambda a: [f"{a}.U0[%]", f"{a}.n[rpm]", f"{a}.theta[Nm*s/rad]", f"{a}.seq[1]"]  # noqa: E731
+    msg = lambda a: [f"{a}.U0[%]", f"{a}.n[rpm]", f"{a}.yhat[rpm]", f"{a}.theta[Nm*s/rad]", f"{a}.seq[1]"]  # noqa: E731
     ren = lambda link, a: [s.replace(f"{a}.", f"{link}.", 1) for s in msg(a)]  # noqa: E731
     tasks += [
         _agent("lossy1", "hydrox", 1, "link21"),

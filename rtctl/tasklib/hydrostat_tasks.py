@@ -4,6 +4,7 @@
   optionally with its RLS of the distributed RLS (section 6.2.2). Two of them, listed in the
   algorithm's order in the same rate group, exchange their messages through named signals:
   agent ``<name>`` publishes ``<name>.U0[%]`` (.. ``U<Nu−1>``), ``<name>.n[rpm]``,
+  ``<name>.yhat[rpm]`` (its copy's ŷ_i, see :mod:`rtctl.control.dnmpc`),
   ``<name>.theta[Nm*s/rad]`` (its learned damping) and ``<name>.seq[1]`` (sample index + 1),
   and reads its neighbour's under the prefix ``neighbour`` (the neighbour's name, or the
   output prefix of a ``link`` task between them). Inside a release a task sees what the
@@ -105,6 +106,7 @@ class HydroModelCommon(HydroCommon):
 @dataclass(frozen=True, kw_only=True)
 class HydroDNMPCCommon(HydroModelCommon):
     lam_retries: int = 0  # raises of λ before freezing (0: freeze at once, section 6.3.3)
+    rebase_disturbance: bool = True  # see rtctl.control.dnmpc (identical while the copies agree)
     learn_damping: bool = False  # distributed RLS of the motor damping (section 6.2.2)
     forgetting: float = 0.99
     rls_P0: float = 1.0  # prior variance of the damping estimate [(N·m·s/rad)²]
@@ -123,7 +125,8 @@ class HydroDNMPCCommon(HydroModelCommon):
 
     def dnmpc_config(self, sweeps: int = 1, sweep_tol: float = 1e-6) -> DNMPCConfig:
         return DNMPCConfig(horizons=self.horizons, lam=self.lam, lam_up=self.lam_up, lam_retries=self.lam_retries,
-                           ref_alpha=self.ref_alpha, sweeps=sweeps, sweep_tol=sweep_tol)
+                           ref_alpha=self.ref_alpha, sweeps=sweeps, sweep_tol=sweep_tol,
+                           rebase_disturbance=self.rebase_disturbance)
 
     def rls_config(self) -> RLSConfig:
         return RLSConfig(forgetting=self.forgetting, P0=self.rls_P0, P_max=self.rls_P_max,
@@ -276,7 +279,7 @@ class HydroDNMPCAgentConfig(HydroDNMPCCommon):
 
 def message_signals(prefix: str, Nu: int) -> dict[str, object]:
     """The signal names of an agent's message (see the module docstring)."""
-    return {"U": tuple(f"{prefix}.U{m}[%]" for m in range(Nu)), "n": f"{prefix}.n[rpm]",
+    return {"U": tuple(f"{prefix}.U{m}[%]" for m in range(Nu)), "n": f"{prefix}.n[rpm]", "yhat": f"{prefix}.yhat[rpm]",
             "theta": f"{prefix}.theta[Nm*s/rad]", "seq": f"{prefix}.seq[1]"}
 
 
@@ -294,9 +297,10 @@ class HydroDNMPCAgentTask(Task):
                                              "sp_feasible[1]", "w1_used[rpm]", "w2_used[rpm]", "rls_cov[1]",
                                              "rls_flags[1]")}
         ins = (self.y_sig, *cfg.setpoints, cfg.signal("load1_meas[Nm]"), cfg.signal("load2_meas[Nm]"),
-               cfg.signal("p_hp[bar]"), cfg.signal("p_lp[bar]"), *self.rx["U"], self.rx["n"], self.rx["theta"],
-               self.rx["seq"])
-        outs = (self.u_sig, *self.tx["U"], self.tx["n"], self.tx["theta"], self.tx["seq"], *self.diag.values())
+               cfg.signal("p_hp[bar]"), cfg.signal("p_lp[bar]"), *self.rx["U"], self.rx["n"], self.rx["yhat"],
+               self.rx["theta"], self.rx["seq"])
+        outs = (self.u_sig, *self.tx["U"], self.tx["n"], self.tx["yhat"], self.tx["theta"], self.tx["seq"],
+                *self.diag.values())
         super().__init__(cfg.name, ins, outs, fault_policy=cfg.fault_policy, overrun_policy=cfg.overrun_policy)
         self.mode_outputs = (self.diag["comm_lost[1]"], self.diag["sp_feasible[1]"])
         self.context_outputs = (self.diag["frozen[1]"], self.diag["comm_lost[1]"])
@@ -311,7 +315,7 @@ class HydroDNMPCAgentTask(Task):
         j = 1 - (self.cfg.agent - 1)
         th = np.array([inputs[self.rx["theta"]]])
         return {j: Message(int(round(inputs[self.rx["seq"]])), np.array([inputs[s] for s in self.rx["U"]]),
-                           float(inputs[self.rx["n"]]), th)}
+                           float(inputs[self.rx["n"]]), th, float(inputs[self.rx["yhat"]]))}
 
     def step(self, t_s: float, inputs: Mapping[str, float]) -> dict[str, float]:
         cfg, core = self.cfg, self.core
@@ -330,7 +334,8 @@ class HydroDNMPCAgentTask(Task):
         if rls is not None:
             flags = float(rls.cov_limited) + 2.0 * float(rls.projected) + 4.0 * float(rls.rejected) + 8.0 * float(rls.reset)
         d = self.diag
-        out = {self.u_sig: res.u, self.tx["n"]: msg.n, self.tx["theta"]: core.theta_own, self.tx["seq"]: float(msg.seq),
+        out = {self.u_sig: res.u, self.tx["n"]: msg.n, self.tx["yhat"]: msg.yhat, self.tx["theta"]: core.theta_own,
+               self.tx["seq"]: float(msg.seq),
                d["V_before[rpm^2]"]: res.own.V_before, d["V_after[rpm^2]"]: res.own.V_after,
                d["frozen[1]"]: float(res.own.frozen), d["comm_lost[1]"]: float(bool(res.lost)),
                d["sp_feasible[1]"]: float(core.feasible), d["w1_used[rpm]"]: float(core.w_used[0]),
