@@ -10,10 +10,13 @@ updates θ_2 with θ_1(t); and so on at every sample (the same sequence as algor
     ε_i = y_i − φ_iᵀ θ_i(t−1) − φ_{i−}ᵀ θ_{i−}
     K_i = P_i φ_i / (λ + φ_iᵀ P_i φ_i),  θ_i ← θ_i + K_i ε_i,  P_i ← (P_i − K_i φ_iᵀ P_i)/λ
 
-with forgetting factor λ (0.98–1, thesis: 0.99). For a nonlinear model the regressor is the
-model's sensitivity: :func:`one_step_regressor` predicts y_i(t) one sample ahead from a
+with forgetting factor λ (0.98–1, thesis: 0.99). For a nonlinear model the regressor can be
+the model's sensitivity: :func:`one_step_regressor` predicts y_i(t) one sample ahead from a
 (measured) state with the current parameters and differentiates the prediction with respect
-to them (a pseudo-linear regression; ε_i is then the one-step prediction error).
+to them (a pseudo-linear regression; ε_i is then the one-step prediction error). The
+hydrostat agents use a physical regression by default instead (the torque balance with the
+measured pressures, :mod:`rtctl.tasklib.hydrostat_tasks`), which the model's other errors
+cannot bias.
 
 Guards (acceptance: a diverging RLS gives a bounded, reported fallback, never NaN):
 * covariance windup — with poor excitation P grows like λ^−t; its trace is capped at
