@@ -20,7 +20,6 @@ in ``details.json``.
 
 from __future__ import annotations
 
-import math
 import pathlib
 from dataclasses import replace
 from typing import Callable

@@ -33,7 +33,7 @@ import numpy as np
 
 from plants.hydrostat import BAR_TO_PA, RPM_TO_RAD_S, HydrostatModel, HydrostatParams, setpoint_strokes
 from rtctl.control.cnmpc import CentralNEPSAC, CNMPCConfig
-from rtctl.control.dnmpc import DNMPCAgent, DNMPCConfig, Message, SequentialDNMPC
+from rtctl.control.dnmpc import DNMPCAgent, DNMPCConfig, Message
 from rtctl.control.drls import RLS, RLSConfig, one_step_regressor
 from rtctl.control.epsac import Horizons
 from rtctl.control.pid import PIDGains
