@@ -59,6 +59,33 @@ def _aircraft(params: dict, name: str) -> Plant:
     return Aircraft(_params(AircraftParams, p, name), **kw)
 
 
+def _wet_clutch(params: dict, name: str) -> Plant:
+    """Typed parameters of :class:`plants.clutch.ClutchParams`: unknown keys rejected, integers
+    where the field is an integer (``noise_seed``, ``n_surfaces``, ...), numbers elsewhere."""
+    import dataclasses
+
+    from plants.clutch import ClutchParams, WetClutch
+
+    flds = {f.name: f for f in dataclasses.fields(ClutchParams)}
+    bad = [k for k in params if k not in flds]
+    if bad:
+        raise ModelError(f"plant '{name}': unknown parameter params.{bad[0]} (known: {', '.join(sorted(flds))})")
+    kw = {}
+    for k, v in params.items():
+        if flds[k].type in ("int", int):
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ModelError(f"plant '{name}': parameter params.{k} must be an integer, got {v!r}")
+            kw[k] = v
+        else:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ModelError(f"plant '{name}': parameter params.{k} must be a number, got {v!r}")
+            kw[k] = float(v)
+    try:
+        return WetClutch(ClutchParams(**kw))
+    except ModelError as exc:
+        raise ModelError(f"plant '{name}': {exc}") from None
+
+
 @dataclass(frozen=True)
 class PlantType:
     build: Callable[[dict, str], Plant]
@@ -71,4 +98,5 @@ PLANT_TYPES: dict[str, PlantType] = {
     "two_mass_msd": PlantType(_two_mass, "2-mass non-collocated MSD with motor gain (4.8-4.14)"),
     "car_on_hill": PlantType(_car, "car on the PWA hill (5.14, 5.17), RK4 with the true slope"),
     "aircraft": PlantType(_aircraft, "longitudinal aircraft (3.31-3.36), RK4"),
+    "wet_clutch": PlantType(_wet_clutch, "wet clutch: servo valve, fill, drag, friction, lock-up, 40/70 C (5.7), 1 ms"),
 }
