@@ -40,17 +40,18 @@ Physics, from the valve to the load
    torque needed to keep them together is below the static capacity n r μ_s F_n — no
    chattering by construction.
 8. **Oil temperature** acts through viscosity (ASTM D341 Walther line through the ISO VG 46
-   points 46 cSt at 40 °C and 6.8 cSt at 100 °C) on the feed's laminar part, the leakage and
-   the drag.
+   points 46 cSt at 40 °C and 6.8 cSt at 100 °C: ~15 cSt at 70 °C) on the feed's laminar part,
+   the leakage and the drag.
 
 Sensors (seeded ``random.Random``: repeatable): line pressure with Gaussian noise and ADC
 resolution; shaft speeds from quadrature encoders (counts differenced over
 ``speed_window_s``, edge jitter in counts); transferred torque with noise. Noise is drawn once
 per internal step (so :meth:`output` is pure: reading twice gives the same values).
 
-``clutch.bench_reset[1]`` > 0.5 at a step restores the initial engagement state (chamber
-drained, piston retracted, output shaft braked to ``w_out0_rpm``, unlocked) before the step is
-integrated; the valve's pilot stage, the input shaft and the noise stream carry on.
+``clutch.bench_reset[1]`` > 0.5 at a step restores the initial engagement state (valve at rest
+at 0 A, chamber drained, piston retracted, output shaft braked to ``w_out0_rpm``, unlocked)
+before the step is integrated with that step's current; the input shaft, its speed loop and
+the noise stream carry on.
 """
 
 from __future__ import annotations
@@ -68,6 +69,7 @@ from rtctl.errors import ModelError
 
 BAR = 1e5  # Pa
 RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
+_SQRT_PA_FLOOR = 30.0  # numerical: floor of sqrt(Δp / Pa) in the orifice derivative (Newton step only)
 
 I_CMD = "clutch.i_cmd[A]"
 RESET = "clutch.bench_reset[1]"
@@ -107,7 +109,9 @@ class ClutchParams:
     supply_pressure_bar: float = 18.0  # pump/relief pressure: above (5.34)'s 14 bar, the saturation limit
     main_band_bar: float = 0.5  # pressure error that opens the main spool fully (proportional band)
     main_underlap: float = 0.02  # underlap, fraction of full opening: smooth flow through centre
-    valve_rated_flow_Lpm: float = 40.0  # flow at full opening and 10 bar drop (clutch-valve size)
+    valve_rated_flow_Lpm: float = 40.0  # flow at full opening and the rated drop (clutch-valve size)
+    valve_rated_dp_bar: float = 10.0  # pressure drop of the rated flow
+    current_max_A: float = 0.8  # current amplifier range 0..0.8 A (5.34); commands are clipped to it
 
     # -- feed line valve -> chamber ------------------------------------------------------------
     feed_laminar_Pa_s_per_m3_40C: float = 1.33e9  # drilled passages + rotary union: 5 bar at 22.5 L/min, 40 C
@@ -123,6 +127,12 @@ class ClutchParams:
     stroke_m: float = 1.5e-3  # piston travel to the plates (total pack clearance)
     pack_stiffness_N_per_m: float = 2e8  # axial stiffness of the plate pack once touched
 
+    # -- oil (viscosity: ASTM D341 Walther line through the two grade points) --------------------
+    oil_nu40_cSt: float = 46.0  # ISO VG 46 transmission/hydraulic oil at 40 C
+    oil_nu100_cSt: float = 6.8  # same oil at 100 C (viscosity index ~100)
+    oil_rho15_kg_m3: float = 870.0  # density at 15 C
+    oil_expansion_per_K: float = 6.5e-4  # volumetric thermal expansion of mineral oil
+
     # -- friction and drag ---------------------------------------------------------------------
     n_surfaces: int = 20  # friction interfaces (10 lined discs, both faces)
     r_eff_m: float = 0.12  # effective friction radius
@@ -130,7 +140,8 @@ class ClutchParams:
     mu_high: float = 0.13  # at high slip speed (paper lining: dμ/dΔω > 0)
     mu_dw_rad_s: float = 20.0  # slip speed over which μ rises (~190 rpm)
     mu_static: float = 0.11  # static coefficient holding lock-up
-    drag_open_Nm: float = 2.0  # drag with the piston retracted, 40 C, 800 rpm slip (partially wetted gaps)
+    drag_open_Nm: float = 2.0  # drag with the piston retracted, 40 C, at drag_ref_slip_rpm (partially wetted gaps)
+    drag_ref_slip_rpm: float = 800.0  # slip speed at which drag_open_Nm is given (the input speed)
     drag_film_min_m: float = 2e-6  # smallest film per surface (grooves, roughness): drag ~77 Nm at contact
 
     # -- drivetrain ------------------------------------------------------------------------------
@@ -179,6 +190,8 @@ class ClutchParams:
             raise ModelError(f"wet_clutch parameter armature_zeta must be < 5, got {self.armature_zeta}")
         if not self.mu_static >= self.mu_low:
             raise ModelError(f"wet_clutch: mu_static ({self.mu_static}) must be >= mu_low ({self.mu_low})")
+        if not self.oil_nu100_cSt < self.oil_nu40_cSt:
+            raise ModelError("wet_clutch: oil_nu100_cSt must be below oil_nu40_cSt (viscosity falls with temperature)")
         if self.main_underlap >= 1.0:
             raise ModelError(f"wet_clutch parameter main_underlap must be < 1, got {self.main_underlap}")
 
@@ -200,16 +213,16 @@ class ClutchParams:
             self.pack_stiffness_N_per_m / (self.pack_stiffness_N_per_m + self.spring_rate_N_per_m))
 
 
-def oil_viscosity_Pa_s(temperature_C: float) -> float:
-    """Dynamic viscosity of an ISO VG 46 oil: ASTM D341 (Walther) through 46 cSt at 40 °C and
-    6.8 cSt at 100 °C, density 870 kg/m³ at 15 °C with 6.5e-4 /K expansion."""
+def oil_viscosity_Pa_s(temperature_C: float, p: ClutchParams = ClutchParams()) -> float:
+    """Dynamic viscosity of the oil: ASTM D341 (Walther) log log(ν + 0.7) = a − b log T through
+    ν40 and ν100 of ``p``, times the density ρ15 (1 − α (T − 15))."""
     t1, t2 = 313.15, 373.15
-    w1, w2 = math.log10(math.log10(46.0 + 0.7)), math.log10(math.log10(6.8 + 0.7))
+    w1, w2 = math.log10(math.log10(p.oil_nu40_cSt + 0.7)), math.log10(math.log10(p.oil_nu100_cSt + 0.7))
     b = (w1 - w2) / (math.log10(t2) - math.log10(t1))
     a = w1 + b * math.log10(t1)
     T = temperature_C + 273.15
     nu_cSt = 10.0 ** (10.0 ** (a - b * math.log10(T))) - 0.7
-    rho = 870.0 * (1.0 - 6.5e-4 * (temperature_C - 15.0))
+    rho = p.oil_rho15_kg_m3 * (1.0 - p.oil_expansion_per_K * (temperature_C - 15.0))
     return nu_cSt * 1e-6 * rho
 
 
@@ -233,19 +246,18 @@ class WetClutch(Plant):
     inputs = (I_CMD, RESET)
     outputs = (P, W_IN, W_OUT, TORQUE, X_TRUE, CONTACT_TRUE, LOCKED_TRUE, PC_TRUE)
     dt_s = 1e-3
-    I_MAX_A = 0.8  # current amplifier range (5.34)
 
     def __init__(self, params: ClutchParams = ClutchParams()):
         if not isinstance(params, ClutchParams):
             raise ModelError(f"WetClutch needs ClutchParams, got {type(params).__name__}")
         self.params = p = params
         self.h = self.dt_s / p.n_substeps
-        mu = oil_viscosity_Pa_s(p.temperature_C)
-        mu40 = oil_viscosity_Pa_s(40.0)
+        mu = oil_viscosity_Pa_s(p.temperature_C, p)
+        mu40 = oil_viscosity_Pa_s(40.0, p)
         self.visc_ratio = mu / mu40
         # valve
         self.G_Pa_per_A = p.valve_gain_bar_per_A * p.valve_gain_scale * BAR
-        self.Kv = p.valve_rated_flow_Lpm / 60e3 / math.sqrt(10.0 * BAR)
+        self.Kv = p.valve_rated_flow_Lpm / 60e3 / math.sqrt(p.valve_rated_dp_bar * BAR)
         self.ps = p.supply_pressure_bar * BAR
         self.band = p.main_band_bar * BAR
         # pilot: exact ZOH of the 3rd-order linear stage over one sub-step
@@ -273,8 +285,7 @@ class WetClutch(Plant):
         self.w_con = self.w_pre + self.c_free * (self.p_con - self.p_pre)
         # friction / drag
         self.h_max = p.stroke_m / p.n_surfaces
-        w_drag_ref = 800.0 * RPM
-        self.k_drag = p.drag_open_Nm * (self.h_max + p.drag_film_min_m) / w_drag_ref  # N m s / rad * m, at 40 C
+        self.k_drag = p.drag_open_Nm * (self.h_max + p.drag_film_min_m) / (p.drag_ref_slip_rpm * RPM)  # N m s/rad * m, 40 C
         self.k_drag *= self.visc_ratio
         self.fric_gain = p.n_surfaces * p.r_eff_m  # T = gain * mu * F_n
         # drivetrain
@@ -290,14 +301,11 @@ class WetClutch(Plant):
     def reset(self) -> None:
         p = self.params
         self.rng = random.Random(p.noise_seed)
-        z_F = self.G_Pa_per_A * (0.0 - p.valve_threshold_A)
-        self.z = [z_F, z_F, 0.0]  # pilot at rest at 0 A
         self.w_in = self.w_ref
         self.integ = 0.0
         self.theta_in = 0.0
         self.theta_out = 0.0
         self._reset_engagement()
-        self.pv = 0.0
         self.pv = self._line_pressure(self.z[1], self.pc)[0]
         self._cnt_in = self._count_history(self.theta_in, self.w_in)
         self._cnt_out = self._count_history(self.theta_out, self.w_out)
@@ -305,6 +313,9 @@ class WetClutch(Plant):
         self._sample(0.0)
 
     def _reset_engagement(self) -> None:
+        z_F = self.G_Pa_per_A * (0.0 - self.params.valve_threshold_A)
+        self.z = [z_F, z_F, 0.0]  # valve at rest at 0 A
+        self.pv = 0.0
         self.pc = 0.0  # chamber drained
         self.wc = 0.0  # stored volume above the drained state
         self.w_out = self.params.w_out0_rpm * RPM
@@ -342,9 +353,9 @@ class WetClutch(Plant):
         q = self.Kv * (a_in * s_in - a_out * s_out)
         dq = self.Kv * (da_in * s_in - da_out * s_out)
         if a_in > 0.0 and s_in > 0.0:
-            dq -= self.Kv * a_in * 0.5 / max(s_in, 30.0)
+            dq -= self.Kv * a_in * 0.5 / max(s_in, _SQRT_PA_FLOOR)
         if a_out > 0.0 and s_out > 0.0:
-            dq -= self.Kv * a_out * 0.5 / max(s_out, 30.0)
+            dq -= self.Kv * a_out * 0.5 / max(s_out, _SQRT_PA_FLOOR)
         return q, -dq
 
     def _line_pressure(self, p_cmd: float, pc: float) -> tuple[float, float, float]:
@@ -411,7 +422,7 @@ class WetClutch(Plant):
         if not math.isfinite(i_cmd):
             self.nonfinite_inputs += 1
             i_cmd = 0.0  # the amplifier's safe state
-        i_cmd = min(max(i_cmd, 0.0), self.I_MAX_A)
+        i_cmd = min(max(i_cmd, 0.0), p.current_max_A)
         rst = float(inputs[RESET])
         if math.isfinite(rst) and rst > 0.5:
             self._reset_engagement()
