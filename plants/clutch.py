@@ -140,9 +140,9 @@ class ClutchParams:
     mu_high: float = 0.13  # at high slip speed (paper lining: dμ/dΔω > 0)
     mu_dw_rad_s: float = 20.0  # slip speed over which μ rises (~190 rpm)
     mu_static: float = 0.11  # static coefficient holding lock-up
-    drag_open_Nm: float = 2.0  # drag with the piston retracted, 40 C, at drag_ref_slip_rpm (partially wetted gaps)
+    drag_open_Nm: float = 3.0  # drag with the piston retracted, 40 C, at drag_ref_slip_rpm (below the 5 Nm breakaway)
     drag_ref_slip_rpm: float = 800.0  # slip speed at which drag_open_Nm is given (the input speed)
-    drag_film_min_m: float = 2e-6  # smallest film per surface (grooves, roughness): drag ~77 Nm at contact
+    drag_film_min_m: float = 1.5e-6  # smallest film per surface (grooves, roughness): drag ~150 Nm at contact
 
     # -- drivetrain ------------------------------------------------------------------------------
     w_in_ref_rpm: float = 800.0  # input (engine-side) speed set-point of the bench motor

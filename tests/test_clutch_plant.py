@@ -47,7 +47,8 @@ def test_no_torque_before_contact_only_drag():
     for r in before:
         assert r["normal_force_N"] == 0.0
         assert r["t_clutch_Nm"] == r["t_drag_Nm"]  # nothing but viscous drag is transmitted
-    assert max(r["t_clutch_Nm"] for r in before) < 100.0
+    drag_max = plant.k_drag * plant.w_ref / plant.params.drag_film_min_m  # drag with the gaps closed
+    assert max(r["t_clutch_Nm"] for r in before) <= drag_max
     assert max(r["t_clutch_Nm"] for r in after) > 1000.0  # friction torque after contact
 
 
