@@ -222,13 +222,13 @@ def load_fill_model(path: str | Path) -> IOModel:
 class SlipExperiment:
     """Engagements with an open-loop fill and a multisine current in the slip phase."""
 
-    n_train: int = 24
-    n_valid: int = 8
+    n_train: int = 60
+    n_valid: int = 12
     seed: int = 7
     Ts_s: float = 0.01  # slip model sampling time (thesis: 10 ms)
-    p_wid_s: tuple[float, float] = (0.07, 0.09)  # fill: 12 bar duration, drawn per engagement
-    p_low_bar: tuple[float, float] = (4.0, 6.0)  # fill: end pressure, drawn per engagement
-    base_A: tuple[float, float] = (0.15, 0.21)  # slip phase: random levels of the current ..
+    p_wid_s: tuple[float, float] = (0.06, 0.10)  # fill: 12 bar duration, drawn per engagement
+    p_low_bar: tuple[float, float] = (3.5, 8.0)  # fill: end pressure, drawn per engagement
+    base_A: tuple[float, float] = (0.15, 0.23)  # slip phase: random levels of the current ..
     base_hold_samples: tuple[int, int] = (5, 30)  # .. each held 50..300 ms (abrupt moves, as NEPSAC tries)
     rms_A: float = 0.012  # slip phase: multisine rms on top, clipped to (5.36)
     period_samples: int = 256  # multisine period at 10 ms (2.56 s)
@@ -338,6 +338,8 @@ class SlipIdentification:
     valid_nrmse_linear: float
     valid_vaf_linear_pct: float
     valid_per_record_nrmse: list
+    valid_5step_rmse: float
+    valid_5step_rmse_linear: float
     n_train_samples: int
     n_valid_samples: int
     lm_status: int
@@ -357,6 +359,18 @@ def _held_out(model: PolyNARX, recs: list[Record]) -> tuple[float, float, list]:
         per.append(sysid.nrmse(y, p) if y.size > 2 else math.nan)
     y, p = np.concatenate(ys), np.concatenate(yh)
     return sysid.nrmse(y, p), sysid.vaf(y, p), per
+
+
+def k_step_rmse(model: PolyNARX, recs: list[Record], k: int = 5) -> float:
+    """RMS error of k-step-ahead predictions (from every measured state of every record)."""
+    k0 = max(model.n_y, model.n_u) - 1
+    errs = []
+    for r in recs:
+        for s in range(k0, r.y.size - k):
+            y_init = r.y[s - np.arange(model.n_y)]
+            up = r.u[s - 1 - np.arange(model.n_u - 1)]
+            errs.append(model.simulate(y_init, up, r.u[s : s + k])[-1] - r.y[s + k])
+    return float(np.sqrt(np.mean(np.square(errs)))) if errs else math.nan
 
 
 def bibo_check(model: PolyNARX, starts: list[Record], *, n_cases: int = 200, n_steps: int = 300, seed: int = 0,
@@ -431,7 +445,8 @@ def identify_slip(params: ClutchParams = ClutchParams(), exp: SlipExperiment = S
     return SlipIdentification(
         experiment=exp, model=model, linear=linear, train_nrmse_linear=rep.train_nrmse_linear, train_nrmse=rep.train_nrmse,
         valid_nrmse=v_nrmse, valid_vaf_pct=v_vaf, valid_nrmse_linear=l_nrmse, valid_vaf_linear_pct=l_vaf,
-        valid_per_record_nrmse=per, n_train_samples=int(sum(r.y.size - k0 - 1 for r in train)),
+        valid_per_record_nrmse=per, valid_5step_rmse=k_step_rmse(model, valid), valid_5step_rmse_linear=k_step_rmse(linear, valid),
+        n_train_samples=int(sum(r.y.size - k0 - 1 for r in train)),
         n_valid_samples=int(sum(r.y.size - k0 - 1 for r in valid)), lm_status=rep.lm_status, lm_message=rep.lm_message,
         lm_nfev=rep.lm_nfev, bibo=bibo_check(model, valid),
     )
@@ -447,6 +462,7 @@ def slip_model_with_meta(ident: SlipIdentification, params: ClutchParams, proven
                           "outside that range the polynomial is not trusted (see bibo)"},
         "fit": {"held_out_nrmse": ident.valid_nrmse, "held_out_vaf_pct": ident.valid_vaf_pct,
                 "held_out_nrmse_linear_arx": ident.valid_nrmse_linear, "held_out_vaf_linear_arx_pct": ident.valid_vaf_linear_pct,
+                "held_out_5step_rmse": ident.valid_5step_rmse, "held_out_5step_rmse_linear_arx": ident.valid_5step_rmse_linear,
                 "train_nrmse": ident.train_nrmse, "train_nrmse_linear_arx": ident.train_nrmse_linear,
                 "held_out_per_engagement_nrmse": [float(x) for x in ident.valid_per_record_nrmse],
                 "n_train_samples": ident.n_train_samples, "n_valid_samples": ident.n_valid_samples,

@@ -35,7 +35,7 @@ def add_commands(subparsers) -> None:
     s = sub.add_parser("slip", help="polynomial NARX current->slip model at 10 ms, fitted by Levenberg-Marquardt")
     s.add_argument("-o", "--output", default="specs/clutch_slip_model.json")
     s.add_argument("--seed", type=int, default=7, help="training engagements (held-out: seed + 1000)")
-    s.add_argument("--n-train", type=int, default=40)
+    s.add_argument("--n-train", type=int, default=60)
     s.add_argument("--n-valid", type=int, default=12)
     s.add_argument("--terms", choices=["slip_dependent", "full"], default="slip_dependent")
     s.add_argument("--param", action="append", default=[], metavar="KEY=VALUE", help="plant parameter (repeatable)")
@@ -177,6 +177,8 @@ def _cmd_slip(args) -> int:
         print(f"held-out ({exp.n_valid} engagements, {fit['n_valid_samples']} samples, free-run): "
               f"NRMSE {fit['held_out_nrmse']:.4f}, VAF {fit['held_out_vaf_pct']:.3f} %   "
               f"[linear ARX init: NRMSE {fit['held_out_nrmse_linear_arx']:.4f}, VAF {fit['held_out_vaf_linear_arx_pct']:.3f} %]")
+        print(f"held-out 5-step-ahead (NEPSAC's N2 = 5, 50 ms) prediction RMSE: {fit['held_out_5step_rmse']:.4f} slip "
+              f"[linear {fit['held_out_5step_rmse_linear_arx']:.4f}]")
         print(f"training ({exp.n_train} engagements, {fit['n_train_samples']} samples): NRMSE {fit['train_nrmse']:.4f} "
               f"[linear {fit['train_nrmse_linear_arx']:.4f}]")
         print(f"boundedness inside (5.36): {b['bounded_while_slip_ge_0']}/{b['cases']} random runs bounded until the slip "

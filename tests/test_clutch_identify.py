@@ -74,6 +74,7 @@ def test_slip_model_held_out_fit_beats_its_linear_initial_guess():
     assert ident.valid_nrmse < 0.04, ident.valid_nrmse  # held-out free-run NRMSE threshold
     assert ident.valid_vaf_pct > 99.5
     assert ident.valid_nrmse < 0.6 * ident.valid_nrmse_linear
+    assert ident.valid_5step_rmse < 0.01 and ident.valid_5step_rmse < ident.valid_5step_rmse_linear
     assert ident.bibo["bounded_while_slip_ge_0"] == ident.bibo["cases"]
 
 
@@ -89,6 +90,7 @@ def test_committed_slip_model_reproduces_its_held_out_fit():
     nrmse, vaf, _ = cid._held_out(model, valid)
     assert nrmse == pytest.approx(meta["fit"]["held_out_nrmse"], rel=1e-6)
     assert nrmse < 0.03 and vaf > 99.8
+    assert cid.k_step_rmse(model, valid) == pytest.approx(meta["fit"]["held_out_5step_rmse"], rel=1e-6)
     assert meta["valid"]["u_min_A"] == 0.15 and meta["valid"]["u_max_A"] == 0.25
     assert meta["bibo"]["bounded_while_slip_ge_0"] == meta["bibo"]["cases"]
 
