@@ -346,6 +346,7 @@ class SlipIdentification:
     lm_message: str
     lm_nfev: int
     bibo: dict = field(default_factory=dict)
+    bibo_outside: dict = field(default_factory=dict)  # the same check with currents 0.10..0.30 A
 
 
 def _held_out(model: PolyNARX, recs: list[Record]) -> tuple[float, float, list]:
@@ -374,9 +375,9 @@ def k_step_rmse(model: PolyNARX, recs: list[Record], k: int = 5) -> float:
 
 
 def bibo_check(model: PolyNARX, starts: list[Record], *, n_cases: int = 200, n_steps: int = 300, seed: int = 0,
-               y_tol: float = 0.05) -> dict:
+               y_tol: float = 0.05, u_range_A: tuple[float, float] = (SLIP_U_MIN_A, SLIP_U_MAX_A)) -> dict:
     """Free runs with random piecewise-constant currents inside (5.36) (levels held 10..150 ms,
-    jumps across the whole range) from slip-phase start states measured on the plant
+    jumps across the whole range ``u_range_A``) from slip-phase start states measured on the plant
     (the first lags of the ``starts`` records).
 
     The physical slip phase ends when the slip reaches 0 (lock-up), so a run is judged on the
@@ -398,7 +399,7 @@ def bibo_check(model: PolyNARX, starts: list[Record], *, n_cases: int = 200, n_s
             k = 0
             while k < n_steps:
                 L = int(rng.integers(1, 16))
-                U[k : k + L] = rng.uniform(SLIP_U_MIN_A, SLIP_U_MAX_A)
+                U[k : k + L] = rng.uniform(*u_range_A)
                 k += L
             y = model.simulate(y_init, up, U)
             neg = np.flatnonzero(~(y >= 0))  # first negative (or non-finite) value
@@ -415,7 +416,7 @@ def bibo_check(model: PolyNARX, starts: list[Record], *, n_cases: int = 200, n_s
                 if np.all(np.isfinite(rest)) and np.all((rest >= -1) & (rest <= 2)):
                     bounded_after += 1
     return {
-        "cases": n_cases, "steps": n_steps, "u_range_A": [SLIP_U_MIN_A, SLIP_U_MAX_A], "y_tol": y_tol,
+        "cases": n_cases, "steps": n_steps, "u_range_A": list(u_range_A), "y_tol": y_tol,
         "start_states": "measured slip-phase starts of the held-out engagements",
         "bounded_while_slip_ge_0": bounded_phys, "max_abs_y_while_slip_ge_0": max_phys,
         "reached_zero": crossed, "median_steps_to_zero": float(np.median(steps_to_zero)) if steps_to_zero else None,
@@ -449,6 +450,7 @@ def identify_slip(params: ClutchParams = ClutchParams(), exp: SlipExperiment = S
         n_train_samples=int(sum(r.y.size - k0 - 1 for r in train)),
         n_valid_samples=int(sum(r.y.size - k0 - 1 for r in valid)), lm_status=rep.lm_status, lm_message=rep.lm_message,
         lm_nfev=rep.lm_nfev, bibo=bibo_check(model, valid),
+        bibo_outside=bibo_check(model, valid, u_range_A=(0.10, 0.30)),
     )
 
 
@@ -459,7 +461,9 @@ def slip_model_with_meta(ident: SlipIdentification, params: ClutchParams, proven
         "description": "normalised slip s = (w_in - w_out)/w_in from valve current, wet clutch slip phase (rtctl identify slip)",
         "valid": {"u_min_A": SLIP_U_MIN_A, "u_max_A": SLIP_U_MAX_A, "y_min": 0.0, "y_max": 1.0,
                   "note": "fitted on slip-phase data with the current inside (5.36) and slip in (0.02, 1); "
-                          "outside that range the polynomial is not trusted (see bibo)"},
+                          "outside that range the polynomial is not trusted: bounded inside (5.36) (bibo), "
+                          "not outside it (bibo_outside_5_36); below ~0.14 A (no contact force) it extrapolates "
+                          "linearly and predicts a rising slip"},
         "fit": {"held_out_nrmse": ident.valid_nrmse, "held_out_vaf_pct": ident.valid_vaf_pct,
                 "held_out_nrmse_linear_arx": ident.valid_nrmse_linear, "held_out_vaf_linear_arx_pct": ident.valid_vaf_linear_pct,
                 "held_out_5step_rmse": ident.valid_5step_rmse, "held_out_5step_rmse_linear_arx": ident.valid_5step_rmse_linear,
@@ -469,6 +473,7 @@ def slip_model_with_meta(ident: SlipIdentification, params: ClutchParams, proven
                 "lm": {"status": ident.lm_status, "message": ident.lm_message, "nfev": ident.lm_nfev},
                 "metric": "free-run simulation from the measured initial lags of each held-out engagement"},
         "bibo": ident.bibo,
+        "bibo_outside_5_36": ident.bibo_outside,
         "linear_arx_theta": [float(x) for x in ident.linear.theta],
         "experiment": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(exp).items()},
         "plant": dataclasses.asdict(params),

@@ -183,5 +183,8 @@ def _cmd_slip(args) -> int:
               f"[linear {fit['train_nrmse_linear_arx']:.4f}]")
         print(f"boundedness inside (5.36): {b['bounded_while_slip_ge_0']}/{b['cases']} random runs bounded until the slip "
               f"reaches 0; after that {b['bounded_in_minus1_2_after_zero']}/{b['reached_zero']} stay in [-1, 2]")
+        bo = model.meta["bibo_outside_5_36"]
+        print(f"outside (5.36), currents {bo['u_range_A'][0]}..{bo['u_range_A'][1]} A: {bo['bounded_while_slip_ge_0']}/{bo['cases']} "
+              f"bounded until zero slip (the model is valid inside (5.36) only)")
         print(f"slip model written to {out}")
     return 0

@@ -93,6 +93,7 @@ def test_committed_slip_model_reproduces_its_held_out_fit():
     assert cid.k_step_rmse(model, valid) == pytest.approx(meta["fit"]["held_out_5step_rmse"], rel=1e-6)
     assert meta["valid"]["u_min_A"] == 0.15 and meta["valid"]["u_max_A"] == 0.25
     assert meta["bibo"]["bounded_while_slip_ge_0"] == meta["bibo"]["cases"]
+    assert meta["bibo"] == cid.bibo_check(model, valid)  # the stored check is what the model does
 
 
 def test_slip_model_works_as_a_nepsac_prediction_model():
