@@ -225,24 +225,30 @@ def test_cli_rejects_a_stroke_setting_outside_the_range_with_one_line_and_status
 
 
 def _with_msd(hydro: dict) -> dict:
+    """The hydrostat scenario + the MSD/EPSAC loop (10 ms) + the wet clutch (1 ms, valve held)."""
     msd = tomllib.loads(default_scenario_path().read_text())
     merged = copy.deepcopy(hydro)
-    merged["scenario"]["name"] = "hydrostat-and-msd"
+    merged["scenario"]["name"] = "hydrostat-msd-clutch"
     merged["plant"] += msd["plant"]
     merged["task"] += msd["task"]
+    merged["plant"].append({"name": "clutch", "model": "wet_clutch", "period_ms": 1.0,
+                            "held_inputs": {"clutch.bench_reset[1]": 0.0}})
+    merged["task"].append({"name": "valve", "type": "profile", "period_ms": 1.0, "output": "clutch.i_cmd[A]",
+                           "times_s": [0.0, 0.5], "values": [0.0, 0.3]})
     return merged
 
 
-def test_hydrostat_runs_beside_a_10ms_loop_in_one_scenario(tmp_path):
+def test_hydrostat_runs_beside_10ms_and_1ms_loops_in_one_scenario(tmp_path):
     data = _run(_with_msd(_base()), tmp_path, duration=5.0)
-    assert set(data.raw) == {"g10ms", "g100ms"}
+    assert set(data.raw) == {"g1ms", "g10ms", "g100ms"}
+    assert len(data.signal("clutch.p[bar]")[1]) == 5000
     assert len(data.signal("msd.u[N]")[1]) == 500 and len(data.signal("hydro.stroke1[%]")[1]) == 50
 
 
-def test_hydrostat_scenario_on_the_real_clock_beside_a_10ms_loop(tmp_path):
-    scen = parse_scenario(_with_msd(_base()), "both.toml")
+def test_hydrostat_scenario_on_the_real_clock_beside_10ms_and_1ms_loops(tmp_path):
+    scen = parse_scenario(_with_msd(_base()), "all.toml")
     res = run_scenario(scen, clock="real", duration_s=2.0, run_dir=tmp_path / "real")
     assert res.ok
     data = load_run(res.result.run_dir)
-    assert len(data.signal("hydro.stroke1[%]")[1]) == 20
+    assert len(data.signal("hydro.stroke1[%]")[1]) == 20 and len(data.signal("clutch.p[bar]")[1]) > 0
     assert data.task_counters["dnmpc1"]["exceptions"] == 0
