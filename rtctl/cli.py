@@ -26,7 +26,10 @@ EXIT_USAGE = 2
 # Modules that add subcommands: each has ``add_commands(subparsers)``, which registers its
 # parsers with ``set_defaults(fn=...)``; ``fn(args) -> int`` is called like the ones below.
 # Keep the imports inside those modules' command functions light (``rtctl --help`` loads them).
-COMMAND_MODULES: tuple[str, ...] = ("rtctl.can_cli",)
+COMMAND_MODULES: tuple[str, ...] = (
+    "rtctl.identify_cli",
+    "rtctl.can_cli",
+)
 
 
 def _cmd_validate(args) -> int:
@@ -99,6 +102,7 @@ BENCHES = {
     "pampc": "tools.bench_pampc",
     "nepsac": "tools.bench_nepsac",
     "polytope": "tools.bench_polytope",
+    "hydrostat": "tools.bench_hydrostat",
     "can": "tools.measure_can",
     "can-lockstep": "tools.compare_can_lockstep",
 }
