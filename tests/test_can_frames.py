@@ -153,3 +153,17 @@ def test_a_frame_cycle_must_be_a_whole_number_of_periods():
     assert fs.by_name["CLUTCH_TORQUE"].cycle_steps(1e-3) == 10
     with pytest.raises(ConfigError, match="not a whole multiple"):
         fs.by_name["CLUTCH_SENSORS"].cycle_steps(2e-3)
+
+
+def test_the_dnmpc_exchange_frames_carry_the_agent_messages():
+    """Contract with rtctl.tasklib.hydrostat_tasks: agents dnmpc1/dnmpc2 with Nu <= 2."""
+    from rtctl.tasklib.hydrostat_tasks import message_signals
+
+    fs = load_dbc("dnmpc_agents.dbc")
+    for agent in ("dnmpc1", "dnmpc2"):
+        m = message_signals(agent, 2)
+        want = {*m["U"], m["n"], m["yhat"], m["theta"], m["seq"]}
+        assert want <= set(fs.signals), want - set(fs.signals)
+        seq = fs.signal(m["seq"])
+        assert seq.maximum >= 2**20 - 1  # 29 h of 100 ms samples before the index wraps
+    assert {"hydro.w1_ref[rpm]", "hydro.w2_ref[rpm]"} <= set(fs.signals)

@@ -1,0 +1,115 @@
+"""Acceptance 1 on the thesis plants: lockstep over a python-can-remote hub (separate ECU and
+agent processes) gives the same closed-loop signals as the in-process run with the same DBC
+quantisation — a wet-clutch engagement and a hydrostat DNMPC run with the two agents of
+algorithm 9 as separate processes.
+"""
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from rtctl.can_nodes import inprocess_reference
+from rtctl.run import run_scenario
+from rtctl.runtime.recorder import load_run
+from rtctl.scenario import parse_scenario
+
+from test_can_processes import no_leftovers  # noqa: F401  (fixture: every started process is stopped)
+
+ROOT = Path(__file__).resolve().parent.parent
+FILL_MODEL = tomllib.loads((ROOT / "specs" / "clutch_fill_model.toml").read_text())["model"]
+
+
+def clutch_engagement(duration_s: float) -> dict:
+    """Bench reset, then EPSAC (1 ms, identified fill model) tracking a fill/ramp pressure
+    reference until the clutch locks up: a complete engagement over CAN at 1 ms."""
+    return {
+        "scenario": {"name": "clutch-can-engagement", "duration_s": duration_s, "clock": "sim", "tick_ms": 1.0},
+        "can": {"create_vcan": False},
+        "plant": [{"name": "clutch", "model": "wet_clutch", "driver": "can", "period_ms": 1.0,
+                   "params": {"noise_seed": 3}}],
+        "task": [
+            {"name": "reset", "type": "profile", "period_ms": 10.0, "output": "clutch.bench_reset[1]",
+             "times_s": [0.0, 0.02], "values": [1.0, 0.0]},
+            {"name": "p_ref", "type": "profile", "period_ms": 1.0, "output": "clutch.p_ref[bar]",
+             "times_s": [0.0, 0.05, 0.13, 0.18, 0.3, 0.6], "values": [0.0, 9.0, 2.0, 3.5, 5.0, 8.0]},
+            {"name": "fill", "type": "epsac", "period_ms": 1.0, "measurement": "clutch.p[bar]",
+             "setpoint": "clutch.p_ref[bar]", "output": "clutch.i_cmd[A]", "solver": "active_set",
+             "fault_policy": "safe", "measurement_range": {"low": -1.0, "high": 25.0},
+             "model": {"A": FILL_MODEL["A"], "B": FILL_MODEL["B"], "delay": FILL_MODEL["delay"],
+                       "C": [1.0], "D": [1.0, -1.0], "Ts_s": 0.001},
+             "horizons": {"N1": 1, "N2": 10, "Nu": 1}, "constraints": {"u_min": 0.0, "u_max": 0.8}},
+        ],
+    }
+
+
+def test_a_clutch_engagement_over_the_hub_equals_in_process_with_the_same_quantisation(tmp_path, no_leftovers):
+    scen = parse_scenario(clutch_engagement(1.0), "clutch-can.toml")
+    dist = run_scenario(scen, run_dir=tmp_path / "lockstep")
+    ref = run_scenario(inprocess_reference(scen), run_dir=tmp_path / "inprocess")
+    raw = run_scenario(parse_scenario(_raw(clutch_engagement(1.0)), "raw.toml"), run_dir=tmp_path / "raw")
+    a, r, u = (load_run(x.result.run_dir) for x in (dist, ref, raw))
+    assert a.status == r.status == "completed"
+    common = sorted({s for g in a.signals.values() for s in g.values} & {s for g in r.signals.values() for s in g.values})
+    assert {"clutch.p[bar]", "clutch.w_in[rpm]", "clutch.w_out[rpm]", "clutch.torque[Nm]", "clutch.i_cmd[A]"} <= set(common)
+    for s in common:
+        assert np.array_equal(a.signal(s)[1], r.signal(s)[1], equal_nan=True), s
+    t, w_out = a.signal("clutch.w_out[rpm]")
+    _, w_in = a.signal("clutch.w_in[rpm]")
+    assert abs(w_out[t < 0.05]).max() < 5 and abs(w_out[-1] - w_in[-1]) < 5  # from rest to lock-up
+    # the DBC quantisation and the frame cycles are real: the unquantised run differs
+    assert np.max(np.abs(a.signal("clutch.torque[Nm]")[1] - u.signal("clutch.torque[Nm]")[1])) > 1.0
+    h = a.driver_health["clutch"]["counters"]
+    assert h["frames_rx"] == h["frames_accepted"] == 1000 + 100 and h["lockstep_timeouts"] == 0
+
+
+def _raw(data: dict) -> dict:
+    data = {**data, "plant": [{**p, "driver": "inprocess"} for p in data["plant"]]}
+    data.pop("can")
+    return data
+
+
+def hydrostat_distributed(duration_s: float) -> dict:
+    data = tomllib.loads((ROOT / "rtctl" / "scenarios" / "hydrostat_dnmpc.toml").read_text())
+    data["scenario"].update(duration_s=duration_s, clock="sim")
+    data["can"] = {"create_vcan": False}
+    data["plant"][0]["driver"] = "can"
+    tasks = {t["name"]: t for t in data["task"]}
+    tasks["sp1"].update(times_s=[0.0, 1.0], values=[105.0, 125.0])  # a set-point change early on
+    tasks["sp2"].update(times_s=[0.0, 2.0], values=[105.0, 120.0])
+    tasks["load1"].update(times_s=[0.0, 3.0], values=[20.0, 28.0])
+    data["node"] = [{"name": "agent1", "tasks": ["dnmpc1"]}, {"name": "agent2", "tasks": ["dnmpc2"]}]
+    return data
+
+
+def test_the_dnmpc_agents_as_processes_exchange_in_algorithm_9s_order_and_equal_the_in_process_run(tmp_path, no_leftovers):
+    scen = parse_scenario(hydrostat_distributed(4.0), "hydro-nodes.toml")
+    dist = run_scenario(scen, run_dir=tmp_path / "lockstep")
+    ref = run_scenario(inprocess_reference(scen), run_dir=tmp_path / "inprocess")
+    a, r = load_run(dist.result.run_dir), load_run(ref.result.run_dir)
+    n1, n2 = (load_run(tmp_path / "lockstep" / "nodes" / n) for n in ("agent1", "agent2"))
+    # the plant, seen by the supervisor, and each agent's command: identical
+    for s in ("hydro.w1[rpm]", "hydro.w2[rpm]", "hydro.p_hp[bar]", "hydro.p_lp[bar]", "hydro.load1_meas[Nm]"):
+        assert np.array_equal(a.signal(s)[1], r.signal(s)[1]), s
+    assert np.array_equal(n1.signal("hydro.stroke1[%]")[1], r.signal("hydro.stroke1[%]")[1])
+    assert np.array_equal(n2.signal("hydro.stroke2[%]")[1], r.signal("hydro.stroke2[%]")[1])
+    # the messages: a node records its own float64 values, the reference what the frame carries
+    from rtctl.can_nodes import exchange_frames
+
+    xf = exchange_frames()
+    for node, agent in ((n1, "dnmpc1"), (n2, "dnmpc2")):
+        for s in (f"{agent}.U0[%]", f"{agent}.n[rpm]", f"{agent}.yhat[rpm]", f"{agent}.seq[1]"):
+            f_ = xf.by_signal[s]
+            q = np.array([xf.quantise(f_, {s: v})[s] for v in node.signal(s)[1]])
+            assert np.array_equal(q, r.signal(s)[1]), s
+    # algorithm 9's order over the bus: agent 2 always had agent 1's message of the same sample,
+    # agent 1 agent 2's of the previous one (never "lost")
+    assert np.all(n2.signal("dnmpc2.comm_lost[1]")[1] == 0) and np.all(n1.signal("dnmpc1.comm_lost[1]")[1] == 0)
+    _, seq1 = n1.signal("dnmpc1.seq[1]")
+    _, seq2 = n2.signal("dnmpc2.seq[1]")
+    assert np.array_equal(seq1, np.arange(1, len(seq1) + 1)) and np.array_equal(seq2, seq1)
+    w1 = a.signal("hydro.w1[rpm]")[1]
+    assert w1[-1] - w1[5] > 10  # the set-point change was followed
+    can = json.loads((tmp_path / "lockstep" / "can" / "can.json").read_text())
+    assert {n: v["exit_code"] for n, v in can["nodes"].items()} == {"agent1": 0, "agent2": 0}
