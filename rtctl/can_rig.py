@@ -121,6 +121,7 @@ class CanRig:
     clock: str
     run_dir: Path
     progress: object = lambda msg: None
+    duration_s: float | None = None  # the run's duration when it overrides the scenario's (nodes run as long)
     binding: CanBinding | None = None
     bus_note: str = ""
     _handle: object = None
@@ -249,6 +250,8 @@ class CanRig:
                    "--out", str(out)]
             if mode == "free":
                 cmd += ["--t0-from-stdin"]
+            if self.duration_s is not None:
+                cmd += ["--duration", repr(float(self.duration_s))]
             with open(log, "ab") as lf:
                 proc = subprocess.Popen(cmd, env=child_env(), stdin=subprocess.PIPE if mode == "free" else subprocess.DEVNULL,
                                         stdout=subprocess.PIPE, stderr=lf, start_new_session=True, preexec_fn=_pdeathsig)

@@ -1,7 +1,7 @@
 """The ``rtctl`` command line.
 
     rtctl validate FILE                 check a scenario (exit 2 with the culprit named)
-    rtctl run [FILE]                    run a scenario (default: the CAN rig, rtctl/scenarios/can_msd_rig.toml)
+    rtctl run [FILE]                    run a scenario (default: the CAN rig, rtctl/scenarios/rig.toml)
     rtctl report RUN_DIR                print the timing/jitter table of a run
     rtctl reproduce CASE [--json]       reproduce a thesis result
     rtctl compile SPEC -o TABLE         explicit PWA table + certificate

@@ -105,7 +105,7 @@ def run_scenario(
     if scen.can_plants:
         from rtctl.can_rig import CanRig
 
-        with CanRig(scen, clock=clock, run_dir=run_dir, progress=progress) as rig:
+        with CanRig(scen, clock=clock, run_dir=run_dir, progress=progress, duration_s=duration) as rig:
             groups = build_groups(scen, rig.binding)
             rig.run_starts()
             result = _run_groups(scen, config, groups, run_dir, progress, clock, duration, on_ready=rig.on_ready)

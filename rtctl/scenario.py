@@ -29,8 +29,8 @@ from rtctl.tasklib import TASK_TYPES
 
 DEFAULT_SCENARIO = "msd_epsac.toml"  # the in-process reference scenario (tests, examples)
 # what `rtctl run` runs without a file: the CAN rig (plant-ECU processes on a bus brought up
-# for the run). Until the clutch and hydrostat rigs are on main it is the MSD rig.
-DEFAULT_RUN = "can_msd_rig.toml"
+# for the run): clutch and hydrostat ECUs, the DNMPC agents as processes.
+DEFAULT_RUN = "rig.toml"
 
 
 @dataclass(frozen=True)
