@@ -216,7 +216,7 @@ class CanRig:
                 cmd += ["--cpus", ",".join(str(c) for c in cpus)]
             with open(log, "ab") as lf:
                 proc = subprocess.Popen(cmd, env=child_env(), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                        stderr=lf, start_new_session=True, preexec_fn=_pdeathsig)
+                                        stderr=lf, start_new_session=True, preexec_fn=_pdeathsig, bufsize=0)
             self._ecus.append(_EcuProcess(ps.name, proc, stats, log))
             self._monitor.watch(proc.pid, f"ecu {ps.name}")
         deadline = time.monotonic() + can.startup_timeout_s
@@ -253,8 +253,11 @@ class CanRig:
             if self.duration_s is not None:
                 cmd += ["--duration", repr(float(self.duration_s))]
             with open(log, "ab") as lf:
+                # unbuffered: the lines are read one at a time with select (a buffered reader would
+                # swallow a second line and leave select waiting)
                 proc = subprocess.Popen(cmd, env=child_env(), stdin=subprocess.PIPE if mode == "free" else subprocess.DEVNULL,
-                                        stdout=subprocess.PIPE, stderr=lf, start_new_session=True, preexec_fn=_pdeathsig)
+                                        stdout=subprocess.PIPE, stderr=lf, start_new_session=True, preexec_fn=_pdeathsig,
+                                        bufsize=0)
             self._nodes.append(_EcuProcess(n.name, proc, out, log))
             self._monitor.watch(proc.pid, f"node {n.name}")
         deadline = time.monotonic() + can.startup_timeout_s
