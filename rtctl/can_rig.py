@@ -133,6 +133,7 @@ class CanRig:
     _exited: bool = False
     _nodes: list = field(default_factory=list)
     t0_ns: int | None = None  # common start time of the supervisor's and the nodes' schedulers (free-running nodes)
+    _status: str = "completed"
 
     @property
     def can(self) -> CanSection:
@@ -228,6 +229,10 @@ class CanRig:
             self.progress(f"ECU {e.name}: {line.strip()} (pid {e.proc.pid})")
             e.proc.stdout.close()
 
+    def run_finished(self, status: str) -> None:
+        """The supervisor's run ended with ``status`` (nodes of an interrupted run are not waited for)."""
+        self._status = status
+
     def run_starts(self) -> None:
         """Called right before the scheduler runs: CPU is accounted from here."""
         if self._monitor is not None:
@@ -300,7 +305,8 @@ class CanRig:
         if self._exited:
             return
         self._exited = True
-        node_deadline = time.monotonic() + (15.0 if exc[0] is None else 0.0)  # nodes end with the run
+        # nodes end with the run; after an interrupted or failed one they are stopped at once
+        node_deadline = time.monotonic() + (15.0 if exc[0] is None and self._status == "completed" else 0.0)
         for e in self._nodes:
             try:
                 e.proc.wait(timeout=max(0.01, node_deadline - time.monotonic()))

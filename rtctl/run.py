@@ -109,6 +109,7 @@ def run_scenario(
             groups = build_groups(scen, rig.binding)
             rig.run_starts()
             result = _run_groups(scen, config, groups, run_dir, progress, clock, duration, on_ready=rig.on_ready)
+            rig.run_finished(result.status)
     else:
         result = _run_groups(scen, config, build_groups(scen), run_dir, progress, clock, duration)
     progress(f"run directory: {result.run_dir}")
