@@ -235,6 +235,7 @@ def test_ctrl_c_stops_every_process_and_keeps_the_run_directory(tmp_path, no_lef
     text = default_scenario_path().read_text()
     text = text.replace('driver = "inprocess"', 'driver = "can"').replace("duration_s = 10.0", "duration_s = 60.0")
     text = text.replace('output_dir = "runs"', f'output_dir = "{tmp_path / "runs"}"') + "\n[can]\ncreate_vcan = false\n"
+    text += '\n[[node]]\nname = "ctl"\ntasks = ["setpoint", "disturbance", "epsac"]\n'  # a node process too
     f = tmp_path / "ctrlc.toml"
     f.write_text(text)
     p = subprocess.Popen([sys.executable, "-m", "rtctl", "run", str(f)], stdout=subprocess.PIPE,
@@ -251,9 +252,11 @@ def test_ctrl_c_stops_every_process_and_keeps_the_run_directory(tmp_path, no_lef
                 pids["hub"] = int(line.split("hub (virtual backend) pid ")[1].split(",")[0])
             if "ECU msd: ready" in line:
                 pids["ecu"] = int(line.rsplit("pid ", 1)[1].split(")")[0])
+            if "node ctl: ready" in line:
+                pids["node"] = int(line.rsplit("pid ", 1)[1].split(")")[0])
             if line.lstrip(" .").startswith("running "):
                 break
-        assert set(pids) == {"hub", "ecu"}, lines
+        assert set(pids) == {"hub", "ecu", "node"}, lines
         time.sleep(2.0)
         p.send_signal(signal.SIGINT)
         out, err = p.communicate(timeout=60)
@@ -267,7 +270,7 @@ def test_ctrl_c_stops_every_process_and_keeps_the_run_directory(tmp_path, no_lef
     assert d.status == "interrupted"
     t, y = d.signal("msd.y[mm]")
     assert 0 < t[-1] < 30 and np.isfinite(y[-1])  # cut short, what ran is there
-    assert not _alive(pids["hub"]) and not _alive(pids["ecu"])
+    assert not _alive(pids["hub"]) and not _alive(pids["ecu"]) and not _alive(pids["node"])
     assert "bus down: hub pid" in err
 
 
