@@ -1,6 +1,7 @@
 """Controller spec files for ``rtctl compile`` and ``rtctl certify`` (TOML).
 
-    [spec]         name, description
+    [spec]         name, description, u_unit, y_unit, solver (online QP backend when the
+                   controller runs as EPSAC: "daqp" (default) | "osqp" | "active_set")
     [model]        A, B, C, D, delay, Ts_s  (input-output model, eq. 2.1)
     [horizons]     N1, N2, Nu
     [cost]         penalty ("none" | "u" | "delta_u" | "increment"), lam, ref_alpha
@@ -19,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from rtctl.config import parse_section, read_toml
-from rtctl.control.epsac import Constraints, EPSACConfig, Horizons, Penalty
+from rtctl.control.epsac import Constraints, EPSACConfig, Horizons, Penalty, Solver
 from rtctl.errors import ConfigError
 from rtctl.tasklib.epsac_task import IOModelConfig
 
@@ -30,6 +31,15 @@ class SpecSection:
     description: str = ""
     u_unit: str = "1"
     y_unit: str = "1"
+    solver: Solver = Solver.DAQP
+
+    def __post_init__(self):
+        if self.solver is Solver.UNCONSTRAINED:
+            raise ValueError("solver 'unconstrained' cannot enforce a spec's constraints (use daqp, osqp or active_set)")
+        if self.solver is Solver.DAQP:
+            from rtctl.control.qp import import_daqp
+
+            import_daqp("solver = 'daqp'")
 
 
 @dataclass(frozen=True)
@@ -96,7 +106,7 @@ class ControllerSpec:
     def epsac_config(self) -> EPSACConfig:
         return EPSACConfig(
             horizons=self.horizons, penalty=self.cost.penalty, lam=self.cost.lam, ref_alpha=self.cost.ref_alpha,
-            constraints=self.constraints,
+            constraints=self.constraints, solver=self.spec.solver,
         )
 
 

@@ -4,8 +4,14 @@ The prediction is split (eq. 2.4) into a base response — past inputs, the a-pr
 future input u_base and the filtered disturbance prediction through C/D — and an optimising
 part G·δU, the convolution of the future input deviations δu with the impulse/step
 response. The cost (eq. 2.5) with one of the four penalties of eq. 2.6 and the input, rate
-and output constraints (M·δU ≤ N) gives a QP solved by OSQP or by the thesis's active-set
-iteration (eq. 2.7–2.8); without constraints the closed form δU = -H^-1 f is used.
+and output constraints (M·δU ≤ N) gives a QP solved by DAQP (default), OSQP or the thesis's
+active-set iteration (eq. 2.7–2.8); without constraints the closed form δU = -H^-1 f is used.
+
+Hot path: the base response, the reference trajectory and the QP vectors f, N are linear in
+the stored past, y(t), u_base and w, so ``EPSAC`` precomputes them as one matrix
+(``epsac_maps.StepMap``) and a step is one matrix-vector product into preallocated arrays
+plus one QP solve on constant H, M (the backend's ``prepare``/``solve_prepared``).
+``base_response_filtered`` keeps the filtering computation (``lfilter``) as the reference.
 """
 
 from __future__ import annotations
@@ -15,10 +21,12 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg as sla
 from scipy import signal as sps
 
+from rtctl.control.epsac_maps import StepMap, memory_depth
 from rtctl.control.iomodel import IOModel
-from rtctl.control.qp import ActiveSetQP, OSQPBackend, QPResult, QPStatus, check_hessian, solve_unconstrained
+from rtctl.control.qp import QPResult, QPStatus, check_hessian, import_daqp, make_backend
 from rtctl.errors import ModelError
 
 
@@ -32,8 +40,9 @@ class Penalty(str, enum.Enum):
 
 
 class Solver(str, enum.Enum):
+    DAQP = "daqp"  # dual active set (C): the default, fastest on EPSAC's small dense QPs
     OSQP = "osqp"
-    ACTIVE_SET = "active_set"
+    ACTIVE_SET = "active_set"  # the thesis's primal active set, eq. 2.7-2.8
     UNCONSTRAINED = "unconstrained"
 
 
@@ -99,12 +108,14 @@ class EPSACConfig:
     lam: float = 0.0  # λ of eq. 2.6
     ref_alpha: float = 0.0  # first-order reference trajectory pole, 0 = step to the set-point
     constraints: Constraints = field(default_factory=Constraints)
-    solver: Solver = Solver.OSQP
+    solver: Solver = Solver.DAQP
     infeasible: InfeasiblePolicy = InfeasiblePolicy.RELAX_OUTPUTS
 
     def __post_init__(self):
         object.__setattr__(self, "penalty", Penalty(self.penalty))
         object.__setattr__(self, "solver", Solver(self.solver))
+        if self.solver is Solver.DAQP:
+            import_daqp()  # a missing daqp is a configuration error, not a first-step crash
         object.__setattr__(self, "infeasible", InfeasiblePolicy(self.infeasible))
         if self.lam < 0 or not math.isfinite(self.lam):
             raise ModelError(f"control penalty lam must be >= 0, got {self.lam}")
@@ -240,16 +251,39 @@ class EPSACStep:
 
 
 class EPSACMemory:
-    """Past values of u, ŷ, n and e (newest first) kept by the predictor."""
+    """Past values of u, ŷ, n and e (newest first) kept by the predictor.
 
-    def __init__(self, model: IOModel, u0: float = 0.0, y0: float = 0.0):
-        depth = max(model.na, model.nb, model.nc, model.nd, 1) + 1
+    The four histories are views into one vector ``z`` = [u, ŷ, n, e] (``buffer`` when
+    given, so that EPSAC's step map reads them in place).
+    """
+
+    def __init__(self, model: IOModel, u0: float = 0.0, y0: float = 0.0, buffer: np.ndarray | None = None):
+        depth = memory_depth(model)
+        self.depth = depth
+        self.z = np.zeros(4 * depth) if buffer is None else buffer
+        if self.z.shape != (4 * depth,):
+            raise ModelError(f"memory buffer must have {4 * depth} entries, got {self.z.shape}")
+        self._Z = self.z.reshape(4, depth)
+        self.u = self.z[:depth]  # u(t-1), u(t-2), ...
+        self.yhat = self.z[depth : 2 * depth]  # ŷ(t-1), ŷ(t-2), ...
+        self.n = self.z[2 * depth : 3 * depth]  # n(t-1), ...
+        self.e = self.z[3 * depth :]  # e(t-1), ...
+        self.fill(model, u0, y0)
+
+    def fill(self, model: IOModel, u0: float, y0: float) -> None:
+        """Steady state at u0 (ŷ = gain·u0, n = y0 - ŷ, e = 0), in place."""
         gain = model.dc_gain()
         yhat0 = gain * u0 if math.isfinite(gain) else 0.0
-        self.u = np.full(depth, float(u0))  # u(t-1), u(t-2), ...
-        self.yhat = np.full(depth, yhat0)  # ŷ(t-1), ŷ(t-2), ...
-        self.n = np.full(depth, y0 - yhat0)  # n(t-1), ...
-        self.e = np.zeros(depth)  # e(t-1), ...
+        self.u[:] = float(u0)
+        self.yhat[:] = yhat0
+        self.n[:] = y0 - yhat0
+        self.e[:] = 0.0
+
+    def push_all(self, u: float, yhat: float, n: float, e: float) -> None:
+        """Shift all four histories by one sample and store the newest values."""
+        Z = self._Z
+        Z[:, 1:] = Z[:, :-1]
+        Z[0, 0], Z[1, 0], Z[2, 0], Z[3, 0] = u, yhat, n, e
 
     @staticmethod
     def push(buf: np.ndarray, value: float) -> None:
@@ -260,50 +294,71 @@ class EPSACMemory:
 class EPSAC:
     """Constrained EPSAC on a SISO input-output model.
 
-    ``configure()`` builds G and the solver; ``step(y, w)`` is the real-time part: update
-    the disturbance estimate, compute the base response, solve for δU and return u(t).
+    The constructor (configure phase, not real-time safe) builds G, the step map and the QP
+    solvers and sets them up on the constant H, M; ``step(y, w)`` is the real-time part:
+    disturbance estimate, base response, reference and QP vectors from one matrix-vector
+    product, one QP solve, u(t). ``warm_up()`` exercises every solver and buffer once.
     """
 
     def __init__(self, model: IOModel, config: EPSACConfig, *, u0: float = 0.0, y0: float = 0.0):
         self.model = model
         self.config = config
-        self.G = g_matrix(model, config.horizons)
-        if config.penalty is Penalty.NONE and np.linalg.matrix_rank(self.G) < config.horizons.Nu:
+        hz = config.horizons
+        self.G = g_matrix(model, hz)
+        if config.penalty is Penalty.NONE and np.linalg.matrix_rank(self.G) < hz.Nu:
             raise ModelError(
                 f"G matrix is rank deficient (rank {np.linalg.matrix_rank(self.G)} < Nu = "
-                f"{config.horizons.Nu}) with no control penalty: increase N2, decrease Nu or set lam > 0"
+                f"{hz.Nu}) with no control penalty: increase N2, decrease Nu or set lam > 0"
             )
-        self.mem = EPSACMemory(model, u0, y0)
-        self._u0, self._y0 = u0, y0
         if config.solver is Solver.UNCONSTRAINED and config.constraints.any:
             raise ModelError("solver 'unconstrained' cannot enforce the configured constraints")
-        self._qp = OSQPBackend() if config.solver is Solver.OSQP else ActiveSetQP()
-        self._qp_relaxed = OSQPBackend() if config.solver is Solver.OSQP else ActiveSetQP()
+        self._map = StepMap(model, config, self.G)
+        self._x = np.zeros(self._map.n_x)
+        self._x[self._map.i_one] = 1.0
+        self._out = np.zeros(self._map.n_out)
+        self.mem = EPSACMemory(model, u0, y0, buffer=self._x[self._map.sl_z])
+        self._u0, self._y0 = u0, y0
+        qv = self._map.qp
+        self._H, self._M = qv.H, qv.M
+        self._n_out_rows = qv.n_output_rows
+        self._K_unc = -sla.cho_solve(check_hessian(qv.H), np.eye(hz.Nu))  # δU = K f without constraints
+        self._qp = self._qp_relaxed = None
+        if config.solver is not Solver.UNCONSTRAINED and qv.M.shape[0]:
+            self._qp = make_backend(config.solver.value)
+            self._qp.prepare(qv.H, qv.M)
+            if config.infeasible is InfeasiblePolicy.RELAX_OUTPUTS and self._n_out_rows:
+                self._qp_relaxed = make_backend(config.solver.value)
+                self._qp_relaxed.prepare(qv.H, qv.M[: qv.M.shape[0] - self._n_out_rows])
 
     def reset(self) -> None:
-        self.mem = EPSACMemory(self.model, self._u0, self._y0)
+        """Back to the initial steady state (memory only; solver workspaces are kept)."""
+        self.mem.fill(self.model, self._u0, self._y0)
 
     # -- prediction ------------------------------------------------------------------------
     def current_yhat(self) -> float:
         """ŷ(t) from the model recursion (B[0] = 0, so it only needs the past)."""
-        m = self.model
-        a, b = m.A[1:], m.Bd[1:]
-        return float(-a @ self.mem.yhat[: len(a)] + b @ self.mem.u[: len(b)])
+        return float(self._map.free.yhat_z @ self.mem.z)
 
     def disturbance_update(self, y: float) -> tuple[float, float, float]:
         """ŷ(t), n(t) = y(t) - ŷ(t) and the filtered noise e(t) = (D/C) n(t)."""
-        m = self.model
-        yhat = self.current_yhat()
+        fr = self._map.free
+        yhat = float(fr.yhat_z @ self.mem.z)
         n = y - yhat
-        d, c = m.D[1:], m.C[1:]
-        e = n + d @ self.mem.n[: len(d)] - c @ self.mem.e[: len(c)]
-        return yhat, n, float(e)
+        return yhat, n, float(n + fr.e_z @ self.mem.z)
 
     def base_response(self, yhat_t: float, n_t: float, e_t: float, u_base_future: np.ndarray) -> np.ndarray:
-        """y_base(t+k|t), k = 1..N2 (ŷ from past + base inputs, n through C/D with e(t+k)=0).
+        """y_base(t+k|t), k = 1..N2, from the precomputed free-response map (eq. 2.3–2.4).
 
-        ``u_base_future`` holds u_base(t..t+N2-1).
+        ``u_base_future`` holds u_base(t..t+N2-1); ŷ(t) follows from the memory (``yhat_t`` is
+        accepted for symmetry with the filtering form and not needed).
         """
+        fr = self._map.free
+        N2 = self.config.horizons.N2
+        return fr.Y_z @ self.mem.z + fr.y_n * n_t + fr.y_e * e_t + fr.Y_ub @ np.asarray(u_base_future, dtype=float)[:N2]
+
+    def base_response_filtered(self, yhat_t: float, n_t: float, e_t: float, u_base_future: np.ndarray) -> np.ndarray:
+        """The same y_base by filtering (``lfilter`` from the stored past): the reference
+        computation for ``base_response`` (not used on the hot path)."""
         m = self.model
         N2 = self.config.horizons.N2
         # lfilter from the samples before t: ŷ(t-1).., u(t-1)..; inputs u(t)..u(t+N2) give
@@ -322,53 +377,77 @@ class EPSAC:
 
     # -- one control step ------------------------------------------------------------------
     def step(self, y: float, w, u_base: np.ndarray | None = None) -> EPSACStep:
-        """Compute u(t) from the measured y(t) and the set-point w (scalar or preview).
-
-        ``u_base`` (length N2) defaults to holding the previous input u(t-1). Real-time safe.
-        """
-        cfg = self.config
-        hz = cfg.horizons
-        yhat, n, e = self.disturbance_update(y)
+        """Compute u(t) from the measured y(t) and the set-point w (scalar or a preview of
+        w(t+1..t+N2)). ``u_base`` (length N2) defaults to holding u(t-1). Real-time safe."""
+        hz = self.config.horizons
+        mp = self._map
+        x = self._x
+        x[mp.i_y] = y
         if u_base is None:
-            u_base = np.full(hz.N2, self.mem.u[0])
-        y_base_all = self.base_response(yhat, n, e, u_base)
-        y_base = y_base_all[hz.N1 - 1 : hz.N2]
-        r = reference_trajectory(y, w, hz, cfg.ref_alpha)
-        qp = build_qp(self.G, y_base, r, u_base[: hz.Nu], self.mem.u[0], cfg)
-        res, relaxed, held = self._solve(qp)
-        dU = res.x if not held else np.full(hz.Nu, self.mem.u[0]) - u_base[: hz.Nu]
-        u = float(u_base[0] + dU[0])
-        c = cfg.constraints
+            x[mp.sl_ub] = self.mem.u[0]
+        else:
+            ub = np.asarray(u_base, dtype=float)
+            if ub.shape[0] < hz.N2:
+                raise ModelError(f"u_base has {ub.shape[0]} samples, needs N2 = {hz.N2}")
+            x[mp.sl_ub] = ub[: hz.N2]
+        if np.ndim(w) == 0:
+            x[mp.sl_w] = w
+        else:
+            wa = np.asarray(w, dtype=float)
+            if wa.shape[0] < hz.N2:
+                raise ModelError(f"set-point preview has {wa.shape[0]} samples, needs N2 = {hz.N2}")
+            x[mp.sl_w] = wa[: hz.N2]
+        out = np.dot(mp.S, x, out=self._out)
+        yhat, n, e = float(out[0]), float(out[1]), float(out[2])
+        res, relaxed, held = self._solve(out[mp.sl_f], out[mp.sl_N])
+        u_b = x[mp.sl_ub][: hz.Nu].copy()
+        dU = res.x if not held else self.mem.u[0] - u_b
+        u = float(u_b[0] + dU[0])
+        c = self.config.constraints
         # solver round-off can leave u a few ulps outside its box; never send that to a plant
-        if c.u_max is not None:
-            u = min(u, c.u_max)
-        if c.u_min is not None:
-            u = max(u, c.u_min)
-        out = EPSACStep(
-            u=u, dU=dU, u_base=u_base[: hz.Nu].copy(), y_base=y_base, y_pred=y_base + self.G @ dU, r=r,
+        if c.u_max is not None and u > c.u_max:
+            u = c.u_max
+        if c.u_min is not None and u < c.u_min:
+            u = c.u_min
+        y_base = out[mp.sl_yb].copy()
+        step = EPSACStep(
+            u=u, dU=dU, u_base=u_b, y_base=y_base, y_pred=y_base + self.G @ dU, r=out[mp.sl_r].copy(),
             status=res.status, qp_iterations=res.iterations, relaxed=relaxed, held=held, yhat=yhat, n=n,
         )
-        self.commit(u, yhat, n, e)
-        return out
+        self.mem.push_all(u, yhat, n, e)
+        return step
 
     def commit(self, u: float, yhat: float, n: float, e: float) -> None:
         """Store the applied input and the estimates of this sample in the memory."""
-        EPSACMemory.push(self.mem.u, u)
-        EPSACMemory.push(self.mem.yhat, yhat)
-        EPSACMemory.push(self.mem.n, n)
-        EPSACMemory.push(self.mem.e, e)
+        self.mem.push_all(u, yhat, n, e)
 
-    def _solve(self, qp: EPSACQP) -> tuple[QPResult, bool, bool]:
-        cfg = self.config
-        if cfg.solver is Solver.UNCONSTRAINED or qp.M.shape[0] == 0:
-            return QPResult(solve_unconstrained(qp.H, qp.f), QPStatus.OPTIMAL, 0), False, False
-        res = self._qp.solve(qp.H, qp.f, qp.M, qp.N)
+    def warm_up(self, n_steps: int = 40) -> None:
+        """Configure phase: run steps that reach the constraints (and the relaxed solver),
+        so that solver workspaces, buffers and code paths are warm before the first real
+        release; then restore the initial memory."""
+        c = self.config.constraints
+        lo = c.y_min if c.y_min is not None else -1.0
+        hi = c.y_max if c.y_max is not None else 1.0
+        span = hi - lo
+        for k in range(n_steps):
+            y = lo + span * ((k * 0.37) % 1.0)
+            self.step(y, hi if k % 2 else lo)
+        self.step(hi + 10.0 * span, lo)  # far outside: infeasible → relaxed solver / hold path
+        if self._qp_relaxed is not None:
+            keep = self._M.shape[0] - self._n_out_rows
+            self._qp_relaxed.solve_prepared(self._out[self._map.sl_f], self._out[self._map.sl_N][:keep])
+        self.reset()
+
+    def _solve(self, f: np.ndarray, N: np.ndarray) -> tuple[QPResult, bool, bool]:
+        if self._qp is None:
+            return QPResult(self._K_unc @ f, QPStatus.OPTIMAL, 0), False, False
+        res = self._qp.solve_prepared(f, N)
         if res.ok:
             return res, False, False
-        if cfg.infeasible is InfeasiblePolicy.RELAX_OUTPUTS and qp.n_output_rows:
-            keep = qp.M.shape[0] - qp.n_output_rows
-            res2 = self._qp_relaxed.solve(qp.H, qp.f, qp.M[:keep], qp.N[:keep])
+        if self._qp_relaxed is not None:
+            keep = N.shape[0] - self._n_out_rows
+            res2 = self._qp_relaxed.solve_prepared(f, N[:keep])
             if res2.ok:
                 res2.status = res.status  # report the original failure, solved relaxed
                 return res2, True, False
-        return QPResult(np.zeros(cfg.horizons.Nu), res.status, res.iterations), False, True
+        return QPResult(np.zeros(self.config.horizons.Nu), res.status, res.iterations), False, True

@@ -51,7 +51,7 @@ from scipy import signal as sps
 from rtctl.control.epsac import Constraints, EPSACConfig, Horizons, Penalty, Solver, build_qp, reference_trajectory
 from rtctl.control.nonlinear_model import NonlinearModel
 from rtctl.control.polynomial import as_poly
-from rtctl.control.qp import ActiveSetQP, OSQPBackend, QPStatus, solve_unconstrained
+from rtctl.control.qp import QPStatus, make_backend, solve_unconstrained
 from rtctl.errors import ModelError
 
 ClockNs = Callable[[], int]
@@ -273,8 +273,9 @@ class NEPSAC:
         self._u0 = float(u0)
         self._t0 = float(t0_s)
         Nu = config.horizons.Nu
-        self._qp = OSQPBackend() if config.solver is Solver.OSQP else ActiveSetQP()
-        self._qp_relaxed = OSQPBackend() if config.solver is Solver.OSQP else ActiveSetQP()
+        backend = "active_set" if config.solver is Solver.UNCONSTRAINED else config.solver.value
+        self._qp = make_backend(backend)
+        self._qp_relaxed = make_backend(backend)
         self.reset()
         ev = self._evaluate(self._initial_base(), need_G=True)
         if not ev.ok:

@@ -1,12 +1,19 @@
 """QP backends for  min 0.5 x'Hx + f'x  s.t.  M x <= N  (EPSAC's δU problem, eq. 2.5–2.8).
 
-Three independent solvers with one result type:
+Independent solvers with one result type:
 
 * ``solve_unconstrained``: x = -H^-1 f.
 * ``ActiveSetQP``: the primal active-set iteration of thesis section 2.2, each working-set
   subproblem solved in closed form by eq. 2.7 (multipliers) and eq. 2.8 (solution).
+* ``DAQPBackend``: DAQP's dual active-set method (C, dense), the workspace set up once and
+  only the vectors f, N updated per solve; µs per solve for EPSAC-sized problems.
 * ``OSQPBackend``: OSQP set up once with the constant sparsity pattern, then only vectors
   (and, if they change, matrix values) are updated and warm started (osqp-python style).
+
+Every backend has two entry points: ``solve(H, f, M, N)`` for one-off problems (matrices
+compared with the previous call), and the real-time pair ``prepare(H, M)`` (not real-time
+safe: factorisations, workspaces) + ``solve_prepared(f, N)`` (real-time safe) for a problem
+whose matrices are constant, as EPSAC's are. ``make_backend(name)`` builds one by name.
 """
 
 from __future__ import annotations
@@ -19,6 +26,8 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from rtctl.errors import ModelError
+
+BACKENDS = ("daqp", "osqp", "active_set")
 
 
 class QPStatus(str, enum.Enum):
@@ -72,7 +81,21 @@ class ActiveSetQP:
         self._warm_active: list[int] = []
 
     def solve(self, H: np.ndarray, f: np.ndarray, M: np.ndarray, N: np.ndarray) -> QPResult:
-        chol = check_hessian(H)
+        """One-off solve (factorises H every call)."""
+        self.prepare(H, M)
+        return self.solve_prepared(f, N)
+
+    def prepare(self, H: np.ndarray, M: np.ndarray) -> None:
+        """Factorise H and form H^-1 M' once for constant matrices (not real-time safe)."""
+        self._chol = check_hessian(H)
+        self._M = np.array(M, dtype=float, copy=True)
+        self._Hinv_Mt = sla.cho_solve(self._chol, self._M.T) if self._M.shape[0] else None
+
+    def solve_prepared(self, f: np.ndarray, N: np.ndarray) -> QPResult:
+        """Solve with the matrices of the last ``prepare`` (real-time safe apart from the
+        phase-1 LP, which only runs when neither the unconstrained optimum nor the previous
+        solution is feasible)."""
+        chol, M, Hinv_Mt = self._chol, self._M, self._Hinv_Mt
         Hinv_f = sla.cho_solve(chol, f)
         x_unc = -Hinv_f
         if M.shape[0] == 0 or np.all(M @ x_unc <= N + self.tol):
@@ -80,8 +103,7 @@ class ActiveSetQP:
             return QPResult(x_unc, QPStatus.OPTIMAL, 0)
         x = self._feasible_start(M, N)
         if x is None:
-            return QPResult(np.full(H.shape[0], np.nan), QPStatus.INFEASIBLE, 0)
-        Hinv_Mt = sla.cho_solve(chol, M.T)  # H^-1 M', reused by every subproblem
+            return QPResult(np.full(M.shape[1], np.nan), QPStatus.INFEASIBLE, 0)
         slack = N - M @ x
         W = [i for i in self._warm_active if i < slack.size and abs(slack[i]) <= 1e-9]
         W = self._independent(M, W)
@@ -223,6 +245,34 @@ class OSQPBackend:
                 self._solver.update(Px=_dense_csc(np.triu(H), upper=True).data, Ax=_dense_csc(A).data)
                 self._H, self._M = H.copy(), A.copy()
             self._solver.update(q=f, l=lower, u=upper)
+        return self._run(n, m)
+
+    def prepare(self, H: np.ndarray, M: np.ndarray) -> None:
+        """Set OSQP up once for constant H, M (not real-time safe); the bounds start at ±inf."""
+        import osqp
+
+        n, m = H.shape[0], M.shape[0]
+        A = M if m else np.zeros((1, n))
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P=_dense_csc(np.triu(H), upper=True), q=np.zeros(n), A=_dense_csc(A), l=np.full(A.shape[0], -np.inf),
+            u=np.full(A.shape[0], np.inf), verbose=False, polishing=self.polish, eps_abs=self.eps, eps_rel=self.eps,
+            max_iter=self.max_iter, warm_starting=True,
+        )
+        self._H, self._M = np.array(H, dtype=float), A.copy()
+        self._n, self._m = n, m
+
+    def solve_prepared(self, f: np.ndarray, N: np.ndarray) -> QPResult:
+        """Update q = f and the upper bounds N, warm-started solve (real-time safe)."""
+        if self._m:
+            self._solver.update(q=f, u=N)
+        else:
+            self._solver.update(q=f)
+        return self._run(self._n, self._m)
+
+    def _run(self, n: int, m: int) -> QPResult:
+        import osqp
+
         with _quiet_stdout(self._devnull):
             res = self._solver.solve(raise_error=False)
         val = res.info.status_val
@@ -239,3 +289,105 @@ class OSQPBackend:
         y = np.asarray(res.y, dtype=float) if status is QPStatus.OPTIMAL and m else np.zeros(0)
         active = np.flatnonzero(y > 1e-9) if y.size else np.zeros(0, dtype=int)
         return QPResult(x, status, int(res.info.iter), active, y)
+
+
+def import_daqp(option: str = "solver = 'daqp'"):
+    """The daqp module, or a ModelError naming ``option`` when it is not installed."""
+    try:
+        import daqp
+    except ImportError as exc:
+        raise ModelError(
+            f"{option}: the daqp package is not importable ({exc}); install it (pip install daqp) "
+            "or choose solver = 'osqp' or 'active_set'"
+        ) from None
+    return daqp
+
+
+# DAQP exit flags (daqp/include/constants.h)
+_DAQP_STATUS = {1: QPStatus.OPTIMAL, 2: QPStatus.OPTIMAL, -1: QPStatus.INFEASIBLE, -4: QPStatus.MAX_ITER}
+
+
+class DAQPBackend:
+    """DAQP (dual active set on the dense problem; Arnström, Bemporad, Axehill 2022).
+
+    ``prepare(H, M)`` checks H, sets the DAQP workspace up (its factorisation of H and the
+    dual problem's matrices) once; ``solve_prepared(f, N)`` only updates f and N and solves,
+    warm started from the previous active set. The primal tolerance is tightened from DAQP's
+    1e-6 default to 1e-10 so that its solution is the exact optimum of the identified active
+    set, like the other backends'. Proximal regularisation is off: H must be positive definite.
+    """
+
+    def __init__(self, primal_tol: float = 1e-10, dual_tol: float = 1e-12, iter_limit: int = 1000):
+        self._daqp = import_daqp()
+        self.settings = {"primal_tol": primal_tol, "dual_tol": dual_tol, "iter_limit": iter_limit, "eps_prox": 0.0}
+        self._model = None
+        self._H = None
+        self._M = None
+
+    def prepare(self, H: np.ndarray, M: np.ndarray) -> None:
+        """Set the workspace up for constant H, M (not real-time safe).
+
+        All-zero rows of M (constraints on the data alone, e.g. y(t+1) when the dead time is
+        one sample) are kept out of DAQP — it screens such rows at setup only, so a later
+        update making one infeasible would go unnoticed — and checked here per solve."""
+        H = np.array(H, dtype=float)
+        M = np.array(M, dtype=float).reshape(-1, H.shape[0])
+        self._chol = check_hessian(H)
+        self._H, self._M = H, M
+        self._n, self._m = H.shape[0], M.shape[0]
+        zero = np.all(M == 0.0, axis=1)
+        self._zero_list = np.flatnonzero(zero).tolist()
+        self._rows = np.flatnonzero(~zero)
+        self._N_rows = np.zeros(self._rows.size)
+        if self._rows.size == 0:
+            self._model = None
+            return
+        model = self._daqp.Model()
+        k = self._rows.size
+        flag, _ = model.setup(H, np.zeros(self._n), M[self._rows], np.zeros(k), np.full(k, -np.inf), np.zeros(k, dtype=np.int32))
+        if flag < 0:
+            raise ModelError(f"DAQP setup failed (exit flag {flag}) for a {self._n}-variable QP with {k} rows")
+        model.settings = self.settings
+        self._model = model
+
+    def solve_prepared(self, f: np.ndarray, N: np.ndarray) -> QPResult:
+        """Update f and N, solve (real-time safe)."""
+        zero = self._zero_list
+        if zero:
+            tol = -self.settings["primal_tol"]
+            for i in zero:
+                if N[i] < tol:
+                    return QPResult(np.full(self._n, np.nan), QPStatus.INFEASIBLE, 0)
+            N = np.take(N, self._rows, out=self._N_rows)
+        model = self._model
+        if model is None:
+            return QPResult(-sla.cho_solve(self._chol, f), QPStatus.OPTIMAL, 0)
+        model.update(f=f, bupper=N)
+        x, _, flag, info = model.solve()
+        status = _DAQP_STATUS.get(flag, QPStatus.FAILED)
+        if status is not QPStatus.OPTIMAL:
+            return QPResult(np.full(self._n, np.nan), status, int(info["iterations"]))
+        lam = info["lam"]
+        if zero:
+            full = np.zeros(self._m)
+            full[self._rows] = lam
+            lam = full
+        return QPResult(x, status, int(info["iterations"]), np.flatnonzero(lam), lam)
+
+    def solve(self, H: np.ndarray, f: np.ndarray, M: np.ndarray, N: np.ndarray) -> QPResult:
+        """One-off solve; the workspace is reused while H and M stay the same."""
+        if self._H is None or self._H.shape != np.shape(H) or self._M.shape != np.shape(M) \
+                or not np.array_equal(H, self._H) or not np.array_equal(M, self._M):
+            self.prepare(H, M)
+        return self.solve_prepared(f, N)
+
+
+def make_backend(name: str):
+    """A QP backend by name: 'daqp', 'osqp' or 'active_set'."""
+    if name == "daqp":
+        return DAQPBackend()
+    if name == "osqp":
+        return OSQPBackend()
+    if name == "active_set":
+        return ActiveSetQP()
+    raise ModelError(f"unknown QP backend {name!r} (known: {', '.join(BACKENDS)})")

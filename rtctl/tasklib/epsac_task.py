@@ -51,7 +51,7 @@ class EPSACTaskConfig(TaskCommon):
     penalty: Penalty = Penalty.NONE
     lam: float = 0.0
     ref_alpha: float = 0.0
-    solver: Solver = Solver.OSQP
+    solver: Solver = Solver.DAQP
     infeasible: InfeasiblePolicy = InfeasiblePolicy.RELAX_OUTPUTS
     measurement_range: RangeConfig | None = None  # plausibility check -> fault policy
     u0: float = 0.0
@@ -91,8 +91,14 @@ class EPSACTask(Task):
 
     def configure(self) -> None:
         self.ctrl = EPSAC(self.model, self.cfg.epsac_config(), u0=self.cfg.u0)
-        # one solve to warm the solver (allocations happen here, not in the first release)
-        self.ctrl.step(0.0, 0.0)
+        # every solver (the relaxed one too), buffer and code path runs here, so that the
+        # first release is as fast as the others; then the memory is back at its start
+        self.ctrl.warm_up()
+        before = self.counters.as_dict()
+        for _ in range(8):  # this method's own path (dict building) warm as well
+            self.step(0.0, {self.cfg.measurement: 0.0, self.cfg.setpoint: 0.0})
+        for k, v in before.items():  # warm-up releases are not the run's: nothing counted
+            setattr(self.counters, k, v)
         self.ctrl.reset()
 
     def step(self, t_s: float, inputs: Mapping[str, float]) -> dict[str, float]:
