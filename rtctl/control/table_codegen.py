@@ -1,0 +1,493 @@
+"""Explicit tables as generated code: straight-line Python and C99 (thesis eq. 3.19–3.20).
+
+An explicit table evaluated through generic numpy calls is not faster than a good dense QP
+solver (a numpy call costs about a microsecond whatever its size); straight-line code with
+the table's numbers as literals is. This module writes the table's online part — point
+location, the affine law u = F_r θ + G_r of the first input(s), the clip to the input box
+and the certified-set test — as
+
+* **Python** (``python_source``/``write_python``): one function ``evaluate(theta)`` of plain
+  float arithmetic on ``float`` literals, no numpy, returning ``(u, region, inside)`` with u a
+  tuple of floats; loaded by :func:`rtctl.control.table_eval.load_evaluator`;
+* **C99** (``c_sources``/``write_c``): one ``.c``/``.h`` pair, no allocation, no libraries
+  beyond ``<math.h>``, the scalar type (``double`` or ``float``) chosen at export, like MPT3's
+  ``toC``: ``int <prefix>_evaluate(const real theta[P], real u[NU], int *inside_certified)``
+  returns the region (-1 outside X_F, u = NaN).
+
+Both reproduce ``ExplicitTable.evaluate``: the same region tests ``H_r θ ≤ K_r + point_tol``
+in the same region order (sequential for small tables, reproducing ``method="vector"``: the
+first region that contains θ; the table's own search tree as nested branches for large
+ones, reproducing ``method="tree"``), the same law and clip, and the certified-set answer of
+the union test, decided per region by a small decision tree (``table_plan``, which states
+the one approximation: piece rows within 1e-12 of a region facet count as that facet).
+Non-finite θ is outside, as in the generic evaluator, without a separate test: every region
+is bounded, so for θ with an infinite or NaN entry some row of every region evaluates to
++inf or NaN and its comparison fails (IEEE semantics; hence no ``-ffast-math`` for the C).
+Rows are summed left to right with zero coefficients left out, so results differ from
+numpy's by round-off only (the tests check 1e-12).
+
+Every generated file carries the table's content hash (``CONTENT_SHA256``) and a hash of its
+own generated body (``CODE_SHA256``): the loader refuses a file generated from another table
+(stale) or edited by hand. A size budget (``budget_kb``; CLI ``--code-budget-kb``) stops
+tables too large for straight-line code with an error naming the option.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rtctl.control.explicit_table import ExplicitTable, TableFileError
+from rtctl.control.table_plan import LOCATIONS, CertNode, RegionCode, TablePlan, plan_table
+from rtctl.errors import ModelError, RtctlError
+
+LANGUAGES = ("python", "c")
+C_REALS = ("double", "float")
+DEFAULT_BUDGET_KB = 512
+PY_FORMAT = "rtctl-table-python"
+C_FORMAT = "rtctl-table-c"
+CODE_VERSION = 1
+_BODY_MARK_PY = "# ---- generated code below; CODE_SHA256 covers it ----\n"
+_BODY_MARK_C = "/* ---- generated code below; CODE_SHA256 covers it ---- */\n"
+
+
+class CodeBudgetExceeded(RtctlError, ValueError):
+    """The generated code would be larger than the size budget."""
+
+
+class StaleGeneratedCode(TableFileError):
+    """A generated file does not belong to the table (other content hash) or was edited."""
+
+
+# ------------------------------------------------------------------------------------------
+# expression writers
+# ------------------------------------------------------------------------------------------
+
+
+class _Lang:
+    """Literal and operator spelling of one target language."""
+
+    def __init__(self, name: str, real: str = "double"):
+        self.name = name
+        self.real = real
+
+    def lit(self, x: float) -> str:
+        x = float(x)
+        if not np.isfinite(x):
+            raise ModelError(f"code generation: non-finite coefficient {x}")
+        if self.name == "c" and self.real == "float":
+            return repr(float(np.float32(x))) + "f"
+        return repr(x)
+
+    def var(self, j: int) -> str:
+        return f"t{j}"
+
+    def affine(self, coeffs: np.ndarray, const: float | None) -> str:
+        """Σ c_j t_j (+ const), left to right, zero coefficients left out (0·t = 0 for finite t)."""
+        parts: list[str] = []
+        for j, c in enumerate(coeffs):
+            c = float(c)
+            if c == 0.0:
+                continue
+            mag = abs(c)
+            term = self.var(j) if mag == 1.0 else f"{self.lit(mag)}*{self.var(j)}"
+            if not parts:
+                parts.append(term if c > 0 else f"-{term}")
+            else:
+                parts.append(f" + {term}" if c > 0 else f" - {term}")
+        if const is not None and (const != 0.0 or not parts):
+            if not parts:
+                parts.append(self.lit(const))
+            else:
+                parts.append(f" + {self.lit(const)}" if const >= 0 else f" - {self.lit(-const)}")
+        return "".join(parts) if parts else self.lit(0.0)
+
+    def row_test(self, a: np.ndarray, rhs: float) -> str:
+        return f"{self.affine(a, None)} <= {self.lit(rhs)}"
+
+    @property
+    def AND(self) -> str:
+        return " and " if self.name == "python" else " && "
+
+    @property
+    def OR(self) -> str:
+        return " or " if self.name == "python" else " || "
+
+    def conj(self, A: np.ndarray, rhs: np.ndarray) -> str:
+        """All rows hold (a constant true for no rows)."""
+        tests = [self.row_test(A[i], rhs[i]) for i in range(len(rhs))]
+        if not tests:
+            return "True" if self.name == "python" else "1"
+        return self.AND.join(tests)
+
+    def cert_expr(self, node: CertNode) -> str:
+        """The certified-set decision tree as one lazily evaluated expression."""
+        f, t = ("False", "True") if self.name == "python" else ("0", "1")
+        if node.kind == "true":
+            return t
+        if node.kind == "false":
+            return f
+        if node.kind == "any":
+            return "(" + self.OR.join(f"({self.conj(A, b)})" for A, b in node.pieces) + ")"
+        test = self.row_test(node.a, node.rhs)
+        left, right = self.cert_expr(node.left), self.cert_expr(node.right)
+        if self.name == "python":
+            if left == t and right == f:
+                return f"({test})"
+            return f"({left} if {test} else {right})"
+        if left == t and right == f:
+            return f"({test})"
+        return f"(({test}) ? {left} : {right})"
+
+
+def _lines_law_py(lang: _Lang, plan: TablePlan, rc: RegionCode, r: int, ind: str) -> list[str]:
+    out = []
+    names = []
+    for i in range(plan.n_inputs):
+        v = f"u{i}"
+        names.append(v)
+        if not np.any(rc.F[i]):
+            c = float(np.clip(rc.G[i], plan.u_lo, plan.u_hi))
+            out.append(f"{ind}{v} = {lang.lit(c)}")
+            continue
+        out.append(f"{ind}{v} = {lang.affine(rc.F[i], float(rc.G[i]))}")
+        if np.isfinite(plan.u_lo):
+            out.append(f"{ind}if {v} < {lang.lit(plan.u_lo)}:")
+            out.append(f"{ind}    {v} = {lang.lit(plan.u_lo)}")
+        if np.isfinite(plan.u_hi):
+            out.append(f"{ind}{'elif' if np.isfinite(plan.u_lo) else 'if'} {v} > {lang.lit(plan.u_hi)}:")
+            out.append(f"{ind}    {v} = {lang.lit(plan.u_hi)}")
+    out.append(f"{ind}return ({', '.join(names)},), {r}, {lang.cert_expr(rc.cert)}")
+    return out
+
+
+def _lines_law_c(lang: _Lang, plan: TablePlan, rc: RegionCode, r: int, ind: str) -> list[str]:
+    out = []
+    for i in range(plan.n_inputs):
+        if not np.any(rc.F[i]):
+            out.append(f"{ind}u[{i}] = {lang.lit(float(np.clip(rc.G[i], plan.u_lo, plan.u_hi)))};")
+            continue
+        out.append(f"{ind}u[{i}] = {lang.affine(rc.F[i], float(rc.G[i]))};")
+        if np.isfinite(plan.u_lo):
+            out.append(f"{ind}if (u[{i}] < {lang.lit(plan.u_lo)}) u[{i}] = {lang.lit(plan.u_lo)};")
+        if np.isfinite(plan.u_hi):
+            out.append(f"{ind}if (u[{i}] > {lang.lit(plan.u_hi)}) u[{i}] = {lang.lit(plan.u_hi)};")
+    out.append(f"{ind}*inside_certified = {lang.cert_expr(rc.cert)};")
+    out.append(f"{ind}return {r};")
+    return out
+
+
+def _tree_lines(plan: TablePlan, node: int, ind: str, leaf_body) -> list[str]:
+    """Nested branches over the table's search tree: node test a·θ ≤ b → left, else right."""
+    tr = plan.tree
+    lang = leaf_body.lang
+    if node < 0:
+        leaf = -node - 1
+        lo, hi = tr["tree_leaf_offsets"][leaf], tr["tree_leaf_offsets"][leaf + 1]
+        return leaf_body(tr["tree_leaf_regions"][lo:hi].tolist(), ind)
+    test = lang.row_test(tr["tree_a"][node], float(tr["tree_b"][node]))
+    left = _tree_lines(plan, int(tr["tree_left"][node]), ind + "    ", leaf_body)
+    right = _tree_lines(plan, int(tr["tree_right"][node]), ind + "    ", leaf_body)
+    if lang.name == "python":
+        return [f"{ind}if {test}:", *left, f"{ind}else:", *right]
+    return [f"{ind}if ({test}) {{", *left, f"{ind}}} else {{", *right, f"{ind}}}"]
+
+
+def _check_budget(text: str, what: str, budget_kb: float, plan: TablePlan) -> None:
+    size = len(text.encode())
+    if size > budget_kb * 1024:
+        raise CodeBudgetExceeded(
+            f"table sha256 {plan.sha256[:16]}…: the generated {what} code is {size / 1024:.0f} kB "
+            f"({len(plan.regions)} regions, {plan.location} point location), over the budget of {budget_kb:g} kB "
+            "(--code-budget-kb / budget_kb): use the generic evaluator for this table or raise the budget"
+        )
+
+
+def _code_hash(body: str) -> str:
+    return hashlib.sha256(body.encode()).hexdigest()
+
+
+# ------------------------------------------------------------------------------------------
+# Python
+# ------------------------------------------------------------------------------------------
+
+
+def python_source(table: ExplicitTable, *, location: str = "auto", budget_kb: float = DEFAULT_BUDGET_KB,
+                  plan: TablePlan | None = None) -> str:
+    """The generated Python module for ``table`` (see the module docstring)."""
+    plan = plan or plan_table(table, location)
+    lang = _Lang("python")
+    p = plan.n_params
+    tv = ", ".join(lang.var(j) for j in range(p))
+    nan_u = "(" + ", ".join(["_NAN"] * plan.n_inputs) + ",)"
+    body: list[str] = [
+        "_NAN = float(\"nan\")",
+        f"_OUTSIDE = ({nan_u}, -1, False)",
+        "",
+    ]
+    if plan.location == "tree":
+        for r, rc in enumerate(plan.regions):
+            body += ["", f"def _law{r}({tv}):", f"    \"\"\"Region {r}: law, clip, certified-set test.\"\"\""]
+            body += _lines_law_py(lang, plan, rc, r, "    ")
+        body.append("")
+
+    def leaf_body(regs, ind):
+        out = []
+        for r in regs:
+            rc = plan.regions[r]
+            out.append(f"{ind}if {lang.conj(rc.rows, rc.rhs)}:")
+            out.append(f"{ind}    return _law{r}({tv})")
+        out.append(f"{ind}return _OUTSIDE")
+        return out
+
+    leaf_body.lang = lang
+    body += [
+        "",
+        "def evaluate(theta):",
+        f"    \"\"\"(u, region, inside_certified) for θ = ({', '.join(plan.parameter_names)}); outside X_F: (NaN, -1, False).\"\"\"",
+        f"    {tv}{',' if p == 1 else ''} = theta",
+    ]
+    if plan.location == "sequential":
+        for r, rc in enumerate(plan.regions):
+            body.append(f"    if {lang.conj(rc.rows, rc.rhs)}:")
+            body += _lines_law_py(lang, plan, rc, r, "        ")
+        body.append("    return _OUTSIDE")
+    else:
+        body += _tree_lines(plan, 0, "    ", leaf_body)
+    body_text = "\n".join(body) + "\n"
+    header = (
+        f'"""Explicit table {plan.sha256[:16]}… as straight-line Python (generated by rtctl; do not edit).\n\n'
+        f"evaluate(theta) -> (u: tuple of {plan.n_inputs} float, region: int, inside_certified: bool), the same as\n"
+        f"ExplicitTable.evaluate(theta, method=\"{'vector' if plan.location == 'sequential' else 'tree'}\"). "
+        "Load it with rtctl.control.table_eval.load_evaluator.\n\"\"\"\n\n"
+        f'FORMAT = "{PY_FORMAT}"\n'
+        f"CODE_VERSION = {CODE_VERSION}\n"
+        f'CONTENT_SHA256 = "{plan.sha256}"\n'
+        f'CODE_SHA256 = "{_code_hash(body_text)}"\n'
+        f"N_PARAMS = {p}\n"
+        f"N_INPUTS = {plan.n_inputs}\n"
+        f"N_REGIONS = {len(plan.regions)}\n"
+        f'LOCATION = "{plan.location}"\n'
+        f"PARAMETERS = {tuple(plan.parameter_names)!r}\n\n"
+    )
+    text = header + _BODY_MARK_PY + body_text
+    _check_budget(text, "python", budget_kb, plan)
+    return text
+
+
+# ------------------------------------------------------------------------------------------
+# C99
+# ------------------------------------------------------------------------------------------
+
+
+def c_identifier(name: str) -> str:
+    """A C identifier prefix from a file stem (non-word characters → '_')."""
+    s = re.sub(r"\W", "_", name)
+    if not s or s[0].isdigit():
+        s = "t_" + s
+    return s
+
+
+def c_sources(table: ExplicitTable, *, prefix: str = "rtctl_table", real: str = "double", location: str = "auto",
+              budget_kb: float = DEFAULT_BUDGET_KB, header_name: str | None = None,
+              plan: TablePlan | None = None) -> tuple[str, str]:
+    """(.c text, .h text) for ``table`` with scalar type ``real`` ('double' or 'float')."""
+    if real not in C_REALS:
+        raise ModelError(f"C scalar type must be one of {C_REALS}, got {real!r} (--c-real)")
+    if c_identifier(prefix) != prefix:
+        raise ModelError(f"C prefix {prefix!r} is not an identifier (try {c_identifier(prefix)!r})")
+    plan = plan or plan_table(table, location)
+    lang = _Lang("c", real)
+    p, nu = plan.n_params, plan.n_inputs
+    P = prefix.upper()
+    rt = f"{prefix}_real"
+    hname = header_name or f"{prefix}.h"
+    body: list[str] = [f'#include "{hname}"', "#include <math.h>", ""]
+    if plan.location == "tree":
+        tv = ", ".join(f"{rt} t{j}" for j in range(p))
+        for r, rc in enumerate(plan.regions):
+            body += [f"/* region {r}: law, clip, certified-set test */",
+                     f"static int law{r}({tv}, {rt} u[{nu}], int *inside_certified)", "{"]
+            body += _lines_law_c(lang, plan, rc, r, "    ")
+            body += ["}", ""]
+    args = ", ".join(f"t{j}" for j in range(p))
+
+    def leaf_body(regs, ind):
+        out = []
+        for r in regs:
+            rc = plan.regions[r]
+            out.append(f"{ind}if ({lang.conj(rc.rows, rc.rhs)}) return law{r}({args}, u, inside_certified);")
+        out.append(f"{ind}goto outside;")
+        return out
+
+    leaf_body.lang = lang
+    body += [
+        f"int {prefix}_evaluate(const {rt} theta[{P}_N_PARAMS], {rt} u[{P}_N_INPUTS], int *inside_certified)",
+        "{",
+        *[f"    const {rt} t{j} = theta[{j}];" for j in range(p)],
+    ]
+    if plan.location == "sequential":
+        for r, rc in enumerate(plan.regions):
+            body.append(f"    if ({lang.conj(rc.rows, rc.rhs)}) {{")
+            body += _lines_law_c(lang, plan, rc, r, "        ")
+            body.append("    }")
+    else:
+        body += _tree_lines(plan, 0, "    ", leaf_body)
+    body += [
+        "outside:",
+        *[f"    u[{i}] = ({rt})NAN;" for i in range(nu)],
+        "    *inside_certified = 0;",
+        "    return -1;",
+        "}",
+        "",
+        f"const char *{prefix}_content_sha256(void) {{ return {P}_CONTENT_SHA256; }}",
+        "",
+    ]
+    c_body = "\n".join(body)
+    h = "\n".join([
+        f"/* Explicit table {plan.sha256[:16]}… as C99 (generated by rtctl; do not edit). */",
+        f"#ifndef {P}_H",
+        f"#define {P}_H",
+        "",
+        f'#define {P}_FORMAT "{C_FORMAT}"',
+        f'#define {P}_CONTENT_SHA256 "{plan.sha256}"',
+        f"#define {P}_N_PARAMS {p}",
+        f"#define {P}_N_INPUTS {nu}",
+        f"#define {P}_N_REGIONS {len(plan.regions)}",
+        f'#define {P}_LOCATION "{plan.location}"',
+        f"typedef {real} {rt};",
+        "",
+        f"/* θ = ({', '.join(plan.parameter_names)}).",
+        "   Returns the critical region (-1 outside the feasible set: u = NaN) and sets",
+        "   *inside_certified to 1 when θ lies in the certified set. No allocation, no state. */",
+        f"int {prefix}_evaluate(const {rt} theta[{P}_N_PARAMS], {rt} u[{P}_N_INPUTS], int *inside_certified);",
+        f"const char *{prefix}_content_sha256(void);",
+        "",
+        f"#endif /* {P}_H */",
+        "",
+    ])
+    c_head = (
+        f"/* Explicit table {plan.sha256[:16]}… as C99 (generated by rtctl; do not edit).\n"
+        f"   FORMAT {C_FORMAT} CODE_VERSION {CODE_VERSION} REAL {real}\n"
+        f"   CONTENT_SHA256 {plan.sha256}\n"
+        f"   CODE_SHA256 {_code_hash(c_body)}\n"
+        "   Compile without -ffast-math (NaN tests and evaluation order matter). */\n"
+    )
+    c_text = c_head + _BODY_MARK_C + c_body
+    _check_budget(c_text + h, "C", budget_kb, plan)
+    return c_text, h
+
+
+# ------------------------------------------------------------------------------------------
+# files
+# ------------------------------------------------------------------------------------------
+
+
+def _write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_python(table: ExplicitTable, path: str | os.PathLike, *, location: str = "auto",
+                 budget_kb: float = DEFAULT_BUDGET_KB) -> Path:
+    """Write the generated Python module to ``path``."""
+    path = Path(path)
+    _write(path, python_source(table, location=location, budget_kb=budget_kb))
+    return path
+
+
+def write_c(table: ExplicitTable, path: str | os.PathLike, *, prefix: str | None = None, real: str = "double",
+            location: str = "auto", budget_kb: float = DEFAULT_BUDGET_KB) -> tuple[Path, Path]:
+    """Write ``path`` (.c) and the header next to it (same stem, .h); prefix from the stem."""
+    path = Path(path)
+    h_path = path.with_suffix(".h")
+    prefix = prefix or c_identifier(path.stem)
+    c_text, h_text = c_sources(table, prefix=prefix, real=real, location=location, budget_kb=budget_kb,
+                               header_name=h_path.name)
+    _write(h_path, h_text)
+    _write(path, c_text)
+    return path, h_path
+
+
+def emit(table: ExplicitTable, language: str, path: str | os.PathLike, *, real: str = "double",
+         location: str = "auto", budget_kb: float = DEFAULT_BUDGET_KB) -> list[Path]:
+    """Write the table as ``language`` ('python' → path; 'c' → path and its .h)."""
+    if language == "python":
+        return [write_python(table, path, location=location, budget_kb=budget_kb)]
+    if language == "c":
+        return list(write_c(table, path, real=real, location=location, budget_kb=budget_kb))
+    raise ModelError(f"--emit must be one of {LANGUAGES}, got {language!r}")
+
+
+@dataclass(frozen=True)
+class GeneratedInfo:
+    """What a generated file says about itself."""
+
+    path: str
+    language: str
+    content_sha256: str
+    code_sha256: str
+    code_ok: bool  # its body still hashes to CODE_SHA256 (not edited)
+    real: str | None = None  # C scalar type
+
+
+def read_generated(path: str | os.PathLike) -> GeneratedInfo:
+    """Parse the header of a generated .py or .c file (TableFileError naming it otherwise)."""
+    name = os.fspath(path)
+    try:
+        text = Path(name).read_text()
+    except FileNotFoundError:
+        raise
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TableFileError(f"cannot read generated code: {exc}", file=name) from None
+    if name.endswith(".py"):
+        lang, mark = "python", _BODY_MARK_PY
+        m_fmt = re.search(r'^FORMAT = "([^"]+)"', text, re.M)
+        m_c = re.search(r'^CONTENT_SHA256 = "([0-9a-f]{64})"', text, re.M)
+        m_k = re.search(r'^CODE_SHA256 = "([0-9a-f]{64})"', text, re.M)
+        real = None
+        ok_fmt = m_fmt is not None and m_fmt.group(1) == PY_FORMAT
+    elif name.endswith(".c"):
+        lang, mark = "c", _BODY_MARK_C
+        m_fmt = re.search(r"FORMAT (\S+) CODE_VERSION", text)
+        m_c = re.search(r"CONTENT_SHA256 ([0-9a-f]{64})", text)
+        m_k = re.search(r"CODE_SHA256 ([0-9a-f]{64})", text)
+        m_r = re.search(r"REAL (double|float)", text)
+        real = m_r.group(1) if m_r else None
+        ok_fmt = m_fmt is not None and m_fmt.group(1) == C_FORMAT
+    else:
+        raise TableFileError("generated code must be a .py or a .c file", file=name)
+    if not ok_fmt or m_c is None or m_k is None or mark not in text:
+        raise TableFileError(f"not rtctl-generated {lang} table code (no {lang} table header)", file=name)
+    body = text.split(mark, 1)[1]
+    return GeneratedInfo(name, lang, m_c.group(1), m_k.group(1), _code_hash(body) == m_k.group(1), real)
+
+
+def check_generated(table: ExplicitTable, path: str | os.PathLike) -> GeneratedInfo:
+    """Refuse a generated file that belongs to another table or was edited (names the file).
+
+    For a .c file the header next to it (same stem, .h) must carry the same content hash."""
+    info = read_generated(path)
+    if info.content_sha256 != table.content_sha256:
+        raise StaleGeneratedCode(
+            f"generated from table sha256 {info.content_sha256[:16]}…, but this table is "
+            f"{table.content_sha256[:16]}…: stale, regenerate it (rtctl emit TABLE --emit {info.language})",
+            file=info.path,
+        )
+    if not info.code_ok:
+        raise StaleGeneratedCode("its code no longer matches its CODE_SHA256 (edited by hand?): regenerate it", file=info.path)
+    if info.language == "c":
+        h = Path(info.path).with_suffix(".h")
+        if not h.is_file():
+            raise TableFileError(f"the header {h.name} is missing next to it", file=info.path)
+        m = re.search(r'_CONTENT_SHA256 "([0-9a-f]{64})"', h.read_text())
+        if m is None or m.group(1) != table.content_sha256:
+            raise StaleGeneratedCode(f"its table hash differs from this table's {table.content_sha256[:16]}… (stale header)",
+                                     file=str(h))
+    return info
