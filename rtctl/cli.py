@@ -4,7 +4,8 @@
     rtctl run [FILE]                    run a scenario (default: the embedded MSD scenario)
     rtctl report RUN_DIR                print the timing/jitter table of a run
     rtctl reproduce CASE [--json]       reproduce a thesis result
-    rtctl compile SPEC -o TABLE         explicit PWA table + certificate
+    rtctl compile SPEC -o TABLE [--emit python|c]   explicit PWA table + certificate (+ generated code)
+    rtctl emit TABLE --emit python|c    generated code for a table; --check FILE verifies one
     rtctl certify SPEC                  print a certificate and write its plots
     rtctl bench NAME                    run a benchmark tool (wakeup, preemption, ...)
 
@@ -26,7 +27,7 @@ EXIT_USAGE = 2
 # Modules that add subcommands: each has ``add_commands(subparsers)``, which registers its
 # parsers with ``set_defaults(fn=...)``; ``fn(args) -> int`` is called like the ones below.
 # Keep the imports inside those modules' command functions light (``rtctl --help`` loads them).
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("rtctl.emit_cli",)
 
 
 def _cmd_validate(args) -> int:
@@ -83,7 +84,9 @@ def _cmd_reproduce(args) -> int:
 def _cmd_compile(args) -> int:
     from rtctl.certify.cli import compile_spec
 
-    return compile_spec(Path(args.spec), Path(args.output), progress=_progress(args.quiet))
+    from rtctl.emit_cli import emit_options
+
+    return compile_spec(Path(args.spec), Path(args.output), progress=_progress(args.quiet), emit=emit_options(args))
 
 
 def _cmd_certify(args) -> int:
@@ -99,6 +102,8 @@ BENCHES = {
     "pampc": "tools.bench_pampc",
     "nepsac": "tools.bench_nepsac",
     "polytope": "tools.bench_polytope",
+    "qp": "tools.bench_qp",
+    "epsac": "tools.bench_epsac",
 }
 
 
@@ -170,6 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("spec")
     s.add_argument("-o", "--output", required=True)
     s.add_argument("-q", "--quiet", action="store_true")
+    from rtctl.emit_cli import add_emit_arguments
+
+    add_emit_arguments(s, required=False)
     s.set_defaults(fn=_cmd_compile)
 
     s = sub.add_parser("certify", help="print the certificate of a spec and write its plots")

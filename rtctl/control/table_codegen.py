@@ -60,7 +60,15 @@ class CodeBudgetExceeded(RtctlError, ValueError):
     """The generated code would be larger than the size budget."""
 
 
-class StaleGeneratedCode(TableFileError):
+class GeneratedCodeError(TableFileError):
+    """A generated code file cannot be used (unreadable, not rtctl-generated). Names the file."""
+
+    def __init__(self, message: str, *, file: str | None = None):
+        self.file = file
+        RtctlError.__init__(self, f"generated code {file}: {message}" if file else message)
+
+
+class StaleGeneratedCode(GeneratedCodeError):
     """A generated file does not belong to the table (other content hash) or was edited."""
 
 
@@ -339,7 +347,7 @@ def c_sources(table: ExplicitTable, *, prefix: str = "rtctl_table", real: str = 
     else:
         body += _tree_lines(plan, 0, "    ", leaf_body)
     body += [
-        "outside:",
+        *(["outside:"] if plan.location == "tree" else []),
         *[f"    u[{i}] = ({rt})NAN;" for i in range(nu)],
         "    *inside_certified = 0;",
         "    return -1;",
@@ -415,14 +423,31 @@ def write_c(table: ExplicitTable, path: str | os.PathLike, *, prefix: str | None
     return path, h_path
 
 
-def emit(table: ExplicitTable, language: str, path: str | os.PathLike, *, real: str = "double",
-         location: str = "auto", budget_kb: float = DEFAULT_BUDGET_KB) -> list[Path]:
-    """Write the table as ``language`` ('python' → path; 'c' → path and its .h)."""
-    if language == "python":
-        return [write_python(table, path, location=location, budget_kb=budget_kb)]
-    if language == "c":
-        return list(write_c(table, path, real=real, location=location, budget_kb=budget_kb))
-    raise ModelError(f"--emit must be one of {LANGUAGES}, got {language!r}")
+def emit(table: ExplicitTable, languages, base: str | os.PathLike, *, out: str | os.PathLike | None = None,
+         real: str = "double", location: str = "auto", budget_kb: float = DEFAULT_BUDGET_KB) -> list[Path]:
+    """Write the table as each of ``languages`` next to ``base`` (its stem + .py / .c + .h),
+    or to ``out`` when exactly one language is asked for. Returns the files written."""
+    languages = list(dict.fromkeys(languages))
+    for lang in languages:
+        if lang not in LANGUAGES:
+            raise ModelError(f"--emit must be one of {LANGUAGES}, got {lang!r}")
+    if out is not None and len(languages) != 1:
+        raise ModelError("-o/--output names one file: give one --emit language with it")
+    base = Path(base)
+    plan = plan_table(table, location)
+    files: list[tuple[Path, str]] = []  # all generated (and budget-checked) before any is written
+    for lang in languages:
+        if lang == "python":
+            path = Path(out) if out is not None else base.with_suffix(".py")
+            files.append((path, python_source(table, budget_kb=budget_kb, plan=plan)))
+        else:
+            path = Path(out) if out is not None else base.with_suffix(".c")
+            c_text, h_text = c_sources(table, prefix=c_identifier(path.stem), real=real, budget_kb=budget_kb,
+                                       header_name=path.with_suffix(".h").name, plan=plan)
+            files += [(path.with_suffix(".h"), h_text), (path, c_text)]
+    for path, text in files:
+        _write(path, text)
+    return [path for path, _ in files]
 
 
 @dataclass(frozen=True)
@@ -445,7 +470,7 @@ def read_generated(path: str | os.PathLike) -> GeneratedInfo:
     except FileNotFoundError:
         raise
     except (OSError, UnicodeDecodeError) as exc:
-        raise TableFileError(f"cannot read generated code: {exc}", file=name) from None
+        raise GeneratedCodeError(f"cannot read it: {exc}", file=name) from None
     if name.endswith(".py"):
         lang, mark = "python", _BODY_MARK_PY
         m_fmt = re.search(r'^FORMAT = "([^"]+)"', text, re.M)
@@ -462,9 +487,9 @@ def read_generated(path: str | os.PathLike) -> GeneratedInfo:
         real = m_r.group(1) if m_r else None
         ok_fmt = m_fmt is not None and m_fmt.group(1) == C_FORMAT
     else:
-        raise TableFileError("generated code must be a .py or a .c file", file=name)
+        raise GeneratedCodeError("generated code must be a .py or a .c file", file=name)
     if not ok_fmt or m_c is None or m_k is None or mark not in text:
-        raise TableFileError(f"not rtctl-generated {lang} table code (no {lang} table header)", file=name)
+        raise GeneratedCodeError(f"not rtctl-generated {lang} table code (no {lang} table header)", file=name)
     body = text.split(mark, 1)[1]
     return GeneratedInfo(name, lang, m_c.group(1), m_k.group(1), _code_hash(body) == m_k.group(1), real)
 
@@ -485,7 +510,7 @@ def check_generated(table: ExplicitTable, path: str | os.PathLike) -> GeneratedI
     if info.language == "c":
         h = Path(info.path).with_suffix(".h")
         if not h.is_file():
-            raise TableFileError(f"the header {h.name} is missing next to it", file=info.path)
+            raise GeneratedCodeError(f"the header {h.name} is missing next to it", file=info.path)
         m = re.search(r'_CONTENT_SHA256 "([0-9a-f]{64})"', h.read_text())
         if m is None or m.group(1) != table.content_sha256:
             raise StaleGeneratedCode(f"its table hash differs from this table's {table.content_sha256[:16]}… (stale header)",
