@@ -151,3 +151,45 @@ def test_osqp_prints_nothing(capture, request):
     for f in (np.ones(2), -np.ones(2) * 50):  # unconstrained optimum / active constraints
         assert o.solve(np.eye(2), f, np.eye(2), np.ones(2) * 5).ok
     assert cap.readouterr().out == ""
+
+
+def _closed_loop_traj(make, steps: int = 600):
+    ctrl = make()
+    plant = MSDDiscrete()
+    y = plant.output()["msd.y[mm]"]
+    us, ys, bound = [], [], 0
+    for t in range(steps):  # fast set-point swings near the output bounds + disturbance steps
+        w = 1.95 if (t // 60) % 2 == 0 else -1.95
+        n = 0.4 if 200 <= t < 400 else 0.0
+        s = ctrl.step(y, w)
+        bound += bool(abs(abs(s.u) - 1.0) < 1e-9 or np.any(np.abs(np.abs(s.y_pred) - 2.0) < 1e-7))
+        y = plant.step(0.01, {"msd.u[N]": s.u, "msd.n[mm]": n})["msd.y[mm]"]
+        us.append(s.u)
+        ys.append(y)
+    return np.array(us), np.array(ys), bound
+
+
+def test_closed_loop_msd_unchanged_within_1e9_whichever_backend():
+    """Issue 11: DAQP (default), OSQP, the active set, and the filtering reference path
+    (lfilter + one-off OSQP, as before the step map) give the same closed loop."""
+    from rtctl.control.epsac_reference import FilteringEPSAC
+
+    cfg = lambda s: EPSACConfig(horizons=Horizons(1, 8, 1), constraints=MSD_CONS, solver=s)  # noqa: E731
+    runs = {s: _closed_loop_traj(lambda s=s: EPSAC(MSD, cfg(s))) for s in ("daqp", "osqp", "active_set")}
+    runs["filtering+osqp"] = _closed_loop_traj(lambda: FilteringEPSAC(MSD, cfg("osqp")))
+    u0, y0, bound = runs["daqp"]
+    assert bound > 50  # constraints are active in a good share of the steps
+    for name, (u, y, _) in runs.items():
+        assert np.max(np.abs(u - u0)) <= 1e-9, name
+        assert np.max(np.abs(y - y0)) <= 1e-9, name
+
+
+def test_default_solver_is_daqp_and_warm_up_leaves_no_trace():
+    cfg = EPSACConfig(horizons=Horizons(1, 8, 1), constraints=MSD_CONS)
+    assert cfg.solver.value == "daqp"
+    warm, cold = EPSAC(MSD, cfg), EPSAC(MSD, cfg)
+    warm.warm_up()
+    np.testing.assert_array_equal(warm.mem.z, cold.mem.z)
+    for y, w in ((0.0, 1.5), (0.3, 1.5), (1.9, -1.5), (10.0, 0.0)):
+        a, b = warm.step(y, w), cold.step(y, w)
+        assert abs(a.u - b.u) <= 1e-12 and a.relaxed == b.relaxed

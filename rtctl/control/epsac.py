@@ -11,7 +11,8 @@ Hot path: the base response, the reference trajectory and the QP vectors f, N ar
 the stored past, y(t), u_base and w, so ``EPSAC`` precomputes them as one matrix
 (``epsac_maps.StepMap``) and a step is one matrix-vector product into preallocated arrays
 plus one QP solve on constant H, M (the backend's ``prepare``/``solve_prepared``).
-``base_response_filtered`` keeps the filtering computation (``lfilter``) as the reference.
+``epsac_reference.FilteringEPSAC`` keeps the filtering computation (``lfilter`` per step)
+as the reference the tests compare with.
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg as sla
-from scipy import signal as sps
 
 from rtctl.control.epsac_maps import StepMap, memory_depth
 from rtctl.control.iomodel import IOModel
@@ -355,25 +355,6 @@ class EPSAC:
         fr = self._map.free
         N2 = self.config.horizons.N2
         return fr.Y_z @ self.mem.z + fr.y_n * n_t + fr.y_e * e_t + fr.Y_ub @ np.asarray(u_base_future, dtype=float)[:N2]
-
-    def base_response_filtered(self, yhat_t: float, n_t: float, e_t: float, u_base_future: np.ndarray) -> np.ndarray:
-        """The same y_base by filtering (``lfilter`` from the stored past): the reference
-        computation for ``base_response`` (not used on the hot path)."""
-        m = self.model
-        N2 = self.config.horizons.N2
-        # lfilter from the samples before t: ŷ(t-1).., u(t-1)..; inputs u(t)..u(t+N2) give
-        # outputs ŷ(t)..ŷ(t+N2) (B[0] = 0, so the appended last input has no effect)
-        zi = sps.lfiltic(m.Bd, m.A, self.mem.yhat[: max(m.na, 1)], self.mem.u[: max(m.nb, 1)])
-        yhat_f, _ = sps.lfilter(m.Bd, m.A, np.concatenate([u_base_future[:N2], [0.0]]), zi=zi)
-        yhat_pred = yhat_f[1 : N2 + 1]
-        if m.has_noise_model:
-            n_hist = np.concatenate([[n_t], self.mem.n])
-            e_hist = np.concatenate([[e_t], self.mem.e])
-            zi_n = sps.lfiltic(m.C, m.D, n_hist[: max(m.nd, m.nc, 1)], e_hist[: max(m.nc, m.nd, 1)])
-            n_pred = sps.lfilter(m.C, m.D, np.zeros(N2), zi=zi_n)[0]
-        else:
-            n_pred = np.zeros(N2)  # C/D = 1: n is white, its best prediction is 0
-        return yhat_pred + n_pred
 
     # -- one control step ------------------------------------------------------------------
     def step(self, y: float, w, u_base: np.ndarray | None = None) -> EPSACStep:

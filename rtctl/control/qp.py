@@ -64,6 +64,46 @@ def solve_unconstrained(H: np.ndarray, f: np.ndarray) -> np.ndarray:
     return -sla.cho_solve(check_hessian(H), f)
 
 
+ZERO_ROW_TOL = 1e-9
+
+
+class DataRows:
+    """The all-zero rows of M: conditions 0 ≤ N_i on the data alone (in EPSAC: y(t+1) ≤ y_max
+    when the dead time is one sample, tight up to round-off whenever the previous step drove
+    the output onto its bound). Every backend keeps them out of its solver and checks them
+    itself with the same tolerance ``ZERO_ROW_TOL``, so all backends call such a QP feasible
+    or infeasible alike (OSQP on its own declares N_i = -1e-16 infeasible, DAQP screens such
+    rows only at setup)."""
+
+    def __init__(self, M: np.ndarray):
+        zero = np.all(M == 0.0, axis=1)
+        self.zero = np.flatnonzero(zero).tolist()
+        self.rows = np.flatnonzero(~zero)
+        self.m = M.shape[0]
+        self.M = np.ascontiguousarray(M[self.rows])
+        self._buf = np.zeros(self.rows.size)
+
+    def violated(self, N: np.ndarray) -> bool:
+        for i in self.zero:
+            if N[i] < -ZERO_ROW_TOL:
+                return True
+        return False
+
+    def reduce(self, N: np.ndarray) -> np.ndarray:
+        """N of the kept rows (into a reused buffer: solvers copy what they keep)."""
+        return np.take(N, self.rows, out=self._buf) if self.zero else N
+
+    def expand(self, lam: np.ndarray) -> np.ndarray:
+        if not self.zero:
+            return lam
+        full = np.zeros(self.m)
+        full[self.rows] = lam
+        return full
+
+    def active(self, idx) -> np.ndarray:
+        return self.rows[np.asarray(idx, dtype=int)] if self.zero else np.asarray(idx, dtype=int)
+
+
 class ActiveSetQP:
     """Primal active-set QP (thesis section 2.2, eq. 2.7–2.8).
 
@@ -88,14 +128,18 @@ class ActiveSetQP:
     def prepare(self, H: np.ndarray, M: np.ndarray) -> None:
         """Factorise H and form H^-1 M' once for constant matrices (not real-time safe)."""
         self._chol = check_hessian(H)
-        self._M = np.array(M, dtype=float, copy=True)
+        self._rows = DataRows(np.array(M, dtype=float).reshape(-1, H.shape[0]))
+        self._M = self._rows.M
         self._Hinv_Mt = sla.cho_solve(self._chol, self._M.T) if self._M.shape[0] else None
 
     def solve_prepared(self, f: np.ndarray, N: np.ndarray) -> QPResult:
         """Solve with the matrices of the last ``prepare`` (real-time safe apart from the
         phase-1 LP, which only runs when neither the unconstrained optimum nor the previous
         solution is feasible)."""
-        chol, M, Hinv_Mt = self._chol, self._M, self._Hinv_Mt
+        chol, M, Hinv_Mt, rows = self._chol, self._M, self._Hinv_Mt, self._rows
+        if rows.violated(N):
+            return QPResult(np.full(M.shape[1], np.nan), QPStatus.INFEASIBLE, 0)
+        N = rows.reduce(N)
         Hinv_f = sla.cho_solve(chol, f)
         x_unc = -Hinv_f
         if M.shape[0] == 0 or np.all(M @ x_unc <= N + self.tol):
@@ -122,7 +166,9 @@ class ActiveSetQP:
             if np.linalg.norm(p) <= 1e-12 * (1 + np.linalg.norm(x)):
                 if lam.size == 0 or lam.min() >= -self.tol:
                     self._warm, self._warm_active = x_w, list(W)
-                    return QPResult(x_w, QPStatus.OPTIMAL, it, np.array(W, dtype=int), lam)
+                    full = np.zeros(M.shape[0])
+                    full[W] = lam
+                    return QPResult(x_w, QPStatus.OPTIMAL, it, rows.active(W), rows.expand(full))
                 W.pop(int(np.argmin(lam)))
                 continue
             # largest step along p keeping feasibility (blocking constraint)
@@ -138,7 +184,7 @@ class ActiveSetQP:
             x = x + alpha * p
             if block >= 0 and np.linalg.matrix_rank(M[W + [block]], tol=1e-10) == len(W) + 1:
                 W.append(block)
-        return QPResult(x, QPStatus.MAX_ITER, self.max_iter, np.array(W, dtype=int))
+        return QPResult(x, QPStatus.MAX_ITER, self.max_iter, rows.active(W))
 
     @staticmethod
     def _independent(M: np.ndarray, W: list[int]) -> list[int]:
@@ -220,52 +266,63 @@ class OSQPBackend:
         self.polish = polish
         self._solver = None
         self._H = None
-        self._M = None
+        self._full_M = None
         self._devnull = _NullWriter()
 
     def solve(self, H: np.ndarray, f: np.ndarray, M: np.ndarray, N: np.ndarray) -> QPResult:
-        import osqp
-
-        n = H.shape[0]
-        m = M.shape[0]
-        A = M if m else np.zeros((1, n))
-        upper = N if m else np.array([np.inf])
-        lower = np.full(upper.shape, -np.inf)
-        if self._solver is None or self._H.shape != H.shape or self._M.shape != A.shape:
-            self._solver = osqp.OSQP()
-            P = _dense_csc(np.triu(H), upper=True)
-            Ac = _dense_csc(A)
-            self._solver.setup(
-                P=P, q=f, A=Ac, l=lower, u=upper, verbose=False, polishing=self.polish,
-                eps_abs=self.eps, eps_rel=self.eps, max_iter=self.max_iter, warm_starting=True,
-            )
-            self._H, self._M = H.copy(), A.copy()
-        else:
-            if not np.array_equal(H, self._H) or not np.array_equal(A, self._M):
-                self._solver.update(Px=_dense_csc(np.triu(H), upper=True).data, Ax=_dense_csc(A).data)
-                self._H, self._M = H.copy(), A.copy()
-            self._solver.update(q=f, l=lower, u=upper)
-        return self._run(n, m)
+        """One-off solve: set up on the first call or a new shape / zero-row pattern, matrix
+        values re-sent only when they change (NEPSAC recomputes G, EPSAC does not)."""
+        M = np.asarray(M, dtype=float).reshape(-1, H.shape[0])
+        zero = np.all(M == 0.0, axis=1)
+        same_shape = self._H is not None and self._H.shape == H.shape and self._full_M.shape == M.shape \
+            and np.array_equal(zero, self._zero_mask)
+        same_values = same_shape and np.array_equal(H, self._H) and np.array_equal(M, self._full_M)
+        if not same_shape or (self._solver is None and not same_values):
+            self.prepare(H, M)
+        elif not same_values:
+            A = self._rows.M = np.ascontiguousarray(M[~zero])
+            self._solver.update(Px=_dense_csc(np.triu(H), upper=True).data,
+                                Ax=_dense_csc(A if A.shape[0] else np.zeros((1, H.shape[0]))).data)
+            self._H, self._full_M = np.array(H, dtype=float), M.copy()
+        return self.solve_prepared(f, N)
 
     def prepare(self, H: np.ndarray, M: np.ndarray) -> None:
-        """Set OSQP up once for constant H, M (not real-time safe); the bounds start at ±inf."""
+        """Fix H, M (not real-time safe). OSQP itself is set up by the first solve, with that
+        solve's f and N: OSQP scales the cost by q at setup, and a setup with a placeholder q
+        (zeros) leaves it badly scaled for every later solve. EPSAC's ``warm_up`` makes that
+        first solve happen in the configure phase. All-zero rows of M stay out of OSQP
+        (``DataRows``)."""
+        H = np.array(H, dtype=float)
+        M = np.array(M, dtype=float).reshape(-1, H.shape[0])
+        self._rows = DataRows(M)
+        self._solver = None
+        self._H, self._full_M = H, M.copy()
+        self._zero_mask = np.all(M == 0.0, axis=1)
+        self._n, self._m = H.shape[0], self._rows.rows.size
+
+    def _setup(self, f: np.ndarray, N: np.ndarray) -> None:
         import osqp
 
-        n, m = H.shape[0], M.shape[0]
-        A = M if m else np.zeros((1, n))
+        n, m = self._n, self._m
+        A = self._rows.M if m else np.zeros((1, n))
+        upper = N if m else np.full(1, np.inf)
         self._solver = osqp.OSQP()
         self._solver.setup(
-            P=_dense_csc(np.triu(H), upper=True), q=np.zeros(n), A=_dense_csc(A), l=np.full(A.shape[0], -np.inf),
-            u=np.full(A.shape[0], np.inf), verbose=False, polishing=self.polish, eps_abs=self.eps, eps_rel=self.eps,
+            P=_dense_csc(np.triu(self._H), upper=True), q=f, A=_dense_csc(A), l=np.full(A.shape[0], -np.inf),
+            u=upper, verbose=False, polishing=self.polish, eps_abs=self.eps, eps_rel=self.eps,
             max_iter=self.max_iter, warm_starting=True,
         )
-        self._H, self._M = np.array(H, dtype=float), A.copy()
-        self._n, self._m = n, m
 
     def solve_prepared(self, f: np.ndarray, N: np.ndarray) -> QPResult:
-        """Update q = f and the upper bounds N, warm-started solve (real-time safe)."""
-        if self._m:
-            self._solver.update(q=f, u=N)
+        """Update q = f and the upper bounds N, warm-started solve (real-time safe after the
+        first solve)."""
+        rows = self._rows
+        if rows.violated(N):
+            return QPResult(np.full(self._n, np.nan), QPStatus.INFEASIBLE, 0)
+        if self._solver is None:
+            self._setup(f, rows.reduce(N))
+        elif self._m:
+            self._solver.update(q=f, u=rows.reduce(N))
         else:
             self._solver.update(q=f)
         return self._run(self._n, self._m)
@@ -288,7 +345,8 @@ class OSQPBackend:
         x = np.asarray(res.x, dtype=float) if status is QPStatus.OPTIMAL else np.full(n, np.nan)
         y = np.asarray(res.y, dtype=float) if status is QPStatus.OPTIMAL and m else np.zeros(0)
         active = np.flatnonzero(y > 1e-9) if y.size else np.zeros(0, dtype=int)
-        return QPResult(x, status, int(res.info.iter), active, y)
+        rows = self._rows
+        return QPResult(x, status, int(res.info.iter), rows.active(active), rows.expand(y) if y.size else np.zeros(rows.m))
 
 
 def import_daqp(option: str = "solver = 'daqp'"):
@@ -325,26 +383,20 @@ class DAQPBackend:
         self._M = None
 
     def prepare(self, H: np.ndarray, M: np.ndarray) -> None:
-        """Set the workspace up for constant H, M (not real-time safe).
-
-        All-zero rows of M (constraints on the data alone, e.g. y(t+1) when the dead time is
-        one sample) are kept out of DAQP — it screens such rows at setup only, so a later
-        update making one infeasible would go unnoticed — and checked here per solve."""
+        """Set the workspace up for constant H, M (not real-time safe). All-zero rows of M
+        stay out of DAQP, which screens such rows at setup only (``DataRows``)."""
         H = np.array(H, dtype=float)
         M = np.array(M, dtype=float).reshape(-1, H.shape[0])
         self._chol = check_hessian(H)
         self._H, self._M = H, M
-        self._n, self._m = H.shape[0], M.shape[0]
-        zero = np.all(M == 0.0, axis=1)
-        self._zero_list = np.flatnonzero(zero).tolist()
-        self._rows = np.flatnonzero(~zero)
-        self._N_rows = np.zeros(self._rows.size)
-        if self._rows.size == 0:
+        self._n = H.shape[0]
+        self._rows = DataRows(M)
+        k = self._rows.rows.size
+        if k == 0:
             self._model = None
             return
         model = self._daqp.Model()
-        k = self._rows.size
-        flag, _ = model.setup(H, np.zeros(self._n), M[self._rows], np.zeros(k), np.full(k, -np.inf), np.zeros(k, dtype=np.int32))
+        flag, _ = model.setup(H, np.zeros(self._n), self._rows.M, np.zeros(k), np.full(k, -np.inf), np.zeros(k, dtype=np.int32))
         if flag < 0:
             raise ModelError(f"DAQP setup failed (exit flag {flag}) for a {self._n}-variable QP with {k} rows")
         model.settings = self.settings
@@ -352,27 +404,19 @@ class DAQPBackend:
 
     def solve_prepared(self, f: np.ndarray, N: np.ndarray) -> QPResult:
         """Update f and N, solve (real-time safe)."""
-        zero = self._zero_list
-        if zero:
-            tol = -self.settings["primal_tol"]
-            for i in zero:
-                if N[i] < tol:
-                    return QPResult(np.full(self._n, np.nan), QPStatus.INFEASIBLE, 0)
-            N = np.take(N, self._rows, out=self._N_rows)
+        rows = self._rows
+        if rows.violated(N):
+            return QPResult(np.full(self._n, np.nan), QPStatus.INFEASIBLE, 0)
         model = self._model
         if model is None:
             return QPResult(-sla.cho_solve(self._chol, f), QPStatus.OPTIMAL, 0)
-        model.update(f=f, bupper=N)
+        model.update(f=f, bupper=rows.reduce(N))
         x, _, flag, info = model.solve()
         status = _DAQP_STATUS.get(flag, QPStatus.FAILED)
         if status is not QPStatus.OPTIMAL:
             return QPResult(np.full(self._n, np.nan), status, int(info["iterations"]))
         lam = info["lam"]
-        if zero:
-            full = np.zeros(self._m)
-            full[self._rows] = lam
-            lam = full
-        return QPResult(x, status, int(info["iterations"]), np.flatnonzero(lam), lam)
+        return QPResult(x, status, int(info["iterations"]), rows.active(np.flatnonzero(lam)), rows.expand(lam))
 
     def solve(self, H: np.ndarray, f: np.ndarray, M: np.ndarray, N: np.ndarray) -> QPResult:
         """One-off solve; the workspace is reused while H and M stay the same."""

@@ -40,7 +40,7 @@ FACET_EPS = 1e-12  # a piece row this close to a facet of its region counts as t
 MAX_CERT_DEPTH = 12
 MIN_SPLIT_POINTS = 40  # a cell with fewer sample points is not split further
 MIN_GAIN = 0.25  # a split must save this many row tests per sample point
-SAMPLE_POINTS = 4000
+SAMPLE_POINTS = 2000
 
 
 @dataclass

@@ -14,6 +14,7 @@ import numpy as np
 
 from rtctl.control.epsac import EPSAC, Constraints, EPSACConfig, Horizons, InfeasiblePolicy, Penalty, Solver
 from rtctl.control.iomodel import IOModel
+from rtctl.control.qp import import_daqp
 from rtctl.signals import parse_signal
 from rtctl.tasklib.common import TaskCommon
 from rtctl.tasks import InputRange, Task
@@ -59,6 +60,8 @@ class EPSACTaskConfig(TaskCommon):
     def __post_init__(self):
         for s in (self.measurement, self.setpoint, self.output):
             parse_signal(s)
+        if self.solver is Solver.DAQP:
+            import_daqp()  # a missing daqp is found by `rtctl validate`, not at the first release
         if abs(self.model.Ts_s - self.period_s) > 1e-12:
             from rtctl.errors import ModelError
 
