@@ -15,14 +15,23 @@ import numpy as np
 from rtctl.control.explicit_table import ExplicitTable
 
 
+def uniform_points(P, n: int, rng) -> np.ndarray:
+    """Uniform points of a bounded polytope: exact rejection from the bounding box when the
+    set fills at least 0.1 % of it (much faster than hit-and-run), hit-and-run otherwise."""
+    lo, hi = P.bounding_box()
+    fill = P.volume() / float(np.prod(hi - lo)) if np.all(hi > lo) else 0.0
+    return P.sample(n, rng, method="rejection" if fill >= 1e-3 else "hit_and_run")
+
+
 def interior_points(table: ExplicitTable, n: int, seed: int = 0) -> np.ndarray:
-    return table.feasible_set.sample(n, np.random.default_rng(seed))
+    """``n`` uniform points of the table's feasible set X_F."""
+    return uniform_points(table.feasible_set, n, np.random.default_rng(seed))
 
 
 def boundary_points(table: ExplicitTable, n: int, seed: int = 0) -> np.ndarray:
     """``n`` points on facets of the table's regions (rays from random region points)."""
     rng = np.random.default_rng(seed)
-    X = table.feasible_set.sample(n, rng)
+    X = uniform_points(table.feasible_set, n, rng)
     _, reg, _ = table.evaluate_batch(X)
     out = np.empty_like(X)
     for i, (x, r) in enumerate(zip(X, reg)):

@@ -238,18 +238,19 @@ def python_source(table: ExplicitTable, *, location: str = "auto", budget_kb: fl
         f"_OUTSIDE = ({nan_u}, -1, False)",
         "",
     ]
-    if plan.location == "tree":
+    if plan.location == "tree":  # one function per region (leaves share them): test, law, certified set
         for r, rc in enumerate(plan.regions):
-            body += ["", f"def _law{r}({tv}):", f"    \"\"\"Region {r}: law, clip, certified-set test.\"\"\""]
-            body += _lines_law_py(lang, plan, rc, r, "    ")
+            body += ["", f"def _r{r}({tv}):", f"    \"\"\"Region {r}: None unless θ is in it.\"\"\"",
+                     f"    if {lang.conj(rc.rows, rc.rhs)}:"]
+            body += _lines_law_py(lang, plan, rc, r, "        ")
         body.append("")
 
     def leaf_body(regs, ind):
         out = []
         for r in regs:
-            rc = plan.regions[r]
-            out.append(f"{ind}if {lang.conj(rc.rows, rc.rhs)}:")
-            out.append(f"{ind}    return _law{r}({tv})")
+            out.append(f"{ind}res = _r{r}({tv})")
+            out.append(f"{ind}if res is not None:")
+            out.append(f"{ind}    return res")
         out.append(f"{ind}return _OUTSIDE")
         return out
 
@@ -316,20 +317,20 @@ def c_sources(table: ExplicitTable, *, prefix: str = "rtctl_table", real: str = 
     rt = f"{prefix}_real"
     hname = header_name or f"{prefix}.h"
     body: list[str] = [f'#include "{hname}"', "#include <math.h>", ""]
-    if plan.location == "tree":
+    if plan.location == "tree":  # one function per region (leaves share them): test, law, certified set
         tv = ", ".join(f"{rt} t{j}" for j in range(p))
         for r, rc in enumerate(plan.regions):
-            body += [f"/* region {r}: law, clip, certified-set test */",
-                     f"static int law{r}({tv}, {rt} u[{nu}], int *inside_certified)", "{"]
-            body += _lines_law_c(lang, plan, rc, r, "    ")
-            body += ["}", ""]
+            body += [f"/* region {r}: -1 unless θ is in it */",
+                     f"static int region{r}({tv}, {rt} u[{nu}], int *inside_certified)", "{",
+                     f"    if ({lang.conj(rc.rows, rc.rhs)}) {{"]
+            body += _lines_law_c(lang, plan, rc, r, "        ")
+            body += ["    }", "    return -1;", "}", ""]
     args = ", ".join(f"t{j}" for j in range(p))
 
     def leaf_body(regs, ind):
         out = []
         for r in regs:
-            rc = plan.regions[r]
-            out.append(f"{ind}if ({lang.conj(rc.rows, rc.rhs)}) return law{r}({args}, u, inside_certified);")
+            out.append(f"{ind}if ((k = region{r}({args}, u, inside_certified)) >= 0) return k;")
         out.append(f"{ind}goto outside;")
         return out
 
@@ -338,6 +339,7 @@ def c_sources(table: ExplicitTable, *, prefix: str = "rtctl_table", real: str = 
         f"int {prefix}_evaluate(const {rt} theta[{P}_N_PARAMS], {rt} u[{P}_N_INPUTS], int *inside_certified)",
         "{",
         *[f"    const {rt} t{j} = theta[{j}];" for j in range(p)],
+        *(["    int k;"] if plan.location == "tree" else []),
     ]
     if plan.location == "sequential":
         for r, rc in enumerate(plan.regions):

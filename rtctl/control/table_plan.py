@@ -304,7 +304,9 @@ def plan_table(table: ExplicitTable, location: str = "auto", *, sample_points: i
     cons = table.metadata.get("constraints") or {}
     u_lo = -np.inf if cons.get("u_min") is None else float(cons["u_min"])
     u_hi = np.inf if cons.get("u_max") is None else float(cons["u_max"])
-    pts = table.feasible_set.sample(sample_points, np.random.default_rng(seed))
+    from rtctl.control.table_check import uniform_points
+
+    pts = uniform_points(table.feasible_set, sample_points, np.random.default_rng(seed))
     _, first, _ = table.evaluate_batch(pts)
     pieces = [(A, b + tol) for A, b in _certified_pieces(table)]
     piece_boxes = [_bounds(_vertices(A, b), p) for A, b in pieces]
