@@ -72,3 +72,20 @@ def test_exceptions_are_contained_and_the_safe_policy_applies():
     assert outs == [1.0, -5.0, 1.0, -5.0, 1.0, -5.0]
     assert t.counters.exceptions == 3 and t.counters.safe_output_releases == 3
     assert "solver exploded" in t.counters.last_fault
+
+
+def test_configure_warms_up_without_changing_the_loop_or_the_counters():
+    """configure() runs every solver (the relaxed one too) and buffer once; afterwards the
+    task behaves exactly like a controller that was never warmed up, and counts nothing."""
+    from rtctl.control.epsac import EPSAC
+
+    task, cfg = _epsac_task()
+    assert task.counters.as_dict() == type(task.counters)().as_dict()
+    fresh = EPSAC(task.model, cfg.epsac_config(), u0=cfg.u0)
+    plant = MSDDiscrete()
+    y = plant.output()["msd.y[mm]"]
+    for k in range(300):
+        w = 1.8 if (k // 75) % 2 == 0 else -1.8
+        out = task.update(k * 0.01, {cfg.measurement: y, cfg.setpoint: w})
+        assert abs(out[cfg.output] - fresh.step(y, w).u) <= 1e-12, k
+        y = plant.step(0.01, {"msd.u[N]": out[cfg.output], "msd.n[mm]": 0.0})["msd.y[mm]"]

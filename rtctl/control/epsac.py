@@ -26,7 +26,7 @@ import scipy.linalg as sla
 
 from rtctl.control.epsac_maps import StepMap, memory_depth
 from rtctl.control.iomodel import IOModel
-from rtctl.control.qp import QPResult, QPStatus, check_hessian, import_daqp, make_backend
+from rtctl.control.qp import ZERO_ROW_TOL, QPResult, QPStatus, check_hessian, import_daqp, make_backend
 from rtctl.errors import ModelError
 
 
@@ -263,7 +263,6 @@ class EPSACMemory:
         self.z = np.zeros(4 * depth) if buffer is None else buffer
         if self.z.shape != (4 * depth,):
             raise ModelError(f"memory buffer must have {4 * depth} entries, got {self.z.shape}")
-        self._Z = self.z.reshape(4, depth)
         self.u = self.z[:depth]  # u(t-1), u(t-2), ...
         self.yhat = self.z[depth : 2 * depth]  # ŷ(t-1), ŷ(t-2), ...
         self.n = self.z[2 * depth : 3 * depth]  # n(t-1), ...
@@ -281,9 +280,12 @@ class EPSACMemory:
 
     def push_all(self, u: float, yhat: float, n: float, e: float) -> None:
         """Shift all four histories by one sample and store the newest values."""
-        Z = self._Z
-        Z[:, 1:] = Z[:, :-1]
-        Z[0, 0], Z[1, 0], Z[2, 0], Z[3, 0] = u, yhat, n, e
+        z, d = self.z, self.depth
+        z[1:] = z[:-1]  # one shift of the whole vector: each block's head is overwritten below
+        z[0] = u
+        z[d] = yhat
+        z[2 * d] = n
+        z[3 * d] = e
 
     @staticmethod
     def push(buf: np.ndarray, value: float) -> None:
@@ -312,23 +314,27 @@ class EPSAC:
             )
         if config.solver is Solver.UNCONSTRAINED and config.constraints.any:
             raise ModelError("solver 'unconstrained' cannot enforce the configured constraints")
-        self._map = StepMap(model, config, self.G)
-        self._x = np.zeros(self._map.n_x)
-        self._x[self._map.i_one] = 1.0
-        self._out = np.zeros(self._map.n_out)
-        self.mem = EPSACMemory(model, u0, y0, buffer=self._x[self._map.sl_z])
+        self._map = mp = StepMap(model, config, self.G)
+        nz = mp.sl_z.stop
+        self._xh = np.zeros(mp.n_x_hold)  # [z, y, w, 1]: the memory lives here
+        self._xh[-1] = 1.0
+        self._x = np.zeros(mp.n_x)  # the general x (given u_base or a set-point preview)
+        self._x[mp.i_one] = 1.0
+        self._out = np.zeros(mp.n_out)
+        self.mem = EPSACMemory(model, u0, y0, buffer=self._xh[:nz])
         self._u0, self._y0 = u0, y0
-        qv = self._map.qp
-        self._H, self._M = qv.H, qv.M
-        self._n_out_rows = qv.n_output_rows
-        self._K_unc = -sla.cho_solve(check_hessian(qv.H), np.eye(hz.Nu))  # δU = K f without constraints
+        self._H, self._M = mp.H, mp.M
+        self._n_out_rows = mp.n_output_rows
+        self._n_data = mp.n_data
+        self._K_unc = -sla.cho_solve(check_hessian(mp.H), np.eye(hz.Nu))  # δU = K f without constraints
         self._qp = self._qp_relaxed = None
-        if config.solver is not Solver.UNCONSTRAINED and qv.M.shape[0]:
+        self._relax = config.infeasible is InfeasiblePolicy.RELAX_OUTPUTS and (self._n_out_rows or self._n_data)
+        if config.solver is not Solver.UNCONSTRAINED and (mp.M.shape[0] or self._n_data):
             self._qp = make_backend(config.solver.value)
-            self._qp.prepare(qv.H, qv.M)
-            if config.infeasible is InfeasiblePolicy.RELAX_OUTPUTS and self._n_out_rows:
+            self._qp.prepare(mp.H, mp.M)
+            if self._relax:
                 self._qp_relaxed = make_backend(config.solver.value)
-                self._qp_relaxed.prepare(qv.H, qv.M[: qv.M.shape[0] - self._n_out_rows])
+                self._qp_relaxed.prepare(mp.H, mp.M[: mp.M.shape[0] - self._n_out_rows])
 
     def reset(self) -> None:
         """Back to the initial steady state (memory only; solver workspaces are kept)."""
@@ -362,26 +368,33 @@ class EPSAC:
         w(t+1..t+N2)). ``u_base`` (length N2) defaults to holding u(t-1). Real-time safe."""
         hz = self.config.horizons
         mp = self._map
-        x = self._x
-        x[mp.i_y] = y
-        if u_base is None:
-            x[mp.sl_ub] = self.mem.u[0]
+        if u_base is None and type(w) in (float, int, np.float64):
+            xh = self._xh  # the common case: one product with the folded map
+            xh[-3] = y
+            xh[-2] = w
+            out = np.dot(mp.S_hold, xh, out=self._out)
         else:
-            ub = np.asarray(u_base, dtype=float)
-            if ub.shape[0] < hz.N2:
-                raise ModelError(f"u_base has {ub.shape[0]} samples, needs N2 = {hz.N2}")
-            x[mp.sl_ub] = ub[: hz.N2]
-        if np.ndim(w) == 0:
-            x[mp.sl_w] = w
-        else:
-            wa = np.asarray(w, dtype=float)
-            if wa.shape[0] < hz.N2:
-                raise ModelError(f"set-point preview has {wa.shape[0]} samples, needs N2 = {hz.N2}")
-            x[mp.sl_w] = wa[: hz.N2]
-        out = np.dot(mp.S, x, out=self._out)
+            x = self._x
+            x[mp.sl_z] = self.mem.z
+            x[mp.i_y] = y
+            if u_base is None:
+                x[mp.sl_ub] = self.mem.u[0]
+            else:
+                ub = np.asarray(u_base, dtype=float)
+                if ub.shape[0] < hz.N2:
+                    raise ModelError(f"u_base has {ub.shape[0]} samples, needs N2 = {hz.N2}")
+                x[mp.sl_ub] = ub[: hz.N2]
+            if np.ndim(w) == 0:
+                x[mp.sl_w] = w
+            else:
+                wa = np.asarray(w, dtype=float)
+                if wa.shape[0] < hz.N2:
+                    raise ModelError(f"set-point preview has {wa.shape[0]} samples, needs N2 = {hz.N2}")
+                x[mp.sl_w] = wa[: hz.N2]
+            out = np.dot(mp.S, x, out=self._out)
         yhat, n, e = float(out[0]), float(out[1]), float(out[2])
-        res, relaxed, held = self._solve(out[mp.sl_f], out[mp.sl_N])
-        u_b = x[mp.sl_ub][: hz.Nu].copy()
+        res, relaxed, held = self._solve(out[mp.sl_f], out[mp.sl_N], out[mp.sl_data])
+        u_b = np.full(hz.Nu, self.mem.u[0]) if u_base is None else np.array(u_base[: hz.Nu], dtype=float)
         dU = res.x if not held else self.mem.u[0] - u_b
         u = float(u_b[0] + dU[0])
         c = self.config.constraints
@@ -414,15 +427,23 @@ class EPSAC:
             y = lo + span * ((k * 0.37) % 1.0)
             self.step(y, hi if k % 2 else lo)
         self.step(hi + 10.0 * span, lo)  # far outside: infeasible → relaxed solver / hold path
-        if self._qp_relaxed is not None:
+        self.step(hi + 10.0 * span, lo, np.full(self.config.horizons.N2, self.mem.u[0]))  # the general map too
+        if self._qp_relaxed is not None:  # the relaxed solver solved at least once, whatever the data rows said
             keep = self._M.shape[0] - self._n_out_rows
             self._qp_relaxed.solve_prepared(self._out[self._map.sl_f], self._out[self._map.sl_N][:keep])
         self.reset()
 
-    def _solve(self, f: np.ndarray, N: np.ndarray) -> tuple[QPResult, bool, bool]:
-        if self._qp is None:
+    def _solve(self, f: np.ndarray, N: np.ndarray, N_data: np.ndarray) -> tuple[QPResult, bool, bool]:
+        qp = self._qp
+        if qp is None:
             return QPResult(self._K_unc @ f, QPStatus.OPTIMAL, 0), False, False
-        res = self._qp.solve_prepared(f, N)
+        # rows no δu can reach (y(t+k), k below the dead time): conditions on the data
+        data_ok = True
+        for v in N_data:
+            if v < -ZERO_ROW_TOL:
+                data_ok = False
+                break
+        res = qp.solve_prepared(f, N) if data_ok else QPResult(None, QPStatus.INFEASIBLE, 0)
         if res.ok:
             return res, False, False
         if self._qp_relaxed is not None:

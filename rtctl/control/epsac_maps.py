@@ -200,7 +200,13 @@ class StepMap:
     """One matrix S with out = S·x for everything an EPSAC step needs before the QP.
 
     x = [z (4L), y(t), u_base(t..t+N2-1), w(t+1..t+N2), 1]; out = [ŷ(t), n(t), e(t),
-    y_base(t+N1..t+N2), r(t+N1..t+N2), f (Nu), N (m)]. Slices name the parts.
+    y_base(t+N1..t+N2), r(t+N1..t+N2), f (Nu), N (rows of the QP), N (data rows)].
+    Slices name the parts. Rows of M that are identically zero (constraints on y(t+k) that
+    no δu can reach: k below the dead time) are not QP rows: they are conditions on the data,
+    N_data ≥ 0, checked by EPSAC itself; ``M``/``n_output_rows`` describe the QP without them.
+
+    ``S_hold`` is S for the common case — u_base = hold u(t-1), a constant set-point w — on
+    the short vector x_hold = [z, y(t), w, 1] (the u_base and w columns folded in).
     """
 
     def __init__(self, model: IOModel, config, G: np.ndarray):
@@ -245,12 +251,30 @@ class StepMap:
         One[self.i_one] = 1.0
         F = qv.F_yb @ Yb + qv.F_r @ R + qv.F_ub @ Ub + np.outer(qv.f_up, Up)
         Nm = qv.N_yb @ Yb + qv.N_ub @ Ub + np.outer(qv.n_up, Up) + np.outer(qv.n_0, One)
-        self.S = np.ascontiguousarray(np.vstack([yhat, nrow, erow, Yb, R, F, Nm]))
+        zero = np.all(qv.M == 0.0, axis=1)
+        n_data = int(zero.sum())
+        self.M = np.ascontiguousarray(qv.M[~zero])
+        self.H = qv.H
+        self.n_output_rows = qv.n_output_rows - n_data
+        self.S = np.ascontiguousarray(np.vstack([yhat, nrow, erow, Yb, R, F, Nm[~zero], Nm[zero]]))
         o = 3
+        m_qp = m - n_data
         self.sl_yb = slice(o, o + n_pred)
         self.sl_r = slice(o + n_pred, o + 2 * n_pred)
         self.sl_f = slice(o + 2 * n_pred, o + 2 * n_pred + Nu)
-        self.sl_N = slice(o + 2 * n_pred + Nu, o + 2 * n_pred + Nu + m)
+        self.sl_N = slice(o + 2 * n_pred + Nu, o + 2 * n_pred + Nu + m_qp)
+        self.sl_data = slice(o + 2 * n_pred + Nu + m_qp, o + 2 * n_pred + Nu + m)
+        self.n_data = n_data
         self.n_x = n_x
         self.n_out = self.S.shape[0]
+        # the hold / constant set-point case on x_hold = [z, y, w, 1]
+        Sh = np.zeros((self.n_out, nz + 3))
+        Sh[:, :nz] = self.S[:, :nz]
+        Sh[:, i_u_prev] += self.S[:, self.sl_ub].sum(axis=1)
+        Sh[:, nz] = self.S[:, self.i_y]
+        Sh[:, nz + 1] = self.S[:, self.sl_w].sum(axis=1)
+        Sh[:, nz + 2] = self.S[:, self.i_one]
+        self.S_hold = Sh
+        self.n_x_hold = nz + 3
         self.S.flags.writeable = False
+        self.S_hold.flags.writeable = False

@@ -19,7 +19,6 @@ whose matrices are constant, as EPSAC's are. ``make_backend(name)`` builds one b
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg as sla
@@ -37,17 +36,48 @@ class QPStatus(str, enum.Enum):
     FAILED = "failed"
 
 
-@dataclass
 class QPResult:
-    x: np.ndarray
-    status: QPStatus
-    iterations: int = 0
-    active: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
-    multipliers: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """Solution, status and iteration count of one solve; ``active`` (indices of the active
+    rows of M) and ``multipliers`` (one per row of M) are formed only when read, so a
+    real-time caller that needs only x pays nothing for them."""
+
+    __slots__ = ("x", "status", "iterations", "_active", "_multipliers", "_raw")
+
+    def __init__(self, x: np.ndarray, status: QPStatus, iterations: int = 0, active=None, multipliers=None,
+                 *, raw=None):
+        self.x = x
+        self.status = status
+        self.iterations = iterations
+        self._active = active
+        self._multipliers = multipliers
+        self._raw = raw  # (multipliers of the kept rows, DataRows) for the lazy fields
 
     @property
     def ok(self) -> bool:
         return self.status is QPStatus.OPTIMAL
+
+    @property
+    def active(self) -> np.ndarray:
+        if self._active is None:
+            if self._raw is not None:
+                lam, rows = self._raw
+                self._active = rows.active(np.flatnonzero(lam))
+            else:
+                self._active = np.zeros(0, dtype=int)
+        return self._active
+
+    @property
+    def multipliers(self) -> np.ndarray:
+        if self._multipliers is None:
+            if self._raw is not None:
+                lam, rows = self._raw
+                self._multipliers = rows.expand(lam)
+            else:
+                self._multipliers = np.zeros(0)
+        return self._multipliers
+
+    def __repr__(self) -> str:
+        return f"QPResult(x={self.x!r}, status={self.status}, iterations={self.iterations}, active={self.active!r})"
 
 
 def check_hessian(H: np.ndarray, name: str = "H") -> np.ndarray:
@@ -415,8 +445,7 @@ class DAQPBackend:
         status = _DAQP_STATUS.get(flag, QPStatus.FAILED)
         if status is not QPStatus.OPTIMAL:
             return QPResult(np.full(self._n, np.nan), status, int(info["iterations"]))
-        lam = info["lam"]
-        return QPResult(x, status, int(info["iterations"]), rows.active(np.flatnonzero(lam)), rows.expand(lam))
+        return QPResult(x, status, info["iterations"], raw=(info["lam"], rows))
 
     def solve(self, H: np.ndarray, f: np.ndarray, M: np.ndarray, N: np.ndarray) -> QPResult:
         """One-off solve; the workspace is reused while H and M stay the same."""
