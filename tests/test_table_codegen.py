@@ -22,7 +22,7 @@ from rtctl.certify.spec import load_spec
 from rtctl.control.explicit_table import ExplicitTable
 from rtctl.control.mpqp import MPQPProblem, solve_mpqp
 from rtctl.control.table_cbuild import CTable, build_shared
-from rtctl.control.table_check import agreement, boundary_points, interior_points
+from rtctl.control.table_check import boundary_points, interior_points
 from rtctl.control.table_codegen import (
     CodeBudgetExceeded,
     StaleGeneratedCode,

@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from rtctl.control.explicit_table import ExplicitTable, TableFileError
-from rtctl.control.table_plan import LOCATIONS, CertNode, RegionCode, TablePlan, plan_table
+from rtctl.control.table_plan import CertNode, RegionCode, TablePlan, plan_table
 from rtctl.errors import ModelError, RtctlError
 
 LANGUAGES = ("python", "c")

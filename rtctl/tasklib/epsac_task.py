@@ -97,11 +97,12 @@ class EPSACTask(Task):
         # every solver (the relaxed one too), buffer and code path runs here, so that the
         # first release is as fast as the others; then the memory is back at its start
         self.ctrl.warm_up()
-        before = self.counters.as_dict()
-        for _ in range(8):  # this method's own path (dict building) warm as well
-            self.step(0.0, {self.cfg.measurement: 0.0, self.cfg.setpoint: 0.0})
-        for k, v in before.items():  # warm-up releases are not the run's: nothing counted
+        before, last = self.counters.as_dict(), self._last_outputs
+        for _ in range(10):  # the release path itself (input checks, dicts) warm too
+            self.update(0.0, {self.cfg.measurement: 0.0, self.cfg.setpoint: 0.0})
+        for k, v in before.items():  # warm-up releases are not the run's: nothing counted or held
             setattr(self.counters, k, v)
+        self._last_outputs = last
         self.ctrl.reset()
 
     def step(self, t_s: float, inputs: Mapping[str, float]) -> dict[str, float]:
