@@ -7,8 +7,11 @@ the table through the generic evaluator (``ExplicitTable.evaluate``), the genera
 (``evaluate_raw`` on a list of floats), the C export (compiled with gcc, timed inside C by
 its timing driver; the per-call cost through ctypes is reported apart), and the table's QP
 (rebuilt from its provenance) solved from θ by DAQP, OSQP and the thesis's active set
-(q = Ωθ + ω and N = f + Πθ formed per call, solvers prepared once). The Python paths are
-interleaved per θ so they see the same machine load. Then ``EPSAC.step`` per backend on the
+(q = Ωθ + ω and N = f + Πθ formed per call, solvers prepared once). Timing, in one run:
+blocks of 100 θ, each path over the block in turn (the order rotating from block to block),
+so all paths see the same machine load while each runs with its own code in cache — the
+reported median/p99 — and a second pass calling all paths for each θ back to back
+("interleaved_median_us": every call after the others have evicted its caches). Then ``EPSAC.step`` per backend on the
 spec's controller in closed loop with its own model as the plant (set-point alternating
 between 20 % and 80 % of the output range), interleaved per step. Every path is warmed up
 first. Reported: median and p99 per call, and the largest disagreement (|Δu| against the
@@ -16,7 +19,7 @@ generic table; for EPSAC against the DAQP loop).
 
 ``--json`` prints one object with keys table_generic, table_python, table_c, daqp, osqp,
 active_set and epsac_step (an object by backend), each holding median_us and p99_us (and
-max_abs_diff; table_c also ctypes_median_us/ctypes_p99_us/sweep_mean_us).
+max_abs_diff and interleaved_median_us; table_c: ctypes_median_us/ctypes_p99_us/sweep_mean_us).
 """
 
 from __future__ import annotations
@@ -33,6 +36,9 @@ from pathlib import Path
 import numpy as np
 
 from rtctl.control.qp import BACKENDS, make_backend
+
+
+BLOCK = 100  # points per block in the blocked timing
 
 
 def _stats(ns: np.ndarray) -> dict:
@@ -64,42 +70,66 @@ def bench_table(table, n_points: int, seed: int, work: Path) -> dict:
         s = make_backend(name)
         s.prepare(H, M)
         solvers[name] = s
-    rng = np.random.default_rng(seed)
-    pts = table.feasible_set.sample(n_points, rng)
+    from rtctl.control.table_check import uniform_points
+
+    pts = uniform_points(table.feasible_set, n_points, np.random.default_rng(seed))
     lists = [p.tolist() for p in pts]
     Om, om, f0, Pi = cqp.Omega, cqp.omega, cqp.f, cqp.Pi
-    paths = ("table_generic", "table_python", "ctypes", *BACKENDS)
-    ns = {k: np.zeros(n_points) for k in paths}
-    u = {k: np.zeros(n_points) for k in paths}
     clock = time.perf_counter_ns
     gen, fn, cfn = table.evaluate, py.evaluate_raw, ct.evaluate_raw
-    for warm in (True, False):  # a full warm-up pass, then the measured pass
-        for i, th in enumerate(pts):
-            lst = lists[i]
+
+    def timed_generic(i):
+        th = pts[i]
+        t0 = clock()
+        r = gen(th)
+        return clock() - t0, r.u[0]
+
+    def timed_python(i):
+        th = lists[i]
+        t0 = clock()
+        r = fn(th)
+        return clock() - t0, r[0][0]
+
+    def timed_ctypes(i):
+        th = lists[i]
+        t0 = clock()
+        r = cfn(th)
+        return clock() - t0, r[0][0]
+
+    def timed_solver(s):
+        def run(i):
+            th = pts[i]
             t0 = clock()
-            r0 = gen(th)
-            t1 = clock()
-            r1 = fn(lst)
-            t2 = clock()
-            r2 = cfn(lst)
-            t3 = clock()
-            res = {}
-            tq = [t3]
-            for name, s in solvers.items():
-                res[name] = s.solve_prepared(Om @ th + om, f0 + Pi @ th)
-                tq.append(clock())
-            if warm:
-                continue
-            ns["table_generic"][i], ns["table_python"][i], ns["ctypes"][i] = t1 - t0, t2 - t1, t3 - t2
-            u["table_generic"][i], u["table_python"][i], u["ctypes"][i] = r0.u[0], r1[0][0], r2[0][0]
-            for j, name in enumerate(solvers):
-                ns[name][i] = tq[j + 1] - tq[j]
-                u[name][i] = res[name].x[0] if res[name].ok else np.nan
+            r = s.solve_prepared(Om @ th + om, f0 + Pi @ th)
+            dt = clock() - t0
+            return dt, (r.x[0] if r.ok else np.nan)
+        return run
+
+    paths = {"table_generic": timed_generic, "table_python": timed_python, "ctypes": timed_ctypes,
+             **{name: timed_solver(s) for name, s in solvers.items()}}
+    ns = {k: np.zeros(n_points) for k in paths}  # blocked: each path over a block of points, paths rotating
+    ns_inter = {k: np.zeros(n_points) for k in paths}  # interleaved: all paths per point
+    u = {k: np.zeros(n_points) for k in paths}
+    names = list(paths)
+    for i in range(min(n_points, 200)):  # warm-up
+        for f in paths.values():
+            f(i)
+    for b0 in range(0, n_points, BLOCK):
+        k = (b0 // BLOCK) % len(names)
+        for name in names[k:] + names[:k]:
+            f, out_ns, out_u = paths[name], ns[name], u[name]
+            for i in range(b0, min(b0 + BLOCK, n_points)):
+                out_ns[i], out_u[i] = f(i)
+    for i in range(n_points):
+        for name, f in paths.items():
+            ns_inter[name][i] = f(i)[0]
     cb = ct.bench(pts)
     ref = u["table_generic"]
+    inter = {k: float(np.median(v) / 1e3) for k, v in ns_inter.items()}
     out = {
-        "table_generic": {**_stats(ns["table_generic"]), "max_abs_diff": 0.0},
-        "table_python": {**_stats(ns["table_python"]), "max_abs_diff": float(np.max(np.abs(u["table_python"] - ref)))},
+        "table_generic": {**_stats(ns["table_generic"]), "max_abs_diff": 0.0, "interleaved_median_us": inter["table_generic"]},
+        "table_python": {**_stats(ns["table_python"]), "max_abs_diff": float(np.max(np.abs(u["table_python"] - ref))),
+                         "interleaved_median_us": inter["table_python"]},
         "table_c": {
             **_stats(cb["ns_per_eval"]), "max_abs_diff": float(np.max(np.abs(cb["u"][:, 0] - ref))),
             "ctypes_median_us": _stats(ns["ctypes"])["median_us"], "ctypes_p99_us": _stats(ns["ctypes"])["p99_us"],
@@ -108,7 +138,8 @@ def bench_table(table, n_points: int, seed: int, work: Path) -> dict:
     }
     for name in BACKENDS:
         d = np.abs(u[name] - ref)
-        out[name] = {**_stats(ns[name]), "max_abs_diff": float(np.nanmax(d)), "failures": int(np.isnan(d).sum())}
+        out[name] = {**_stats(ns[name]), "max_abs_diff": float(np.nanmax(d)), "failures": int(np.isnan(d).sum()),
+                     "interleaved_median_us": inter[name]}
     info = {"n_points": n_points, "n_regions": table.n_regions, "n_params": table.n_params,
             "qp": {"n_vars": int(H.shape[0]), "n_rows": int(M.shape[0])}, "location": py.module.LOCATION,
             "python_code_kb": len(py.source.encode()) / 1024,
@@ -188,9 +219,11 @@ def main(argv=None) -> int:
     print(f"  {'path':<16}{'median us':>11}{'p99 us':>10}{'max|du|':>11}   note")
     notes = {"table_c": f"timed in C; through ctypes {res['table_c']['ctypes_median_us']:.2f} us median",
              "table_python": f"{res['daqp']['median_us'] / res['table_python']['median_us']:.1f}x faster than DAQP"}
+    print(f"  {'':<16}{'':>11}{'':>10}{'':>11}   (blocked timing; interleaved median in brackets)")
     for k in ("table_generic", "table_python", "table_c", *BACKENDS):
         v = res[k]
-        print(f"  {k:<16}{v['median_us']:>11.3f}{v['p99_us']:>10.3f}{v['max_abs_diff']:>11.2e}   {notes.get(k, '')}")
+        il = f"[{v['interleaved_median_us']:.3f}] " if "interleaved_median_us" in v else ""
+        print(f"  {k:<16}{v['median_us']:>11.3f}{v['p99_us']:>10.3f}{v['max_abs_diff']:>11.2e}   {il}{notes.get(k, '')}")
     print(f"  EPSAC.step on the spec's controller ({n_steps} closed-loop steps per backend, |du| vs the DAQP loop):")
     for k, v in res["epsac_step"].items():
         print(f"  {k:<16}{v['median_us']:>11.3f}{v['p99_us']:>10.3f}{v['max_abs_diff']:>11.2e}")
