@@ -180,6 +180,8 @@ def test_closed_loop_msd_unchanged_within_1e9_whichever_backend():
     u0, y0, bound = runs["daqp"]
     assert bound > 50  # constraints are active in a good share of the steps
     for name, (u, y, _) in runs.items():
+        print(f"\nclosed-loop MSD, {name} vs daqp ({bound} of 600 steps at a bound): "
+              f"max|du| {np.max(np.abs(u - u0)):.3g}, max|dy| {np.max(np.abs(y - y0)):.3g}")
         assert np.max(np.abs(u - u0)) <= 1e-9, name
         assert np.max(np.abs(y - y0)) <= 1e-9, name
 

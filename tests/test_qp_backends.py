@@ -63,6 +63,7 @@ def test_three_backends_agree_on_1000_feasible_qps():
         checked += 1
         if checked == 1000:
             break
+    print(f"\n1000 feasible QPs ({active_cases} with active constraints): max |x_daqp/osqp - x_active_set| = {worst:.3g}")
     assert worst <= 1e-6, worst
     assert active_cases > 300
 

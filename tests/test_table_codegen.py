@@ -87,7 +87,9 @@ def _assert_matches_generic(table, u, reg, cert, pts, method="vector", tol=1e-12
     assert np.array_equal(cert, c_ref), f"{int(np.sum(cert != c_ref))} certified-flag mismatches"
     inside = r_ref >= 0
     assert np.all(np.isnan(u[~inside])) and not np.any(np.isnan(u[inside]))
-    assert np.max(np.abs(u[inside] - u_ref[inside]), initial=0.0) <= tol
+    worst = float(np.max(np.abs(u[inside] - u_ref[inside]), initial=0.0))
+    assert worst <= tol
+    return worst
 
 
 def test_clutch_python_and_c_agree_with_the_generic_table(clutch, tmp_path):
@@ -97,13 +99,15 @@ def test_clutch_python_and_c_agree_with_the_generic_table(clutch, tmp_path):
     assert isinstance(ev, PythonEvaluator) and ev.method == "vector"
     res = [ev.evaluate_raw(p.tolist()) for p in pts]
     u = np.array([r[0] for r in res])
-    _assert_matches_generic(table, u, np.array([r[1] for r in res]), np.array([r[2] for r in res]), pts)
+    w_py = _assert_matches_generic(table, u, np.array([r[1] for r in res]), np.array([r[2] for r in res]), pts)
     # both certified and uncertified parameters occur, so the certified-set test is exercised
     frac = np.mean([r[2] for r in res])
     assert 0.5 < frac < 0.99
     c_path, _ = write_c(table, tmp_path / "clutch_fill.c")
     ct, out = _c_results(table, c_path, tmp_path, pts)
-    _assert_matches_generic(table, out["u"], out["region"], out["certified"], pts)
+    w_c = _assert_matches_generic(table, out["u"], out["region"], out["certified"], pts)
+    print(f"\nclutch fill, {N_RANDOM} random + 2000 boundary θ: max|du| python {w_py:.3g}, C {w_c:.3g}; "
+          f"regions and certified flags identical; {100 * frac:.1f} % certified")
     for p in pts[:200]:  # the ctypes path gives the same as the driver
         u1, r1, c1 = ct.evaluate_raw(p.tolist())
         assert r1 == table.evaluate(p).region and c1 == table.evaluate(p).inside_certified
