@@ -207,7 +207,11 @@ def test_stale_or_edited_generated_files_are_refused(msd, clutch, tmp_path):
             check_generated(other, f)
         with pytest.raises(StaleGeneratedCode, match="stale"):
             load_evaluator(other, generated_path=f)
-    py.write_text(py.read_text().replace(" <= ", " < ", 1))  # an edit that keeps the table hash
+    old = py.read_text()
+    py.write_text(old.replace("CODE_VERSION = 1", "CODE_VERSION = 0"))  # an older generator's file
+    with pytest.raises(StaleGeneratedCode, match="generator version 0"):
+        load_evaluator(table, generated_path=py)
+    py.write_text(old.replace(" <= ", " < ", 1))  # an edit that keeps the table hash
     with pytest.raises(StaleGeneratedCode, match="edited"):
         load_evaluator(table, generated_path=py)
     h_path.write_text(h_path.read_text().replace(table.content_sha256, other.content_sha256))

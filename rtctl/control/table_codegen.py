@@ -462,6 +462,7 @@ class GeneratedInfo:
     code_sha256: str
     code_ok: bool  # its body still hashes to CODE_SHA256 (not edited)
     real: str | None = None  # C scalar type
+    code_version: int | None = None  # the generator's CODE_VERSION
 
 
 def read_generated(path: str | os.PathLike) -> GeneratedInfo:
@@ -478,6 +479,7 @@ def read_generated(path: str | os.PathLike) -> GeneratedInfo:
         m_fmt = re.search(r'^FORMAT = "([^"]+)"', text, re.M)
         m_c = re.search(r'^CONTENT_SHA256 = "([0-9a-f]{64})"', text, re.M)
         m_k = re.search(r'^CODE_SHA256 = "([0-9a-f]{64})"', text, re.M)
+        m_v = re.search(r"^CODE_VERSION = (\d+)", text, re.M)
         real = None
         ok_fmt = m_fmt is not None and m_fmt.group(1) == PY_FORMAT
     elif name.endswith(".c"):
@@ -485,6 +487,7 @@ def read_generated(path: str | os.PathLike) -> GeneratedInfo:
         m_fmt = re.search(r"FORMAT (\S+) CODE_VERSION", text)
         m_c = re.search(r"CONTENT_SHA256 ([0-9a-f]{64})", text)
         m_k = re.search(r"CODE_SHA256 ([0-9a-f]{64})", text)
+        m_v = re.search(r"CODE_VERSION (\d+)", text)
         m_r = re.search(r"REAL (double|float)", text)
         real = m_r.group(1) if m_r else None
         ok_fmt = m_fmt is not None and m_fmt.group(1) == C_FORMAT
@@ -493,7 +496,8 @@ def read_generated(path: str | os.PathLike) -> GeneratedInfo:
     if not ok_fmt or m_c is None or m_k is None or mark not in text:
         raise GeneratedCodeError(f"not rtctl-generated {lang} table code (no {lang} table header)", file=name)
     body = text.split(mark, 1)[1]
-    return GeneratedInfo(name, lang, m_c.group(1), m_k.group(1), _code_hash(body) == m_k.group(1), real)
+    return GeneratedInfo(name, lang, m_c.group(1), m_k.group(1), _code_hash(body) == m_k.group(1), real,
+                         int(m_v.group(1)) if m_v else None)
 
 
 def check_generated(table: ExplicitTable, path: str | os.PathLike) -> GeneratedInfo:
@@ -507,6 +511,10 @@ def check_generated(table: ExplicitTable, path: str | os.PathLike) -> GeneratedI
             f"{table.content_sha256[:16]}…: stale, regenerate it (rtctl emit TABLE --emit {info.language})",
             file=info.path,
         )
+    if info.code_version != CODE_VERSION:
+        raise StaleGeneratedCode(
+            f"written by table code generator version {info.code_version}, this rtctl reads version {CODE_VERSION}: "
+            f"regenerate it (rtctl emit TABLE --emit {info.language})", file=info.path)
     if not info.code_ok:
         raise StaleGeneratedCode("its code no longer matches its CODE_SHA256 (edited by hand?): regenerate it", file=info.path)
     if info.language == "c":

@@ -28,8 +28,8 @@ refused with :class:`~rtctl.control.table_codegen.StaleGeneratedCode` naming the
 * ``"c"``: the C export compiled with gcc and called through ctypes (each call costs the
   ctypes overhead, so this is for verification and benchmarks, not the runtime's hot path).
 
-Real-time use: ``load_evaluator`` (code generation, LPs, compilation) belongs in a task's
-``configure``; then ``ev.warm()`` runs every region's code once; ``evaluate``/``evaluate_raw``
+Real-time use: ``load_evaluator`` (code generation with its LPs — seconds for a certified
+table; pass ``generated_path`` to skip it — or compilation) belongs in a task's ``configure``; then ``ev.warm()`` runs every region's code once; ``evaluate``/``evaluate_raw``
 are real-time safe. A consumer keeps one small adapter around ``ev.evaluate_raw`` so that
 swapping the generic evaluator for the generated one is a one-line change.
 """
