@@ -14,6 +14,7 @@ import numpy as np
 
 from rtctl.control.epsac import EPSAC, Constraints, EPSACConfig, Horizons, InfeasiblePolicy, Penalty, Solver
 from rtctl.control.iomodel import IOModel
+from rtctl.control.qp import import_daqp
 from rtctl.signals import parse_signal
 from rtctl.tasklib.common import TaskCommon
 from rtctl.tasks import InputRange, Task
@@ -51,7 +52,7 @@ class EPSACTaskConfig(TaskCommon):
     penalty: Penalty = Penalty.NONE
     lam: float = 0.0
     ref_alpha: float = 0.0
-    solver: Solver = Solver.OSQP
+    solver: Solver = Solver.DAQP
     infeasible: InfeasiblePolicy = InfeasiblePolicy.RELAX_OUTPUTS
     measurement_range: RangeConfig | None = None  # plausibility check -> fault policy
     u0: float = 0.0
@@ -59,6 +60,8 @@ class EPSACTaskConfig(TaskCommon):
     def __post_init__(self):
         for s in (self.measurement, self.setpoint, self.output):
             parse_signal(s)
+        if self.solver is Solver.DAQP:
+            import_daqp()  # a missing daqp is found by `rtctl validate`, not at the first release
         if abs(self.model.Ts_s - self.period_s) > 1e-12:
             from rtctl.errors import ModelError
 
@@ -91,8 +94,15 @@ class EPSACTask(Task):
 
     def configure(self) -> None:
         self.ctrl = EPSAC(self.model, self.cfg.epsac_config(), u0=self.cfg.u0)
-        # one solve to warm the solver (allocations happen here, not in the first release)
-        self.ctrl.step(0.0, 0.0)
+        # every solver (the relaxed one too), buffer and code path runs here, so that the
+        # first release is as fast as the others; then the memory is back at its start
+        self.ctrl.warm_up()
+        before, last = self.counters.as_dict(), self._last_outputs
+        for _ in range(10):  # the release path itself (input checks, dicts) warm too
+            self.update(0.0, {self.cfg.measurement: 0.0, self.cfg.setpoint: 0.0})
+        for k, v in before.items():  # warm-up releases are not the run's: nothing counted or held
+            setattr(self.counters, k, v)
+        self._last_outputs = last
         self.ctrl.reset()
 
     def step(self, t_s: float, inputs: Mapping[str, float]) -> dict[str, float]:
