@@ -227,6 +227,11 @@ class SimCanNetwork:
             n._rx.append((t, m))
         p.node.tx_done += 1
 
+    def close(self) -> None:
+        """Shut every node down (safe to call twice)."""
+        for n in list(self.nodes):
+            n.shutdown()
+
     # -- reporting -----------------------------------------------------------------------
     def stats(self) -> dict[int, dict]:
         """Per frame id: frames, bits, busy [s], load [1] over the elapsed time, latency [s]."""

@@ -10,6 +10,20 @@ from drivers.simbus import SimCanNetwork, exact_frame_bits, unstuffed_frame_bits
 BIT_US = 2.0  # 500 kbit/s
 
 
+@pytest.fixture
+def network():
+    """Makes networks and closes them after the test (python-can warns about open buses)."""
+    made = []
+
+    def make(**kw) -> SimCanNetwork:
+        made.append(SimCanNetwork(**kw))
+        return made[-1]
+
+    yield make
+    for net in made:
+        net.close()
+
+
 def _msg(fid: int, n: int = 8, fill: int = 0x55) -> can.Message:
     return can.Message(arbitration_id=fid, data=bytes([fill] * n), is_extended_id=False)
 
@@ -43,8 +57,8 @@ def test_worst_case_bits_follow_the_closed_form_and_bound_every_real_frame():
     assert exact_frame_bits(0x000, bytes(8)) > unstuffed_frame_bits(8) + 12
 
 
-def test_frame_latency_on_an_idle_bus_equals_its_wire_time():
-    net = SimCanNetwork(bitrate=500_000)
+def test_frame_latency_on_an_idle_bus_equals_its_wire_time(network):
+    net = network(bitrate=500_000)
     a, b = net.node("a"), net.node("b")
     for dlc in range(9):
         t0 = net.now_s
@@ -54,7 +68,7 @@ def test_frame_latency_on_an_idle_bus_equals_its_wire_time():
         assert msg.timestamp == pytest.approx(t0, abs=1e-12)  # the sender's stamp: when it was queued
         assert arrival - t0 == pytest.approx(worst_case_frame_bits(dlc) * BIT_US * 1e-6, abs=1e-12)
     assert _received(a) == []  # no echo to the sender
-    net2 = SimCanNetwork(bitrate=250_000, stuffing="exact")
+    net2 = network(bitrate=250_000, stuffing="exact")
     x, y = net2.node("x"), net2.node("y")
     m = _msg(0x555, 5, 0x3C)
     x.send(m)
@@ -63,8 +77,8 @@ def test_frame_latency_on_an_idle_bus_equals_its_wire_time():
     assert arrival == pytest.approx(exact_frame_bits(0x555, bytes(m.data)) * 4e-6, abs=1e-12)
 
 
-def test_simultaneous_frames_go_out_in_identifier_order():
-    net = SimCanNetwork()
+def test_simultaneous_frames_go_out_in_identifier_order(network):
+    net = network()
     n1, n2, n3, rx = net.node("n1"), net.node("n2"), net.node("n3"), net.node("rx")
     net.advance_to(0.001)
     # queued at the same instant, in this program order: highest id first
@@ -80,8 +94,8 @@ def test_simultaneous_frames_go_out_in_identifier_order():
         assert arrival == pytest.approx(t, abs=1e-12)
 
 
-def test_a_low_priority_frame_waits_behind_a_busy_high_priority_stream():
-    net = SimCanNetwork()
+def test_a_low_priority_frame_waits_behind_a_busy_high_priority_stream(network):
+    net = network()
     hp, lp, rx = net.node("hp"), net.node("lp"), net.node("rx")
     wire = worst_case_frame_bits(8) * BIT_US * 1e-6  # 270 us
     for _ in range(10):  # 2.7 ms of back-to-back 0x080 frames
@@ -102,10 +116,10 @@ def test_a_low_priority_frame_waits_behind_a_busy_high_priority_stream():
     assert net.total_load() == pytest.approx(11 * wire / 0.01)
 
 
-def test_a_periodic_high_priority_stream_delays_a_periodic_low_priority_one():
+def test_a_periodic_high_priority_stream_delays_a_periodic_low_priority_one(network):
     """1 kHz 0x100 frames and a 0x700 frame every ms queued just after them: the low-priority
     frame always waits for the high-priority one (latency = both wire times), never the reverse."""
-    net = SimCanNetwork()
+    net = network()
     a, b, rx = net.node("a"), net.node("b"), net.node("rx")
     net.add_periodic(1e-3, lambda t: a.send(_msg(0x100)))
     net.add_periodic(1e-3, lambda t: b.send(_msg(0x700, 4)), phase_s=10e-6)
@@ -117,10 +131,10 @@ def test_a_periodic_high_priority_stream_delays_a_periodic_low_priority_one():
     assert st[0x100]["load"] == pytest.approx(100 * w8 / 0.1, rel=0.02)
 
 
-def test_frames_queued_at_the_same_time_compete_even_when_queued_in_separate_calls():
+def test_frames_queued_at_the_same_time_compete_even_when_queued_in_separate_calls(network):
     """advance_to(t) leaves the arbitration at exactly t for later, so a frame queued at t by a
     node that runs after the network reached t still wins over a higher id queued first."""
-    net = SimCanNetwork()
+    net = network()
     a, b, rx = net.node("a"), net.node("b"), net.node("rx")
     net.add_periodic(1e-3, lambda t: a.send(_msg(0x400)), phase_s=1e-3)
     net.advance_to(1e-3)  # a's callback ran at 1 ms and queued 0x400
