@@ -23,6 +23,12 @@ Modes:
   what arrives.
 - a :class:`~drivers.simbus.SimCanNetwork` as ``bus``: simulated time; the driver advances the
   network to each release time and ages are measured in simulated time.
+
+With tasks in several processes (:mod:`rtctl.can_nodes`) a driver may also carry frames that
+other processes send (``ecu_owner=False`` for a node's drivers: they neither reset nor step the
+ECU) and, in lockstep, waits for each frame's transmission of step k - ``rx_lag[id]``: frames of
+a process that runs later in the step arrive one step later; received transmissions are
+queued so that one arriving early is applied at its own step.
 """
 
 from __future__ import annotations

@@ -29,7 +29,7 @@ import os
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Literal
 from urllib.parse import urlparse
 
@@ -95,7 +95,7 @@ def open_bus(spec: BusSpec | str) -> can.BusABC:
             return can.Bus(interface="socketcan", channel=spec.channel, receive_own_messages=False)
         if spec.kind == "virtual":
             return can.Bus(interface="virtual", channel=spec.channel, preserve_timestamps=True)
-        return _RemoteBus(spec.channel)
+        return _remote_bus(spec.channel)
     except Exception as exc:  # each backend raises its own types (OSError, CanError, RemoteError, ...)
         raise BusOpenError(f"cannot open bus {spec.text}: {type(exc).__name__}: {exc}") from exc
 
@@ -130,7 +130,7 @@ def _remote_bus_class():
     return RemoteBusBounded
 
 
-def _RemoteBus(channel: str) -> can.BusABC:
+def _remote_bus(channel: str) -> can.BusABC:
     return _remote_bus_class()(channel)
 
 

@@ -5,7 +5,6 @@ fault_policy = "safe" (its safe output is u = 0 and status 2). Faults start at t
 Deterministic: the same run gives the same counts on every machine.
 """
 
-import math
 
 import numpy as np
 import pytest
