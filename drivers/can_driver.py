@@ -140,7 +140,7 @@ class CanDriver(Driver):
 
             self.known_ids = network_frame_ids([self.frames])
         if isinstance(self.bus, str):
-            self._link = CanLink(self.bus)
+            self._link = CanLink(self.bus, rx_ids=[f.frame_id for f in self._rx_specs])
             late_check = self.mode == "free" and self._link.spec.stamp_clock == "monotonic"
             self._latency_kind = self._link.spec.latency_kind
         else:

@@ -87,15 +87,33 @@ def is_loopback_host(host: str) -> bool:
         return False
 
 
-def open_bus(spec: BusSpec | str) -> can.BusABC:
-    """Open the python-can bus of ``spec`` (BusOpenError on failure)."""
+# Identifier ranges no rtctl DBC uses: every node accepts them, so a frame there is seen and
+# counted as an unknown id (0x600-0x6FF, 0x7F0-0x7FF; generated plant frames use 0x500-0x5FF).
+UNASSIGNED_FILTERS = ({"can_id": 0x600, "can_mask": 0x700, "extended": False},
+                      {"can_id": 0x7F0, "can_mask": 0x7F0, "extended": False})
+
+
+def acceptance_filters(rx_ids) -> list[dict] | None:
+    """python-can filters accepting ``rx_ids`` and the unassigned ranges (None: accept everything)."""
+    if rx_ids is None:
+        return None
+    return [*({"can_id": int(i), "can_mask": 0x7FF, "extended": False} for i in sorted(set(rx_ids))), *UNASSIGNED_FILTERS]
+
+
+def open_bus(spec: BusSpec | str, can_filters: list[dict] | None = None) -> can.BusABC:
+    """Open the python-can bus of ``spec`` (BusOpenError on failure).
+
+    ``can_filters`` (python-can's acceptance filters) are applied where the backend does it
+    best: in the kernel for SocketCAN, in the hub's per-client bus for a remote hub (a client
+    is then sent only the frames it accepts), in python-can for the virtual bus.
+    """
     spec = parse_bus_spec(spec) if isinstance(spec, str) else spec
     try:
         if spec.kind == "socketcan":
-            return can.Bus(interface="socketcan", channel=spec.channel, receive_own_messages=False)
+            return can.Bus(interface="socketcan", channel=spec.channel, receive_own_messages=False, can_filters=can_filters)
         if spec.kind == "virtual":
-            return can.Bus(interface="virtual", channel=spec.channel, preserve_timestamps=True)
-        return _remote_bus(spec.channel)
+            return can.Bus(interface="virtual", channel=spec.channel, preserve_timestamps=True, can_filters=can_filters)
+        return _remote_bus(spec.channel, can_filters)
     except Exception as exc:  # each backend raises its own types (OSError, CanError, RemoteError, ...)
         raise BusOpenError(f"cannot open bus {spec.text}: {type(exc).__name__}: {exc}") from exc
 
@@ -107,8 +125,11 @@ def _remote_bus_class():
     class RemoteBusBounded(RemoteBus):
         """python-can-remote's client with a shutdown that cannot hang on a dead hub."""
 
-        def __init__(self, channel: str):
-            super().__init__(channel, receive_own_messages=False, preserve_timestamps=True)
+        def __init__(self, channel: str, can_filters: list[dict] | None = None):
+            config = {"receive_own_messages": False, "preserve_timestamps": True}
+            if can_filters is not None:
+                config["can_filters"] = can_filters  # applied by the hub's bus for this client
+            super().__init__(channel, **config)
 
         def shutdown(self) -> None:
             if self._is_shutdown:
@@ -130,8 +151,8 @@ def _remote_bus_class():
     return RemoteBusBounded
 
 
-def _remote_bus(channel: str) -> can.BusABC:
-    return _remote_bus_class()(channel)
+def _remote_bus(channel: str, can_filters: list[dict] | None = None) -> can.BusABC:
+    return _remote_bus_class()(channel, can_filters)
 
 
 @dataclass
@@ -150,9 +171,12 @@ class LinkCounters:
 class CanLink:
     """A node's connection to a real bus (see the module docstring). Not picklable once open."""
 
-    def __init__(self, spec: BusSpec | str, *, reconnect_interval_s: float = 0.1,
-                 opener: Callable[[BusSpec], can.BusABC] = open_bus):
+    def __init__(self, spec: BusSpec | str, *, reconnect_interval_s: float = 0.1, rx_ids=None,
+                 opener: Callable[..., can.BusABC] = open_bus):
+        """``rx_ids``: the identifiers this node receives (acceptance filtering, see
+        :func:`acceptance_filters`); None receives everything."""
         self.spec = parse_bus_spec(spec) if isinstance(spec, str) else spec
+        self._filters = acceptance_filters(rx_ids)
         self._opener = opener
         self.reconnect_interval_s = reconnect_interval_s
         self.clock = time.time if self.spec.stamp_clock == "realtime" else time.monotonic
@@ -174,7 +198,7 @@ class CanLink:
         deadline = time.monotonic() + timeout_s
         while True:
             try:
-                self._bus = self._opener(self.spec)
+                self._bus = self._opener(self.spec, self._filters)
                 break
             except BusOpenError as exc:
                 self.counters.open_failures += 1
@@ -274,7 +298,7 @@ class CanLink:
                 if bus is not None:
                     self._close_bus()
                 try:
-                    self._bus = self._opener(self.spec)
+                    self._bus = self._opener(self.spec, self._filters)
                     self._up.set()
                     c.reconnects += 1
                 except BusOpenError as exc:

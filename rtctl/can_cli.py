@@ -109,7 +109,7 @@ def build_ecu(model: str, *, name: str, params: dict, period_ms: float | None, e
 
 
 def _cmd_plant(args) -> int:
-    from drivers.canlink import CanLink
+    from drivers.canlink import CanLink, parse_bus_spec
     from drivers.dbc_gen import generated_dbc_text
     from drivers.frames import PLANT_DBC, DBC_DIR
     from plants.ecu import install_stop_signals, parse_fault, process_cpu_s, run_free, run_lockstep
@@ -134,10 +134,10 @@ def _cmd_plant(args) -> int:
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
     name = args.name or model
-    link = CanLink(args.bus)
-    late_check = args.mode == "free" and link.spec.stamp_clock == "monotonic"
+    late_check = args.mode == "free" and parse_bus_spec(args.bus).stamp_clock == "monotonic"
     ecu = build_ecu(model, name=name, params=params, period_ms=args.period_ms, ecu_index=args.ecu_index,
                     faults=faults, late_check=late_check)
+    link = CanLink(args.bus, rx_ids=[*ecu.receiver.by_id, ecu.lock.frame_id])
     set_process_name(f"ecu-{name}")
     stop = threading.Event()
     install_stop_signals(stop)
