@@ -26,7 +26,9 @@ EXIT_USAGE = 2
 # Modules that add subcommands: each has ``add_commands(subparsers)``, which registers its
 # parsers with ``set_defaults(fn=...)``; ``fn(args) -> int`` is called like the ones below.
 # Keep the imports inside those modules' command functions light (``rtctl --help`` loads them).
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = (
+    "rtctl.campaign.cli",
+)
 
 
 def _cmd_validate(args) -> int:
