@@ -67,8 +67,8 @@ class CampaignSection:
 class ParamSection:
     path: str
     values: list[Any] | None = None
-    range: RangeSpec | None = None
-    dist: DistSpec | None = None
+    range: dict[str, Any] | None = None  # parsed as RangeSpec (errors keep its own key)
+    dist: dict[str, Any] | None = None  # parsed as DistSpec
 
 
 @dataclass(frozen=True)
@@ -321,10 +321,12 @@ def load_campaign(path: str | Path, *, limit: int | None = None) -> Campaign:
             grid_axes.append((p, list(ps.values), f"{key}.values"))
             params.append(VariedParam(p, "list", key))
         elif ps.range is not None:
-            grid_axes.append((p, range_values(ps.range), f"{key}.range"))
+            rng = parse_section(RangeSpec, ps.range, file=file, key=f"{key}.range")
+            grid_axes.append((p, range_values(rng), f"{key}.range"))
             params.append(VariedParam(p, "grid", key))
         else:
-            dists.append((p, ps.dist, f"{key}.dist"))
+            dist = parse_section(DistSpec, ps.dist, file=file, key=f"{key}.dist")
+            dists.append((p, dist, f"{key}.dist"))
             params.append(VariedParam(p, "draw", key))
     draws_raw = data.get("draws")
     draws = parse_section(DrawsSpec, draws_raw, file=file, key="draws") if draws_raw is not None else None
@@ -432,6 +434,8 @@ def _culprit(exc: ConfigError, index: int, pairs, base_raw: dict, scen_file: str
             parse_scenario(with_values(base_raw, [(p, v)]), scen_file)
         except ConfigError as one:
             key = keys.get(id(p), f'case."{p.text}"')
+            if "unknown parameter" in str(one) and key.startswith("param["):  # a free table (plant params) lacks the key
+                return ConfigError(f"unknown parameter path '{p.text}': {one}", file=file, key=key.rsplit(".", 1)[0] + ".path")
             return ConfigError(f"case {index}: {p.text} = {v!r} is rejected by the scenario: {one}", file=file, key=key)
     desc = ", ".join(f"{p.text} = {v!r}" for p, v in pairs)
     return ConfigError(f"case {index} ({desc}) is rejected by the scenario: {exc}", file=file, key="param")
