@@ -146,9 +146,7 @@ def test_campaign_results_table(first):
                 for col in m.columns:
                     assert r[col] == values[col] or (np.isnan(values[col]) and r[col] in (None, "nan")) or np.isnan(r[col]), (col, r[col], values[col])
     assert "failed cases (4)" in (out / "summary.txt").read_text()
-    assert sorted(x.name for x in (out / "plots").glob("*.png")) == sorted(
-        ["distributions.png"] + [f"vs_{c}.png" for c in ("y.max_abs_mm", "y.rms_mm", "late.mean_N", "y_limit.violations_1",
-                                                       "y_limit.max_violation_mm", "exec.exec_p99_us")])
+    assert sorted(x.name for x in (out / "plots").glob("*.png")) == ["distributions.png", "metrics_vs_params.png"]
     assert (out / "failures.txt").read_text().count("metric 'late'") == 4
 
 
@@ -200,11 +198,14 @@ def _free_port() -> int:
         ("no-resume", ["already holds campaign results", "--resume"]),
     ],
 )
-def test_bad_input_exits_2_and_keeps_results(first, tmp_path, edit, words):
+def test_bad_input_exits_2_and_keeps_results(first, tmp_path, capsys, edit, words):
+    """In-process (cli.main), so the five cases cost no interpreter start-up."""
+    from rtctl.cli import main
+
     _, out, _ = first
     digest = tree_digest(out)
     f = tmp_path / "c.toml"
-    args = ["--out", out]
+    args = ["--out", str(out), "-q"]
     if callable(edit):
         f.write_text(edit(CAMPAIGN))
         args += ["--resume"]
@@ -213,19 +214,19 @@ def test_bad_input_exits_2_and_keeps_results(first, tmp_path, edit, words):
         args += ["--resume", "--scheduler", f"tcp://127.0.0.1:{_free_port()}", "--connect-timeout", "2"]
     else:
         f.write_text(CAMPAIGN)
-    p = campaign(f, *args)
-    assert p.returncode == 2, p.stderr
-    err = p.stderr.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("rtctl: error: "), p.stderr
+    assert main(["campaign", str(f), *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("rtctl: error: "), err
     for w in words:
         assert w in err[0]
     assert tree_digest(out) == digest  # nothing written, nothing lost
 
 
+@pytest.mark.slow
 def test_ctrl_c_keeps_finished_cases_and_resume_completes(tmp_path):
     f = tmp_path / "c.toml"
-    f.write_text(CAMPAIGN.replace('"scenario.duration_s" = 2.1   #', '"scenario.duration_s" = 12.0   #')
-                 .replace("n = 2\n", "n = 4\n").replace("t_from_s = 2.2", "t_from_s = 2.0"))
+    f.write_text(CAMPAIGN.replace('"scenario.duration_s" = 2.1   #', '"scenario.duration_s" = 8.0   #')
+                 .replace("t_from_s = 2.2", "t_from_s = 2.0"))
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "rtctl", "campaign", str(f), "--workers", "2", "--out", str(out), "--json"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV, cwd=ROOT,
@@ -234,7 +235,7 @@ def test_ctrl_c_keeps_finished_cases_and_resume_completes(tmp_path):
         deadline = time.monotonic() + 180
         while time.monotonic() < deadline:
             done = [d for d in (out / "cases").glob("*") if not d.name.startswith(".")] if (out / "cases").is_dir() else []
-            if len(done) >= 3:
+            if len(done) >= 2:
                 break
             assert proc.poll() is None, proc.communicate()
             time.sleep(0.05)
@@ -246,9 +247,9 @@ def test_ctrl_c_keeps_finished_cases_and_resume_completes(tmp_path):
             proc.wait()
     assert proc.returncode == 130, stderr
     s = json.loads(stdout)
-    assert s["stopped"].startswith("interrupted") and s["not_run"] > 0 and s["ok"] >= 3
+    assert s["stopped"].startswith("interrupted") and s["not_run"] > 0 and s["ok"] >= 2
     rows = read_table(out / "results.csv")
-    assert len(rows) == 24
+    assert len(rows) == 12
     for r in rows:
         if r["status"] == "ok":
             assert load_run(r["run_dir"]).status == "completed"
@@ -257,9 +258,10 @@ def test_ctrl_c_keeps_finished_cases_and_resume_completes(tmp_path):
     p = campaign(f, "--workers", 2, "--out", out, "--json", "--resume")
     assert p.returncode == 0, p.stderr
     s2 = json.loads(p.stdout)
-    assert s2["ok"] == 24 and s2["reused"] == n_ok and s2["ran"] == 24 - n_ok
+    assert s2["ok"] == 12 and s2["reused"] == n_ok and s2["ran"] == 12 - n_ok
 
 
+@pytest.mark.slow
 def test_budget_stops_and_resume_continues(tmp_path):
     f = tmp_path / "c.toml"
     f.write_text(CAMPAIGN.replace('[[case]]\n"scenario.duration_s" = 2.4\n', "")

@@ -282,3 +282,20 @@ def test_bad_base_scenario_and_fixed(tmp_path):
     with pytest.raises(ConfigError) as e:
         _load(tmp_path, HEAD.replace('"scenario.duration_s" = 2.0', '"scenario.duration_s" = -2.0'))
     assert e.value.key == 'fixed."scenario.duration_s"' and "duration_s" in str(e.value)
+
+
+# -- results table -------------------------------------------------------------------------
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_results_table_round_trips_exact_values(tmp_path, fmt):
+    from rtctl.campaign.store import CampaignStore, read_table
+
+    rows = [
+        {"case": 0, "case_id": "a", "p": 0.1 + 0.2, "m[mm]": math.inf, "status": "ok", "error": ""},
+        {"case": 1, "case_id": "b", "p": 1 / 3, "m[mm]": None, "status": "failed", "error": 'x, "quoted"\nline'},
+    ]
+    cols = ["case", "case_id", "p", "m[mm]", "status", "error"]
+    path = CampaignStore(tmp_path).write_table(rows, cols, fmt)
+    back = read_table(path)
+    assert [r["p"] for r in back] == [0.1 + 0.2, 1 / 3]
+    assert back[0]["m[mm]"] == math.inf and back[1]["m[mm]"] is None
+    assert back[1]["error"] == 'x, "quoted"\nline' and back[0]["case"] == 0

@@ -5,8 +5,9 @@ cases ran, failed, were not run and why; per metric column the distribution over
 cases (min, p5, p50, p95, max and how many were not finite); the failed cases with their
 error; for every ranked column (``[summary] rank_by``, default every metric column whose
 metric has ``worst`` set) the ``worst_n`` worst cases with the parameter values and the one
-line that re-runs each alone. Plots (``plots/``): a histogram per metric column and, per
-metric column, the metric against each varied numeric parameter (failed cases marked).
+line that re-runs each alone. Plots (``plots/``): ``distributions.png``, a histogram per metric
+column, and ``metrics_vs_params.png``, every metric column against every varied numeric
+parameter (failed cases marked).
 Timing columns (measured on the wall clock) are marked "not repeatable".
 """
 
@@ -163,16 +164,17 @@ def _plots(c: Campaign, store: CampaignStore, rows: list[dict]) -> list[Path]:
     for ax in axes.ravel()[len(cols):]:
         ax.axis("off")
     fig.suptitle(f"{c.name}: metric distributions ({len(ok)} ok cases)", fontsize=10)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.25 / nrow, top=1 - 0.3 / nrow, hspace=0.5, wspace=0.3)
     p = d / "distributions.png"
-    fig.savefig(p, dpi=90)
+    fig.savefig(p, dpi=80)
     plt.close(fig)
     files.append(p)
     params = _numeric_params(c, rows)
     if params:
-        for col in cols:
-            fig, axes = plt.subplots(1, len(params), figsize=(3.6 * len(params), 3.0), squeeze=False)
-            for ax, par in zip(axes[0], params):
+        fig, axes = plt.subplots(len(cols), len(params), figsize=(3.4 * len(params), 2.4 * len(cols)), squeeze=False)
+        for i, col in enumerate(cols):
+            for j, par in enumerate(params):
+                ax = axes[i, j]
                 pts = [(r[par], r[col]) for r in ok if isinstance(r.get(col), (int, float)) and math.isfinite(r[col]) and r.get(par) is not None]
                 if pts:
                     x, y = zip(*pts)
@@ -182,17 +184,19 @@ def _plots(c: Campaign, store: CampaignStore, rows: list[dict]) -> list[Path]:
                 for xs, marker, colour, label in ((infs, "^", "tab:orange", "inf"), (fx, "x", "tab:red", "failed")):
                     if xs:
                         ax.plot(xs, [1.0] * len(xs), marker, color=colour, ms=6, label=label, transform=ax.get_xaxis_transform(), clip_on=False)
-                ax.set_xlabel(par, fontsize=8)
-                ax.set_ylabel(col, fontsize=8)
+                if i == len(cols) - 1:
+                    ax.set_xlabel(par, fontsize=8)
+                if j == 0:
+                    ax.set_ylabel(col, fontsize=8)
                 ax.tick_params(labelsize=7)
-                if infs or fx:
+                if (infs or fx) and i == 0 and j == 0:
                     ax.legend(fontsize=7)
-            fig.suptitle(f"{c.name}: {col} vs the varied parameters", fontsize=10)
-            fig.tight_layout()
-            p = d / f"vs_{_safe(col)}.png"
-            fig.savefig(p, dpi=90)
-            plt.close(fig)
-            files.append(p)
+        fig.suptitle(f"{c.name}: each metric column (rows) vs each varied parameter (columns); x on top = failed, ^ = inf", fontsize=10)
+        fig.subplots_adjust(left=0.08, right=0.98, bottom=0.3 / len(cols), top=1 - 0.25 / len(cols), hspace=0.35, wspace=0.3)
+        p = d / "metrics_vs_params.png"
+        fig.savefig(p, dpi=80)
+        plt.close(fig)
+        files.append(p)
     return files
 
 
