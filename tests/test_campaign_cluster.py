@@ -113,9 +113,9 @@ def _kill_worker_running(client, key, timeout=180.0) -> None:
     while time.monotonic() < deadline:
         w = _processing(client).get(key)
         if w is not None:
-            pid = client.scheduler_info(n_workers=-1)["workers"][w]["pid"]
+            pid = client.run(os.getpid, workers=[w])[w]
             os.kill(pid, signal.SIGKILL)
-            while key in _processing(client) and _processing(client)[key] == w and time.monotonic() < deadline:
+            while _processing(client).get(key) == w and time.monotonic() < deadline:
                 time.sleep(0.02)  # until the scheduler has noticed
             return
         time.sleep(0.02)
@@ -158,7 +158,8 @@ def test_killed_worker_loses_only_its_case(cluster, tmp_path):
     lost = rows[twice]
     assert lost["status"] == "failed" and lost["attempts"] == 2 and "died 2 time(s)" in lost["error"], lost
     assert rows[once]["status"] == "ok" and rows[once]["attempts"] == 2
-    assert all(r["status"] == "ok" and r["attempts"] == 1 for k, r in rows.items() if k not in (twice, once))
+    others = {k: (r["status"], r["attempts"]) for k, r in rows.items() if k not in (twice, once)}
+    assert all(v == ("ok", 1) for v in others.values()), (twice, once, others)
     p = campaign(f, "--scheduler", address, "--out", out, "--json", "--resume")
     assert p.returncode == 0, p.stderr
     s2 = json.loads(p.stdout)

@@ -172,10 +172,7 @@ class DaskPool:
         not finished. ``tick()`` is called while waiting (progress display)."""
         from distributed import as_completed
 
-        futures = {}
-        for req in requests:
-            k = key(req)
-            futures[k] = self.client.submit(fn, req, key=k, pure=False)
+        futures = dict(zip((key(r) for r in requests), self._submit_queued(fn, requests, key)))
         ac = as_completed(list(futures.values()), loop=self.client.loop)
         try:
             while not ac.is_empty():
@@ -200,6 +197,26 @@ class DaskPool:
                     pass
             futures.clear()
 
+    def _submit_queued(self, fn: Callable, requests: list, key: Callable[[object], str]) -> list:
+        """Submit every case so that the scheduler queues it until a worker thread is free.
+
+        Dask queues only "root-ish" tasks on the scheduler (``worker-saturation``); a group
+        of few tasks (a small campaign, or the tail of a large one) would otherwise be sent to
+        workers at once, where a worker holds several cases and its death would count against
+        all of them. Marking the tasks as data producers makes them root-ish whatever their
+        number (``dask._task_spec.Task(..., _data_producer=True)``, given to ``Client.get``).
+        Without that API (another dask version) cases are submitted plainly.
+        """
+        if not requests:
+            return []
+        try:
+            from dask._task_spec import Task
+
+            graph = {key(r): Task(key(r), fn, r, _data_producer=True) for r in requests}
+        except (ImportError, TypeError):
+            return [self.client.submit(fn, r, key=key(r), pure=False) for r in requests]
+        return self.client.get(graph, list(graph), sync=False)
+
     def _suspicious(self, keys: list[str]) -> dict[str, int]:
         try:
             return self.client.run_on_scheduler(_state_fn(), keys=keys)["suspicious"]
@@ -215,9 +232,9 @@ class DaskPool:
             return Outcome(f.key, None, "cancelled", attempts)
         exc = f.exception()
         name = type(exc).__name__
-        if name == "KilledWorker":
-            n = getattr(exc, "allowed_failures", attempts - 1) + 1
+        if name == "KilledWorker":  # every attempt died with its worker
+            n = max(int(suspicious), getattr(exc, "allowed_failures", 0) + 1)
             return Outcome(f.key, None, f"lost: the worker running this case died {n} time(s) "
                                         f"(last worker {getattr(getattr(exc, 'last_worker', None), 'address', '?')}); "
-                                        "Dask gave up on it (KilledWorker)", max(attempts, n))
+                                        "Dask gave up on it (KilledWorker)", n)
         return Outcome(f.key, None, f"{name}: {exc}", attempts)
