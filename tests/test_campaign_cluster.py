@@ -139,12 +139,14 @@ def test_killed_worker_loses_only_its_case(cluster, tmp_path):
         twice = next(iter(_processing(client)))
         _kill_worker_running(client, twice)  # first death: Dask runs it again
         _kill_worker_running(client, twice)  # second death: given up (allowed-failures = 1)
-        once = None
-        while once is None:
-            running = [k for k in _processing(client) if k != twice]
-            once = running[0] if running else None
+        once, seen = None, set(_processing(client))
+        while once is None:  # a case that has just started and that the campaign has not got yet
+            now = set(_processing(client))
+            fresh = [k for k in now - seen if k != twice and not (out / "cases" / k.removeprefix("rtctl-case-")).exists()]
+            once = fresh[0] if fresh else None
+            seen |= now
             assert time.monotonic() < deadline and proc.poll() is None, proc.communicate()
-            time.sleep(0.02)
+            time.sleep(0.01)
         _kill_worker_running(client, once)  # one death: the retry succeeds
         stdout, stderr = proc.communicate(timeout=300)
     finally:
@@ -154,10 +156,10 @@ def test_killed_worker_loses_only_its_case(cluster, tmp_path):
     assert proc.returncode == 1, stderr
     s = json.loads(stdout)
     rows = {f"rtctl-case-{r['case_id']}": r for r in read_table(out / "results.csv")}
-    assert s["cases"] == 8 and s["failed"] == 1 and s["ok"] == 7, s
+    assert s["cases"] == 8 and s["failed"] == 1 and s["ok"] == 7, (twice, once, {k: (r["status"], r["attempts"], r["error"]) for k, r in rows.items()})
     lost = rows[twice]
     assert lost["status"] == "failed" and lost["attempts"] == 2 and "died 2 time(s)" in lost["error"], lost
-    assert rows[once]["status"] == "ok" and rows[once]["attempts"] == 2
+    assert rows[once]["status"] == "ok" and rows[once]["attempts"] == 2, rows[once]
     others = {k: (r["status"], r["attempts"]) for k, r in rows.items() if k not in (twice, once)}
     assert all(v == ("ok", 1) for v in others.values()), (twice, once, others)
     p = campaign(f, "--scheduler", address, "--out", out, "--json", "--resume")

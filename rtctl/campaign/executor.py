@@ -185,7 +185,11 @@ class DaskPool:
                 batch = ac.next_batch(block=False)
                 suspicious = self._suspicious([f.key for f in batch])
                 for f in batch:
-                    yield self._outcome(f, suspicious.get(f.key, 0))
+                    out = self._outcome(f, suspicious.get(f.key, 0))
+                    if out is None:  # its result was lost with a worker before we fetched it:
+                        ac.add(f)  # Dask computes it again (the future is still held)
+                        continue
+                    yield out
                     futures.pop(f.key, None)
                     f.release()
         finally:
@@ -220,14 +224,17 @@ class DaskPool:
     def _suspicious(self, keys: list[str]) -> dict[str, int]:
         try:
             return self.client.run_on_scheduler(_state_fn(), keys=keys)["suspicious"]
-        except Exception:
+        except Exception:  # the attempt count is informative; never lose a result over it
             return {}
 
     @staticmethod
-    def _outcome(f, suspicious: int) -> Outcome:
+    def _outcome(f, suspicious: int) -> Outcome | None:
+        """The outcome of a done future, or None if it is being computed again."""
         attempts = 1 + int(suspicious)
+        if f.status in ("pending", "lost"):
+            return None
         if f.status == "finished":
-            return Outcome(f.key, f.result(), "", attempts)
+            return Outcome(f.key, f.result(), "", attempts)  # waits if the data is lost meanwhile
         if f.status == "cancelled":
             return Outcome(f.key, None, "cancelled", attempts)
         exc = f.exception()
