@@ -27,6 +27,7 @@ EXIT_USAGE = 2
 # parsers with ``set_defaults(fn=...)``; ``fn(args) -> int`` is called like the ones below.
 # Keep the imports inside those modules' command functions light (``rtctl --help`` loads them).
 COMMAND_MODULES: tuple[str, ...] = (
+    "rtctl.identify_cli",
     "rtctl.campaign.cli",
 )
 
