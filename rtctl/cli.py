@@ -102,6 +102,7 @@ BENCHES = {
     "pampc": "tools.bench_pampc",
     "nepsac": "tools.bench_nepsac",
     "polytope": "tools.bench_polytope",
+    "hydrostat": "tools.bench_hydrostat",
     "campaign": "tools.bench_campaign",
 }
 
