@@ -20,13 +20,14 @@ from rtctl.campaign.spec import load_campaign
 from rtctl.campaign.version import code_version
 from rtctl.run import report_text, run_scenario
 from rtctl.runtime.recorder import load_run
-from rtctl.scenario import load_scenario, default_scenario_path
+from rtctl.scenario import load_scenario
+from tests.test_campaign_spec import MSD
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     d = tmp_path_factory.mktemp("m") / "run"
-    scen = load_scenario(default_scenario_path())
+    scen = load_scenario(MSD)
     run_scenario(scen, clock="sim", duration_s=6.0, run_dir=d)
     return load_run(d)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,10 +16,11 @@ from rtctl.campaign.paths import format_path, parse_path, resolve_path, set_valu
 from rtctl.campaign.sampling import DistSpec, DrawsSpec, RangeSpec, draw_values, range_values
 from rtctl.campaign.spec import embedded_campaigns, load_campaign
 from rtctl.errors import ConfigError
-from rtctl.scenario import default_scenario_path, parse_scenario
+from rtctl.scenario import parse_scenario
 from rtctl.tomlwrite import dumps
 
-BASE = tomllib.loads(default_scenario_path().read_text())
+MSD = Path(__file__).resolve().parent.parent / "rtctl" / "scenarios" / "msd_epsac.toml"  # not the default: that may change
+BASE = tomllib.loads(MSD.read_text())
 
 
 # -- paths ---------------------------------------------------------------------------------
