@@ -30,6 +30,7 @@ EXIT_USAGE = 2
 COMMAND_MODULES: tuple[str, ...] = (
     "rtctl.identify_cli",
     "rtctl.emit_cli",
+    "rtctl.campaign.cli",
 )
 
 
@@ -108,6 +109,7 @@ BENCHES = {
     "hydrostat": "tools.bench_hydrostat",
     "qp": "tools.bench_qp",
     "epsac": "tools.bench_epsac",
+    "campaign": "tools.bench_campaign",
 }
 
 
