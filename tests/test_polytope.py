@@ -1036,7 +1036,7 @@ class TestNearlyDegenerateVertexSets:
     def test_projection_when_qhull_refuses(self, monkeypatch):
         """The mp-QP feasible-set projection (5 inputs, 3 parameters, 30 rows) with Qhull's
         convex hull failing, as it did on that problem: the cddlib fallback must give the set."""
-        import rtctl.certify.polytope as poly
+        import rtctl.geometry.representation as poly  # every Qhull call of the geometry layer
         from scipy.spatial import QhullError
 
         rng = np.random.default_rng(3)
@@ -1071,7 +1071,7 @@ class TestNearlyDegenerateVertexSets:
         assert v0 == pytest.approx(frac * np.prod(hi - lo), rel=6 / np.sqrt(20000 * frac))
 
     def test_volume_raises_instead_of_guessing(self, monkeypatch):
-        import rtctl.certify.polytope as poly
+        import rtctl.geometry.representation as poly  # every Qhull call of the geometry layer
         from scipy.spatial import QhullError
 
         from rtctl.errors import SolverError

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from rtctl.certify.polytope import Polytope
+from rtctl.geometry.polytope import Polytope
 
 
 def random_polytope(rng, n: int, m: int) -> Polytope:

@@ -28,7 +28,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from rtctl.certify.polytope import Polytope
+from rtctl.geometry.polytope import Polytope
 from rtctl.control.epsac import Constraints, EPSACConfig, Horizons
 from rtctl.control.explicit_table import ExplicitTable, build_table
 from rtctl.control.iomodel import IOModel

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rtctl.certify.certificates import Certificate, persistent_feasibility
-from rtctl.certify.polytope import Polytope
+from rtctl.geometry.polytope import Polytope
 from rtctl.certify.sets import MAX_ITER, ConstrainedSystem, FeasibilitySets, Progress, output_admissible_set, with_input_memory
 from rtctl.control.iomodel import IOModel
 from rtctl.control.realisation import Realisation, realise, state_bounds

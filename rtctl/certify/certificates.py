@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linprog
 
-from rtctl.certify.polytope import Polytope
+from rtctl.geometry.polytope import Polytope
 from rtctl.certify.sets import (
     MAX_ITER,
     ConstrainedSystem,

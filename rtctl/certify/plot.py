@@ -18,8 +18,8 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch, Polygon
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
-from rtctl.certify.polytope import Polytope
-from rtctl.certify.union import PolytopeUnion
+from rtctl.geometry.polytope import Polytope
+from rtctl.geometry.union import PolytopeUnion
 
 __all__ = ["plot_polytopes"]
 

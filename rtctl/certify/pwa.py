@@ -10,7 +10,7 @@ u ∈ U. Mode regions χ_i live in the state-input space R^(n+m); a state-input 
 the first mode (in order) whose region contains it, so closed regions that share a boundary
 are fine.
 
-Sets (definition 5.4.1, corollary 5.4.1) are :class:`~rtctl.certify.union.PolytopeUnion`
+Sets (definition 5.4.1, corollary 5.4.1) are :class:`~rtctl.geometry.union.PolytopeUnion`
 objects, computed mode by mode and piece by piece:
 
 * pre set Q^PWA(T) = ∪_i ∪_j proj_x {(x, u) ∈ χ_i, mode constraints, u ∈ U :
@@ -70,7 +70,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linprog
 
-from rtctl.certify.polytope import Polytope
+from rtctl.geometry.polytope import Polytope
 from rtctl.certify.recursive import (
     AffineMap,
     ClosedLoopPiece,
@@ -81,7 +81,7 @@ from rtctl.certify.recursive import (
     invariant_subset,
     merge_disjoint,
 )
-from rtctl.certify.union import PolytopeUnion, regiondiff
+from rtctl.geometry.union import PolytopeUnion, regiondiff
 from rtctl.errors import ModelError, SolverError
 
 __all__ = [

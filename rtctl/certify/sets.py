@@ -1,6 +1,6 @@
 """Invariant, controllable, tunnel and feasibility sets (thesis sections 3.2–3.3, appendix A).
 
-All sets are :class:`~rtctl.certify.polytope.Polytope` objects in the state space of a
+All sets are :class:`~rtctl.geometry.polytope.Polytope` objects in the state space of a
 linear system with polytopic constraints and (optionally) an additive disturbance,
 
     x(t+1) = A x(t) + B u(t) + E w(t),   x ∈ X,  u ∈ U,  w ∈ W          (eq. 3.6, A.1–A.2)
@@ -46,19 +46,31 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rtctl.certify.polytope import Polytope
+from rtctl.certify.feasibility import (
+    FeasibilityRecursion,
+    HoldDynamics,
+    HoldPiece,
+    NotFinitelyDetermined,
+    Reading,
+    check_index,
+    hold_step,
+)
 from rtctl.errors import ModelError, SolverError
+from rtctl.geometry.polytope import Polytope
 
 __all__ = [
     "ConstrainedSystem",
     "FeasibilitySets",
     "NotFinitelyDetermined",
+    "Reading",
     "SetSequence",
     "admissible_set",
     "admissible_sets",
     "controllable_set",
     "controllable_sets",
+    "exact_hold_dynamics",
     "feasibility_set",
+    "free_hold_dynamics",
     "is_control_invariant",
     "max_control_invariant_set",
     "output_admissible_set",
@@ -78,10 +90,6 @@ Progress = Callable[[str], None]
 MAX_ITER: int = 100
 #: Tolerance (a distance, rows are unit-norm) for the convergence test S_i = S_{i+1}.
 CONVERGENCE_TOL: float = 1e-7
-
-
-class NotFinitelyDetermined(SolverError):
-    """A set recursion did not converge within its iteration cap (``index`` is unavailable)."""
 
 
 def _quiet(_msg: str) -> None:
@@ -403,7 +411,7 @@ def controllable_sets(
 
 def controllable_set(sys: ConstrainedSystem, target: Polytope, i: int) -> Polytope:
     """K̃_i(X, T) (definition 3.2.10)."""
-    _check_index(i, "i")
+    check_index(i, "i")
     return controllable_sets(sys, target, max_iter=i, stop=i).at(i)
 
 
@@ -419,7 +427,7 @@ def admissible_sets(
 
 def admissible_set(sys: ConstrainedSystem, i: int) -> Polytope:
     """C̃_i(X)."""
-    _check_index(i, "i")
+    check_index(i, "i")
     return admissible_sets(sys, max_iter=i, stop=i).at(i)
 
 
@@ -467,6 +475,29 @@ def _tunnel_base(sys: ConstrainedSystem) -> Polytope:
     return sys.X & sys.U.preimage(S)
 
 
+def exact_hold_dynamics(sys: ConstrainedSystem) -> HoldDynamics:
+    """The stored input u(t-1) = S x held: x+ = (A + B S) x + E w on L_0 (definition 3.2.12)."""
+    base = _tunnel_base(sys).remove_redundancy()
+    piece = HoldPiece(base, sys.hold_matrix, np.zeros(sys.n))
+    return HoldDynamics(base, (piece,), sys.disturbance_image, None)
+
+
+def free_hold_dynamics(sys: ConstrainedSystem) -> HoldDynamics:
+    """Lemma 3.2.1: z = [x; u], z+ = [[A, B], [0, I]] z + [E; 0] w on X × U (a free held input)."""
+    n, m = sys.n, sys.m
+    Az = np.block([[sys.A, sys.B], [np.zeros((m, n)), np.eye(m)]])
+    Xz = _product(sys.X, sys.U)
+    EW = None
+    if sys.E is not None:
+        EW = np.vstack([sys.E, np.zeros((m, sys.E.shape[1]))]) @ sys.W
+    return HoldDynamics(Xz, (HoldPiece(Xz, Az, np.zeros(n + m)),), EW, tuple(range(n)))
+
+
+def _hold_once(dyn: HoldDynamics, S: Polytope) -> Polytope:
+    pieces = hold_step(dyn, [S])
+    return pieces[0] if pieces else Polytope.empty(S.dim)
+
+
 def tunnel_sets(
     sys: ConstrainedSystem, max_iter: int = MAX_ITER, *, progress: Progress | None = None, stop: int | None = None
 ) -> SetSequence:
@@ -476,27 +507,15 @@ def tunnel_sets(
     the augmented system [x; u] → [[A, B], [0, I]] [x; u] on its graph u = u(t-1) = S x.
     ``index`` is the determinedness index i_L* of the maximal tunnel set L̃_∞(X).
     """
-    Ah = sys.hold_matrix
-    base = _tunnel_base(sys)
-
-    def step(L: Polytope) -> Polytope:
-        return base & sys.tighten(L).preimage(Ah)
-
-    seq = _iterate("tunnel sets L_i(X)", base, step, max_iter, progress, stop=stop)
+    dyn = exact_hold_dynamics(sys)
+    seq = _iterate("tunnel sets L_i(X)", dyn.base, lambda L: _hold_once(dyn, L), max_iter, progress, stop=stop)
     return replace(seq, name="tunnel sets L_i(X)")
 
 
 def tunnel_set(sys: ConstrainedSystem, i: int) -> Polytope:
     """L̃_i(X): hold the last applied input, x(t+1..t+i) ∈ X for all disturbances."""
-    _check_index(i, "i")
+    check_index(i, "i")
     return tunnel_sets(sys, max_iter=i, stop=i).at(i)
-
-
-def _free_input_augmented(sys: ConstrainedSystem):
-    n, m = sys.n, sys.m
-    Az = np.block([[sys.A, sys.B], [np.zeros((m, n)), np.eye(m)]])
-    Ez = None if sys.E is None else np.vstack([sys.E, np.zeros((m, sys.E.shape[1]))])
-    return Az, Ez, _product(sys.X, sys.U)
 
 
 def tunnel_sets_free_input(
@@ -511,8 +530,9 @@ def tunnel_sets_free_input(
     memory; when the state stores u(t-1) the projections equal K̃_1(X, L̃_{i-1}(X)) =
     X̃_F(X, 1, i) for i >= 1.
     """
-    Az, Ez, Xz = _free_input_augmented(sys)
-    seq = positively_invariant_sets(Az, Xz, max_iter, E=Ez, W=sys.W, progress=progress, stop=stop)
+    dyn = free_hold_dynamics(sys)
+    seq = _iterate("positively invariant sets O_i(X)", dyn.base, lambda O: _hold_once(dyn, O), max_iter, progress,
+                   stop=stop)
     n = sys.n
     proj = tuple(Polytope.empty(n) if O.is_empty() else O.project(range(n)) for O in seq.sets)
     return SetSequence("tunnel sets with a free held input (lemma 3.2.1)", proj, seq.converged, seq.index, max_iter)
@@ -520,17 +540,8 @@ def tunnel_sets_free_input(
 
 def tunnel_set_free_input(sys: ConstrainedSystem, i: int) -> Polytope:
     """∃ u ∈ U held for i steps keeping x(t..t+i) ∈ X: the i-th set of :func:`tunnel_sets_free_input`."""
-    _check_index(i, "i")
-    Az, Ez, Xz = _free_input_augmented(sys)
-    O = positively_invariant_sets(Az, Xz, max_iter=i, E=Ez, W=sys.W, stop=i).at(i)
-    if O.is_empty():
-        return Polytope.empty(sys.n)
-    return O.project(range(sys.n))
-
-
-def _check_index(i: int, name: str) -> None:
-    if int(i) != i or i < 0:
-        raise ModelError(f"{name} must be a non-negative integer, got {i}")
+    check_index(i, "i")
+    return tunnel_sets_free_input(sys, max_iter=i, stop=i).at(i)
 
 
 # ---------------------------------------------------------------------------------------
@@ -538,92 +549,54 @@ def _check_index(i: int, name: str) -> None:
 # ---------------------------------------------------------------------------------------
 
 
-class FeasibilitySets:
+class FeasibilitySets(FeasibilityRecursion[Polytope]):
     """Cached tunnel sets L̃_i and feasibility sets X̃_F(X, Nu, N2) of one system.
 
     X̃_F(X, Nu, N2) = K̃_Nu(X, L̃_{N2-Nu}(X)) (theorem 3.3.1) is computed as
     K̃_1(X, X̃_F(X, Nu-1, N2-1)) and memoised, so scanning horizons (algorithms 4–5, the
-    persistent test) reuses every set. N1 plays no role (section 3.3.1).
+    persistent test) reuses every set. N1 plays no role (section 3.3.1). ``reading``
+    (:class:`~rtctl.certify.feasibility.Reading`): ``"exact"`` holds the stored input u(t-1)
+    (the Nu-move MPC's own feasible set, the default), ``"thesis"`` lemma 3.2.1's free held
+    input composed as in fig. 3.1. The recursions are those of
+    :class:`~rtctl.certify.feasibility.FeasibilityRecursion`, shared with PWA systems.
     """
 
-    def __init__(self, sys: ConstrainedSystem, *, progress: Progress | None = None, max_iter: int = MAX_ITER):
-        sys._memory()
+    kind = "LTI sets"
+
+    def __init__(self, sys: ConstrainedSystem, *, progress: Progress | None = None, max_iter: int = MAX_ITER,
+                 reading: Reading | str = Reading.EXACT):
+        super().__init__(reading=reading, progress=progress, max_iter=max_iter)
+        if self.reading is Reading.EXACT:
+            sys._memory()
         self.sys = sys
-        self.max_iter = int(max_iter)
-        self._progress = progress or _quiet
-        self._tunnels: list[Polytope] = []
-        self._tunnel_index: int | None = None
-        self._xf: dict[tuple[int, int], Polytope] = {}
 
-    # -- tunnel sets -------------------------------------------------------------------------
-    def tunnel(self, i: int) -> Polytope:
-        """L̃_i(X)."""
-        _check_index(i, "i")
-        if not self._tunnels:
-            self._tunnels.append(_tunnel_base(self.sys).remove_redundancy())
-        if self._tunnel_index is not None and i > self._tunnel_index:
-            return self._tunnels[self._tunnel_index]
-        Ah = self.sys.hold_matrix
-        base = self._tunnels[0]
-        while len(self._tunnels) <= i:
-            k = len(self._tunnels) - 1
-            nxt = (base & self.sys.tighten(self._tunnels[-1]).preimage(Ah)).remove_redundancy()
-            if nxt.equals(self._tunnels[-1], CONVERGENCE_TOL):
-                self._tunnel_index = k
-                self._progress(f"tunnel sets: L_{k + 1} = L_{k}, i_L* = {k}")
-                return self._tunnels[k]
-            self._tunnels.append(nxt)
-            self._progress(f"tunnel set L_{k + 1}: {nxt.n_constraints} facets")
-        return self._tunnels[i]
+    def _hold_dynamics(self, reading: Reading) -> HoldDynamics:
+        return exact_hold_dynamics(self.sys) if reading is Reading.EXACT else free_hold_dynamics(self.sys)
 
-    def tunnel_sequence(self, max_iter: int | None = None) -> SetSequence:
-        """L̃_0, L̃_1, ... until convergence (i_L*) or ``max_iter`` (default: the instance cap)."""
-        cap = self.max_iter if max_iter is None else int(max_iter)
-        if self._tunnel_index is None:
-            self.tunnel(cap + 1)  # computes up to L_{cap+1} or stops at convergence
-        if self._tunnel_index is not None and self._tunnel_index <= cap:
-            return SetSequence("tunnel sets L_i(X)", tuple(self._tunnels[: self._tunnel_index + 1]), True,
-                               self._tunnel_index, cap)
-        return SetSequence("tunnel sets L_i(X)", tuple(self._tunnels[: cap + 1]), False, None, cap)
+    def _collect(self, pieces: list[Polytope], dim: int, *, disjoint: bool) -> Polytope:
+        if not pieces:
+            return Polytope.empty(dim)
+        if len(pieces) != 1:
+            raise ModelError(f"an LTI set recursion produced {len(pieces)} pieces (expected one polytope)")
+        return pieces[0].remove_redundancy()
 
-    # -- feasibility sets --------------------------------------------------------------------
-    def feasibility(self, Nu: int, N2: int) -> Polytope:
-        """X̃_F(X, Nu, N2) = K̃_Nu(X, L̃_{N2-Nu}(X)) (theorem 3.3.1); X̃_F(X, 0, N) = L̃_N(X)."""
-        _check_index(Nu, "Nu")
-        _check_index(N2, "N2")
-        if Nu > N2:
-            raise ModelError(f"control horizon Nu = {Nu} exceeds prediction horizon N2 = {N2}")
-        gap = N2 - Nu
-        if self._tunnel_index is not None:
-            gap = min(gap, self._tunnel_index)
-        key = (Nu, gap)
-        if key in self._xf:
-            return self._xf[key]
-        if Nu == 0:
-            P = self.tunnel(gap)
-        else:
-            prev = self.feasibility(Nu - 1, Nu - 1 + gap)
-            P = pre_set(self.sys, prev, within=self.sys.X).remove_redundancy()
-            self._progress(f"feasibility set X_F(X, {Nu}, {Nu + gap}) = K_{Nu}(X, L_{gap}): "
-                           f"{P.n_constraints} facets")
-        self._xf[key] = P
-        return P
+    def _members(self, s: Polytope) -> tuple[Polytope, ...]:
+        return (s,)
 
-    def controllable_to_tunnel_limit(self, max_iter: int | None = None) -> SetSequence:
-        """K̃_i(X, L̃_∞(X)), i = 0, 1, ... with its determinedness index i_K* (algorithm 4)."""
-        cap = self.max_iter if max_iter is None else int(max_iter)
-        i_L = self.tunnel_sequence().index
-        if i_L is None:
-            raise NotFinitelyDetermined(f"K_i(X, L_inf) needs L_inf: {self.tunnel_sequence().message}")
-        sets = [self.feasibility(0, i_L)]
-        for i in range(cap):
-            nxt = self.feasibility(i + 1, i + 1 + i_L)
-            if nxt.equals(sets[-1], CONVERGENCE_TOL):
-                return SetSequence("controllable sets K_i(X, L_inf)", tuple(sets), True, i, cap)
-            sets.append(nxt)
-        return SetSequence("controllable sets K_i(X, L_inf)", tuple(sets), False, None, cap)
+    def _same(self, new: Polytope, old: Polytope, *, nested: bool) -> bool:
+        return new.equals(old, CONVERGENCE_TOL)
+
+    def _pre(self, target: Polytope) -> Polytope:
+        return pre_set(self.sys, target, within=self.sys.X).remove_redundancy()
+
+    def _describe(self, s: Polytope) -> str:
+        return f"{s.n_constraints} facets"
+
+    def _sequence(self, name, sets, converged, index, cap) -> SetSequence:
+        return SetSequence(name, sets, converged, index, cap)
 
 
-def feasibility_set(sys: ConstrainedSystem, Nu: int, N2: int, *, progress: Progress | None = None) -> Polytope:
+def feasibility_set(sys: ConstrainedSystem, Nu: int, N2: int, *, progress: Progress | None = None,
+                    reading: Reading | str = Reading.EXACT) -> Polytope:
     """Robust feasibility set X̃_F(X, Nu, N2) = K̃_Nu(X, L̃_{N2-Nu}(X)) (theorem 3.3.1)."""
-    return FeasibilitySets(sys, progress=progress).feasibility(Nu, N2)
+    return FeasibilitySets(sys, progress=progress, reading=reading).feasibility(Nu, N2)

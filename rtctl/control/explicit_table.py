@@ -32,7 +32,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from rtctl.certify.polytope import Polytope
+from rtctl.geometry.polytope import Polytope
 from rtctl.control.epsac import Constraints, EPSACConfig, Horizons
 from rtctl.control.iomodel import IOModel
 from rtctl.control.mpqp import MPQPOptions, MPQPProblem, MPQPProgress, MPQPSolution, solve_mpqp

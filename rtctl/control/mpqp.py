@@ -42,7 +42,7 @@ import scipy.linalg as sla
 from scipy.optimize import nnls
 from scipy.spatial import ConvexHull, QhullError
 
-from rtctl.certify.polytope import Polytope
+from rtctl.geometry.polytope import Polytope
 from rtctl.control.qp import ActiveSetQP
 from rtctl.errors import ModelError, SolverError
 

@@ -39,7 +39,7 @@ from rtctl.certify.pwa import (
     persistent_feasibility,
     pwa_invariant_subset,
 )
-from rtctl.certify.union import PolytopeUnion
+from rtctl.geometry.union import PolytopeUnion
 
 AXES = ("y(t) [m]", "y(t-1) [m]", "u(t-1) [N]")
 

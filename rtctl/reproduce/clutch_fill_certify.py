@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from rtctl.certify.algorithm10 import certify_io_model
-from rtctl.certify.polytope import Polytope
+from rtctl.geometry.polytope import Polytope
 from rtctl.certify.recursive import closed_loop_dynamics, invariant_subset
 from rtctl.control.epsac import Constraints, EPSACConfig, Horizons, Penalty
 from rtctl.control.explicit_table import build_table
@@ -140,7 +140,7 @@ def _slice(P: Polytope, u1: float) -> Polytope:
 
 def _plot(table, inv, out_dir: Path) -> list[str]:
     from rtctl.certify.plot import plot_polytopes
-    from rtctl.certify.union import PolytopeUnion
+    from rtctl.geometry.union import PolytopeUnion
 
     u_ss = SETPOINT / IOModel(**MODEL).dc_gain()
     XF = table.feasible_set
