@@ -114,7 +114,7 @@ GRAPH = _graph()
 def test_the_walk_sees_the_known_edges():
     """The walker itself: edges that exist in the source are found (module level, deferred)."""
     assert "rtctl.geometry.polytope" in GRAPH["rtctl.control.mpqp"]
-    assert "rtctl.control.mpqp" in GRAPH["rtctl.certify.pwa"]  # imported inside a function
+    assert "rtctl.control.mpqp" in GRAPH["rtctl.certify.pwa_mpc"]  # imported inside a function
     assert "rtctl.geometry.polytope" in GRAPH["rtctl.geometry"]  # package __init__ re-export
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 

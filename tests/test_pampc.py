@@ -270,3 +270,33 @@ def test_bad_input_names_the_parameter():
         PAMPC(M0, cfg(tunnel=TunnelConfig(enabled=True)))
     with pytest.raises(ModelError, match="B has zeros"):
         input_disturbance_filter(M0, TunnelConfig(enabled=True, unstable_zeros=UnstableZeros.ERROR))
+
+
+# -- issue 12: the literal rule by default, a frozen offline Λ refused ------------------------
+def test_literal_penalty_limit_rule_is_the_default():
+    assert cfg().rule is LimitRule.LITERAL
+    G = step_matrix(M_INT, HZ)
+    E = np.linspace(0.3, 0.5, HZ.n_pred)
+    a = adapt_penalty(G.T @ G, G.T @ E, np.full(HZ.Nu, 1e-6), 0.0, np.full(HZ.Nu, LO), np.full(HZ.Nu, HI))
+    b = adapt_penalty(G.T @ G, G.T @ E, np.full(HZ.Nu, 1e-6), 0.0, np.full(HZ.Nu, LO), np.full(HZ.Nu, HI),
+                      rule=LimitRule.LITERAL)
+    np.testing.assert_array_equal(a.lam, b.lam)
+
+
+def test_offline_penalty_refuses_a_frozen_controller():
+    """At w = 0.56 cm (u_ss = 2.84 V, just under u_max) the carried-over Λ of the first
+    repetition has λ1 at the cap: the second repetition never moves the input and so needs
+    no adaptation. That is a frozen controller, refused with the capped entries named."""
+    n = 100
+    w = np.full(n, 0.56)
+    c = cfg(variant=PenaltyVariant.OFFLINE)
+    off = offline_penalty(M_INT, c, w)
+    assert not off.converged and off.frozen
+    assert 1 in off.capped_entries and off.lam[0] >= c.lam_max
+    assert "frozen" in off.reason and "λ1" in off.reason
+    # second computation: the frozen Λ as a fixed controller really leaves u at 0 for ever
+    _, u, _ = simulate_nominal(M_INT, PAMPC(M_INT, cfg(variant=PenaltyVariant.FIXED, lam_fixed=tuple(off.lam))), w)
+    assert np.max(np.abs(u)) < 1e-6 * (HI - LO)
+    # and a setting that moves is not refused
+    ok = offline_penalty(M_INT, c, np.full(n, 0.3))
+    assert ok.converged and not ok.frozen and ok.lam[0] < c.lam_max

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rtctl.certify.certificates import Certificate, persistent_feasibility
+from rtctl.certify.feasibility import Reading
 from rtctl.geometry.polytope import Polytope
 from rtctl.certify.sets import MAX_ITER, ConstrainedSystem, FeasibilitySets, Progress, output_admissible_set, with_input_memory
 from rtctl.control.iomodel import IOModel
@@ -107,14 +108,17 @@ def certify_io_model(
     compute_indices: bool = True,
     max_iter: int = MAX_ITER,
     progress: Progress | None = None,
+    reading: Reading | str = Reading.EXACT,
 ) -> Algorithm10Result:
     """Algorithm 10: certify the MPC (Nu, N2) of ``model`` under the given bounds.
 
     ``gamma`` > 0 bounds an additive output disturbance |n(t)| <= γ (robust certificate of
     lemma 3.3.1; the MPC is then assumed to use the tightened output constraints).
+    ``reading`` selects the tunnel set (:class:`~rtctl.certify.feasibility.Reading`): the
+    exact feasible set of the controller (default) or the thesis's fig. 3.1 composition.
     """
     sys, real = io_constrained_system(model, u_bounds=u_bounds, y_bounds=y_bounds, gamma=gamma)
-    F = FeasibilitySets(sys, progress=progress, max_iter=max_iter)
+    F = FeasibilitySets(sys, progress=progress, max_iter=max_iter, reading=reading)
     kind = "robust-persistent" if gamma > 0 else "persistent"
     bounded = sys.X.is_bounded() and sys.U.is_bounded() and not sys.X.is_empty()
     cert = persistent_feasibility(

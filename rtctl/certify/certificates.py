@@ -16,6 +16,12 @@ with a predecessor state, first move and disturbance found by LP.
 A certificate is never issued for an empty or unbounded constraint set or an empty feasible
 set: those give ``certified=False`` with the reason (proposition 3.3.1 needs a bounded X̃_F
 for practical stability).
+
+The sets come from a :class:`~rtctl.certify.sets.FeasibilitySets` cache in either reading
+(``exact``: the controller's own feasible set; ``thesis``: fig. 3.1 with lemma 3.2.1's free
+held input); the certificate records which. A failed test also carries the size of its
+violating set and a simulation check of it (:mod:`rtctl.certify.violation`): a test that fails
+only on a negligible sliver says so (``fails_only_on_sliver``) and stays failed.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linprog
 
-from rtctl.geometry.polytope import Polytope
+from rtctl.certify.held_input import free_moves, lti_feasible
 from rtctl.certify.sets import (
     MAX_ITER,
     ConstrainedSystem,
@@ -34,9 +40,12 @@ from rtctl.certify.sets import (
     Progress,
     reach_set,
 )
+from rtctl.certify.violation import ViolationReport, assess_violation
 from rtctl.errors import ModelError, SolverError
+from rtctl.geometry.polytope import Polytope
+from rtctl.geometry.union import regiondiff
 
-__all__ = ["Certificate", "Counterexample", "persistent_feasibility", "subset_counterexample"]
+__all__ = ["Certificate", "Counterexample", "assess_lti_violation", "persistent_feasibility", "subset_counterexample"]
 
 #: A left-side point counts as outside X_F when it violates a facet by more than this distance.
 VIOLATION_TOL: float = 1e-6
@@ -98,10 +107,17 @@ class Certificate:
     lhs: Polytope | None = None
     counterexample: Counterexample | None = None
     state_names: tuple[str, ...] = ()
+    reading: str = "exact"
+    violation: ViolationReport | None = None
 
     @property
     def horizons(self) -> tuple[int, int]:
         return (self.Nu, self.N2)
+
+    @property
+    def fails_only_on_sliver(self) -> bool:
+        """Failed, but only on a negligible violating set with no simulated counterexample."""
+        return bool(not self.certified and self.violation is not None and self.violation.fails_only_on_sliver)
 
     def summary(self) -> dict:
         """JSON-serialisable summary (no polytopes)."""
@@ -115,6 +131,9 @@ class Certificate:
             "indices": dict(self.indices),
             "state_names": list(self.state_names),
             "counterexample": None if self.counterexample is None else self.counterexample.as_dict(),
+            "reading": self.reading,
+            "violation": None if self.violation is None else self.violation.as_dict(),
+            "fails_only_on_sliver": self.fails_only_on_sliver,
         }
 
 
@@ -225,6 +244,7 @@ def persistent_feasibility(
     max_iter: int = MAX_ITER,
     progress: Progress | None = None,
     kind: str | None = None,
+    assess: bool = True,
 ) -> Certificate:
     """Test (robust) persistent feasibility of the MPC with horizons Nu, N2 (theorem 3.3.6).
 
@@ -242,8 +262,10 @@ def persistent_feasibility(
     test = "corollary 3.3.2" if Nu == 1 else "theorem 3.3.6"
     names = tuple(sys.state_names)
 
+    reading = sets.reading.value if sets is not None else "exact"
+
     def refuse(reason: str, **kw) -> Certificate:
-        return Certificate(kind, Nu, N2, False, reason, test, state_names=names, **kw)
+        return Certificate(kind, Nu, N2, False, reason, test, state_names=names, reading=reading, **kw)
 
     if sys.X.is_empty():
         return refuse("the state constraint set X is empty")
@@ -282,10 +304,36 @@ def persistent_feasibility(
     if cx is None:
         return Certificate(kind, Nu, N2, True,
                            f"R(X_F({Nu},{N2})) ∩ X_F({Nu - 1},{N2 - 1}) ⊆ X_F({Nu},{N2}) ({test})",
-                           test, volumes, indices, XF, XF, XFn, lhs, None, names)
+                           test, volumes, indices, XF, XF, XFn, lhs, None, names, reading)
     pt, viol, facet = cx
     pred = _predecessor(sys, XF, pt)
     ce = Counterexample(pt, viol, facet, *(pred if pred is not None else (None, None, None)))
+    report = assess_lti_violation(sys, F, Nu, N2, lhs, XF, extra=(pt,)) if assess else None
     return Certificate(kind, Nu, N2, False,
                        f"subset test failed: a reachable successor state lies {viol:.3g} outside X_F({Nu},{N2})",
-                       test, volumes, indices, None, XF, XFn, lhs, ce, names)
+                       test, volumes, indices, None, XF, XFn, lhs, ce, names, reading, report)
+
+
+def assess_lti_violation(sys: ConstrainedSystem, F: FeasibilitySets, Nu: int, N2: int, lhs: Polytope,
+                         XF: Polytope, *, extra=()) -> ViolationReport:
+    """Size of lhs minus X_F and its held-input simulation (:mod:`rtctl.certify.violation`).
+
+    A sampled x_next survives when the predecessor LP finds x ∈ X_F, u ∈ U with
+    A x + B u = x_next, the tail X_F(Nu−1, N2−1) is feasible from x_next and X_F(Nu, N2) is
+    not, both decided by :func:`~rtctl.certify.held_input.lti_feasible` with the constraints
+    relaxed by the report's ``simulation_tol``. Robust systems (additive W) have no single
+    simulated trajectory: their report has no simulation check.
+    """
+    pieces = [(P, None) for P in regiondiff(lhs, [XF])]
+    XF_radius = float(XF.chebyshev_ball()[1])
+    if sys.robust:
+        return assess_violation(pieces, XF.volume(), XF_radius, None)
+    q, q_tail = free_moves(Nu, N2, F.reading), free_moves(Nu - 1, N2 - 1, F.reading)
+
+    def survives(x_next: np.ndarray, _ctx, tol: float) -> bool:
+        if _predecessor(sys, XF, x_next) is None:
+            return False
+        tail = lti_feasible(sys.A, sys.B, sys.X, sys.U, x_next, q_tail, N2 - 1, S=sys.u_memory, tol=tol)
+        return tail and not lti_feasible(sys.A, sys.B, sys.X, sys.U, x_next, q, N2, S=sys.u_memory, tol=tol)
+
+    return assess_violation(pieces, XF.volume(), XF_radius, survives, extra_points=[(p, None) for p in extra])

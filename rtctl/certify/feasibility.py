@@ -125,18 +125,25 @@ class FeasibilityRecursion(Generic[S]):
 
     kind: str = "feasibility sets"
 
-    def __init__(self, *, reading: Reading | str = Reading.EXACT, progress: Progress | None = None, max_iter: int = 100):
+    def __init__(self, *, reading: Reading | str = Reading.EXACT, progress: Progress | None = None,
+                 max_iter: int = 100, thesis_route: str = "lifted", exact: FeasibilityRecursion | None = None):
         try:
             self.reading = Reading(reading)
         except ValueError:
             raise ModelError(f"reading must be one of {[r.value for r in Reading]}, got {reading!r}") from None
+        if thesis_route not in ("lifted", "one_move"):
+            raise ModelError(f"thesis_route must be 'lifted' or 'one_move', got {thesis_route!r}")
+        if exact is not None and exact.reading is not Reading.EXACT:
+            raise ModelError("exact= must be a cache of the exact reading")
+        self.thesis_route = thesis_route
         self.max_iter = int(max_iter)
         self._progress = progress or _quiet
         self._dyn: HoldDynamics | None = None
         self._levels: list = []  # S_0, S_1, ... in the recursion space
-        self._tunnels: list = []  # L_0, L_1, ... (projections of the levels for THESIS)
+        self._proj: dict[int, S] = {}  # L_i: the projections of the levels (THESIS), computed on demand
         self._tunnel_index: int | None = None
         self._xf: dict[tuple[int, int], S] = {}
+        self._exact = exact
 
     # -- hooks -----------------------------------------------------------------------------
     def _hold_dynamics(self, reading: Reading) -> HoldDynamics:
@@ -181,18 +188,39 @@ class FeasibilityRecursion(Generic[S]):
         pieces = [P.project(dims) for P in self._members(level) if not P.is_empty()]
         return self._collect(pieces, len(dims), disjoint=False)
 
+    @property
+    def _one_move(self) -> bool:
+        return self.reading is Reading.THESIS and self.thesis_route == "one_move"
+
     # -- tunnel sets -------------------------------------------------------------------------
     def tunnel(self, i: int) -> S:
-        """L_i(X) of this reading (L_i* for i >= i_L* once the recursion has converged)."""
+        """L_i(X) of this reading (L_i* for i >= i_L* once the recursion has converged).
+
+        THESIS reading, ``thesis_route="one_move"``: L_0 = X and L_i = K_1(X, L_{i−1}) of the
+        exact reading (one free move held for i steps is one free move followed by the stored
+        input held for i − 1 steps), without the lifted recursion and its index.
+        """
         check_index(i, "i")
+        if self._one_move:
+            if i not in self._proj:
+                if self._exact is None:
+                    self._exact = self._exact_companion()
+                self._proj[i] = (self._state_set() if i == 0 else self._pre(self._exact.tunnel(i - 1)))
+                self._progress(f"{self.kind}: tunnel set L_{i} (free held input, via K_1(X, L_{i - 1}) exact): "
+                               f"{self._describe(self._proj[i])}")
+            return self._proj[i]
+        self._advance(i)
+        k = i if self._tunnel_index is None else min(i, self._tunnel_index)
+        if k not in self._proj:
+            self._proj[k] = self._project(self._levels[k])
+        return self._proj[k]
+
+    def _advance(self, i: int) -> None:
+        """Compute the levels S_0..S_i, or until the recursion converges."""
         dyn = self.hold_dynamics
         if not self._levels:
-            S0 = self._collect([dyn.base], dyn.base.dim, disjoint=True)
-            self._levels.append(S0)
-            self._tunnels.append(self._project(S0))
-        if self._tunnel_index is not None and i > self._tunnel_index:
-            return self._tunnels[self._tunnel_index]
-        while len(self._tunnels) <= i:
+            self._levels.append(self._collect([dyn.base], dyn.base.dim, disjoint=True))
+        while self._tunnel_index is None and len(self._levels) <= i:
             k = len(self._levels) - 1
             prev = self._levels[-1]
             # pieces of one map are preimages of disjoint pieces, and the regions of the maps
@@ -201,21 +229,29 @@ class FeasibilityRecursion(Generic[S]):
             if self._same(nxt, prev, nested=True):
                 self._tunnel_index = k
                 self._progress(f"{self.kind}: tunnel sets L_{k + 1} = L_{k}, i_L* = {k} ({self.reading.value} reading)")
-                return self._tunnels[k]
+                return
             self._levels.append(nxt)
-            self._tunnels.append(self._project(nxt))
-            self._progress(f"{self.kind}: tunnel set L_{k + 1}: {self._describe(self._tunnels[-1])}")
-        return self._tunnels[i]
+            self._progress(f"{self.kind}: tunnel level S_{k + 1}: {self._describe(nxt)}")
 
     def tunnel_sequence(self, max_iter: int | None = None):
         """L_0, L_1, ... until convergence (i_L*) or ``max_iter`` (default: the instance cap)."""
+        if self._one_move:
+            raise ModelError("the determinedness index of the free-input tunnel sets needs thesis_route='lifted'")
         cap = self.max_iter if max_iter is None else int(max_iter)
         name = "tunnel sets L_i(X)" if self.reading is Reading.EXACT else "tunnel sets with a free held input (lemma 3.2.1)"
-        if self._tunnel_index is None:
-            self.tunnel(cap + 1)  # computes up to L_{cap+1} or stops at convergence
+        self._advance(cap + 1)  # computes up to S_{cap+1} or stops at convergence
         if self._tunnel_index is not None and self._tunnel_index <= cap:
-            return self._sequence(name, tuple(self._tunnels[: self._tunnel_index + 1]), True, self._tunnel_index, cap)
-        return self._sequence(name, tuple(self._tunnels[: cap + 1]), False, None, cap)
+            sets = tuple(self.tunnel(k) for k in range(self._tunnel_index + 1))
+            return self._sequence(name, sets, True, self._tunnel_index, cap)
+        return self._sequence(name, tuple(self.tunnel(k) for k in range(cap + 1)), False, None, cap)
+
+    def _exact_companion(self) -> FeasibilityRecursion:
+        """A cache of the exact reading for the same system (the ``one_move`` route)."""
+        raise NotImplementedError
+
+    def _state_set(self) -> S:
+        """X as a set of the subclass's type."""
+        raise NotImplementedError
 
     # -- feasibility sets --------------------------------------------------------------------
     def feasibility(self, Nu: int, N2: int) -> S:

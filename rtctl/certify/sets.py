@@ -557,18 +557,30 @@ class FeasibilitySets(FeasibilityRecursion[Polytope]):
     persistent test) reuses every set. N1 plays no role (section 3.3.1). ``reading``
     (:class:`~rtctl.certify.feasibility.Reading`): ``"exact"`` holds the stored input u(t-1)
     (the Nu-move MPC's own feasible set, the default), ``"thesis"`` lemma 3.2.1's free held
-    input composed as in fig. 3.1. The recursions are those of
-    :class:`~rtctl.certify.feasibility.FeasibilityRecursion`, shared with PWA systems.
+    input composed as in fig. 3.1 (``thesis_route``: the lifted recursion of lemma 3.2.1, or
+    ``"one_move"`` through the exact reading's sets, optionally the cache ``exact``). The
+    recursions are those of :class:`~rtctl.certify.feasibility.FeasibilityRecursion`, shared
+    with PWA systems.
     """
 
     kind = "LTI sets"
 
     def __init__(self, sys: ConstrainedSystem, *, progress: Progress | None = None, max_iter: int = MAX_ITER,
-                 reading: Reading | str = Reading.EXACT):
-        super().__init__(reading=reading, progress=progress, max_iter=max_iter)
-        if self.reading is Reading.EXACT:
+                 reading: Reading | str = Reading.EXACT, thesis_route: str = "lifted",
+                 exact: FeasibilitySets | None = None):
+        super().__init__(reading=reading, progress=progress, max_iter=max_iter, thesis_route=thesis_route,
+                         exact=exact)
+        if self.reading is Reading.EXACT or thesis_route == "one_move":
             sys._memory()
+        if exact is not None and exact.sys is not sys:
+            raise ModelError("the exact-reading cache belongs to another system")
         self.sys = sys
+
+    def _exact_companion(self) -> FeasibilitySets:
+        return FeasibilitySets(self.sys, progress=self._progress, max_iter=self.max_iter)
+
+    def _state_set(self) -> Polytope:
+        return self.sys.X.remove_redundancy()
 
     def _hold_dynamics(self, reading: Reading) -> HoldDynamics:
         return exact_hold_dynamics(self.sys) if reading is Reading.EXACT else free_hold_dynamics(self.sys)

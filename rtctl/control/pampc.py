@@ -20,7 +20,9 @@ Variants (remark 4.2.1), ``PenaltyVariant``:
 
 * ``OFFLINE`` — Λ is carried over from one sample to the next (and from one repetition to the
   next); :func:`offline_penalty` repeats the nominal task on the model until a repetition
-  needs no adaptation, giving the fixed Λ of the repetitive nominal use.
+  needs no adaptation, giving the fixed Λ of the repetitive nominal use — unless that Λ
+  freezes the controller (λ_1 at the cap: the input never moves, so nothing is ever
+  violated), which is refused as not converged.
 * ``ONLINE`` — Λ is re-initialised to ``lam_init`` at every sample and adapted online
   (unknown disturbances, model error).
 * ``FIXED`` — no adaptation: the linear controller with ``lam_fixed`` (constraints are only
@@ -81,7 +83,8 @@ class LimitRule(str, enum.Enum):
     """The value a violated move Δu_v is fixed to (step 3 of section 4.2).
 
     With constraints on the absolute input, the limit of Δu_v is u_bound - u(t+v-2|t), and
-    u(t+v-2|t) itself moves when eq. 4.5 re-solves the other moves.
+    u(t+v-2|t) itself moves when eq. 4.5 re-solves the other moves. ``LITERAL`` is the
+    thesis's rule read as printed (eq. 4.5–4.6) and the default; ``CONSISTENT`` is a variant.
     """
 
     LITERAL = "literal"  # limit evaluated at the current iterate (re-checked next iteration)
@@ -125,7 +128,7 @@ class PAMPCConfig:
     lam_max: float = 1e12  # stands in for the "infinite penalty" of theorem 4.2.1
     max_iter: int = 1000  # adaptation iterations per sample (then clip, flagged)
     tol: float = 1e-9  # constraint tolerance in input units
-    rule: LimitRule = LimitRule.CONSISTENT
+    rule: LimitRule = LimitRule.LITERAL  # the thesis's rule (eq. 4.5-4.6 as printed)
     tunnel: TunnelConfig = field(default_factory=TunnelConfig)
 
     def __post_init__(self):
@@ -281,7 +284,7 @@ def adapt_penalty(
     follows from eq. 4.6. The value Δu_v is fixed to depends on ``rule`` (:class:`LimitRule`).
     Real-time safe (Nu x Nu solves only).
     """
-    rule = LimitRule.CONSISTENT if rule is None else LimitRule(rule)
+    rule = LimitRule.LITERAL if rule is None else LimitRule(rule)
     nu = GtG.shape[0]
     lam = np.array(lam0, dtype=float).copy()
     dU = np.linalg.solve(GtG + np.diag(lam), GtE)  # eq. 4.2
@@ -455,11 +458,16 @@ def constant_kernel(ud_history: np.ndarray, Nu: int) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 @dataclass
 class OfflinePenalty:
+    """The outcome of :func:`offline_penalty`; ``lam`` is a result only when ``converged``."""
+
     lam: np.ndarray  # the Λ that needs no further adaptation (supremum of the adaptations)
     repetitions: int
-    converged: bool  # the last repetition needed no adaptation
+    converged: bool  # the last repetition needed no adaptation and the controller is not frozen
     first_sample_trace: np.ndarray  # Λ within the first sampling interval of repetition 1
     lam_history: np.ndarray  # Λ after each sample of repetition 1 (samples, Nu)
+    frozen: bool = False  # with this Λ the repetition's input never moves: refused
+    capped_entries: tuple[int, ...] = ()  # 1-based indices v of λ_v at lam_max
+    reason: str = ""
 
 
 def simulate_nominal(model: IOModel, controller, w: Sequence[float]) -> tuple[np.ndarray, np.ndarray, list]:
@@ -484,24 +492,46 @@ def simulate_nominal(model: IOModel, controller, w: Sequence[float]) -> tuple[np
     return y, u, steps
 
 
-def offline_penalty(model: IOModel, config: PAMPCConfig, w: Sequence[float], max_repetitions: int = 20) -> OfflinePenalty:
+def offline_penalty(model: IOModel, config: PAMPCConfig, w: Sequence[float], max_repetitions: int = 20,
+                    *, frozen_tol: float = 1e-6) -> OfflinePenalty:
     """Repeat the nominal task (set-point profile ``w`` from rest) with Λ carried over until
-    a repetition needs no adaptation; return that Λ (remark 4.2.1, first variation)."""
+    a repetition needs no adaptation; return that Λ (remark 4.2.1, first variation).
+
+    A Λ under which the repetition's applied input never leaves its initial value (by more
+    than ``frozen_tol`` times the input range) while the set-point asks for a move is a
+    *frozen* controller — typically λ_1 at ``lam_max``, so Δu(t|t) ≈ 0 for ever. It needs no
+    adaptation because it never acts; it is refused: ``converged=False``, ``frozen=True``,
+    the entries at the cap named in ``capped_entries`` and ``reason``.
+    """
     cfg = replace(config, variant=PenaltyVariant.OFFLINE)
+    w = np.asarray(w, dtype=float)
     lam = cfg.initial_lam()
     first_trace = np.zeros((0, cfg.horizons.Nu))
     history = np.zeros((0, cfg.horizons.Nu))
     for rep in range(1, max_repetitions + 1):
         ctl = PAMPC(model, replace(cfg, lam_fixed=tuple(lam)))
-        _, _, steps = simulate_nominal(model, ctl, w)
+        _, u, steps = simulate_nominal(model, ctl, w)
         adapted = any(s.iterations > 0 for s in steps)
         if rep == 1:
             first_trace = steps[0].lam_trace
             history = np.array([s.lam for s in steps])
         lam = ctl.lam.copy()
         if not adapted:
-            return OfflinePenalty(lam, rep, True, first_trace, history)
-    return OfflinePenalty(lam, max_repetitions, False, first_trace, history)
+            capped = tuple(int(v) + 1 for v in np.flatnonzero(lam >= cfg.lam_max))
+            moves = float(np.max(np.abs(u - ctl._u0), initial=0.0))
+            frozen = bool(np.any(w != 0.0)) and moves <= frozen_tol * (cfg.u_max - cfg.u_min)
+            if frozen:
+                names = ", ".join(f"λ{v}" for v in capped) or "none"
+                reason = (f"frozen controller: with the carried-over Λ the repetition's input stays at "
+                          f"u = {ctl._u0:g} (max |Δ| = {moves:.3g}); entries at the cap lam_max = "
+                          f"{cfg.lam_max:g}: {names}")
+                return OfflinePenalty(lam, rep, False, first_trace, history, True, capped, reason)
+            reason = f"repetition {rep} needed no adaptation" + (
+                f" (entries at the cap: {', '.join(f'λ{v}' for v in capped)})" if capped else "")
+            return OfflinePenalty(lam, rep, True, first_trace, history, False, capped, reason)
+    capped = tuple(int(v) + 1 for v in np.flatnonzero(lam >= cfg.lam_max))
+    return OfflinePenalty(lam, max_repetitions, False, first_trace, history, False, capped,
+                          f"still adapting after {max_repetitions} repetitions")
 
 
 # --------------------------------------------------------------------------------------------

@@ -14,13 +14,21 @@ Keys:
   (corollary 5.4.3): certified iff algorithm 6 converged to a nonempty set verified invariant.
 * ``invariant_regions_1_4`` — number of regions of O^PWA(X_F^PWA) (the thesis's withheld value).
 
+``thesis_reading`` repeats the keys with the thesis's own reading of the set formulas:
+X_F^PWA(X,1,10) = K_1(X, L_9(X)) with lemma 3.2.1's tunnel set (a free input held constant),
+which is the feasible set of a controller with a second free move (our exact X_F(X,2,10));
+its tunnel sets come from the exact ones, L_i = K_1(X, L_{i-1}) (``thesis_route="one_move"``,
+checked against the lifted recursion in the tests). ``recursive_1_4`` and
+``invariant_regions_1_4`` do not depend on the reading (algorithm 6 runs on the explicit
+controller's own partition, no tunnel set). ``fails_only_on_sliver`` (both readings) flags a
+failed test whose violating set is negligible with no counterexample surviving simulation.
+
 ``details`` holds the discretisation check of (5.15) against our ZOH of (5.14), the
 persistent-test counterexample (checked a second way by simulating every held input on a
-fine grid), the literal reading of the thesis's set formulas (lemma 3.2.1's free held input,
-under which X_F(X,1,10) = K_1(X, L_9) is the feasible set of a controller with a second free
-move: our X_F(X,2,10), so the literal test is corollary 5.4.2 with Nu = 2), the explicit
-controller's statistics, the cross-check of its feasible set against X_F^PWA(X,1,4) from the
-set recursion, and timings (compile times).
+fine grid), the thesis reading checked on sampled states by simulation (mode sequences and
+LPs, :func:`rtctl.certify.held_input.pwa_feasible`), the explicit controller's statistics,
+the cross-check of its feasible set against X_F^PWA(X,1,4) from the set recursion, and
+timings (compile times).
 """
 
 from __future__ import annotations
@@ -39,6 +47,8 @@ from rtctl.certify.pwa import (
     persistent_feasibility,
     pwa_invariant_subset,
 )
+from rtctl.certify.feasibility import Reading
+from rtctl.certify.held_input import pwa_feasible
 from rtctl.geometry.union import PolytopeUnion
 
 AXES = ("y(t) [m]", "y(t-1) [m]", "u(t-1) [N]")
@@ -121,10 +131,14 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
     progress(f"persistent_1_10 = {cert.certified}: {cert.reason}")
 
     t = time.perf_counter()
-    progress("literal reading (free held input): corollary 5.4.2 with X_F(X,2,10) and X_F(X,1,9)")
-    lit = persistent_feasibility(sys, 2, 10, sets=fs)
-    timing["persistent_literal_s"] = round(time.perf_counter() - t, 3)
-    details["persistent_1_10_literal_lemma_3_2_1"] = lit.summary()
+    progress("thesis reading (free held input): corollary 5.4.2 with X_F(X,1,10) = K_1(X, L_9)")
+    ft = PWAFeasibilitySets(sys, progress=progress, reading=Reading.THESIS, exact=fs)
+    lit = persistent_feasibility(sys, 1, 10, sets=ft)
+    timing["persistent_thesis_reading_s"] = round(time.perf_counter() - t, 3)
+    details["persistent_1_10_thesis_reading"] = lit.summary()
+    t = time.perf_counter()
+    details["thesis_reading_check_by_simulation"] = simulate_membership(sys, ft.feasibility(1, 10), 2, 10)
+    timing["thesis_reading_check_s"] = round(time.perf_counter() - t, 3)
 
     # -- explicit PWA MPC, Nu = 1, N2 = 4, and its invariant subset ---------------------------
     t = time.perf_counter()
@@ -162,7 +176,7 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
     details["timing_s"] = timing
     details["notes"] = (
         "PWA sets hold the stored input u(t-1) in the tunnel part (rtctl.certify.sets convention); "
-        "the literal lemma-3.2.1 reading is reported separately. The explicit law is exact: cells whose "
+        "the thesis's lemma-3.2.1 reading is reported under thesis_reading. The explicit law is exact: cells whose "
         "multiplicity could not be resolved into polyhedra carry several laws and the cheapest is applied "
         "online; algorithm 6 keeps a point of such a cell only if every candidate keeps it inside."
     )
@@ -170,8 +184,33 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
         "persistent_1_10": bool(cert.certified),
         "recursive_1_4": bool(inv.certified),
         "invariant_regions_1_4": int(inv.n_regions) if inv.certified else None,
+        "fails_only_on_sliver": {"persistent_1_10": cert.fails_only_on_sliver},
+        "thesis_reading": {
+            "persistent_1_10": bool(lit.certified),
+            "recursive_1_4": bool(inv.certified),
+            "invariant_regions_1_4": int(inv.n_regions) if inv.certified else None,
+            "fails_only_on_sliver": {"persistent_1_10": lit.fails_only_on_sliver},
+            "violation_1_10": None if lit.violation is None else lit.violation.as_dict(),
+            "note": "recursive_1_4 and invariant_regions_1_4 are reading-independent (algorithm 6 on the "
+                    "explicit controller's partition)",
+        },
         "details": details,
     }
+
+
+def simulate_membership(sys, XF, q: int, N2: int, n_points: int = 40, seed: int = 3) -> dict:
+    """Sampled states of the bounding box of X: membership of XF against held-input simulation
+    (q free moves, mode sequences and LPs); disagreements are reported with their distance to
+    the boundary of XF (only states within round-off of it may disagree)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = sys.X.bounding_box()
+    X = rng.uniform(lo, hi, size=(n_points, sys.n))
+    inside = XF.contains(X, 1e-9)
+    sim = np.array([pwa_feasible(sys, x, q, N2, tol=1e-9) for x in X])
+    dist = np.array([min(float(np.max(P.A @ x - P.b)) for P in XF) if len(XF) else np.inf for x in X])
+    bad = inside != sim
+    return {"points": n_points, "inside": int(inside.sum()), "agree": int((~bad).sum()),
+            "disagreements_max_boundary_distance": float(np.max(np.abs(dist[bad]))) if bad.any() else None}
 
 
 def held_input_feasible_fixed(sys, x: np.ndarray, n_steps: int) -> bool:

@@ -28,6 +28,11 @@ Choices (the thesis does not state them):
 Keys: ``persistent`` (corollary 3.3.2 by algorithm 10), ``recursive`` (algorithm 6 on the
 closed loop (3.21) of the explicit law at w = 12 bar: certified or not), ``explicit_regions``
 and ``invariant_regions`` (regions of the table and of O(X_F), the withheld value).
+``thesis_reading`` repeats them with fig. 3.1's X_F(X,1,10) = K_1(X, L_9(X)) and lemma 3.2.1's
+free-held-input tunnel set; only ``persistent`` depends on the reading (the explicit table and
+algorithm 6 use the controller's own QP, no tunnel set). ``fails_only_on_sliver`` (both
+readings) flags a failed test whose violating set is negligible with no counterexample
+surviving simulation.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from rtctl.certify.algorithm10 import certify_io_model
+from rtctl.certify.feasibility import Reading
 from rtctl.geometry.polytope import Polytope
 from rtctl.certify.recursive import closed_loop_dynamics, invariant_subset
 from rtctl.control.epsac import Constraints, EPSACConfig, Horizons, Penalty
@@ -175,6 +181,11 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
     timing["persistent_s"] = round(time.perf_counter() - t, 3)
     details["persistent"] = r10.certificate.summary()
     progress(f"persistent = {r10.certificate.certified}: {r10.certificate.reason}")
+    t = time.perf_counter()
+    r10t = certify_io_model(model, u_bounds=U_BOUNDS, y_bounds=Y_BOUNDS, Nu=NU, N2=N2, reading=Reading.THESIS)
+    timing["persistent_thesis_reading_s"] = round(time.perf_counter() - t, 3)
+    details["persistent_thesis_reading"] = r10t.certificate.summary()
+    progress(f"thesis reading: persistent = {r10t.certificate.certified}: {r10t.certificate.reason}")
 
     progress(f"explicit EPSAC (theorem 2.4.3) at w = {SETPOINT} bar and algorithm 6")
     table, inv, t_table, t_inv = certify_at(model, SETPOINT, progress)
@@ -211,5 +222,16 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
         "recursive": bool(inv.certified),
         "explicit_regions": int(table.n_regions),
         "invariant_regions": int(inv.n_regions) if inv.certified else None,
+        "fails_only_on_sliver": {"persistent": r10.certificate.fails_only_on_sliver},
+        "thesis_reading": {
+            "persistent": bool(r10t.certificate.certified),
+            "recursive": bool(inv.certified),
+            "explicit_regions": int(table.n_regions),
+            "invariant_regions": int(inv.n_regions) if inv.certified else None,
+            "fails_only_on_sliver": {"persistent": r10t.certificate.fails_only_on_sliver},
+            "i_L": r10t.certificate.indices.get("i_L"),
+            "volume_X_F": r10t.certificate.volumes.get("X_F"),
+            "note": "recursive, explicit_regions and invariant_regions are reading-independent",
+        },
         "details": details,
     }

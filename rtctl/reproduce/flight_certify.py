@@ -18,6 +18,10 @@ the tunnel sets of a double integrator are not finitely determined), and the sam
 a variant with unit gain θ'' = M (moment read in kN·m with I_yy = 1000 kg m², so |M| <= 5
 means 5 kN·m), with a scan over N2 for Nu = 2, since the physical moment bound (a
 0.005 rad/s² angular acceleration) cannot stop the pitch within a 0.6 s horizon.
+
+``thesis_reading`` repeats the keys with fig. 3.1's X_F(X, 2, 12) = K_2(X, L_10(X)) and lemma
+3.2.1's free-held-input tunnel set; ``fails_only_on_sliver`` (both readings) flags a failed
+test whose violating set is negligible with no counterexample surviving simulation.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ import numpy as np
 
 from rtctl.certify.algorithm10 import certify_io_model
 from rtctl.certify.certificates import persistent_feasibility
+from rtctl.certify.feasibility import Reading
 from rtctl.control.identify import zoh_iomodel
 
 IYY_KG_M2 = 1000.0
@@ -70,6 +75,35 @@ def _plot(res, out_dir: Path, name: str, title: str) -> str:
     return path.name
 
 
+def _reading(reading: Reading, progress: Callable[[str], None]) -> tuple[dict, object, object]:
+    """Headline keys of one reading (and the two algorithm-10 results for the plots)."""
+    res = certify_io_model(pitch_model(), u_bounds=(-M_MAX_NM, M_MAX_NM), y_bounds=(-THETA_MAX_RAD, THETA_MAX_RAD),
+                           Nu=NU, N2=N2, max_iter=MAX_ITER, reading=reading)
+    cert = res.certificate
+    var = certify_io_model(pitch_model(1.0), u_bounds=(-M_MAX_NM, M_MAX_NM),
+                           y_bounds=(-THETA_MAX_RAD, THETA_MAX_RAD), Nu=NU, N2=N2, max_iter=MAX_ITER,
+                           compute_indices=False, reading=reading)
+    scan = [n2 for n2 in SCAN_N2 if persistent_feasibility(var.system, NU, n2, sets=var.sets, assess=False).certified]
+    out = {
+        "persistent_2_12": cert.certified,
+        "volume_XF": cert.volumes.get("X_F"),
+        "i_L": cert.indices.get("i_L"),
+        "i_L_note": f"tunnel sets not finitely determined within {MAX_ITER} iterations"
+        if cert.indices.get("i_L") is None else None,
+        "certificate": cert.summary(),
+        "variant_unit_gain": {
+            "persistent_2_12": var.certificate.certified,
+            "volume_XF": var.certificate.volumes.get("X_F"),
+            "certificate": var.certificate.summary(),
+            f"certified_N2_for_Nu_2_in_{SCAN_N2.start}_{SCAN_N2.stop - 1}": scan,
+        },
+        "fails_only_on_sliver": {"persistent_2_12": cert.fails_only_on_sliver,
+                                 "variant_unit_gain.persistent_2_12": var.certificate.fails_only_on_sliver},
+    }
+    progress(f"{reading.value} reading: persistent_2_12 = {cert.certified} ({cert.reason})")
+    return out, res, var
+
+
 def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
     out_dir = Path(out_dir)
     timing: dict = {}
@@ -79,38 +113,26 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
         raise RuntimeError(f"ZOH pitch model differs from the closed form: A={model.A}, B={model.B}")
 
     t = time.perf_counter()
-    progress("pitch MPC (Nu = 2, N2 = 12): algorithm 10")
-    res = certify_io_model(model, u_bounds=(-M_MAX_NM, M_MAX_NM), y_bounds=(-THETA_MAX_RAD, THETA_MAX_RAD),
-                           Nu=NU, N2=N2, max_iter=MAX_ITER)
-    timing["certificate_s"] = round(time.perf_counter() - t, 3)
+    progress("pitch MPC (Nu = 2, N2 = 12): algorithm 10, exact reading, and the unit-gain variant")
+    exact, res, var = _reading(Reading.EXACT, progress)
     cert = res.certificate
+    timing["exact_reading_s"] = round(time.perf_counter() - t, 3)
     result: dict = {
-        "persistent_2_12": cert.certified,
-        "volume_XF": cert.volumes.get("X_F"),
+        "persistent_2_12": exact["persistent_2_12"],
+        "volume_XF": exact["volume_XF"],
         "model": {"A": [float(a) for a in model.A], "B": [float(v) for v in model.B], "delay": 0, "Ts_s": TS_S,
                   "state": list(res.system.state_names), "u_bounds_Nm": [-M_MAX_NM, M_MAX_NM],
                   "theta_bounds_rad": [-THETA_MAX_RAD, THETA_MAX_RAD]},
-        "i_L": cert.indices.get("i_L"),
-        "i_L_note": f"tunnel sets not finitely determined within {MAX_ITER} iterations"
-        if cert.indices.get("i_L") is None else None,
-        "certificate": cert.summary(),
+        "i_L": exact["i_L"],
+        "i_L_note": exact["i_L_note"],
+        "certificate": exact["certificate"],
+        "variant_unit_gain": {"model_B": [float(v) for v in pitch_model(1.0).B], **exact["variant_unit_gain"]},
+        "fails_only_on_sliver": exact["fails_only_on_sliver"],
     }
-    progress(f"persistent_2_12 = {cert.certified} ({cert.reason})")
-
     t = time.perf_counter()
-    progress("variant: unit gain θ'' = M (M in kN·m)")
-    var = certify_io_model(pitch_model(1.0), u_bounds=(-M_MAX_NM, M_MAX_NM),
-                           y_bounds=(-THETA_MAX_RAD, THETA_MAX_RAD), Nu=NU, N2=N2, max_iter=MAX_ITER,
-                           compute_indices=False)
-    scan = [n2 for n2 in SCAN_N2 if persistent_feasibility(var.system, NU, n2, sets=var.sets).certified]
-    timing["variant_s"] = round(time.perf_counter() - t, 3)
-    result["variant_unit_gain"] = {
-        "model_B": [float(v) for v in pitch_model(1.0).B],
-        "persistent_2_12": var.certificate.certified,
-        "volume_XF": var.certificate.volumes.get("X_F"),
-        "certificate": var.certificate.summary(),
-        f"certified_N2_for_Nu_2_in_{SCAN_N2.start}_{SCAN_N2.stop - 1}": scan,
-    }
+    progress("thesis reading: fig. 3.1 with the free-held-input tunnel set")
+    result["thesis_reading"] = _reading(Reading.THESIS, progress)[0]
+    timing["thesis_reading_s"] = round(time.perf_counter() - t, 3)
 
     t = time.perf_counter()
     result["plots"] = [

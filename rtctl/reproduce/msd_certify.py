@@ -12,6 +12,14 @@ under which (3.27) X_F(X,1,8) = K_1(X, L_7) is the MPC's feasible set; see
 ``volume_XF_1_32`` (Nu = 1, N2 = 8 and 32), ``persistent_1_8`` (corollary 3.3.2, nominal),
 ``robust_persistent_1_8`` (γ = 0.2), ``alg3``/``alg4``/``alg5`` ([Nu, N2], nominal).
 
+Two readings of the set formulas (:class:`rtctl.certify.feasibility.Reading`): the top-level
+keys use the exact feasible set of the Nu-move MPC (the tunnel set holds the stored input
+u(t−1)); ``thesis_reading`` holds the same keys computed with fig. 3.1's
+X_F(X, Nu, N2) = K_Nu(X, L_{N2−Nu}(X)) and lemma 3.2.1's tunnel set (a free held input, its
+index that of the lifted recursion). ``fails_only_on_sliver`` (per persistent key, both
+readings) is true only for a failed test whose violating set is negligible and has no
+counterexample surviving simulation (:mod:`rtctl.certify.violation`).
+
 Extra keys: ``volume_XF_alg3`` — X_F at algorithm 3's horizons (Nu = 1, N2 = i_L* + 1);
 ``i_L_lemma_3_2_1_projection`` — the determinedness index of lemma 3.2.1 read literally (a free
 input held constant: O_i of the augmented system [x; u], projected; these projections equal
@@ -28,6 +36,7 @@ from pathlib import Path
 
 from rtctl.certify.algorithm10 import certify_io_model
 from rtctl.certify.certificates import persistent_feasibility
+from rtctl.certify.feasibility import Reading
 from rtctl.certify.sets import NotFinitelyDetermined, max_control_invariant_set, reach_set, tunnel_sets_free_input
 from rtctl.certify.tuning import algorithm3, algorithm4, algorithm5
 from rtctl.control.iomodel import IOModel
@@ -40,7 +49,7 @@ NU, N2 = 1, 8
 MAX_ITER = 200
 
 
-def _tuning(res, progress) -> dict:
+def _tuning(res, progress) -> dict:  # noqa: C901 (one block per algorithm)
     sys, F = res.system, res.sets
     out: dict = {}
     for name, alg, kw in (("alg3", algorithm3, {"max_iter": MAX_ITER}), ("alg4", algorithm4, {"max_iter": MAX_ITER}),
@@ -56,6 +65,7 @@ def _tuning(res, progress) -> dict:
         if tr.invariant_horizons is not None:
             out["alg5_invariant_horizons"] = list(tr.invariant_horizons)
         cert = persistent_feasibility(sys, tr.Nu, tr.N2, sets=F, kind=res.certificate.kind)
+        out[f"{name}_fails_only_on_sliver"] = cert.fails_only_on_sliver
         out[f"{name}_certified"] = cert.certified
         out[f"{name}_volume_XF"] = cert.volumes.get("X_F")
         out[f"{name}_time_s"] = round(time.perf_counter() - t, 3)
@@ -75,6 +85,51 @@ def _plot(res, out_dir: Path, name: str, title: str) -> str:
         axis_labels=("y(t) [mm]", "y(t-1) [mm]", "u(t-1) [N]"), figsize=(7.0, 6.0), alpha=0.15,
     )
     return path.name
+
+
+def thesis_reading(model: IOModel, progress: Callable[[str], None]) -> dict:
+    """The headline keys with fig. 3.1's composition and lemma 3.2.1's free held input."""
+    progress("thesis reading: X_F = K_Nu(X, L_{N2-Nu}) with the free-held-input tunnel set")
+    nom = certify_io_model(model, u_bounds=U_BOUNDS, y_bounds=Y_BOUNDS, Nu=NU, N2=N2, max_iter=MAX_ITER,
+                           reading=Reading.THESIS)
+    rob = certify_io_model(model, u_bounds=U_BOUNDS, y_bounds=Y_BOUNDS, Nu=NU, N2=N2, gamma=GAMMA,
+                           max_iter=MAX_ITER, reading=Reading.THESIS)
+    F, Fr = nom.sets, rob.sets
+    tun, rtun = _tuning(nom, progress), _tuning(rob, progress)
+    i_L, ri_L = nom.certificate.indices.get("i_L"), rob.certificate.indices.get("i_L")
+    out = {
+        "i_L": i_L,
+        "i_K": nom.certificate.indices.get("i_K"),
+        "volume_XF_1_8": F.feasibility(1, 8).volume(),
+        "volume_XF_1_32": F.feasibility(1, 32).volume(),
+        "persistent_1_8": nom.certificate.certified,
+        "robust_persistent_1_8": rob.certificate.certified,
+        **{k: tun.get(k) for k in ("alg3", "alg4", "alg5")},
+        "volume_XF_alg3": F.feasibility(1, i_L + 1).volume() if i_L is not None else None,
+        "N2_alg3": i_L + 1 if i_L is not None else None,
+        "alg5_invariant_horizons": tun.get("alg5_invariant_horizons"),
+        **{f"{k}_certified": tun.get(f"{k}_certified") for k in ("alg3", "alg4", "alg5")},
+        **{f"{k}_volume_XF": tun.get(f"{k}_volume_XF") for k in ("alg3", "alg4", "alg5")},
+        "certificate_1_8": nom.certificate.summary(),
+        "robust": {
+            "gamma_mm": GAMMA,
+            "i_L": ri_L,
+            "i_K": rob.certificate.indices.get("i_K"),
+            "volume_XF_1_8": Fr.feasibility(1, 8).volume(),
+            "volume_XF_1_32": Fr.feasibility(1, 32).volume(),
+            "volume_XF_alg3": Fr.feasibility(1, ri_L + 1).volume() if ri_L is not None else None,
+            **{k: rtun.get(k) for k in ("alg3", "alg4", "alg5", "alg5_invariant_horizons",
+                                        "alg3_certified", "alg4_certified", "alg5_certified")},
+            "certificate_1_8": rob.certificate.summary(),
+        },
+        "fails_only_on_sliver": {
+            "persistent_1_8": nom.certificate.fails_only_on_sliver,
+            "robust_persistent_1_8": rob.certificate.fails_only_on_sliver,
+            **{k: tun.get(f"{k}_fails_only_on_sliver") for k in ("alg3", "alg4", "alg5")},
+        },
+    }
+    progress(f"thesis reading: i_L = {i_L}, persistent_1_8 = {nom.certificate.certified}")
+    return out
 
 
 def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
@@ -139,6 +194,15 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
         **{k: rtun.get(k) for k in ("alg3", "alg4", "alg5", "alg5_invariant_horizons",
                                     "alg3_certified", "alg4_certified", "alg5_certified")},
         "certificate_1_8": rob.certificate.summary(),
+    }
+
+    t = time.perf_counter()
+    result["thesis_reading"] = thesis_reading(model, progress)
+    timing["thesis_reading_s"] = round(time.perf_counter() - t, 3)
+    result["fails_only_on_sliver"] = {
+        "persistent_1_8": nom.certificate.fails_only_on_sliver,
+        "robust_persistent_1_8": rob.certificate.fails_only_on_sliver,
+        **{k: tun.get(f"{k}_fails_only_on_sliver") for k in ("alg3", "alg4", "alg5")},
     }
 
     t = time.perf_counter()

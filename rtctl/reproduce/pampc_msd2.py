@@ -19,7 +19,16 @@ Units and interpretations (the thesis does not state them for this figure)
     * Λ ≈ 0·I is lam_init = 1e-6. Nominal run = remark 4.2.1's first variant: Λ is adapted on
       the nominal model with carry-over until a repetition of the step needs no adaptation
       (``offline_penalty``); that Λ (``lambda_adapted``) is then used on the plant (adaptation
-      left on, with carry-over; it does not adapt further in the nominal case).
+      left on, with carry-over; it does not adapt further in the nominal case). A Λ that
+      freezes the controller (λ_1 at the cap, the input never moves) is refused, never
+      reported as a result (``offline_penalty`` returns it as not converged, the capped
+      entries named); the sweeps report such settings as ``refused``.
+    * The penalty-limit rule is the thesis's, read literally (eq. 4.5–4.6: the violated move
+      is fixed to its limit at the current iterate, ``LimitRule.LITERAL``); the
+      consistent-limit variant is reported beside it under ``consistent_rule``.
+    * Λ depends on the initial penalty (the thesis's "Λ ≈ 0·I") and on the output unit (not
+      stated): ``lambda_adapted_by_initial_penalty`` gives Λ for lam_init = 1e-6 .. 1 (log
+      grid, output in cm, so Λ in cm²/V², ``lambda_unit``); in mm it would be 100x larger.
     * Settling time: last instant outside the ±2 % band around the set-point (+1 sample);
       overshoot in % of the set-point. ``constraint_violations``: samples whose applied plant
       input (controller output + disturbance) is outside [-1.82, 2.86] V by more than 1e-9 V.
@@ -37,7 +46,14 @@ Units and interpretations (the thesis does not state them for this figure)
       sampling zero at -9.64 makes A/B unstable (the thesis requires an inverse-stable plant),
       so it is replaced by its static gain (``UnstableZeros.DC_GAIN``); the learning kernel
       is the constant one. Without tunnelling the controller output respects the bounds but
-      the plant input u + d does not.
+      the plant input u + d does not. ``tunnelling_by_setting`` gives the violations with
+      and without tunnelling, for d = ±1.56 V, at the specified set-point (0.3 cm) and at
+      the smallest set-point (0.01 cm grid from 0.3 cm) at which the plant input u + d
+      reaches a bound without tunnelling (at 0.3 cm it does not: the controller output
+      saturates at u_max for d < 0, the plant input stays inside).
+    * Not reproduced, reported as found: the PAMPC response at τ = 6 overshoots
+      (``overshoot_pct``; the thesis reports none), and the QP-MPC settles faster than PAMPC
+      (``qp_settling_time_s``).
 """
 
 from __future__ import annotations
@@ -56,7 +72,7 @@ from rtctl.control.epsac import EPSAC, Constraints, EPSACConfig, Horizons, Solve
 from rtctl.control.identify import zoh_iomodel
 from rtctl.control.iomodel import IOModel
 from rtctl.control.pampc import (
-    PAMPC, DisturbanceFilter, PAMPCConfig, PenaltyVariant, TunnelConfig, UnstableZeros,
+    PAMPC, DisturbanceFilter, LimitRule, PAMPCConfig, PenaltyVariant, TunnelConfig, UnstableZeros,
     analyse_closed_loop, offline_penalty, simulate_nominal, with_disturbance_filter,
 )
 
@@ -72,6 +88,9 @@ DIST_V = (U_MAX_V - U_MIN_V) / 3.0
 DIST_T_S = 0.15
 VIOL_TOL = 1e-9
 CM_PER_MM = 0.1
+RULE = LimitRule.LITERAL  # the thesis's penalty-limit rule (eq. 4.5-4.6 as printed)
+LAM_INIT_GRID = tuple(10.0 ** k for k in range(-6, 1))  # "Λ ≈ 0·I": 1e-6 .. 1
+BOUND_SEARCH_CM = tuple(round(0.30 + 0.01 * k, 2) for k in range(31))  # 0.30 .. 0.60 cm
 
 
 def model_for(params: TwoMassParams = TwoMassParams()) -> IOModel:
@@ -95,6 +114,11 @@ def settling_time(y: np.ndarray, w: float, band: float = 0.02) -> float | None:
 
 def overshoot_pct(y: np.ndarray, w: float) -> float:
     return float(max(0.0, (np.max(y) - w) / w * 100.0))
+
+
+def _excess(u_plant: np.ndarray) -> float:
+    """Largest excursion of the plant input beyond its bounds (negative: margin left)."""
+    return float(np.max(np.maximum(u_plant - U_MAX_V, U_MIN_V - u_plant)))
 
 
 def violations(u_plant: np.ndarray) -> int:
@@ -137,7 +161,48 @@ def run_loops(loops: list[Loop], w: float, n: int) -> None:
 
 def pampc_config(**kw) -> PAMPCConfig:
     return PAMPCConfig(horizons=kw.pop("horizons", HORIZONS), u_min=U_MIN_V, u_max=U_MAX_V,
-                       tau=kw.pop("tau", TAU), **kw)
+                       tau=kw.pop("tau", TAU), rule=kw.pop("rule", RULE), **kw)
+
+
+def _offline_summary(o) -> dict:
+    return {"converged": o.converged, "frozen": o.frozen, "capped_entries": list(o.capped_entries),
+            "repetitions": o.repetitions, "reason": o.reason}
+
+
+def lambda_by_initial_penalty(model: IOModel, w: float, n: int, rule: LimitRule) -> tuple[dict, dict]:
+    """Offline Λ for each initial penalty of LAM_INIT_GRID (None when refused), and details."""
+    lams, info = {}, {}
+    for li in LAM_INIT_GRID:
+        cfg = pampc_config(variant=PenaltyVariant.OFFLINE, lam_init=li, rule=rule)
+        o = offline_penalty(model, cfg, np.full(n, w))
+        key = f"{li:g}"
+        lams[key] = [float(v) for v in o.lam] if o.converged else None
+        info[key] = _offline_summary(o)
+        if o.converged:
+            y, _, _ = simulate_nominal(model, PAMPC(model, replace(cfg, lam_fixed=tuple(o.lam))), np.full(n, w))
+            info[key].update(settling_time_s=settling_time(y, w), overshoot_pct=overshoot_pct(y, w))
+    return lams, info
+
+
+def input_bound_setpoint(m_int: IOModel, m_imp: IOModel, params: TwoMassParams, dist: np.ndarray,
+                         n: int) -> tuple[float | None, dict]:
+    """The smallest set-point of BOUND_SEARCH_CM at which, without tunnelling, the plant input
+    u + d reaches a bound (within 1e-9 V) under the input step d = ±DIST_V; the largest
+    plant-input excursion beyond the bounds per set-point (negative: margin left)."""
+    seen = {}
+    for ws in BOUND_SEARCH_CM:
+        cfg = pampc_config(variant=PenaltyVariant.OFFLINE)
+        o = offline_penalty(m_int, cfg, np.full(n, ws))
+        if not o.converged:
+            seen[f"{ws:g}"] = {"refused": o.reason}
+            continue
+        loops = [Loop(PAMPC(m_imp, replace(cfg, lam_fixed=tuple(o.lam))), params, n, sign * dist) for sign in (1.0, -1.0)]
+        run_loops(loops, ws, n)
+        excess = max(_excess(lp.u_plant) for lp in loops)
+        seen[f"{ws:g}"] = {"max_excess_V": excess}
+        if excess >= -VIOL_TOL:
+            return ws, seen
+    return None, seen
 
 
 def qp_controller(model: IOModel, solver: Solver) -> EPSAC:
@@ -170,9 +235,12 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
     progress("offline penalty adaptation on the nominal model")
     cfg = pampc_config(variant=PenaltyVariant.OFFLINE)
     off = offline_penalty(m_int, cfg, np.full(n, w))
+    if not off.converged:
+        raise RuntimeError(f"offline penalty at the nominal setting did not converge: {off.reason}")
     lam = off.lam
     details["offline_repetitions"] = off.repetitions
     details["offline_converged"] = off.converged
+    details["offline"] = _offline_summary(off)
     details["lambda_first_sample_trace"] = off.first_sample_trace.tolist()
 
     progress("closed loops on the continuous plant: PAMPC, online PAMPC, QP-MPC (active set, OSQP)")
@@ -221,6 +289,9 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
     for name, hz in (("Nu=1", Horizons(N1=4, N2=28, Nu=1)), ("N2=14", Horizons(N1=4, N2=14, Nu=5))):
         c = pampc_config(horizons=hz, variant=PenaltyVariant.OFFLINE)
         o = offline_penalty(m_int, c, np.full(n, w))
+        if not o.converged:
+            details[f"detuned_{name}"] = {"refused": o.reason, **_offline_summary(o)}
+            continue
         lp = Loop(PAMPC(m_int, replace(c, lam_fixed=tuple(o.lam))), params, n)
         run_loops([lp], w, n)
         detuned[name] = lp
@@ -260,21 +331,35 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
         "dropped_zeros": [[z.real, z.imag] for z in with_t.ctl.tunnel_filter.dropped_zeros],
     }
 
-    # sensitivity: sign of the disturbance and a set-point near the upper bound (u_ss = 2.54 V)
-    variants = {}
-    for ws in (0.3, 0.5):
+    # tunnelling at the specified set-point and where the nominal input reaches a bound
+    progress("tunnelling by setting: specified set-point and the input-bound set-point")
+    w_bound, searched = input_bound_setpoint(m_int, m_imp, params, dist, n)
+    details["input_bound_search"] = {"by_setpoint_cm": searched, "setpoint_cm": w_bound}
+    tunnelling = {}
+    for label, ws in (("specified", w), ("plant_input_reaches_bound", w_bound)):
+        if ws is None:
+            tunnelling[label] = {"setpoint_cm": None, "note": "no set-point of the search grid drives u to a bound"}
+            continue
+        o = off if ws == w else offline_penalty(m_int, cfg, np.full(n, ws))
+        if not o.converged:
+            tunnelling[label] = {"setpoint_cm": ws, "refused": o.reason}
+            continue
+        c = replace(cfg, lam_fixed=tuple(o.lam))
+        entry = {"setpoint_cm": ws, "u_ss_V": ws / m0.dc_gain()}
         for sign in (1.0, -1.0):
             dv = sign * dist
-            o = off if ws == w else offline_penalty(m_int, cfg, np.full(n, ws))
-            c = replace(cfg, lam_fixed=tuple(o.lam))
-            a = Loop(PAMPC(m_imp, replace(c, tunnel=TunnelConfig(True, UnstableZeros.DC_GAIN))), params, n, dv)
-            b = Loop(PAMPC(m_imp, c), params, n, dv)
-            run_loops([a, b], ws, n)
-            variants[f"w={ws}cm,d={sign * DIST_V:+.2f}V"] = {
-                "violations_with_tunnel": violations(a.u_plant), "violations_without_tunnel": violations(b.u_plant),
-                "final_error_with_cm": float(a.y[-1] - ws), "final_error_without_cm": float(b.y[-1] - ws),
+            a_ = Loop(PAMPC(m_imp, replace(c, tunnel=TunnelConfig(True, UnstableZeros.DC_GAIN))), params, n, dv)
+            b_ = Loop(PAMPC(m_imp, c), params, n, dv)
+            run_loops([a_, b_], ws, n)
+            entry[f"d={sign * DIST_V:+.2f}V"] = {
+                "violations_with_tunnel": violations(a_.u_plant), "violations_without_tunnel": violations(b_.u_plant),
+                "max_excess_with_V": _excess(a_.u_plant), "max_excess_without_V": _excess(b_.u_plant),
+                "final_error_with_cm": float(a_.y[-1] - ws), "final_error_without_cm": float(b_.y[-1] - ws),
+                # the sample of the step itself cannot be helped: d is not yet measured
+                "violations_after_step_sample_with": violations(a_.u_plant[k0 + 1:]),
+                "violations_after_step_sample_without": violations(b_.u_plant[k0 + 1:]),
             }
-    details["disturbance_variants"] = variants
+        tunnelling[label] = entry
 
     # -- τ and set-point sweeps on the nominal model (the thesis's "minimum τ without overshoot")
     progress("τ and set-point sweeps")
@@ -282,16 +367,42 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
     for tau in range(1, 21):
         c = pampc_config(tau=tau, variant=PenaltyVariant.OFFLINE)
         o = offline_penalty(m_int, c, np.full(n, w))
+        if not o.converged:
+            sweep[tau] = {"refused": o.reason}
+            continue
         y, _, _ = simulate_nominal(m_int, PAMPC(m_int, replace(c, lam_fixed=tuple(o.lam))), np.full(n, w))
         sweep[tau] = {"overshoot_pct": overshoot_pct(y, w), "settling_time_s": settling_time(y, w)}
     details["tau_sweep"] = sweep
-    details["min_tau_without_overshoot"] = next((k for k, v in sweep.items() if v["overshoot_pct"] < 0.5), None)
+    details["min_tau_without_overshoot"] = next(
+        (k for k, v in sweep.items() if "refused" not in v and v["overshoot_pct"] < 0.5), None)
     sp = {}
     for ws in (0.1, 0.2, 0.3, 0.4, 0.5):
         o = offline_penalty(m_int, cfg, np.full(n, ws))
+        if not o.converged:
+            sp[ws] = {"refused": o.reason}
+            continue
         y, _, _ = simulate_nominal(m_int, PAMPC(m_int, replace(cfg, lam_fixed=tuple(o.lam))), np.full(n, ws))
         sp[ws] = {"overshoot_pct": overshoot_pct(y, ws), "settling_time_s": settling_time(y, ws), "lambda": o.lam.tolist()}
     details["setpoint_sweep"] = sp
+
+    # -- Λ by initial penalty, and the consistent-limit variant beside the literal rule --------
+    progress("Λ by initial penalty (1e-6 .. 1) and the consistent-limit rule")
+    lam_by_init, lam_by_init_info = lambda_by_initial_penalty(m_int, w, n, RULE)
+    details["lambda_adapted_by_initial_penalty"] = lam_by_init_info
+    ccfg = pampc_config(variant=PenaltyVariant.OFFLINE, rule=LimitRule.CONSISTENT)
+    coff = offline_penalty(m_int, ccfg, np.full(n, w))
+    consistent = {"rule": LimitRule.CONSISTENT.value, "offline": _offline_summary(coff)}
+    if coff.converged:
+        cl = Loop(PAMPC(m_int, replace(ccfg, lam_fixed=tuple(coff.lam))), params, n)
+        run_loops([cl], w, n)
+        can = analyse_closed_loop(m_int, HORIZONS, coff.lam, ccfg.alpha)
+        consistent.update({
+            "lambda_adapted": [float(v) for v in coff.lam], "settling_time_s": settling_time(cl.y, w),
+            "overshoot_pct": overshoot_pct(cl.y, w), "constraint_violations": violations(cl.u_plant),
+            "modulus_margin": float(can.modulus_margin), "bandwidth_hz": float(can.bandwidth_hz),
+            "phi_c_stable": bool(can.stable),
+        })
+    consistent["lambda_adapted_by_initial_penalty"] = lambda_by_initial_penalty(m_int, w, n, LimitRule.CONSISTENT)[0]
 
     result = {
         "lambda_adapted": [float(v) for v in lam],
@@ -306,6 +417,12 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
         "violations_with_tunnel": violations(with_t.u_plant),
         "violations_without_tunnel": violations(without_t.u_plant),
         "pampc_vs_qp_time_ratio": float(ratio),
+        "rule": RULE.value,
+        "lambda_adapted_by_initial_penalty": lam_by_init,
+        "output_unit": "cm",
+        "lambda_unit": "cm^2/V^2 (y2 in cm, u in V)",
+        "tunnelling_by_setting": tunnelling,
+        "consistent_rule": consistent,
     }
     (out_dir / "details.json").write_text(json.dumps(details, indent=2, default=_default))
     progress("plots")
