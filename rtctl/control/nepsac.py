@@ -8,7 +8,12 @@ Within each sampling period EPSAC is iterated on the nonlinear prediction model
 2. the base response Ȳ = ŷ(U_base) + n̂ is simulated on the nonlinear model and the G matrix
    (impulse responses for the first Nu−1 moves, the step response for the last, held one)
    is obtained by finite differences around the base trajectory, in the same batched
-   simulation;
+   simulation — at every iterate (``GUpdate.EVERY_ITERATION``, the Jacobian of eq. 5.2), at
+   the first base of each sample (``ONCE_PER_SAMPLE``), or at switch-on and then held
+   (``HELD``: section 5.3's "re-computed at certain operating points"), recomputed every
+   ``g_refresh_samples`` samples or when y or u(t−1) moved more than ``g_refresh_dy`` /
+   ``g_refresh_du``. With a held G the iteration converges to a point where
+   G_heldᵀ(R − Ȳ) = 0 (plus the damping's pull), not to the optimum of the true cost;
 3. the EPSAC problem in δU (section 2.2; ``rtctl.control.epsac.build_qp``) is solved with the
    Levenberg–Marquardt damping δUᵀΛδU added (eq. 5.7–5.8), Λ = λ·I or, by lemma 5.2.1,
    Λ = λ·diag(GᵀG); with Nu = 1 and input/rate constraints only, the constrained solution is
@@ -20,7 +25,9 @@ Within each sampling period EPSAC is iterated on the nonlinear prediction model
    ``lam_max``, the "infinite penalty" is imposed (``guard``): the previous iterate is kept and
    the iteration stops. Accepted costs therefore never increase by more than the cost's
    resolution ``cost_rtol`` (relative; rises below it are rounding and finite-difference
-   noise, and refusing them would stop the iteration short of the optimum);
+   noise, and refusing them would stop the iteration short of the optimum), or by more than
+   ``rise_tol`` times the in-sample decrease V_0 − V_base (a materiality threshold: a rise
+   that small against what the sample has gained is round-off, not a rise);
 5. stop when the step is below ``tol_u`` (``Termination.STEP``: U_base has converged, a
    stationary point of V) or, with ``Termination.SUPERPOSITION``, when the nonlinear response
    at the new base equals the superposition Ȳ + G·δU within ``tol_y`` (section 5.2, step 3);
@@ -72,6 +79,9 @@ class Termination(str, enum.Enum):
 class GUpdate(str, enum.Enum):
     EVERY_ITERATION = "every_iteration"  # G at every new base (the Jacobian of eq. 5.2)
     ONCE_PER_SAMPLE = "once_per_sample"  # G at the first base of the sample only (cheaper)
+    HELD = "held"  # G at switch-on, then held; recomputed every g_refresh_samples samples or
+    # when the operating point (y, u(t-1)) moves by more than g_refresh_dy / g_refresh_du
+    # (section 5.3: "re-computed at certain operating points")
 
 
 class WarmStart(str, enum.Enum):
@@ -121,9 +131,14 @@ class NEPSACConfig:
     fd_step: float = 1e-5  # finite-difference step, relative to max(fd_scale, |u|)
     fd_scale: float = 1.0
     g_update: GUpdate = GUpdate.EVERY_ITERATION
+    g_refresh_samples: int | None = None  # HELD: recompute G after this many samples (None: never)
+    g_refresh_dy: float | None = None  # HELD: ... or when y moved more than this since G (output units)
+    g_refresh_du: float | None = None  # HELD: ... or when u(t-1) moved more than this (input units)
     warm_start: WarmStart = WarmStart.SHIFT
     cost_rtol: float = 1e-9  # a cost counts as increased above V_base·(1 + cost_rtol); a smaller
     # change is below the cost's resolution (rounding, finite-difference G) and is accepted
+    rise_tol: float = 0.0  # materiality: a rise below rise_tol·(V_0 − V_base), a fraction of the
+    # in-sample decrease so far, is round-off too (0: only cost_rtol applies)
     diag_floor: float = 1e-9  # diag(GᵀG) entries floored at diag_floor·max(diag) (lemma 5.2.1)
 
     def __post_init__(self):
@@ -150,7 +165,21 @@ class NEPSACConfig:
         pos("fd_scale")
         pos("rho", strict=False)
         pos("cost_rtol", strict=False)
+        pos("rise_tol", strict=False)
         pos("diag_floor")
+        refresh = {"g_refresh_samples": self.g_refresh_samples, "g_refresh_dy": self.g_refresh_dy,
+                   "g_refresh_du": self.g_refresh_du}
+        given = [k for k, v in refresh.items() if v is not None]
+        if given and self.g_update is not GUpdate.HELD:
+            raise ModelError(f"{', '.join(given)} only apply to g_update='held', got g_update='{self.g_update.value}'")
+        if self.g_refresh_samples is not None and (
+            int(self.g_refresh_samples) != self.g_refresh_samples or self.g_refresh_samples < 1
+        ):
+            raise ModelError(f"g_refresh_samples must be a positive integer or None, got {self.g_refresh_samples}")
+        for k in ("g_refresh_dy", "g_refresh_du"):
+            v = getattr(self, k)
+            if v is not None and (not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0):
+                raise ModelError(f"{k} must be a finite number > 0 or None, got {v}")
         if not self.lam_up > 1.0 or not math.isfinite(self.lam_up):
             raise ModelError(f"lam_up must be a finite number > 1, got {self.lam_up}")
         if not self.lam_down >= 1.0 or not math.isfinite(self.lam_down):
@@ -206,6 +235,7 @@ class NEPSACStep:
     model_failed: bool = False
     bad_measurement: bool = False
     qp_status: QPStatus = QPStatus.OPTIMAL
+    G_refreshed: bool = False  # G was (re)computed at this sample's first base (HELD: at refresh)
     elapsed_ns: int | None = None
     error: str | None = None
     yhat: float = 0.0
@@ -296,6 +326,25 @@ class NEPSAC:
         depth = max(cfg.disturbance.C.size, cfg.disturbance.D.size, 2)
         self._n = np.zeros(depth)  # n(t−1), n(t−2), ... (the model starts where the plant is)
         self._e = np.zeros(depth)
+        self.invalidate_jacobian()
+
+    def invalidate_jacobian(self) -> None:
+        """Make the next step recompute G (``GUpdate.HELD``; e.g. at a switch-on or mode change)."""
+        self._G_held: np.ndarray | None = None
+        self._G_age = 0
+        self._G_op = (math.nan, math.nan)
+
+    def _refresh_due(self, y: float) -> bool:
+        """HELD: G is missing, too old, or the operating point (y, u(t−1)) has moved too far."""
+        cfg = self.config
+        if self._G_held is None:
+            return True
+        if cfg.g_refresh_samples is not None and self._G_age >= cfg.g_refresh_samples:
+            return True
+        y0, u0 = self._G_op
+        if cfg.g_refresh_dy is not None and math.isfinite(y) and abs(y - y0) > cfg.g_refresh_dy:
+            return True
+        return cfg.g_refresh_du is not None and abs(self.u_prev - u0) > cfg.g_refresh_du
 
     def set_state(self, x) -> None:
         """Re-align the parallel model with a measured/estimated state (real-time safe)."""
@@ -465,7 +514,7 @@ class NEPSAC:
         return np.zeros(hz.Nu), res.status
 
     # -- the real-time part ----------------------------------------------------------------
-    def step(self, y: float, w, *, clock_ns: ClockNs | None = None) -> NEPSACStep:
+    def step(self, y: float, w, *, clock_ns: ClockNs | None = None) -> NEPSACStep:  # noqa: C901
         """u(t) from the measured y(t) and the set-point w (scalar or preview of N2 samples).
 
         Iterates per the module docstring and commits u(t) to the internal model. Real-time
@@ -486,7 +535,9 @@ class NEPSAC:
         U = self._initial_base()
         U_init = U[:Nu].copy()
         evaluations = 1
-        ev = self._evaluate(U, need_G=True)
+        held = cfg.g_update is GUpdate.HELD
+        refresh = not held or self._refresh_due(y_ref)
+        ev = self._evaluate(U, need_G=refresh)
         if not ev.ok or not math.isfinite(yhat):
             u = float(U[0])
             res = NEPSACStep(
@@ -499,8 +550,15 @@ class NEPSAC:
             self._finish(res, clock, t_start, e)
             return res
         ybar = ev.yhat + n_pred
-        G = ev.G
+        if held:
+            if refresh:
+                self._G_held, self._G_age, self._G_op = ev.G, 0, (y_ref, self.u_prev)
+            self._G_age += 1
+            G = self._G_held
+        else:
+            G = ev.G
         V = self._cost(U, ybar, r)
+        V0 = V
         costs, trials, lams, steps, iterates = [V], [], [], [], []
         lam = cfg.lam
         converged = cap_hit = budget_out = guard_fired = rank_def = False
@@ -546,7 +604,7 @@ class NEPSAC:
                 ybar_c, V_c, last_err = None, math.inf, ev_c.error
             trials.append(V_c)
             lams.append(lam)
-            increased = not (V_c <= V + cfg.cost_rtol * abs(V))
+            increased = not (V_c <= V + max(cfg.cost_rtol * abs(V), cfg.rise_tol * (V0 - V)))
             if increased:
                 monotone = False
                 if cfg.adapt and lam * cfg.lam_up <= cfg.lam_max:
@@ -586,7 +644,7 @@ class NEPSAC:
             lam_trace=np.array(lams), step_norms=np.array(steps), iterations=it, evaluations=evaluations,
             converged=converged, iteration_cap_hit=cap_hit, budget_exhausted=budget_out, guard_fired=guard_fired,
             monotone=monotone, rank_deficient=rank_def, bad_measurement=bad, qp_status=qp_status,
-            error=last_err, yhat=yhat, n=n, G=G, iterates=iterates,
+            G_refreshed=refresh, error=last_err, yhat=yhat, n=n, G=G, iterates=iterates,
         )
         self._finish(res, clock, t_start, e)
         return res

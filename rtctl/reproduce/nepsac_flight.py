@@ -9,23 +9,37 @@ parallel with the plant (independent model), disturbance model C/D = 1/(1 − q�
 
 How "λ" is read. Section 5.3 speaks of "the control penalty λ" being raised from 0.001 to
 0.01 to 0.1 by remark 5.2.1 until the in-sample cost decreases monotonically; theorem 5.2.1
-identifies that control penalty with the Levenberg–Marquardt damping. Here λ is therefore the
-LM damping of eq. 5.8, scaled by lemma 5.2.1 (Λ = λ·diag(GᵀG)), held fixed within each run
-(no online adaptation, so the three values are three controllers as in the text), with the
+identifies that control penalty with the Levenberg–Marquardt damping Λ = λ·I of eq. 5.7 and
+remark 5.2.1. That is the primary reading here (top-level keys); lemma 5.2.1's
+Λ = λ·diag(GᵀG) is the variant under ``diag_damping``. λ is held fixed within each run (no
+online adaptation, so the three values are three controllers as in the text), with the
 "infinite penalty" guard on: a candidate iterate that raises the cost is refused and the
 previous iterate kept. ``monotone_fraction[λ]`` is the fraction of sampling instants at which
-no candidate raised the in-sample cost V = Σ (r − ȳ)² (cost rises below 1e-9 relative, the
-resolution of V with a finite-difference G, count as convergence, not as rises). The same
-fractions with Λ = λ·I are reported under ``identity_damping``.
+no candidate raised the in-sample cost V = Σ (r − ȳ)² *materially*: a rise counts only above
+``RISE_FRACTION`` = 1e-6 of the in-sample decrease V_0 − V so far (and above the cost's
+relative resolution 1e-9 with a finite-difference G); both thresholds are in
+``monotone_materiality``.
+
+The Jacobian G. Section 5.2 recomputes G at every sample; section 5.3 says the step/impulse
+matrix is "re-computed at certain operating points". The top-level runs recompute G at every
+iterate (the Jacobian of eq. 5.2). ``held_jacobian`` repeats the three λ with G computed at the
+switch-on and held (``GUpdate.HELD`` never refreshed; ``held_jacobian.refreshed`` recomputes
+it every ``REFRESH_SAMPLES`` samples): per λ the raw (unguarded) ``monotone_fraction``,
+``converged_fraction`` and ``settling_time_s``, the same with the guard under ``guarded``, and
+``optimum_distance`` — with a held G the iteration converges to where G_heldᵀ(R − Ȳ) = λ·δ-terms
+vanish, not to the optimum of the true cost, so NEPSAC's input is compared with the grid
+global optimum of the true Nu = 1 cost every 10th sample.
 
 What section 5.3 does not give, and what was chosen:
 
 * the reference trajectory: r(t+k|t) = α r(t+k−1|t) + (1 − α) z_r with α = 0.99 (a 5 s first
-  order approach). With a plain step (α = 0) the Nu = 1 controller does not settle: the
-  height oscillates with growing amplitude; the result with α = 0 is reported under
-  ``step_reference`` together with a second method — a brute-force global minimisation of the
-  same Nu = 1 cost over a 101-point grid of M at every sample on the true state — which
-  diverges as well, so the failure is the Nu = 1 formulation's, not NEPSAC's convergence;
+  order approach). α = 0.99 is a required choice the thesis does not state: with a plain
+  step (α = 0) the Nu = 1 controller does not settle — the height oscillates with growing
+  amplitude — and below α ≈ 0.985 even the global optimum of the Nu = 1 cost diverges
+  (``grid_global_optimum_by_alpha``: a brute-force minimisation of the same cost over a
+  101-point grid of M at every sample on the true state, for α = 0.97 .. 0.99). The α = 0
+  result is under ``step_reference`` with that second method, which diverges as well, so the
+  failure is the Nu = 1 formulation's, not NEPSAC's convergence;
 * M = 0 during the take-off (section 5.3 only says the controller is switched on at 8 s);
 * settling time: from the switch-on at 8 s until |z_e − z_r| stays within 2 % of the height
   change z_r − z_e(8 s) (``settling_time_s``; the 5 % figure is ``settling_time_5pct_s``);
@@ -53,7 +67,7 @@ import numpy as np
 
 from plants.aircraft import Aircraft, AircraftParams, aircraft_prediction_model
 from rtctl.control.epsac import Constraints, Horizons, reference_trajectory
-from rtctl.control.nepsac import NEPSAC, Damping, NEPSACConfig
+from rtctl.control.nepsac import NEPSAC, Damping, GUpdate, NEPSACConfig
 
 Z_REF_M = 60.0
 TS_S = 0.05
@@ -63,13 +77,19 @@ F_X_N = 3000.0
 M_MAX = 100.0
 LAMBDAS = (0.001, 0.01, 0.1)
 REF_ALPHA = 0.99
+ALPHA_SCAN = (0.97, 0.98, 0.985, 0.99)
+RISE_FRACTION = 1e-6  # a cost rise below this fraction of the in-sample decrease is round-off
+REFRESH_SAMPLES = 20  # held_jacobian.refreshed: G recomputed every 1 s
 
 
-def base_config(lam: float, *, damping: Damping = Damping.DIAG, ref_alpha: float = REF_ALPHA) -> NEPSACConfig:
+def base_config(lam: float, *, damping: Damping = Damping.IDENTITY, ref_alpha: float = REF_ALPHA,
+                g_update: GUpdate = GUpdate.EVERY_ITERATION, guard: bool = True,
+                g_refresh_samples: int | None = None) -> NEPSACConfig:
+    """The section 5.3 controller; Λ = λ·I (eq. 5.7) unless ``damping`` says otherwise."""
     return NEPSACConfig(
-        horizons=Horizons(N1=1, N2=100, Nu=1), lam=lam, damping=damping, adapt=False, guard=True,
+        horizons=Horizons(N1=1, N2=100, Nu=1), lam=lam, damping=damping, adapt=False, guard=guard,
         constraints=Constraints(u_min=-M_MAX, u_max=M_MAX), ref_alpha=ref_alpha,
-        tol_u=1e-4, max_iter=30,
+        tol_u=1e-4, max_iter=30, rise_tol=RISE_FRACTION, g_update=g_update, g_refresh_samples=g_refresh_samples,
     )
 
 
@@ -95,7 +115,7 @@ def simulate(
     out = plant.output()
     z[0], theta[0], xe[0] = out["aircraft.z_e[m]"], out["aircraft.theta[rad]"], out["aircraft.x_e[m]"]
     steps = []
-    opt_diffs = []
+    opt_diffs, fix_diffs = [], []
     grid = np.linspace(-M_MAX, M_MAX, 201)
     for k in range(n):
         y = z[k]
@@ -109,12 +129,15 @@ def simulate(
             u = res.u
             steps.append(res)
             if probe:
-                opt_diffs.append(abs(u - _global_nu1_optimum(model, x_before, t_before, config.horizons, res, grid)))
+                u_opt = _global_nu1_optimum(model, x_before, t_before, config.horizons, res, grid)
+                opt_diffs.append(abs(u - u_opt))
+                if res.converged:  # the iteration's limit: its last iterate
+                    fix_diffs.append(abs((float(res.iterates[-1][0]) if res.iterates else u) - u_opt))
         M[k] = u
         out = plant.step(TS_S, {"aircraft.M[N*m]": u, "aircraft.F_x[N]": params.F_x_N})
         z[k + 1], theta[k + 1], xe[k + 1] = out["aircraft.z_e[m]"], out["aircraft.theta[rad]"], out["aircraft.x_e[m]"]
     return {"t": t, "z": z, "theta": theta, "x_e": xe, "M": M, "steps": steps, "k_on": k_on,
-            "optimum_abs_u_diff": np.array(opt_diffs)}
+            "optimum_abs_u_diff": np.array(opt_diffs), "fixed_point_abs_u_diff": np.array(fix_diffs)}
 
 
 def settling_time(t: np.ndarray, z: np.ndarray, k_on: int, band: float) -> float | None:
@@ -271,28 +294,73 @@ def _stats(sim: dict) -> dict:
     }
 
 
+def _optimum_distance(sim: dict) -> dict:
+    """|u − u_opt| of the applied input (the cheapest iterate) and of the iteration's limit
+    (the last iterate, converged samples only) against the grid global optimum."""
+    out: dict = {}
+    for key, name in (("optimum_abs_u_diff", "applied"), ("fixed_point_abs_u_diff", "converged_limit")):
+        d = sim[key]
+        out[name] = ({"samples": 0} if d.size == 0 else
+                     {"samples": int(d.size), "max_abs_u_diff_Nm": float(d.max()),
+                      "median_abs_u_diff_Nm": float(np.median(d))})
+    return out
+
+
+def _held_runs(params: AircraftParams, progress: Callable[[str], None], *, refresh: int | None) -> dict:
+    """The three λ with G held from the switch-on (raw and guarded)."""
+    out: dict = {}
+    raw, guarded = {}, {}
+    for lam in LAMBDAS:
+        progress(f"NEPSAC λ = {lam}, Λ = λ·I, G held from switch-on"
+                 + (f" (refreshed every {refresh} samples)" if refresh else "") + ", guard off")
+        sim = simulate(base_config(lam, g_update=GUpdate.HELD, guard=False, g_refresh_samples=refresh),
+                       params=params, optimum_every=10)
+        raw[lam] = (_stats(sim), _optimum_distance(sim))
+        progress(f"... guard on")
+        guarded[lam] = _stats(simulate(base_config(lam, g_update=GUpdate.HELD, g_refresh_samples=refresh),
+                                       params=params))
+    for key in ("monotone_fraction", "converged_fraction", "settling_time_s"):
+        out[key] = {str(lam): raw[lam][0][key] for lam in LAMBDAS}
+    out["guarded"] = {key: {str(lam): guarded[lam][key] for lam in LAMBDAS}
+                      for key in ("monotone_fraction", "converged_fraction", "settling_time_s")}
+    out["optimum_distance"] = {str(lam): raw[lam][1] for lam in LAMBDAS}
+    out["per_lambda"] = {str(lam): raw[lam][0] for lam in LAMBDAS}
+    out["per_lambda_guarded"] = {str(lam): guarded[lam] for lam in LAMBDAS}
+    out["g_update"] = ("computed at the switch-on (t = 8 s) and held" if refresh is None
+                       else f"computed at the switch-on, recomputed every {refresh} samples")
+    return out
+
+
 def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     params = AircraftParams(F_x_N=F_X_N)
-    sims, stats, stats_id, stats_step = {}, {}, {}, {}
+    sims, stats, stats_diag, stats_step = {}, {}, {}, {}
     for lam in LAMBDAS:
-        progress(f"NEPSAC λ = {lam} (diag(GᵀG) damping), α = {REF_ALPHA}")
+        progress(f"NEPSAC λ = {lam} (Λ = λ·I, eq. 5.7), α = {REF_ALPHA}")
         sims[lam] = simulate(base_config(lam), params=params, optimum_every=10 if lam == 0.1 else 0)
         stats[lam] = _stats(sims[lam])
     for lam in LAMBDAS:
-        progress(f"NEPSAC λ = {lam} (identity damping)")
-        stats_id[lam] = _stats(simulate(base_config(lam, damping=Damping.IDENTITY), params=params))
+        progress(f"NEPSAC λ = {lam} (Λ = λ·diag(GᵀG), lemma 5.2.1)")
+        stats_diag[lam] = _stats(simulate(base_config(lam, damping=Damping.DIAG), params=params))
     step_sims = {}
     for lam in LAMBDAS:
         progress(f"NEPSAC λ = {lam}, step reference (α = 0)")
         step_sims[lam] = simulate(base_config(lam, ref_alpha=0.0), params=params)
         stats_step[lam] = _stats(step_sims[lam])
-    progress("second method: global Nu = 1 optimum on a grid, step reference and α = 0.99")
+    held = _held_runs(params, progress, refresh=None)
+    held["refreshed"] = _held_runs(params, progress, refresh=REFRESH_SAMPLES)
+    progress("second method: global Nu = 1 optimum on a grid, step reference and α = 0.97 .. 0.99")
     grid_step = grid_global_nu1(T_END_S, 0.0, params)
-    grid_alpha = grid_global_nu1(T_END_S, REF_ALPHA, params)
-    d = sims[0.1]["optimum_abs_u_diff"]
-    opt = {"samples": int(d.size), "max_abs_u_diff_Nm": float(d.max()), "median_abs_u_diff_Nm": float(np.median(d))}
+    grid_by_alpha = {}
+    for a in ALPHA_SCAN:
+        g = grid_global_nu1(T_END_S, a, params)
+        grid_by_alpha[str(a)] = {
+            "settling_time_s": settling_time(g["t"], g["z"], g["k_on"], 0.02),
+            "max_abs_height_error_m_last_20s": float(np.max(np.abs(g["z"][-int(20 / TS_S):] - Z_REF_M))),
+        }
+    dist01 = _optimum_distance(sims[0.1])
+    opt = {**dist01["applied"], "converged_limit": dist01["converged_limit"]}
     progress("fig. 5.2: raw iterations at the switch-on sample")
     raw = {lam: _raw_iterations(sims[lam], lam, params) for lam in LAMBDAS}
     # a step-reference sample where the guarded controller refused a rise (bang-bang regime)
@@ -310,10 +378,14 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
         "max_abs_moment": stats[0.1]["max_abs_moment"],
         "final_height_m": float(main["z"][-1]),
         "per_lambda": {str(lam): stats[lam] for lam in LAMBDAS},
-        "identity_damping": {
-            "monotone_fraction": {str(lam): stats_id[lam]["monotone_fraction"] for lam in LAMBDAS},
-            "per_lambda": {str(lam): stats_id[lam] for lam in LAMBDAS},
+        "diag_damping": {
+            "monotone_fraction": {str(lam): stats_diag[lam]["monotone_fraction"] for lam in LAMBDAS},
+            "settling_time_s": {str(lam): stats_diag[lam]["settling_time_s"] for lam in LAMBDAS},
+            "per_lambda": {str(lam): stats_diag[lam] for lam in LAMBDAS},
         },
+        "held_jacobian": held,
+        "monotone_materiality": {"rise_fraction_of_in_sample_decrease": RISE_FRACTION,
+                                 "relative_cost_resolution": base_config(0.1).cost_rtol},
         "step_reference": {
             "monotone_fraction": {str(lam): stats_step[lam]["monotone_fraction"] for lam in LAMBDAS},
             "per_lambda": {str(lam): stats_step[lam] for lam in LAMBDAS},
@@ -325,15 +397,18 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
                 np.max(np.abs(grid_step["z"][-int(20 / TS_S):] - Z_REF_M))
             ),
         },
-        "grid_global_optimum_alpha_settling_time_s": settling_time(
-            grid_alpha["t"], grid_alpha["z"], grid_alpha["k_on"], 0.02
-        ),
+        "grid_global_optimum_alpha_settling_time_s": grid_by_alpha[str(REF_ALPHA)]["settling_time_s"],
+        "grid_global_optimum_by_alpha": grid_by_alpha,
         "optimum_check": opt,
         "raw_iterations_switch_on": {str(lam): raw[lam] for lam in LAMBDAS},
         "raw_iterations_step_reference": {"t_s": k_bad * TS_S, **{str(lam): raw_step[lam] for lam in LAMBDAS}},
         "interpretation": {
-            "lambda": "initial Levenberg-Marquardt damping, Lambda = lambda*diag(G'G) (lemma 5.2.1), fixed per run, guard on",
+            "lambda": "Levenberg-Marquardt damping Lambda = lambda*I (eq. 5.7, remark 5.2.1), fixed per run, guard on; "
+                      "lambda*diag(G'G) (lemma 5.2.1) under diag_damping",
+            "jacobian": "G recomputed at every iterate; held from the switch-on under held_jacobian",
             "ref_alpha": REF_ALPHA,
+            "ref_alpha_note": "a required choice the thesis does not state: below about 0.985 even the global "
+                              "optimum of the Nu = 1 cost diverges (grid_global_optimum_by_alpha)",
             "takeoff_moment_Nm": 0.0,
             "settling_band": "2% of z_r - z_e(8 s), from the switch-on at 8 s",
         },
