@@ -461,12 +461,8 @@ def positively_invariant_sets(
         if E is None or W is None:
             raise ModelError("give both E and W, or neither")
         EW = np.asarray(E, dtype=float).reshape(X.dim, -1) @ W
-
-    def step(O: Polytope) -> Polytope:
-        T = O if EW is None else O - EW
-        return X & T.preimage(A)
-
-    return _iterate("positively invariant sets O_i(X)", X, step, max_iter, progress, stop=stop)
+    dyn = HoldDynamics(X, (HoldPiece(X, A, np.zeros(X.dim)),), EW, None)
+    return _iterate("positively invariant sets O_i(X)", X, lambda O: _hold_once(dyn, O), max_iter, progress, stop=stop)
 
 
 def _tunnel_base(sys: ConstrainedSystem) -> Polytope:
