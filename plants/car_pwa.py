@@ -42,7 +42,7 @@ from typing import Mapping
 import numpy as np
 
 from plants.base import Plant
-from rtctl.certify.polytope import Polytope
+from rtctl.geometry.polytope import Polytope
 from rtctl.certify.pwa import PWAMode, PWASystem
 from rtctl.errors import ModelError
 
