@@ -1,24 +1,32 @@
 """QP backends for  min 0.5 x'Hx + f'x  s.t.  M x <= N  (EPSAC's δU problem, eq. 2.5–2.8).
 
-Three independent solvers with one result type:
+Independent solvers with one result type:
 
 * ``solve_unconstrained``: x = -H^-1 f.
 * ``ActiveSetQP``: the primal active-set iteration of thesis section 2.2, each working-set
   subproblem solved in closed form by eq. 2.7 (multipliers) and eq. 2.8 (solution).
+* ``DAQPBackend``: DAQP's dual active-set method (C, dense), the workspace set up once and
+  only the vectors f, N updated per solve; µs per solve for EPSAC-sized problems.
 * ``OSQPBackend``: OSQP set up once with the constant sparsity pattern, then only vectors
   (and, if they change, matrix values) are updated and warm started (osqp-python style).
+
+Every backend has two entry points: ``solve(H, f, M, N)`` for one-off problems (matrices
+compared with the previous call), and the real-time pair ``prepare(H, M)`` (not real-time
+safe: factorisations, workspaces) + ``solve_prepared(f, N)`` (real-time safe) for a problem
+whose matrices are constant, as EPSAC's are. ``make_backend(name)`` builds one by name.
 """
 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
 from rtctl.errors import ModelError
+
+BACKENDS = ("daqp", "osqp", "active_set")
 
 
 class QPStatus(str, enum.Enum):
@@ -28,17 +36,48 @@ class QPStatus(str, enum.Enum):
     FAILED = "failed"
 
 
-@dataclass
 class QPResult:
-    x: np.ndarray
-    status: QPStatus
-    iterations: int = 0
-    active: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
-    multipliers: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """Solution, status and iteration count of one solve; ``active`` (indices of the active
+    rows of M) and ``multipliers`` (one per row of M) are formed only when read, so a
+    real-time caller that needs only x pays nothing for them."""
+
+    __slots__ = ("x", "status", "iterations", "_active", "_multipliers", "_raw")
+
+    def __init__(self, x: np.ndarray, status: QPStatus, iterations: int = 0, active=None, multipliers=None,
+                 *, raw=None):
+        self.x = x
+        self.status = status
+        self.iterations = iterations
+        self._active = active
+        self._multipliers = multipliers
+        self._raw = raw  # (multipliers of the kept rows, DataRows) for the lazy fields
 
     @property
     def ok(self) -> bool:
         return self.status is QPStatus.OPTIMAL
+
+    @property
+    def active(self) -> np.ndarray:
+        if self._active is None:
+            if self._raw is not None:
+                lam, rows = self._raw
+                self._active = rows.active(np.flatnonzero(lam))
+            else:
+                self._active = np.zeros(0, dtype=int)
+        return self._active
+
+    @property
+    def multipliers(self) -> np.ndarray:
+        if self._multipliers is None:
+            if self._raw is not None:
+                lam, rows = self._raw
+                self._multipliers = rows.expand(lam)
+            else:
+                self._multipliers = np.zeros(0)
+        return self._multipliers
+
+    def __repr__(self) -> str:
+        return f"QPResult(x={self.x!r}, status={self.status}, iterations={self.iterations}, active={self.active!r})"
 
 
 def check_hessian(H: np.ndarray, name: str = "H") -> np.ndarray:
@@ -53,6 +92,46 @@ def check_hessian(H: np.ndarray, name: str = "H") -> np.ndarray:
 
 def solve_unconstrained(H: np.ndarray, f: np.ndarray) -> np.ndarray:
     return -sla.cho_solve(check_hessian(H), f)
+
+
+ZERO_ROW_TOL = 1e-9
+
+
+class DataRows:
+    """The all-zero rows of M: conditions 0 ≤ N_i on the data alone (in EPSAC: y(t+1) ≤ y_max
+    when the dead time is one sample, tight up to round-off whenever the previous step drove
+    the output onto its bound). Every backend keeps them out of its solver and checks them
+    itself with the same tolerance ``ZERO_ROW_TOL``, so all backends call such a QP feasible
+    or infeasible alike (OSQP on its own declares N_i = -1e-16 infeasible, DAQP screens such
+    rows only at setup)."""
+
+    def __init__(self, M: np.ndarray):
+        zero = np.all(M == 0.0, axis=1)
+        self.zero = np.flatnonzero(zero).tolist()
+        self.rows = np.flatnonzero(~zero)
+        self.m = M.shape[0]
+        self.M = np.ascontiguousarray(M[self.rows])
+        self._buf = np.zeros(self.rows.size)
+
+    def violated(self, N: np.ndarray) -> bool:
+        for i in self.zero:
+            if N[i] < -ZERO_ROW_TOL:
+                return True
+        return False
+
+    def reduce(self, N: np.ndarray) -> np.ndarray:
+        """N of the kept rows (into a reused buffer: solvers copy what they keep)."""
+        return np.take(N, self.rows, out=self._buf) if self.zero else N
+
+    def expand(self, lam: np.ndarray) -> np.ndarray:
+        if not self.zero:
+            return lam
+        full = np.zeros(self.m)
+        full[self.rows] = lam
+        return full
+
+    def active(self, idx) -> np.ndarray:
+        return self.rows[np.asarray(idx, dtype=int)] if self.zero else np.asarray(idx, dtype=int)
 
 
 class ActiveSetQP:
@@ -72,7 +151,25 @@ class ActiveSetQP:
         self._warm_active: list[int] = []
 
     def solve(self, H: np.ndarray, f: np.ndarray, M: np.ndarray, N: np.ndarray) -> QPResult:
-        chol = check_hessian(H)
+        """One-off solve (factorises H every call)."""
+        self.prepare(H, M)
+        return self.solve_prepared(f, N)
+
+    def prepare(self, H: np.ndarray, M: np.ndarray) -> None:
+        """Factorise H and form H^-1 M' once for constant matrices (not real-time safe)."""
+        self._chol = check_hessian(H)
+        self._rows = DataRows(np.array(M, dtype=float).reshape(-1, H.shape[0]))
+        self._M = self._rows.M
+        self._Hinv_Mt = sla.cho_solve(self._chol, self._M.T) if self._M.shape[0] else None
+
+    def solve_prepared(self, f: np.ndarray, N: np.ndarray) -> QPResult:
+        """Solve with the matrices of the last ``prepare`` (real-time safe apart from the
+        phase-1 LP, which only runs when neither the unconstrained optimum nor the previous
+        solution is feasible)."""
+        chol, M, Hinv_Mt, rows = self._chol, self._M, self._Hinv_Mt, self._rows
+        if rows.violated(N):
+            return QPResult(np.full(M.shape[1], np.nan), QPStatus.INFEASIBLE, 0)
+        N = rows.reduce(N)
         Hinv_f = sla.cho_solve(chol, f)
         x_unc = -Hinv_f
         if M.shape[0] == 0 or np.all(M @ x_unc <= N + self.tol):
@@ -80,8 +177,7 @@ class ActiveSetQP:
             return QPResult(x_unc, QPStatus.OPTIMAL, 0)
         x = self._feasible_start(M, N)
         if x is None:
-            return QPResult(np.full(H.shape[0], np.nan), QPStatus.INFEASIBLE, 0)
-        Hinv_Mt = sla.cho_solve(chol, M.T)  # H^-1 M', reused by every subproblem
+            return QPResult(np.full(M.shape[1], np.nan), QPStatus.INFEASIBLE, 0)
         slack = N - M @ x
         W = [i for i in self._warm_active if i < slack.size and abs(slack[i]) <= 1e-9]
         W = self._independent(M, W)
@@ -100,7 +196,9 @@ class ActiveSetQP:
             if np.linalg.norm(p) <= 1e-12 * (1 + np.linalg.norm(x)):
                 if lam.size == 0 or lam.min() >= -self.tol:
                     self._warm, self._warm_active = x_w, list(W)
-                    return QPResult(x_w, QPStatus.OPTIMAL, it, np.array(W, dtype=int), lam)
+                    full = np.zeros(M.shape[0])
+                    full[W] = lam
+                    return QPResult(x_w, QPStatus.OPTIMAL, it, rows.active(W), rows.expand(full))
                 W.pop(int(np.argmin(lam)))
                 continue
             # largest step along p keeping feasibility (blocking constraint)
@@ -116,7 +214,7 @@ class ActiveSetQP:
             x = x + alpha * p
             if block >= 0 and np.linalg.matrix_rank(M[W + [block]], tol=1e-10) == len(W) + 1:
                 W.append(block)
-        return QPResult(x, QPStatus.MAX_ITER, self.max_iter, np.array(W, dtype=int))
+        return QPResult(x, QPStatus.MAX_ITER, self.max_iter, rows.active(W))
 
     @staticmethod
     def _independent(M: np.ndarray, W: list[int]) -> list[int]:
@@ -198,31 +296,70 @@ class OSQPBackend:
         self.polish = polish
         self._solver = None
         self._H = None
-        self._M = None
+        self._full_M = None
         self._devnull = _NullWriter()
 
     def solve(self, H: np.ndarray, f: np.ndarray, M: np.ndarray, N: np.ndarray) -> QPResult:
+        """One-off solve: set up on the first call or a new shape / zero-row pattern, matrix
+        values re-sent only when they change (NEPSAC recomputes G, EPSAC does not)."""
+        M = np.asarray(M, dtype=float).reshape(-1, H.shape[0])
+        zero = np.all(M == 0.0, axis=1)
+        same_shape = self._H is not None and self._H.shape == H.shape and self._full_M.shape == M.shape \
+            and np.array_equal(zero, self._zero_mask)
+        same_values = same_shape and np.array_equal(H, self._H) and np.array_equal(M, self._full_M)
+        if not same_shape or (self._solver is None and not same_values):
+            self.prepare(H, M)
+        elif not same_values:
+            A = self._rows.M = np.ascontiguousarray(M[~zero])
+            self._solver.update(Px=_dense_csc(np.triu(H), upper=True).data,
+                                Ax=_dense_csc(A if A.shape[0] else np.zeros((1, H.shape[0]))).data)
+            self._H, self._full_M = np.array(H, dtype=float), M.copy()
+        return self.solve_prepared(f, N)
+
+    def prepare(self, H: np.ndarray, M: np.ndarray) -> None:
+        """Fix H, M (not real-time safe). OSQP itself is set up by the first solve, with that
+        solve's f and N: OSQP scales the cost by q at setup, and a setup with a placeholder q
+        (zeros) leaves it badly scaled for every later solve. EPSAC's ``warm_up`` makes that
+        first solve happen in the configure phase. All-zero rows of M stay out of OSQP
+        (``DataRows``)."""
+        H = np.array(H, dtype=float)
+        M = np.array(M, dtype=float).reshape(-1, H.shape[0])
+        self._rows = DataRows(M)
+        self._solver = None
+        self._H, self._full_M = H, M.copy()
+        self._zero_mask = np.all(M == 0.0, axis=1)
+        self._n, self._m = H.shape[0], self._rows.rows.size
+
+    def _setup(self, f: np.ndarray, N: np.ndarray) -> None:
         import osqp
 
-        n = H.shape[0]
-        m = M.shape[0]
-        A = M if m else np.zeros((1, n))
-        upper = N if m else np.array([np.inf])
-        lower = np.full(upper.shape, -np.inf)
-        if self._solver is None or self._H.shape != H.shape or self._M.shape != A.shape:
-            self._solver = osqp.OSQP()
-            P = _dense_csc(np.triu(H), upper=True)
-            Ac = _dense_csc(A)
-            self._solver.setup(
-                P=P, q=f, A=Ac, l=lower, u=upper, verbose=False, polishing=self.polish,
-                eps_abs=self.eps, eps_rel=self.eps, max_iter=self.max_iter, warm_starting=True,
-            )
-            self._H, self._M = H.copy(), A.copy()
+        n, m = self._n, self._m
+        A = self._rows.M if m else np.zeros((1, n))
+        upper = N if m else np.full(1, np.inf)
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P=_dense_csc(np.triu(self._H), upper=True), q=f, A=_dense_csc(A), l=np.full(A.shape[0], -np.inf),
+            u=upper, verbose=False, polishing=self.polish, eps_abs=self.eps, eps_rel=self.eps,
+            max_iter=self.max_iter, warm_starting=True,
+        )
+
+    def solve_prepared(self, f: np.ndarray, N: np.ndarray) -> QPResult:
+        """Update q = f and the upper bounds N, warm-started solve (real-time safe after the
+        first solve)."""
+        rows = self._rows
+        if rows.violated(N):
+            return QPResult(np.full(self._n, np.nan), QPStatus.INFEASIBLE, 0)
+        if self._solver is None:
+            self._setup(f, rows.reduce(N))
+        elif self._m:
+            self._solver.update(q=f, u=rows.reduce(N))
         else:
-            if not np.array_equal(H, self._H) or not np.array_equal(A, self._M):
-                self._solver.update(Px=_dense_csc(np.triu(H), upper=True).data, Ax=_dense_csc(A).data)
-                self._H, self._M = H.copy(), A.copy()
-            self._solver.update(q=f, l=lower, u=upper)
+            self._solver.update(q=f)
+        return self._run(self._n, self._m)
+
+    def _run(self, n: int, m: int) -> QPResult:
+        import osqp
+
         with _quiet_stdout(self._devnull):
             res = self._solver.solve(raise_error=False)
         val = res.info.status_val
@@ -238,4 +375,92 @@ class OSQPBackend:
         x = np.asarray(res.x, dtype=float) if status is QPStatus.OPTIMAL else np.full(n, np.nan)
         y = np.asarray(res.y, dtype=float) if status is QPStatus.OPTIMAL and m else np.zeros(0)
         active = np.flatnonzero(y > 1e-9) if y.size else np.zeros(0, dtype=int)
-        return QPResult(x, status, int(res.info.iter), active, y)
+        rows = self._rows
+        return QPResult(x, status, int(res.info.iter), rows.active(active), rows.expand(y) if y.size else np.zeros(rows.m))
+
+
+def import_daqp(option: str = "solver = 'daqp'"):
+    """The daqp module, or a ModelError naming ``option`` when it is not installed."""
+    try:
+        import daqp
+    except ImportError as exc:
+        raise ModelError(
+            f"{option}: the daqp package is not importable ({exc}); install it (pip install daqp) "
+            "or choose solver = 'osqp' or 'active_set'"
+        ) from None
+    return daqp
+
+
+# DAQP exit flags (daqp/include/constants.h)
+_DAQP_STATUS = {1: QPStatus.OPTIMAL, 2: QPStatus.OPTIMAL, -1: QPStatus.INFEASIBLE, -4: QPStatus.MAX_ITER}
+
+
+class DAQPBackend:
+    """DAQP (dual active set on the dense problem; Arnström, Bemporad, Axehill 2022).
+
+    ``prepare(H, M)`` checks H, sets the DAQP workspace up (its factorisation of H and the
+    dual problem's matrices) once; ``solve_prepared(f, N)`` only updates f and N and solves,
+    warm started from the previous active set. The primal tolerance is tightened from DAQP's
+    1e-6 default to 1e-10 so that its solution is the exact optimum of the identified active
+    set, like the other backends'. Proximal regularisation is off: H must be positive definite.
+    """
+
+    def __init__(self, primal_tol: float = 1e-10, dual_tol: float = 1e-12, iter_limit: int = 1000):
+        self._daqp = import_daqp()
+        self.settings = {"primal_tol": primal_tol, "dual_tol": dual_tol, "iter_limit": iter_limit, "eps_prox": 0.0}
+        self._model = None
+        self._H = None
+        self._M = None
+
+    def prepare(self, H: np.ndarray, M: np.ndarray) -> None:
+        """Set the workspace up for constant H, M (not real-time safe). All-zero rows of M
+        stay out of DAQP, which screens such rows at setup only (``DataRows``)."""
+        H = np.array(H, dtype=float)
+        M = np.array(M, dtype=float).reshape(-1, H.shape[0])
+        self._chol = check_hessian(H)
+        self._H, self._M = H, M
+        self._n = H.shape[0]
+        self._rows = DataRows(M)
+        k = self._rows.rows.size
+        if k == 0:
+            self._model = None
+            return
+        model = self._daqp.Model()
+        flag, _ = model.setup(H, np.zeros(self._n), self._rows.M, np.zeros(k), np.full(k, -np.inf), np.zeros(k, dtype=np.int32))
+        if flag < 0:
+            raise ModelError(f"DAQP setup failed (exit flag {flag}) for a {self._n}-variable QP with {k} rows")
+        model.settings = self.settings
+        self._model = model
+
+    def solve_prepared(self, f: np.ndarray, N: np.ndarray) -> QPResult:
+        """Update f and N, solve (real-time safe)."""
+        rows = self._rows
+        if rows.violated(N):
+            return QPResult(np.full(self._n, np.nan), QPStatus.INFEASIBLE, 0)
+        model = self._model
+        if model is None:
+            return QPResult(-sla.cho_solve(self._chol, f), QPStatus.OPTIMAL, 0)
+        model.update(f=f, bupper=rows.reduce(N))
+        x, _, flag, info = model.solve()
+        status = _DAQP_STATUS.get(flag, QPStatus.FAILED)
+        if status is not QPStatus.OPTIMAL:
+            return QPResult(np.full(self._n, np.nan), status, int(info["iterations"]))
+        return QPResult(x, status, info["iterations"], raw=(info["lam"], rows))
+
+    def solve(self, H: np.ndarray, f: np.ndarray, M: np.ndarray, N: np.ndarray) -> QPResult:
+        """One-off solve; the workspace is reused while H and M stay the same."""
+        if self._H is None or self._H.shape != np.shape(H) or self._M.shape != np.shape(M) \
+                or not np.array_equal(H, self._H) or not np.array_equal(M, self._M):
+            self.prepare(H, M)
+        return self.solve_prepared(f, N)
+
+
+def make_backend(name: str):
+    """A QP backend by name: 'daqp', 'osqp' or 'active_set'."""
+    if name == "daqp":
+        return DAQPBackend()
+    if name == "osqp":
+        return OSQPBackend()
+    if name == "active_set":
+        return ActiveSetQP()
+    raise ModelError(f"unknown QP backend {name!r} (known: {', '.join(BACKENDS)})")
