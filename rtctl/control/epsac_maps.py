@@ -145,9 +145,9 @@ class QPVectorMap:
 
 def qp_vector_map(G: np.ndarray, config) -> QPVectorMap:
     """The affine structure of eq. 2.5–2.6 and M·δU ≤ N (section 2.2) for ``config``
-    (an ``EPSACConfig``); mirrors ``epsac.build_qp`` term by term."""
-    from rtctl.control.epsac import Penalty
-
+    (an ``EPSACConfig``); mirrors ``epsac.build_qp`` term by term. The penalty is compared by
+    its value (``Penalty`` is a str enum), so this module does not import ``epsac``, which
+    imports it (no import cycle)."""
     n_pred, Nu = G.shape
     lam = config.lam
     I = np.eye(Nu)
@@ -157,12 +157,12 @@ def qp_vector_map(G: np.ndarray, config) -> QPVectorMap:
     H = 2.0 * G.T @ G
     F_yb, F_r = 2.0 * G.T, -2.0 * G.T
     F_ub, f_up = np.zeros((Nu, Nu)), np.zeros(Nu)
-    if config.penalty is Penalty.U:
+    if config.penalty == "u":
         H = H + 2.0 * lam * I
         F_ub = 2.0 * lam * I
-    elif config.penalty is Penalty.DELTA_U:
+    elif config.penalty == "delta_u":
         H = H + 2.0 * lam * I
-    elif config.penalty is Penalty.INCREMENT:
+    elif config.penalty == "increment":
         H = H + 2.0 * lam * Dm.T @ Dm
         F_ub = 2.0 * lam * Dm.T @ Dm
         f_up = -2.0 * lam * Dm.T @ e1
