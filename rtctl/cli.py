@@ -31,6 +31,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "rtctl.identify_cli",
     "rtctl.can_cli",
     "rtctl.emit_cli",
+    "rtctl.campaign.cli",
 )
 
 
@@ -111,6 +112,7 @@ BENCHES = {
     "can-lockstep": "tools.compare_can_lockstep",
     "qp": "tools.bench_qp",
     "epsac": "tools.bench_epsac",
+    "campaign": "tools.bench_campaign",
 }
 
 
