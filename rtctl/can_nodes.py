@@ -78,6 +78,26 @@ class ProcessPlan:
         return -1 if who.startswith("ecu:") else self.order.index(who)
 
 
+# The scenario's sections are used duck-typed here (rtctl.scenario imports this module to
+# validate [[node]] sections, so this one builds plants, tasks and frames from the registries).
+def _build_plant(ps):
+    from plants.registry import PLANT_TYPES
+
+    return PLANT_TYPES[ps.model].build(dict(ps.params), ps.name)
+
+
+def _build_task(cfg):
+    from rtctl.tasklib import TASK_TYPES
+
+    return TASK_TYPES[cfg.type].build(cfg)
+
+
+def _plant_frames(ps, plant):
+    from drivers.frames import plant_frames
+
+    return plant_frames(ps.model, plant.inputs, plant.outputs, ps.period_ms * 1e-3)
+
+
 def exchange_frames():
     """Frames that are not a plant ECU's: drivers/dbc files other than *_ecu.dbc and the lockstep one."""
     from drivers.frames import DBC_DIR, LOCKSTEP_DBC, PLANT_DBC, load_dbc
@@ -93,8 +113,6 @@ def exchange_frames():
 
 def plan_processes(scen) -> ProcessPlan:
     """Assign tasks to processes and route every cross-process signal through a frame."""
-    from rtctl.scenario import build_plant, build_task, plant_frames_of
-
     file = scen.file
     nodes = list(scen.nodes)
     order = (MAIN, *(n.name for n in nodes))
@@ -129,7 +147,7 @@ def plan_processes(scen) -> ProcessPlan:
 
     producer: dict[str, str] = {}
     consumers: dict[str, set[str]] = {}
-    tasks = {cfg.name: build_task(cfg) for cfg in scen.tasks}
+    tasks = {cfg.name: _build_task(cfg) for cfg in scen.tasks}
     for name, t in tasks.items():
         for s in t.outputs:
             producer[s] = task_process[name]
@@ -138,7 +156,7 @@ def plan_processes(scen) -> ProcessPlan:
     plant_frames = {}
     plants = {}
     for ps in scen.plants:
-        plant = build_plant(ps)
+        plant = _build_plant(ps)
         plants[ps.name] = plant
         who = f"ecu:{ps.name}" if ps.driver == "can" else MAIN
         for s in plant.outputs:
@@ -148,7 +166,7 @@ def plan_processes(scen) -> ProcessPlan:
                 producer[s] = MAIN
             consumers.setdefault(s, set()).add(who)
         if ps.driver == "can":
-            plant_frames[ps.name] = plant_frames_of(ps, plant)
+            plant_frames[ps.name] = _plant_frames(ps, plant)
     xf = exchange_frames()
     plan = ProcessPlan(order=order, task_process=task_process, producer=producer, node_period_ms=node_period)
     # every cross-process signal needs a frame
@@ -265,15 +283,11 @@ def inprocess_reference(scen):
 
 
 def _outputs_of(cfg) -> tuple[str, ...]:
-    from rtctl.scenario import build_task
-
-    return build_task(cfg).outputs
+    return _build_task(cfg).outputs
 
 
 def _consumer_processes(scen, plan, signal) -> set[str]:
-    from rtctl.scenario import build_task
-
-    return {plan.task_process[cfg.name] for cfg in scen.tasks if signal in build_task(cfg).inputs}
+    return {plan.task_process[cfg.name] for cfg in scen.tasks if signal in _build_task(cfg).inputs}
 
 
 def quantise_outputs(task, signals, frames):
