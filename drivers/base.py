@@ -22,7 +22,13 @@ class DriverHealth:
 
 
 class Driver(ABC):
-    """Moves named signals between the tasks and a plant (in-process or over a bus)."""
+    """Moves named signals between the tasks and a plant (in-process or over a bus).
+
+    ``mode_outputs`` (class or instance attribute): sensors that name a state with an integer
+    value (e.g. a bus-up flag); the recording has an event whenever one changes.
+    """
+
+    mode_outputs: tuple[str, ...] = ()
 
     def __init__(self, name: str, sensors: tuple[str, ...], actuators: tuple[str, ...]):
         self.name = name

@@ -72,3 +72,81 @@ def test_exceptions_are_contained_and_the_safe_policy_applies():
     assert outs == [1.0, -5.0, 1.0, -5.0, 1.0, -5.0]
     assert t.counters.exceptions == 3 and t.counters.safe_output_releases == 3
     assert "solver exploded" in t.counters.last_fault
+
+
+# -- observability hooks (release_fault, mode/context outputs) ------------------------------
+
+from rtctl.tasks import FaultAction, FaultCode, decode_fault, fault_code  # noqa: E402
+import pytest  # noqa: E402
+
+
+class _Flaky(Task):
+    """Raises at t = 0.02, returns NaN at t = 0.03, flags a solver failure at t = 0.04."""
+
+    def __init__(self, policy):
+        super().__init__("flaky", ("a.x[1]",), ("a.y[1]", "a.mode[1]"), fault_policy=policy,
+                         mode_outputs=("a.mode[1]",), context_outputs=("a.y[1]",))
+
+    def step(self, t, inputs):
+        k = round(t * 100)
+        if k == 2:
+            raise RuntimeError("boom")
+        if k == 4:
+            self.flag_fault(FaultCode.SOLVER_FAILURE)
+        return {"a.y[1]": math.nan if k == 3 else float(k), "a.mode[1]": 0.0}
+
+
+@pytest.mark.parametrize("policy", [FaultPolicy.HOLD, FaultPolicy.SAFE])
+def test_release_fault_names_the_fault_and_the_policy_action_of_each_release(policy):
+    task = _Flaky(policy)
+    got = []
+    for k, x in enumerate([0.0, 0.0, 0.0, 0.0, 0.0, math.nan, 0.0]):
+        task.update(k * 0.01, {"a.x[1]": x})
+        got.append(decode_fault(task.release_fault))
+    act = FaultAction.HELD if policy is FaultPolicy.HOLD else FaultAction.SAFE
+    assert got == [
+        (FaultCode.NONE, FaultAction.NONE),
+        (FaultCode.NONE, FaultAction.NONE),
+        (FaultCode.EXCEPTION, act),
+        (FaultCode.NONFINITE_OUTPUT, act),
+        (FaultCode.SOLVER_FAILURE, FaultAction.NONE),  # handled by the task: its outputs published
+        (FaultCode.NAN_INPUT, act),
+        (FaultCode.NONE, FaultAction.NONE),
+    ]
+    c = task.counters
+    assert c.exceptions == 2 and c.nan_inputs == 1
+    assert (c.held_output_releases if policy is FaultPolicy.HOLD else c.safe_output_releases) == 3
+
+
+def test_hold_before_any_good_release_is_recorded_as_safe():
+    task = _Flaky(FaultPolicy.HOLD)
+    task.update(0.0, {"a.x[1]": math.nan})
+    assert decode_fault(task.release_fault) == (FaultCode.NAN_INPUT, FaultAction.SAFE)
+    assert task.counters.safe_output_releases == 1
+
+
+def test_fault_code_round_trips_and_fits_int8():
+    for code in FaultCode:
+        for action in FaultAction:
+            v = fault_code(code, action)
+            assert 0 <= v <= 127 and decode_fault(v) == (code, action)
+
+
+def test_mode_and_context_outputs_must_be_outputs():
+    t = _Flaky(FaultPolicy.HOLD)
+    assert t.mode_outputs == ("a.mode[1]",) and t.context_outputs == ("a.y[1]",)
+
+    class Bad(Task):
+        def step(self, t, inputs):
+            return {}
+
+    with pytest.raises(ValueError, match="mode_outputs names 'b.z\\[1\\]'.*not one of its outputs"):
+        Bad("bad", (), ("b.y[1]",), mode_outputs=("b.z[1]",))
+    with pytest.raises(ValueError, match="context_outputs must be a tuple"):
+        Bad("bad", (), ("b.y[1]",), context_outputs="b.y[1]")
+
+
+def test_epsac_task_declares_status_as_mode_and_context():
+    task, cfg = _epsac_task()
+    assert task.mode_outputs == ("epsac.status[1]",)
+    assert task.context_outputs == ("epsac.qp_iter[1]", "epsac.status[1]")

@@ -3,6 +3,8 @@
 Diagnostic outputs (recorded with the run): ``<name>.qp_iter[1]``, ``<name>.status[1]``
 (0 optimal, 1 infeasible QP solved with relaxed outputs, 2 infeasible and held),
 ``<name>.yhat[<y unit>]`` (model output) and ``<name>.n[<y unit>]`` (disturbance estimate).
+``status`` is a mode output (the recording shows every switch) and, with ``qp_iter``, the
+context recorded for an overrun.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from rtctl.control.epsac import EPSAC, Constraints, EPSACConfig, Horizons, Infea
 from rtctl.control.iomodel import IOModel
 from rtctl.signals import parse_signal
 from rtctl.tasklib.common import TaskCommon
-from rtctl.tasks import InputRange, Task
+from rtctl.tasks import FaultCode, InputRange, Task
 
 
 @dataclass(frozen=True)
@@ -83,6 +85,7 @@ class EPSACTask(Task):
         super().__init__(
             cfg.name, (cfg.measurement, cfg.setpoint), (cfg.output, *diag), input_ranges=ranges,
             fault_policy=cfg.fault_policy, overrun_policy=cfg.overrun_policy,
+            mode_outputs=(diag[1],), context_outputs=(diag[0], diag[1]),
         )
         self.cfg = cfg
         self._diag = diag
@@ -100,6 +103,7 @@ class EPSACTask(Task):
         status = 0.0
         if res.relaxed or res.held:
             self.counters.solver_failures += 1
+            self.flag_fault(FaultCode.SOLVER_FAILURE)
             self.counters.last_fault = f"t={t_s:.6f}s QP {res.status.value}, {'outputs relaxed' if res.relaxed else 'input held'}"
             status = 1.0 if res.relaxed else 2.0
         q, st, yh, n = self._diag
