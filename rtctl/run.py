@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
 from rtctl.runtime.recorder import load_run
+from rtctl.runtime.recording import RecordingSink
 from rtctl.runtime.scheduler import RateGroup, RunResult, Scheduler, SchedulerConfig
 from rtctl.runtime.timing import format_table
 from rtctl.scenario import Scenario, build_driver, build_task
@@ -60,7 +61,10 @@ def run_scenario(
     output_dir: str | None = None,
     run_dir: Path | None = None,
     progress: Callable[[str], None] = lambda msg: None,
+    sinks: Sequence[RecordingSink] = (),
 ) -> ScenarioRun:
+    """Run ``scen``; ``run_dir`` (default: a timestamped folder under the output directory)
+    gets the run directory and ``run.mcap``; ``sinks`` get the recording live too."""
     sc = scen.scenario
     clock = clock or sc.clock
     duration = duration_s if duration_s is not None else sc.duration_s
@@ -73,10 +77,23 @@ def run_scenario(
         f"running '{sc.name}' for {duration:g} s on the {clock} clock: "
         + ", ".join(f"{g.name} ({len(g.drivers)} driver(s), {len(g.tasks)} task(s))" for g in groups)
     )
-    result = Scheduler(config, groups).run(run_dir)
+    result = Scheduler(config, groups).run(run_dir, sinks=sinks, metadata={"scenario": scenario_metadata(scen)})
     (Path(result.run_dir) / "scenario.json").write_text(json.dumps({"file": scen.file, "name": sc.name}, indent=2))
     progress(f"run directory: {result.run_dir}")
     return ScenarioRun(scen, result)
+
+
+def scenario_metadata(scen: Scenario) -> dict:
+    """What the recording keeps about the scenario: file, name, description and its text."""
+    try:
+        text = Path(scen.file).read_text()
+    except OSError:
+        text = None
+    sc = scen.scenario
+    return {
+        "file": str(scen.file), "name": sc.name, "description": sc.description, "toml": text,
+        "config": {"scenario": asdict(sc), "plants": [asdict(p) for p in scen.plants], "tasks": [asdict(t) for t in scen.tasks]},
+    }
 
 
 def _constraint_lines(run) -> list[str]:

@@ -256,7 +256,7 @@ def test_sim_run_dir_complete_and_loadable(tmp_path):
     d = tmp_path / "sim"
     names = sorted(p.name for p in d.iterdir())
     assert names == sorted(
-        ["run.json", "signals_loop.npz", "timing.json", "timing_raw.npz", "rt_os.json", "task_counters.json", "driver_health.json"]
+        ["run.json", "run.mcap", "signals_loop.npz", "timing.json", "timing_raw.npz", "rt_os.json", "task_counters.json", "driver_health.json"]
     )
     run = load_run(d)
     assert run.status == "completed"

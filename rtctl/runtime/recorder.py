@@ -77,6 +77,7 @@ class GroupLog:
         self.task_start_ns = block["task_start_ns"]
         self.task_end_ns = block["task_end_ns"]
         self.task_status = block["task_status"]
+        self.task_fault = block["task_fault"]
         self.values = block["values"]
         self.counters = block["counters"]
         self.task_counters = block["task_counters"]
@@ -91,6 +92,7 @@ class GroupLog:
             "task_start_ns": ArraySpec((capacity, n_tasks), "int64"),
             "task_end_ns": ArraySpec((capacity, n_tasks), "int64"),
             "task_status": ArraySpec((capacity, n_tasks), "int8"),
+            "task_fault": ArraySpec((capacity, n_tasks), "int8"),
             "values": ArraySpec((capacity, n_signals), "float64"),
             "counters": ArraySpec((len(GroupLog.COUNTERS),), "int64"),
             "task_counters": ArraySpec((len(GroupLog.TASK_COUNTERS), n_tasks), "int64"),
@@ -117,6 +119,7 @@ class GroupLog:
         task_end_ns: Sequence[int],
         task_status: Sequence[int],
         values: Sequence[float],
+        task_fault: Sequence[int] | None = None,
     ) -> None:
         c = self.counters
         row = int(c[0])
@@ -130,6 +133,8 @@ class GroupLog:
             self.task_start_ns[row] = task_start_ns
             self.task_end_ns[row] = task_end_ns
             self.task_status[row] = task_status
+            if task_fault is not None:
+                self.task_fault[row] = task_fault
         if self.signals:
             self.values[row] = values
         c[0] = row + 1  # publish the row last: a reader never sees a half-written row
@@ -164,6 +169,7 @@ class GroupLog:
             task_start_ns=self.task_start_ns[:n].copy(),
             task_end_ns=self.task_end_ns[:n].copy(),
             task_status=self.task_status[:n].copy(),
+            task_fault=self.task_fault[:n].copy(),
             skipped=tc[0].copy(),
             late=tc[1].copy(),
             safe=tc[2].copy(),

@@ -54,6 +54,7 @@ import multiprocessing.connection as mpc
 import os
 import re
 import signal
+import threading
 import time
 import traceback
 from dataclasses import asdict, dataclass, field
@@ -63,7 +64,10 @@ from typing import Any, Callable, Literal, Mapping, Sequence
 from drivers.base import Driver
 from rtctl.errors import RuntimeFault
 from rtctl.runtime.clock import AbsoluteSleeper, monotonic_ns, release_time_s, ticks_for_duration
+from rtctl.runtime.events import RecordingPlan, build_group_infos
+from rtctl.runtime.mcap_writer import MCAP_FILE, McapSink
 from rtctl.runtime.recorder import GroupLog, write_json, write_run_dir
+from rtctl.runtime.recording import RecordingSink, RunRecording
 from rtctl.runtime.rt_os import (
     CpuDmaLatency,
     FeatureResult,
@@ -79,8 +83,8 @@ from rtctl.runtime.rt_os import (
     warn_failed_features,
 )
 from rtctl.runtime.shared_signals import ArraySpec, SharedArrays, SignalRing
-from rtctl.runtime.timing import ReleaseStatus, TimingStats, compute_stats
-from rtctl.tasks import OverrunPolicy, Task
+from rtctl.runtime.timing import ReleaseStatus, TimingStats, compute_stats, stats_to_dict
+from rtctl.tasks import FaultAction, FaultCode, OverrunPolicy, Task, fault_code
 
 __all__ = [
     "RateGroup",
@@ -150,7 +154,9 @@ class SchedulerConfig:
     for the groups it names; ``cpu_affinity`` is ``"auto"`` (fastest group alone on the last
     CPU when there are >= 2, everything else and the supervisor on the rest), ``None`` (no
     pinning) or a CPU list per group. ``spin_ns``: the group process sleeps until this long
-    before a release and busy-spins the rest.
+    before a release and busy-spins the rest. ``record_mcap``: write ``run.mcap``, drained
+    from the logs by the supervisor every ``record_interval_s`` (wall clock under the real
+    clock, simulated time under the simulated clock).
     """
 
     duration_s: float
@@ -171,6 +177,8 @@ class SchedulerConfig:
     stop_timeout_s: float = 5.0
     start_method: Literal["fork", "spawn"] | None = None
     gc_freeze: bool = True
+    record_mcap: bool = True  # write run.mcap (see rtctl.runtime.mcap_writer)
+    record_interval_s: float = 0.5  # drain the logs into the recording this often
 
     def __post_init__(self) -> None:
         if not _is_int(self.tick_ns) or self.tick_ns <= 0:
@@ -195,7 +203,7 @@ class SchedulerConfig:
             raise ValueError(f"ring_slots must be an integer >= 3, got {self.ring_slots!r}")
         if not _is_int(self.start_delay_ns) or self.start_delay_ns < 0:
             raise ValueError(f"start_delay_ns must be a non-negative integer, got {self.start_delay_ns!r}")
-        for k in ("startup_timeout_s", "stop_timeout_s"):
+        for k in ("startup_timeout_s", "stop_timeout_s", "record_interval_s"):
             v = getattr(self, k)
             if not isinstance(v, (int, float)) or not v > 0:
                 raise ValueError(f"{k} must be a positive number of seconds, got {v!r}")
@@ -361,6 +369,7 @@ _RAN = int(ReleaseStatus.RAN)
 _LATE = int(ReleaseStatus.LATE)
 _SAFE = int(ReleaseStatus.SAFE)
 _SKIPPED = int(ReleaseStatus.SKIPPED)
+_MISSING_OUTPUT = fault_code(FaultCode.MISSING_OUTPUT, FaultAction.HELD)
 _POLICY_STATUS = {OverrunPolicy.SKIP: _SKIPPED, OverrunPolicy.LATE: _LATE, OverrunPolicy.SAFE: _SAFE}
 
 
@@ -413,6 +422,7 @@ class _GroupRunner:
         ]
         self._ts = [0] * m
         self._te = [0] * m
+        self._fault = [0] * m
         self.current_tick = -1
 
     # lifecycle (not real-time safe)
@@ -468,21 +478,26 @@ class _GroupRunner:
         modes = self.late_modes if late else self.normal_modes
         ts_list = self._ts
         te_list = self._te
+        faults = self._fault
         for j, (task, ins, outs) in enumerate(self.tasks):
             ts_list[j] = clock()
             mode = modes[j]
             if mode == _RAN or mode == _LATE:
                 out = task.update(t, {s: cur[li] for s, li in ins})
+                faults[j] = task.release_fault
             elif mode == _SAFE:
                 out = task.safe_outputs()
+                faults[j] = 0
             else:
                 out = None
+                faults[j] = 0
             if out is not None:
                 for s, li in outs:
                     v = out.get(s)
                     if v is None:
                         task.counters.exceptions += 1
                         task.counters.last_fault = f"t={t:.6f}s output {s} missing; previous value held"
+                        faults[j] = _MISSING_OUTPUT
                     else:
                         cur[li] = float(v)
             te_list[j] = clock()
@@ -494,7 +509,7 @@ class _GroupRunner:
             drv.write(t, {s: cur[li] for s, li in acts})
         prod = cur[: self.n_prod]
         self.own_ring.publish(tick + self.P, prod)
-        log.append(tick, start_ns, clock(), ts_list, te_list, modes, prod)
+        log.append(tick, start_ns, clock(), ts_list, te_list, modes, prod, faults)
 
     def skip(self, n: int) -> None:
         """The whole group skips ``n`` due releases (all tasks SKIP)."""
@@ -561,6 +576,7 @@ class _ChildSpec:
 def _group_process_main(spec: _ChildSpec, conn) -> None:
     """Entry point of a rate-group process."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the supervisor handles Ctrl-C and stops us
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the supervisor's handler (fork inherits it)
     phase = "setup"
     runner: _GroupRunner | None = None
     try:
@@ -730,6 +746,7 @@ class Scheduler:
         reports: Mapping[str, dict],
         errors: Mapping[str, dict],
         started: float,
+        recording: RunRecording,
     ) -> RunResult:
         cfg = self.config
         raws = {
@@ -748,9 +765,23 @@ class Scheduler:
                 counters[t.name] = rep.get("counters", {}).get(t.name, {"unavailable": "the group process ended without reporting"})
             for d in g.drivers:
                 health[d.name] = rep.get("driver_health", {}).get(d.name, {"ok": False, "message": "unavailable: the group process ended without reporting"})
+        meta = self._meta(status, t0_ns, errors, started)
+        recording.finish(
+            {
+                "status": status,
+                "errors": dict(errors),
+                "wall_time_s": meta["wall_time_s"],
+                "t0_monotonic_ns": t0_ns,
+                "timing_stats": stats_to_dict(stats),
+                "task_counters": counters,
+                "driver_health": health,
+                "rt_os": rt_os,
+            }
+        )
+        meta["recording"] = {"mcap": MCAP_FILE if cfg.record_mcap else None, **recording.summary()}
         write_run_dir(
             run_dir,
-            meta=self._meta(status, t0_ns, errors, started),
+            meta=meta,
             signals=signals,
             raws=raws,
             stats=stats,
@@ -783,21 +814,67 @@ class Scheduler:
         return result
 
     # -- run -----------------------------------------------------------------------------
-    def run(self, run_dir: str | Path) -> RunResult:
+    def run(
+        self,
+        run_dir: str | Path,
+        *,
+        sinks: Sequence[RecordingSink] = (),
+        metadata: Mapping[str, Any] | None = None,
+    ) -> RunResult:
         """Run for ``config.duration_s`` and write ``run_dir``.
 
-        Returns the :class:`RunResult` (status "completed", or "interrupted" after Ctrl-C);
-        raises :class:`GroupError` (after writing the run directory) if a group failed.
+        Returns the :class:`RunResult` (status "completed", or "interrupted" after Ctrl-C or
+        SIGTERM); raises :class:`GroupError` (after writing the run directory) if a group
+        failed. ``run.mcap`` (unless ``config.record_mcap`` is False) and any extra ``sinks``
+        (e.g. a live rerun stream) get the recording while the run goes; ``metadata``
+        (JSON-able, e.g. the scenario) goes into the recording's ``rtctl.metadata`` record.
         """
         run_dir = Path(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         started = time.time()
-        write_json(run_dir / "run.json", self._meta("running", None, {}, started))
-        if self.config.clock == "sim":
-            return self._run_sim(run_dir, started)
-        return self._run_real(run_dir, started)
+        meta = self._meta("running", None, {}, started)
+        write_json(run_dir / "run.json", meta)
+        recording = self._recording(run_dir, meta, sinks, metadata, started)
+        old_term = None
+        if threading.current_thread() is threading.main_thread():
+            old_term = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
+        try:
+            recording.start()
+            if self.config.clock == "sim":
+                return self._run_sim(run_dir, started, recording)
+            return self._run_real(run_dir, started, recording)
+        finally:
+            if old_term is not None:
+                signal.signal(signal.SIGTERM, old_term)
 
-    def _run_sim(self, run_dir: Path, started: float) -> RunResult:
+    def _recording(self, run_dir: Path, meta: dict, sinks, metadata, started: float) -> RunRecording:
+        cfg = self.config
+        infos, signals = build_group_infos(
+            self.groups, self.plan.produced, cfg.tick_ns, {g.name: self._deadline_ns(g) for g in self.groups}
+        )
+        task_meta: dict[str, Any] = {}
+        for g in self.groups:
+            for t in g.tasks:
+                try:
+                    m = dict(t.recording_metadata())
+                except Exception as exc:  # a metadata hook must not stop a run
+                    m = {"error": f"recording_metadata() raised {type(exc).__name__}: {exc}"}
+                if m:
+                    task_meta[t.name] = m
+        plan = RecordingPlan(
+            clock=cfg.clock,
+            tick_ns=cfg.tick_ns,
+            groups=infos,
+            signals=signals,
+            run_meta=meta,
+            metadata={**dict(metadata or {}), "tasks": task_meta},
+            epoch_unix_ns=int(started * 1e9),
+        )
+        all_sinks: list[RecordingSink] = [McapSink(run_dir / MCAP_FILE)] if cfg.record_mcap else []
+        all_sinks += list(sinks)
+        return RunRecording(plan, {}, all_sinks, cfg.record_interval_s)
+
+    def _run_sim(self, run_dir: Path, started: float, recording: RunRecording) -> RunResult:
         cfg = self.config
         init = cfg.initial_values
         rings = {
@@ -810,10 +887,12 @@ class Scheduler:
             g.name: GroupLog.local(g.name, self.plan.produced[g.name], [t.name for t in g.tasks], self._capacity(g))
             for g in self.groups
         }
+        recording.attach(logs)
         runners = [
             _GroupRunner(self.groups[i], self.plan, rings, logs[self.groups[i].name], cfg.tick_ns, self.periods, init)
             for i in self.order
         ]
+        drain_ticks = max(1, round(cfg.record_interval_s * 1e9 / cfg.tick_ns))
         errors: dict[str, dict] = {}
         status = "completed"
         phase = "configure"
@@ -825,10 +904,14 @@ class Scheduler:
                 current.configure()
             phase = "run"
             nxt = [0] * len(runners)
+            next_drain = drain_ticks
             while True:
                 tick = min(nxt)
                 if tick >= end_tick:
                     break
+                if tick >= next_drain:  # outside any release: the supervisor's share of the loop
+                    recording.drain()
+                    next_drain = tick + drain_ticks
                 for i, current in enumerate(runners):
                     if nxt[i] != tick:
                         continue
@@ -856,9 +939,9 @@ class Scheduler:
             for p in r.shutdown():
                 errors.setdefault(r.name, {"phase": "shutdown", "error": p, "tick": -1})
         rt_os = {"clock": "sim", "system": system_info(), "groups": {}, "supervisor": {}, "warnings": []}
-        return self._finish(run_dir, logs, status, None, rt_os, reports, errors, started)
+        return self._finish(run_dir, logs, status, None, rt_os, reports, errors, started, recording)
 
-    def _run_real(self, run_dir: Path, started: float) -> RunResult:
+    def _run_real(self, run_dir: Path, started: float, recording: RunRecording) -> RunResult:
         cfg = self.config
         method = cfg.start_method or ("fork" if "fork" in mp.get_all_start_methods() else "spawn")
         ctx = mp.get_context(method)
@@ -881,6 +964,7 @@ class Scheduler:
                 sigs = self.plan.produced[g.name]
                 rings[g.name] = SignalRing.create_shared(sigs, self._ring_slots(g), [init.get(s, 0.0) for s in sigs])
                 logs[g.name] = GroupLog.create_shared(g.name, sigs, [t.name for t in g.tasks], self._capacity(g))
+            recording.attach(logs)
             ctrl = SharedArrays.create({"ctrl": ArraySpec((4,), "int64")})
             stop = ctrl["ctrl"]
             with CpuDmaLatency(cfg.cpu_dma_latency_us) as dma:
@@ -956,6 +1040,7 @@ class Scheduler:
                         [("cpu_dma_latency", dma.result)],
                     )
                     t0 = monotonic_ns() + cfg.start_delay_ns
+                    recording.plan.epoch_unix_ns = time.time_ns() + (t0 - monotonic_ns())
                     for c in conns.values():
                         c.send(("start", t0))
                     deadline = time.monotonic() + cfg.start_delay_ns / 1e9 + cfg.duration_s + cfg.stop_timeout_s
@@ -965,6 +1050,7 @@ class Scheduler:
                             self._collect(
                                 procs, conns, pending, deadline, "run", expect="done", sink=reports,
                                 rt_reports=rt_reports, reports=reports, errors=errors, stop=stop,
+                                idle=recording.poll, wait_s=min(0.25, cfg.record_interval_s),
                             )
                         except KeyboardInterrupt:
                             if status == "interrupted":  # second Ctrl-C: do not wait any longer
@@ -1003,7 +1089,7 @@ class Scheduler:
                 "groups": rt_reports,
                 "warnings": warn_msgs,
             }
-            return self._finish(run_dir, logs, status, t0, rt_os, reports, errors, started)
+            return self._finish(run_dir, logs, status, t0, rt_os, reports, errors, started, recording)
         finally:
             for r in rings.values():
                 r.close()
@@ -1017,12 +1103,14 @@ class Scheduler:
 
     @staticmethod
     def _collect(procs, conns, pending: set, deadline: float, phase: str, *, expect: str, sink: dict,
-                 rt_reports: dict, reports: dict, errors: dict, stop, stop_on_error: bool = False) -> None:
+                 rt_reports: dict, reports: dict, errors: dict, stop, stop_on_error: bool = False,
+                 idle: Callable[[], None] | None = None, wait_s: float = 0.25) -> None:
         """Receive messages until every group in ``pending`` sent ``expect`` or failed.
 
         Removes groups from ``pending`` as they answer; a group that dies, reports an error or
         misses ``deadline`` is recorded in ``errors`` (and the others are told to stop).
         A late "ready" goes to ``rt_reports``. ``stop_on_error``: return at the first error.
+        ``idle`` is called after every wait (at most ``wait_s`` apart): the recording's drain.
         """
         while pending:
             if stop_on_error and errors:
@@ -1041,7 +1129,9 @@ class Scheduler:
                 return
             waitables = {conns[g]: g for g in pending}
             waitables.update({procs[g].sentinel: g for g in pending})
-            ready = mpc.wait(list(waitables), timeout=min(remaining, 0.25))
+            ready = mpc.wait(list(waitables), timeout=min(remaining, wait_s))
+            if idle is not None:
+                idle()
             seen: set[str] = set()
             for obj in ready:
                 g = waitables[obj]
@@ -1080,6 +1170,11 @@ class Scheduler:
                     pending.discard(g)
                 elif msg[0] == "ready":
                     rt_reports[g] = msg[1]
+
+
+def _sigterm_as_interrupt(signum, frame) -> None:
+    """SIGTERM stops a run like Ctrl-C: what was recorded is written, status "interrupted"."""
+    raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
 
 
 def _report_from_dict(d: Mapping[str, Mapping]) -> RtReport:

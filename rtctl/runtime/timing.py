@@ -66,7 +66,9 @@ class GroupTimingRaw:
 
     ``skipped``/``late``/``safe`` are per-task counters kept by the scheduler loop (a release
     skipped by the whole group has no row; ``releases_skipped``/``releases_late`` count those
-    and the rows run late). ``overrun_events`` counts the times the loop found the group still
+    and the rows run late). ``task_fault`` holds each task's ``release_fault``
+    (:func:`rtctl.tasks.decode_fault`; zeros in run directories written before it existed).
+    ``overrun_events`` counts the times the loop found the group still
     busy with the previous release when a release was due; ``stale_reads`` the cross-group reads that got
     an older value than LET semantics promise (the producer missed its deadline) and
     ``ring_underruns`` reads that found no slot old enough.
@@ -92,6 +94,11 @@ class GroupTimingRaw:
     torn_retries: int = 0
     releases_skipped: int = 0  # releases the whole group skipped (no row)
     releases_late: int = 0  # rows run late
+    task_fault: np.ndarray | None = None  # int8 (n, m), Task.release_fault per release
+
+    def __post_init__(self) -> None:
+        if self.task_fault is None:
+            self.task_fault = np.zeros(np.shape(self.task_status), dtype=np.int8)
 
     @property
     def period_ns(self) -> int:
@@ -362,6 +369,7 @@ def load_stats(path: str | Path) -> TimingStats:
 
 
 _RAW_ARRAYS = ("tick", "start_ns", "end_ns", "task_start_ns", "task_end_ns", "task_status", "skipped", "late", "safe")
+_RAW_OPTIONAL = ("task_fault",)  # absent in run directories written before it existed
 _RAW_SCALARS = (
     "period_ticks",
     "tick_ns",
@@ -382,7 +390,7 @@ def save_raw(raws: Mapping[str, GroupTimingRaw], path: str | Path) -> None:
     """
     out: dict[str, np.ndarray] = {}
     for g, raw in raws.items():
-        for k in _RAW_ARRAYS:
+        for k in (*_RAW_ARRAYS, *_RAW_OPTIONAL):
             out[f"{g}/{k}"] = np.asarray(getattr(raw, k))
         meta = {k: int(getattr(raw, k)) for k in _RAW_SCALARS}
         meta["group"] = raw.group
@@ -400,10 +408,12 @@ def load_raw(path: str | Path) -> dict[str, GroupTimingRaw]:
         groups = sorted({k.rsplit("/", 1)[0] for k in z.files})
         for g in groups:
             meta = json.loads(str(z[f"{g}/meta"]))
+            optional = {k: z[f"{g}/{k}"] for k in _RAW_OPTIONAL if f"{g}/{k}" in z.files}
             raws[g] = GroupTimingRaw(
                 group=meta["group"],
                 tasks=tuple(meta["tasks"]),
                 **{k: meta[k] for k in _RAW_SCALARS},
                 **{k: z[f"{g}/{k}"] for k in _RAW_ARRAYS},
+                **optional,
             )
     return raws

@@ -1,0 +1,341 @@
+"""run.mcap: written while the run goes, read back exactly, valid after Ctrl-C / SIGTERM / crash / SIGKILL.
+
+The file is read with the mcap library's own indexed reader (``make_reader``: summary, chunk
+indexes, CRCs) and compared value by value with the run directory (npz), which the
+scheduler writes from the same logs by a different path.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from rtctl.run import run_scenario
+from rtctl.runtime.mcap_reader import load_recording
+from rtctl.runtime.recorder import load_run
+from rtctl.runtime.scheduler import GroupError, RateGroup, Scheduler, SchedulerConfig
+from rtctl.runtime.timing import ReleaseStatus
+from rtctl.scenario import default_scenario_path, parse_scenario
+from rtctl.signals import parse_signal
+from rtctl.tasks import FaultAction, FaultCode, OverrunPolicy, Task, decode_fault
+
+ROOT = Path(__file__).resolve().parent.parent
+real_clock = pytest.mark.filterwarnings("ignore::rtctl.runtime.rt_os.RtOsWarning")
+
+
+def _faulty_scenario(duration_s: float = 10.0):
+    data = tomllib.loads(default_scenario_path().read_text())
+    data["scenario"]["duration_s"] = duration_s
+    data["plant"][0]["sensor_faults"] = [
+        {"signal": "msd.y[mm]", "t_s": 3.0, "duration_s": 0.05},  # NaN for 5 samples
+        {"signal": "msd.y[mm]", "t_s": 6.0, "duration_s": 0.02, "value": 500.0},  # out of range
+        {"signal": "msd.y[mm]", "t_s": 7.0, "duration_s": 0.01, "value": math.inf},
+    ]
+    return parse_scenario(data, "inline-with-faults.toml")
+
+
+def _indexed_messages(path: Path) -> dict[str, list[dict]]:
+    """Every message by topic, read with mcap's indexed reader (CRCs checked)."""
+    out: dict[str, list[dict]] = {}
+    with open(path, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None and summary.chunk_indexes
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+            out.setdefault(channel.topic, []).append(json.loads(message.data))
+        stats = summary.statistics
+        by_topic = {summary.channels[c].topic: n for c, n in stats.channel_message_counts.items()}
+        assert by_topic == {k: len(v) for k, v in out.items()}
+        assert stats.message_count == sum(by_topic.values())
+    return out
+
+
+def _value(msg: dict, sig: str) -> float:
+    v = msg[sig]
+    return {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}[msg["nonfinite"][sig]] if v is None else v
+
+
+def test_mcap_holds_exactly_the_logged_values_timing_faults_and_units(tmp_path):
+    run = run_scenario(_faulty_scenario(), clock="sim", run_dir=tmp_path / "run")
+    d = load_run(run.result.run_dir)
+    path = tmp_path / "run" / "run.mcap"
+    msgs = _indexed_messages(path)
+    assert set(msgs) >= {"/signals/g10ms", "/timing/g10ms", "/events/fault", "/events/mode"}
+
+    # signals: every row, every value, bit for bit (NaN/inf included)
+    sig = d.signals["g10ms"]
+    rows = sorted(msgs["/signals/g10ms"], key=lambda m: m["tick"])
+    assert [m["tick"] for m in rows] == sig.tick.tolist()
+    assert [m["t_s"] for m in rows] == sig.t_s.tolist()
+    for name, col in sig.values.items():
+        got = np.array([_value(m, name) for m in rows])
+        np.testing.assert_array_equal(got, col, err_msg=name)
+    y = sig["msd.y[mm]"]
+    assert np.isnan(y).sum() == 5 and np.isinf(y).sum() == 1  # the faults are in the file as such
+
+    # timing: every release record equals timing_raw.npz
+    raw = d.raw["g10ms"]
+    tim = sorted(msgs["/timing/g10ms"], key=lambda m: m["tick"])
+    assert [m["start_ns"] for m in tim] == raw.start_ns.tolist()
+    assert [m["end_ns"] for m in tim] == raw.end_ns.tolist()
+    assert [m["deadline_ns"] - m["release_ns"] for m in tim] == [raw.deadline_ns] * len(raw)
+    for j, task in enumerate(raw.tasks):
+        assert [m["tasks"][task]["start_ns"] for m in tim] == raw.task_start_ns[:, j].tolist()
+        assert [m["tasks"][task]["end_ns"] for m in tim] == raw.task_end_ns[:, j].tolist()
+        assert [m["tasks"][task]["status"] for m in tim] == ["ran"] * len(raw)
+        assert [m["tasks"][task]["exec_ns"] for m in tim] == (raw.task_end_ns[:, j] - raw.task_start_ns[:, j]).tolist()
+
+    # faults: one event per faulty release, at the releases where the sensor was bad
+    faults = msgs["/events/fault"]
+    bad_t = sig.t_s[~np.isfinite(y) | (np.abs(y) > 10)].tolist()
+    assert [e["t_s"] for e in faults] == bad_t
+    assert [e["fault"] for e in faults] == ["nan_input"] * 5 + ["out_of_range"] * 2 + ["nan_input"]
+    assert {e["action"] for e in faults} == {"held"} and {e["task"] for e in faults} == {"epsac"}
+    j = raw.tasks.index("epsac")
+    codes = [decode_fault(v) for v in raw.task_fault[:, j] if v]
+    assert codes == [(FaultCode.NAN_INPUT, FaultAction.HELD)] * 5 + [(FaultCode.OUT_OF_RANGE, FaultAction.HELD)] * 2 + [
+        (FaultCode.NAN_INPUT, FaultAction.HELD)
+    ]
+
+    # units and metadata
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        ch = next(c for c in summary.channels.values() if c.topic == "/signals/g10ms")
+        schema = json.loads(summary.schemas[ch.schema_id].data)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    for name in sig.values:
+        assert ch.metadata[name] == parse_signal(name).unit
+        assert schema["properties"][name]["description"].startswith(f"unit: {parse_signal(name).unit};")
+    assert set(meta) >= {"rtctl.run", "rtctl.signals", "rtctl.metadata", "rtctl.epoch", "rtctl.final"}
+    assert json.loads(meta["rtctl.final"]["status"]) == "completed"
+    assert json.loads(meta["rtctl.metadata"]["scenario"])["name"] == "msd-epsac"
+    scen_meta = json.loads(meta["rtctl.metadata"]["scenario"])
+    assert scen_meta["toml"] is None  # an inline scenario has no file text; its parsed config is there
+    epsac = next(t for t in scen_meta["config"]["tasks"] if t["name"] == "epsac")
+    assert epsac["model"]["A"] == [1.0, -1.902, 0.9264] and epsac["horizons"]["N2"] == 8
+    assert json.loads(meta["rtctl.signals"]["msd.u[N]"])["producer"] == "epsac"
+
+    # rtctl's own reader gives the same arrays
+    rec = load_recording(path)
+    assert rec.complete and rec.status == "completed"
+    for name, col in sig.values.items():
+        np.testing.assert_array_equal(rec.signals["g10ms"].values[name], col)
+    np.testing.assert_array_equal(rec.timing["g10ms"].task_fault, raw.task_fault)
+    np.testing.assert_array_equal(rec.timing["g10ms"].task_start_ns, raw.task_start_ns)
+
+
+class Phases(Task):
+    """phase = (k // 7) % 3 (a mode output); burns 3 ms on releases k % 25 == 24 (> the 1 ms deadline).
+
+    Test-only: reads the clock to burn time. ``diag.k[1]`` is the context output.
+    """
+
+    def __init__(self):
+        super().__init__("phases", (), ("p.phase[1]", "p.k[1]", "p.aux[V]"), mode_outputs=("p.phase[1]",),
+                         context_outputs=("p.k[1]", "p.phase[1]"))
+        self.k = -1
+
+    def step(self, t, inputs):
+        self.k += 1
+        if self.k % 25 == 24:
+            end = time.perf_counter() + 0.003
+            while time.perf_counter() < end:
+                pass
+        return {"p.phase[1]": float((self.k // 7) % 3), "p.k[1]": float(self.k), "p.aux[V]": 0.5 * self.k}
+
+
+def test_mode_switches_and_overrun_context_are_recorded_at_their_releases(tmp_path):
+    cfg = SchedulerConfig(duration_s=0.2, clock="sim", record_interval_s=0.013)  # drains cut the run in many batches
+    res = Scheduler(cfg, [RateGroup("g", 1, [Phases()])]).run(tmp_path / "run")
+    rec = load_recording(tmp_path / "run" / "run.mcap")
+    d = load_run(res.run_dir)
+    k = d.signals["g"]["p.k[1]"]
+    phase = d.signals["g"]["p.phase[1]"]
+    assert rec.chunks >= 10
+    modes = rec.events["mode"]
+    switch_rows = [0] + [i for i in range(1, len(phase)) if phase[i] != phase[i - 1]]
+    assert [e["tick"] for e in modes] == switch_rows
+    assert [e["to"] for e in modes] == [int(phase[i]) for i in switch_rows]
+    assert [e["from"] for e in modes] == [None] + [int(phase[i - 1]) for i in switch_rows[1:]]
+    assert all(isinstance(e["to"], int) for e in modes)
+
+    # every release whose response exceeded the 1 ms deadline has an overrun event with its context
+    raw = d.raw["g"]
+    resp = raw.task_end_ns[:, 0] - raw.tick * raw.tick_ns
+    missed = np.flatnonzero(resp > raw.deadline_ns)
+    assert set((np.arange(200) % 25 == 24).nonzero()[0]) <= set(missed.tolist())  # the burns did miss
+    over = rec.events["overrun"]
+    assert [e["tick"] for e in over] == missed.tolist()
+    for e in over:
+        i = e["tick"]
+        assert e["task"] == "phases" and e["deadline_miss"] and e["response_ns"] == int(resp[i])
+        assert e["context"] == {"p.k[1]": float(k[i]), "p.phase[1]": float(phase[i])}
+    assert d.meta["recording"]["events"]["overrun"] == len(over)
+
+
+@real_clock
+def test_skip_policy_actions_are_recorded_as_group_skips(tmp_path):
+    class Burn(Task):
+        def __init__(self):
+            super().__init__("burn", (), ("b.y[1]",), overrun_policy=OverrunPolicy.SKIP)
+            self.k = 0
+
+        def step(self, t, inputs):
+            self.k += 1
+            if self.k % 4 == 0:
+                end = time.perf_counter() + 0.012
+                while time.perf_counter() < end:
+                    pass
+            return {"b.y[1]": float(self.k)}
+
+    cfg = SchedulerConfig(duration_s=0.4, clock="real", start_delay_ns=50_000_000, base_priority=20, cpu_affinity=None)
+    res = Scheduler(cfg, [RateGroup("g", 5, [Burn()])]).run(tmp_path / "run")
+    rec = load_recording(tmp_path / "run" / "run.mcap")
+    skips = [e for e in rec.events["policy"] if e["action"] == "group_skipped"]
+    assert res.stats.groups["g"].skipped > 0
+    assert sum(e["releases"] for e in skips) == res.stats.groups["g"].skipped
+    tim = rec.timing["g"]
+    assert int(tim.skipped_before.sum()) == res.stats.groups["g"].skipped
+    # each overrun (end after the next release) is in the overrun events
+    over_ticks = {e["tick"] for e in rec.events["overrun"] if e["overrun"]}
+    raw = load_run(res.run_dir).raw["g"]
+    assert over_ticks == set(raw.tick[raw.end_ns > raw.tick * raw.tick_ns + raw.period_ns].tolist())
+
+
+def _rtctl(*args, **kw) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen([sys.executable, "-m", "rtctl", *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, **kw)
+
+
+def _wait_for_chunks(path: Path, n: int, proc: subprocess.Popen, timeout_s: float = 60.0) -> None:
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if proc.poll() is not None:
+            raise AssertionError(f"run ended early: {proc.stderr.read().decode()[-2000:]}")
+        if path.is_file() and path.stat().st_size > 0:
+            try:
+                if load_recording(path).chunks >= n:
+                    return
+            except ValueError:
+                pass
+        time.sleep(0.2)
+    raise AssertionError(f"no {n} chunks in {path} after {timeout_s} s")
+
+
+def _long_sim_scenario(tmp_path: Path) -> Path:
+    text = default_scenario_path().read_text().replace("duration_s = 10.0", "duration_s = 3600.0")
+    p = tmp_path / "long.toml"
+    p.write_text(text)
+    return p
+
+
+def test_sigkill_leaves_an_mcap_whose_completed_chunks_replay_reads(tmp_path):
+    scen = _long_sim_scenario(tmp_path)
+    out = tmp_path / "killed"
+    proc = _rtctl("run", str(scen), "--clock", "sim", "--out", str(out), "-q")
+    try:
+        _wait_for_chunks(out / "run.mcap", 4, proc)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    assert json.loads((out / "run.json").read_text())["status"] == "running"  # the supervisor never finished
+    rec = load_recording(out / "run.mcap")
+    assert not rec.complete and rec.chunks >= 4 and rec.status == "cut short"
+    n = len(rec.signals["g10ms"].tick)
+    np.testing.assert_array_equal(rec.signals["g10ms"].tick, np.arange(n))  # no hole, no half row
+    assert len(rec.timing["g10ms"]) == n
+    # the simulated run is deterministic: the same scenario, run for as long, gives the same values
+    ref_scen = parse_scenario(tomllib.loads(scen.read_text()), str(scen))
+    ref = run_scenario(ref_scen, clock="sim", duration_s=n / 100, run_dir=tmp_path / "ref")
+    refd = load_run(ref.result.run_dir)
+    for name, col in refd.signals["g10ms"].values.items():
+        np.testing.assert_array_equal(rec.signals["g10ms"].values[name], col, err_msg=name)
+    # and rtctl replay reads it (warning on stderr, exit 0)
+    rrd = tmp_path / "killed.rrd"
+    p = _rtctl("replay", str(out / "run.mcap"), "--rerun-save", str(rrd))
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 0, err.decode()
+    assert "cut short" in err.decode() and rrd.is_file() and rrd.stat().st_size > 0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_sigterm_and_ctrl_c_finish_the_mcap(tmp_path, sig):
+    scen = _long_sim_scenario(tmp_path)
+    out = tmp_path / "stopped"
+    proc = _rtctl("run", str(scen), "--clock", "sim", "--out", str(out), "-q")
+    try:
+        _wait_for_chunks(out / "run.mcap", 3, proc)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 1, err.decode()[-2000:]  # "interrupted" is not "completed"
+    meta = json.loads((out / "run.json").read_text())
+    assert meta["status"] == "interrupted"
+    rec = load_recording(out / "run.mcap")
+    assert rec.complete and rec.status == "interrupted"
+    d = load_run(out)
+    for name, col in d.signals["g10ms"].values.items():  # everything up to the stop, in both
+        np.testing.assert_array_equal(rec.signals["g10ms"].values[name], col)
+    _indexed_messages(out / "run.mcap")  # the summary section is there and consistent
+
+
+@real_clock
+def test_crashed_group_process_leaves_a_complete_mcap(tmp_path):
+    class Crash(Task):
+        def __init__(self):
+            super().__init__("crash", (), ("c.y[1]",))
+            self.k = 0
+
+        def step(self, t, inputs):
+            self.k += 1
+            if self.k == 30:
+                os._exit(3)
+            return {"c.y[1]": float(self.k)}
+
+    class Count(Task):
+        def __init__(self):
+            super().__init__("count", (), ("f.y[1]",))
+            self.k = 0
+
+        def step(self, t, inputs):
+            self.k += 1
+            return {"f.y[1]": float(self.k)}
+
+    cfg = SchedulerConfig(duration_s=2.0, clock="real", start_delay_ns=50_000_000, base_priority=20)
+    with pytest.raises(GroupError) as ei:
+        Scheduler(cfg, [RateGroup("fast", 1, [Count()]), RateGroup("crashy", 10, [Crash()])]).run(tmp_path / "run")
+    rec = load_recording(tmp_path / "run" / "run.mcap")
+    assert rec.complete and rec.status == "failed"
+    assert "crashy" in rec.metadata["rtctl.final"]["errors"]
+    d = load_run(ei.value.result.run_dir)
+    for g in ("fast", "crashy"):
+        np.testing.assert_array_equal(rec.signals[g].tick, d.signals[g].tick)
+    assert len(rec.signals["crashy"].tick) == 29
+
+
+def test_recording_can_be_switched_off(tmp_path):
+    cfg = SchedulerConfig(duration_s=0.05, clock="sim", record_mcap=False)
+    res = Scheduler(cfg, [RateGroup("g", 1, [Phases()])]).run(tmp_path / "run")
+    assert not (tmp_path / "run" / "run.mcap").exists() and res.status == "completed"
+    assert load_run(res.run_dir).meta["recording"]["mcap"] is None
