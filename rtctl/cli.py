@@ -2,6 +2,7 @@
 
     rtctl validate FILE                 check a scenario (exit 2 with the culprit named)
     rtctl run [FILE]                    run a scenario (default: the embedded MSD scenario)
+    rtctl replay RUN.mcap               show a recording in rerun (--rerun | --rerun-save FILE)
     rtctl report RUN_DIR                print the timing/jitter table of a run
     rtctl reproduce CASE [--json]       reproduce a thesis result
     rtctl compile SPEC -o TABLE         explicit PWA table + certificate
@@ -26,7 +27,7 @@ EXIT_USAGE = 2
 # Modules that add subcommands: each has ``add_commands(subparsers)``, which registers its
 # parsers with ``set_defaults(fn=...)``; ``fn(args) -> int`` is called like the ones below.
 # Keep the imports inside those modules' command functions light (``rtctl --help`` loads them).
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("rtctl.viz.cli",)
 
 
 def _cmd_validate(args) -> int:
@@ -43,13 +44,27 @@ def _cmd_run(args) -> int:
     from rtctl.run import run_scenario
     from rtctl.scenario import default_scenario_path, load_scenario
 
+    from rtctl.viz.cli import live_sinks
+
     path = Path(args.file) if args.file else default_scenario_path()
     scen = load_scenario(path)
+    run_dir = _new_run_dir(args.out) if args.out else None
+    sinks = live_sinks(args, recording_name=run_dir.name if run_dir else scen.scenario.name)
     result = run_scenario(
-        scen, clock=args.clock, duration_s=args.duration, output_dir=args.output_dir, progress=_progress(args.quiet)
+        scen, clock=args.clock, duration_s=args.duration, output_dir=args.output_dir, run_dir=run_dir,
+        progress=_progress(args.quiet), sinks=sinks,
     )
     print(result.summary_text())
     return 0 if result.ok else 1
+
+
+def _new_run_dir(path: str) -> Path:
+    """``--out DIR``: a new or empty directory (an existing run is never overwritten)."""
+    d = Path(path)
+    if d.exists() and (not d.is_dir() or any(d.iterdir())):
+        raise ConfigError(f"--out {d}: {'not a directory' if not d.is_dir() else 'the directory is not empty'}; "
+                          "choose a new run directory (runs are never overwritten)")
+    return d
 
 
 def _cmd_report(args) -> int:
@@ -139,6 +154,12 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"rtctl: error: {message}\n")
 
 
+def _add_live_arguments(parser) -> None:
+    from rtctl.viz.cli import add_live_arguments
+
+    add_live_arguments(parser)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="rtctl", description="Real-time predictive control runtime (see README.md).")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
@@ -151,7 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("file", nargs="?")
     s.add_argument("--clock", choices=["real", "sim"], help="override the scenario's clock")
     s.add_argument("--duration", type=float, help="override duration [s]")
-    s.add_argument("--output-dir", help="override the output directory")
+    s.add_argument("--output-dir", help="override the output directory (the run goes to a timestamped folder in it)")
+    s.add_argument("--out", metavar="DIR", help="the run directory itself (new or empty); default: <output-dir>/<name>-<time>")
+    _add_live_arguments(s)
     s.add_argument("-q", "--quiet", action="store_true")
     s.set_defaults(fn=_cmd_run)
 

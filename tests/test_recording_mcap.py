@@ -260,7 +260,7 @@ def test_sigkill_leaves_an_mcap_whose_completed_chunks_replay_reads(tmp_path):
     rec = load_recording(out / "run.mcap")
     assert not rec.complete and rec.chunks >= 4 and rec.status == "cut short"
     n = len(rec.signals["g10ms"].tick)
-    np.testing.assert_array_equal(rec.signals["g10ms"].tick, np.arange(n))  # no hole, no half row
+    np.testing.assert_array_equal(rec.signals["g10ms"].tick, 10 * np.arange(n))  # no hole, no half row
     assert len(rec.timing["g10ms"]) == n
     # the simulated run is deterministic: the same scenario, run for as long, gives the same values
     ref_scen = parse_scenario(tomllib.loads(scen.read_text()), str(scen))

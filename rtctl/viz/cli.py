@@ -1,0 +1,84 @@
+"""``rtctl replay RUN.mcap [--rerun | --rerun-save FILE.rrd]`` and the live-view options of ``rtctl run``."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from rtctl.errors import ConfigError
+
+__all__ = ["add_commands", "add_live_arguments", "live_sinks", "check_new_file"]
+
+
+def check_new_file(path: str | Path, option: str) -> Path:
+    """An output file that must not exist yet (a recording is never overwritten)."""
+    p = Path(path)
+    if p.exists():
+        raise ConfigError(f"{option} {p}: the file exists; remove it or choose another name (recordings are never overwritten)")
+    if not p.parent.is_dir():
+        raise ConfigError(f"{option} {p}: directory {p.parent} does not exist")
+    return p
+
+
+def add_live_arguments(parser) -> None:
+    g = parser.add_mutually_exclusive_group()
+    g.add_argument("--rerun", action="store_true", help="spawn the rerun viewer and stream the signals live")
+    g.add_argument("--rerun-save", metavar="FILE.rrd", help="save the live rerun stream to FILE.rrd (headless machines)")
+
+
+def live_sinks(args, recording_name: str) -> list:
+    """Sinks for ``--rerun`` / ``--rerun-save``; every check happens before the run starts."""
+    if not (getattr(args, "rerun", False) or getattr(args, "rerun_save", None)):
+        return []
+    from rtctl.viz.rerun_view import RerunSink, check_display, require_rerun
+
+    if args.rerun:
+        require_rerun("--rerun")
+        check_display("--rerun")
+        return [RerunSink(spawn=True, recording_name=recording_name)]
+    require_rerun("--rerun-save")
+    return [RerunSink(save=check_new_file(args.rerun_save, "--rerun-save"), recording_name=recording_name)]
+
+
+def _cmd_replay(args) -> int:
+    if not (args.rerun or args.rerun_save):
+        raise ConfigError("rtctl replay needs --rerun (spawn the viewer) or --rerun-save FILE.rrd")
+    from rtctl.viz.rerun_view import check_display, require_rerun
+
+    option = "--rerun" if args.rerun else "--rerun-save"
+    require_rerun(option)
+    out = None
+    if args.rerun:
+        check_display("--rerun")
+    else:
+        out = check_new_file(args.rerun_save, "--rerun-save")
+    from rtctl.runtime.mcap_reader import load_recording
+    from rtctl.viz.rerun_view import replay
+
+    rec = load_recording(args.recording)  # ValueError: not MCAP / nothing readable -> exit 2
+    if not rec.complete:
+        print(f"rtctl: warning: {rec.describe()}; replaying the completed chunks", file=sys.stderr)
+    tmp = None
+    if out is not None:
+        tmp = out.with_name(f".{out.name}.partial")
+        tmp.unlink(missing_ok=True)
+    try:
+        replay(rec, save=tmp, spawn=args.rerun, recording_name=Path(args.recording).parent.name or "replay")
+        if tmp is not None:
+            tmp.replace(out)
+    finally:
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+    if not args.quiet:
+        print(rec.describe())
+        if out is not None:
+            print(f"rerun recording: {out}  (open with: rerun {out})")
+    return 0
+
+
+def add_commands(sub) -> None:
+    s = sub.add_parser("replay", help="show a run's MCAP recording in rerun (viewer or .rrd file)")
+    s.add_argument("recording", metavar="RUN.mcap")
+    add_live_arguments(s)
+    s.add_argument("-q", "--quiet", action="store_true")
+    s.set_defaults(fn=_cmd_replay)
