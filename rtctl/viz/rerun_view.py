@@ -145,7 +145,7 @@ class RerunSink:
             if len(b) == 0:
                 continue
             ideal = b.tick.astype(np.int64) * info.tick_ns
-            time_col = [rr.TimeColumn(TIMELINE, duration=ideal / 1e9)]
+            time_col = [rr.TimeColumn(TIMELINE, duration=ideal.astype("timedelta64[ns]"))]
             for j, s in enumerate(info.signals):
                 rec.send_columns(signal_entity(s), indexes=time_col, columns=rr.Scalars.columns(scalars=b.values[:, j]))
             for name, d in self._derived.items():
@@ -160,7 +160,7 @@ class RerunSink:
             for e in events:
                 by_kind.setdefault(e["kind"], []).append(e)
             for kind, evs in by_kind.items():
-                t = np.array([e["t_s"] for e in evs])
+                t = np.array([e["tick"] * plan.tick_ns for e in evs], dtype=np.int64).astype("timedelta64[ns]")
                 level = "INFO" if kind == "mode" else "WARN"
                 rec.send_columns(
                     f"/events/{kind}", indexes=[rr.TimeColumn(TIMELINE, duration=t)],

@@ -1,0 +1,150 @@
+"""rerun: .rrd saved headless (live sink and replay) read back with rerun's own reader; the blueprint.
+
+rerun's reader (``rerun.chunk.RrdReader``) is the check: entities, sample counts, values and
+the blueprint's view names come from the file as rerun decodes it.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rerun.chunk import RrdReader  # noqa: E402  (rerun-sdk is a declared dependency)
+
+from rtctl.run import run_scenario  # noqa: E402
+from rtctl.runtime.mcap_reader import load_recording  # noqa: E402
+from rtctl.runtime.recorder import load_run  # noqa: E402
+from rtctl.runtime.scheduler import RateGroup, Scheduler, SchedulerConfig  # noqa: E402
+from rtctl.scenario import default_scenario_path, load_scenario  # noqa: E402
+from rtctl.tasks import Task  # noqa: E402
+from rtctl.viz.layout import signal_views  # noqa: E402
+from rtctl.viz.rerun_view import RerunSink, replay, signal_entity, timing_entity  # noqa: E402
+from drivers.base import Driver  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _rrd_contents(path: Path) -> tuple[dict[str, np.ndarray], dict[str, int], set[str]]:
+    """(values per scalar entity in time order, non-static row count per entity, blueprint view names)."""
+    r = RrdReader(path)
+    vals: dict[str, list] = {}
+    times: dict[str, list] = {}
+    rows: dict[str, int] = {}
+    for c in r.stream().to_chunks():
+        if c.is_static:
+            continue
+        rows[c.entity_path] = rows.get(c.entity_path, 0) + c.num_rows
+        b = c.to_record_batch()
+        if "Scalars:scalars" in b.schema.names:
+            vals.setdefault(c.entity_path, []).extend(v[0] for v in b.column("Scalars:scalars").to_pylist())
+            times.setdefault(c.entity_path, []).extend(b.column("time").cast("int64").to_pylist())
+    out = {}
+    for e, v in vals.items():
+        order = np.argsort(np.array(times[e]), kind="stable")
+        out[e] = np.array(v, dtype=float)[order]
+    names: set[str] = set()
+    for bp in r.blueprints():
+        for c in r.stream(store=bp).to_chunks():
+            b = c.to_record_batch()
+            for n in b.schema.names:
+                if n.endswith(":name") or "display_name" in n.lower() or n.endswith("Name"):
+                    for x in b.column(n).to_pylist():
+                        names.update(x if isinstance(x, list) else [x])
+    return out, rows, {str(n) for n in names if n is not None}
+
+
+def test_live_rrd_and_replay_rrd_hold_every_sample_of_every_signal_and_the_blueprint(tmp_path):
+    live = tmp_path / "live.rrd"
+    run = run_scenario(load_scenario(default_scenario_path()), clock="sim", duration_s=3.0, run_dir=tmp_path / "run",
+                       sinks=[RerunSink(save=live, recording_name="t")])
+    d = load_run(run.result.run_dir)
+    replayed = tmp_path / "replay.rrd"
+    replay(load_recording(tmp_path / "run" / "run.mcap"), save=replayed)
+    sig = d.signals["g10ms"]
+    raw = d.raw["g10ms"]
+    for path in (live, replayed):
+        vals, rows, views = _rrd_contents(path)
+        for name, col in sig.values.items():
+            e = signal_entity(name)
+            assert rows[e] == 300, (path, name)
+            np.testing.assert_array_equal(vals[e], col, err_msg=f"{path.name} {name}")
+        for j, task in enumerate(raw.tasks):
+            ex = vals[timing_entity(f"g10ms/{task}/exec_us")]
+            np.testing.assert_allclose(ex, (raw.task_end_ns[:, j] - raw.task_start_ns[:, j]) / 1e3, rtol=0, atol=1e-9)
+            assert rows[timing_entity(f"g10ms/{task}/misses")] == 300
+        assert rows["/events/mode"] == 1  # epsac.status starts at 0 and never changes here
+        assert {"msd", "epsac", "timing", "msd [mm]: y, w, n", "msd [N]: u", "epsac modes: status",
+                "g10ms: execution time [us]", "g10ms: release jitter [us]"} <= views, views
+
+
+class ShaftSpeeds(Driver):
+    """A stand-in bench driver producing the clutch sensor names of SIGNALS.md (w_in constant,
+    w_out ramping up to it) and consuming the valve current, to exercise the data-driven clutch view."""
+
+    def __init__(self):
+        super().__init__("clutch", ("clutch.w_in[rpm]", "clutch.w_out[rpm]", "clutch.p[bar]"), ("clutch.i_cmd[A]",))
+        self.k = 0
+
+    def read(self, t):
+        return {"clutch.w_in[rpm]": 1500.0, "clutch.w_out[rpm]": min(1500.0, 10.0 * self.k), "clutch.p[bar]": 0.1 * self.k}
+
+    def write(self, t, commands):
+        self.k += 1
+
+
+class Fill(Task):
+    def __init__(self):
+        super().__init__("fill", ("clutch.p[bar]",), ("clutch.i_cmd[A]", "fill.p_ref[bar]", "clutch.phase[1]"),
+                         mode_outputs=("clutch.phase[1]",))
+
+    def step(self, t, inputs):
+        return {"clutch.i_cmd[A]": 0.3, "fill.p_ref[bar]": 2.0, "clutch.phase[1]": 0.0 if t < 0.1 else 1.0}
+
+
+def test_clutch_view_is_built_from_signal_names_with_derived_slip(tmp_path):
+    out = tmp_path / "clutch.rrd"
+    cfg = SchedulerConfig(duration_s=0.2, clock="sim")
+    Scheduler(cfg, [RateGroup("g1ms", 1, [Fill()], [ShaftSpeeds()])]).run(tmp_path / "run", sinks=[RerunSink(save=out)])
+    vals, rows, views = _rrd_contents(out)
+    slip = vals[signal_entity("clutch.slip[1]")]
+    w_out = np.minimum(1500.0, 10.0 * np.arange(200))
+    np.testing.assert_allclose(slip, (1500.0 - w_out) / 1500.0, rtol=0, atol=1e-15)
+    assert {"clutch", "clutch [bar]: p, fill.p_ref", "clutch [rpm]: w_in, w_out", "clutch [A]: i_cmd",
+            "clutch [1]: slip", "clutch modes: phase"} <= views, views
+    assert rows["/events/mode"] == 2  # initial phase and the switch at t = 0.1 s
+
+
+def test_layout_with_the_contract_names_of_clutch_and_hydrostat():
+    sigs = ["clutch.p[bar]", "clutch.w_in[rpm]", "clutch.w_out[rpm]", "clutch.torque[Nm]", "clutch.i_cmd[A]",
+            "clutch.x_piston_true[mm]", "fill.p_ref[bar]", "slip.slip_ref[1]", "clutch.phase[1]",
+            "hydro.w1[rpm]", "hydro.w2[rpm]", "hydro.w1_sp[rpm]", "hydro.stroke1[%]", "hydro.stroke2[%]",
+            "hydro.p_hp[bar]", "hydro.p_lp[bar]", "msd.y[mm]"]
+    views = signal_views(sigs, modes={"clutch.phase[1]"})
+    assert [v.title for v in views][:2] == ["clutch", "hydrostat"]
+    panels = {p.title.split(":")[0]: p.signals for v in views for p in v.panels}
+    assert panels["clutch [bar]"] == ("clutch.p[bar]", "fill.p_ref[bar]")  # pressure vs reference
+    assert panels["clutch [1]"] == ("clutch.slip[1]", "slip.slip_ref[1]")  # derived slip vs reference
+    assert panels["clutch modes"] == ("clutch.phase[1]",)
+    assert panels["clutch [A]"] == ("clutch.i_cmd[A]",) and panels["clutch [Nm]"] == ("clutch.torque[Nm]",)
+    assert panels["hydrostat [rpm]"] == ("hydro.w1[rpm]", "hydro.w2[rpm]", "hydro.w1_sp[rpm]")  # speeds vs set-point
+    assert panels["hydrostat [%]"] == ("hydro.stroke1[%]", "hydro.stroke2[%]")
+    assert panels["hydrostat [bar]"] == ("hydro.p_hp[bar]", "hydro.p_lp[bar]")
+
+
+def test_rerun_options_without_rerun_sdk_fail_in_one_line_before_anything_is_written(tmp_path):
+    block = tmp_path / "block"
+    block.mkdir()
+    (block / "sitecustomize.py").write_text("import sys\nsys.modules['rerun'] = None  # as if rerun-sdk were not installed\n")
+    env = dict(os.environ, PYTHONPATH=f"{block}{os.pathsep}{ROOT}")
+    for args in (["run", "--clock", "sim", "--duration", "0.1", "--out", str(tmp_path / "run"), "--rerun-save", str(tmp_path / "x.rrd")],
+                 ["run", "--clock", "sim", "--duration", "0.1", "--out", str(tmp_path / "run"), "--rerun"]):
+        p = subprocess.run([sys.executable, "-m", "rtctl", *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+        assert p.returncode == 2, p.stderr
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("rtctl: error: --rerun") and "needs the rerun-sdk package" in lines[0]
+        assert not (tmp_path / "run").exists() and not (tmp_path / "x.rrd").exists()
