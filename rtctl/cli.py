@@ -3,7 +3,7 @@
     rtctl validate FILE                 check a scenario (exit 2 with the culprit named)
     rtctl run [FILE]                    run a scenario (default: the embedded MSD scenario)
     rtctl replay RUN.mcap               show a recording in rerun (--rerun | --rerun-save FILE)
-    rtctl report RUN_DIR                print the timing/jitter table of a run
+    rtctl report RUN_DIR                timing/jitter table + plots (--html, --json, --baseline cyclictest)
     rtctl reproduce CASE [--json]       reproduce a thesis result
     rtctl compile SPEC -o TABLE         explicit PWA table + certificate
     rtctl certify SPEC                  print a certificate and write its plots
@@ -68,9 +68,10 @@ def _new_run_dir(path: str) -> Path:
 
 
 def _cmd_report(args) -> int:
-    from rtctl.run import report_text
+    from rtctl.report.report import make_report
 
-    print(report_text(Path(args.run_dir)))
+    rep = make_report(Path(args.run_dir), html_out=args.html, baseline=args.baseline, baseline_duration_s=args.baseline_duration)
+    print(json.dumps(rep.summary, default=_json_default) if args.json else rep.text)
     return 0
 
 
@@ -178,8 +179,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-q", "--quiet", action="store_true")
     s.set_defaults(fn=_cmd_run)
 
-    s = sub.add_parser("report", help="print the timing/jitter table of a run directory")
+    s = sub.add_parser("report", help="timing/jitter table, plots (RUN_DIR/report/) and HTML of a run directory")
     s.add_argument("run_dir")
+    s.add_argument("--html", action="store_true", help="also write RUN_DIR/report/report.html (self-contained)")
+    s.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    s.add_argument("--baseline", choices=["cyclictest"], help="measure cyclictest at the run's period and priority")
+    s.add_argument("--baseline-duration", type=float, metavar="S", help="seconds of cyclictest (default: the run's, at most 60)")
     s.set_defaults(fn=_cmd_report)
 
     s = sub.add_parser("reproduce", help="reproduce a thesis result")

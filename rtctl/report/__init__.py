@@ -1,0 +1,1 @@
+"""Run reports: timing/jitter tables, fault and event summaries, PNG plots, HTML and JSON."""
