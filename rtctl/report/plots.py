@@ -41,6 +41,9 @@ _DPI = 110
 
 
 def _save(fig: Figure, path: Path) -> Path:
+    """Fixed margins instead of tight_layout (which costs seconds per figure on a loaded machine)."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=0.75 / w, right=1 - 0.25 / w, bottom=0.55 / h, top=1 - 0.6 / h, hspace=0.55, wspace=0.22)
     fig.savefig(path, dpi=_DPI)
     return path
 
@@ -96,7 +99,6 @@ def plot_jitter(data: ReportData, g: str, out: Path, baseline: dict | None) -> P
     axes[-1].set_xlabel("release jitter = start - ideal release [us]")
     note = " (simulated clock: the group release is at its ideal time by construction)" if data.clock == "sim" else ""
     fig.suptitle(f"release jitter, group {g} (period {raw.period_ns / 1e6:g} ms){note}", fontsize=10)
-    fig.tight_layout()
     return _save(fig, out / f"jitter_{g}.png")
 
 
@@ -124,12 +126,15 @@ def plot_exec(data: ReportData, g: str, out: Path) -> Path:
     axes[-1, 0].set_xlabel("execution time [us]")
     axes[-1, 1].set_xlabel("execution time [us] (exceedance, log-log)")
     fig.suptitle(f"execution time per task, group {g} (period {raw.period_ns / 1e6:g} ms, {data.clock} clock)", fontsize=10)
-    fig.tight_layout()
     return _save(fig, out / f"exec_{g}.png")
 
 
+def _by_period(data: ReportData) -> list[str]:
+    return sorted(data.raw, key=lambda g: (data.raw[g].period_ns, g))
+
+
 def plot_timeline(data: ReportData, out: Path) -> Path:
-    groups = list(data.raw)
+    groups = _by_period(data)
     fig = Figure(figsize=(11, 3.2 * len(groups) + 0.8))
     axes = fig.subplots(len(groups), 2, squeeze=False, gridspec_kw={"width_ratios": [3, 2]})
     faults_by = {}
@@ -157,8 +162,8 @@ def plot_timeline(data: ReportData, out: Path) -> Path:
                 ax2.step(ft, np.arange(1, len(ft) + 1), where="post", ls=":", color=f"C{k}", label=f"{name}: {len(ft)} faults")
         ax.axhline(dl / 1e3, color="C3", ls="--", lw=1, label=f"deadline {dl / 1e3:g} us")
         sk = [e for e in data.events.get("policy", []) if e["group"] == g and e["action"] == "group_skipped"]
-        for e in sk:
-            ax.axvline(e["t_s"], color="0.6", lw=0.5)
+        if sk:
+            ax.vlines([e["t_s"] for e in sk], 0, 1, transform=ax.get_xaxis_transform(), color="0.6", lw=0.5, alpha=0.3)
         ax.set_yscale("log")
         ax.set_ylabel("response time [us]")
         ax.set_title(f"group {g}: response time per release (x: miss/overrun, grey: skipped releases)", fontsize=8)
@@ -170,7 +175,6 @@ def plot_timeline(data: ReportData, out: Path) -> Path:
     axes[-1, 0].set_xlabel("time [s]")
     axes[-1, 1].set_xlabel("time [s]")
     fig.suptitle(f"deadline misses, overruns and faults over time ({data.clock} clock)", fontsize=10)
-    fig.tight_layout()
     return _save(fig, out / "misses_overruns.png")
 
 
@@ -192,7 +196,6 @@ def plot_latency(data: ReportData, out: Path) -> Path | None:
         ax.set_ylabel("samples")
     axes[-1].set_xlabel("latency [us]")
     fig.suptitle("transport latency per frame id", fontsize=10)
-    fig.tight_layout()
     return _save(fig, out / "can_latency.png")
 
 
@@ -232,14 +235,13 @@ def plot_subsystems(data: ReportData, out: Path) -> list[Path]:
                 mode = s in data.modes
                 label = s + (" (derived)" if s in DERIVED and s not in data.signal_names else "")
                 ax.plot(t, v, drawstyle="steps-post" if mode else "default", lw=1.0, color=f"C{k}", label=label)
-            for ts in switches:
-                ax.axvline(ts, color="0.7", lw=0.6, ls=":")
+            if switches:
+                ax.vlines(switches, 0, 1, transform=ax.get_xaxis_transform(), color="0.7", lw=0.6, ls=":")
             ax.set_ylabel(f"[{p.unit}]")
             ax.legend(fontsize=7, loc="upper right")
         axes[-1].set_xlabel("time [s]")
         extra = " (dotted: mode switches)" if switches else ""
         fig.suptitle(f"{view.title}: recorded signals{extra}", fontsize=10)
-        fig.tight_layout()
         paths.append(_save(fig, out / f"signals_{view.name}.png"))
     return paths
 
@@ -285,7 +287,6 @@ def plot_clutch(data: ReportData, out: Path) -> Path | None:
     ax2.set_xlabel("time since the engagement started [s]")
     ax1.set_title(f"{len(segs)} engagement(s): pressure and slip overlaid (colour: first = dark, last = yellow)", fontsize=9)
     fig.suptitle("clutch engagements (cf. thesis figs. 5.13-5.15)", fontsize=10)
-    fig.tight_layout()
     return _save(fig, out / "clutch_engagements.png")
 
 
@@ -302,14 +303,13 @@ def plot_parameters(data: ReportData, out: Path) -> Path | None:
         ax.set_title(s, fontsize=8)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle("parameter evolution (learned / estimated parameters)", fontsize=10)
-    fig.tight_layout()
     return _save(fig, out / "parameters.png")
 
 
 def write_plots(data: ReportData, out: Path, baseline: dict | None = None) -> list[Path]:
     """Every plot that applies to ``data``, written into ``out``; returns their paths."""
     paths: list[Path] = []
-    for g in data.raw:
+    for g in _by_period(data):
         if len(data.raw[g]):
             paths.append(plot_jitter(data, g, out, baseline))
             paths.append(plot_exec(data, g, out))

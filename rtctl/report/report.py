@@ -72,7 +72,9 @@ def _baseline_rows(data: ReportData, base: dict) -> dict:
     g = data.stats.groups[base["group"]]
     j = g.jitter
     ratio = {k: (getattr(j, k) / base[f"{k}_us"] / 1e3 if base[f"{k}_us"] > 0 else math.nan) for k in ("p50", "p99", "max")}
-    return {"rtctl_group": base["group"], "rtctl_jitter_us": {k: getattr(j, k) / 1e3 for k in ("p50", "p99", "max")}, "ratio": ratio}
+    spin_us = float((data.meta.get("config") or {}).get("spin_ns", 0)) / 1e3
+    return {"rtctl_group": base["group"], "rtctl_jitter_us": {k: getattr(j, k) / 1e3 for k in ("p50", "p99", "max")},
+            "ratio": ratio, "spin_us": spin_us}
 
 
 def _text(data: ReportData, faults: dict, events: dict, base: dict | None, plots: list[Path], html_path: Path | None) -> str:
@@ -100,6 +102,7 @@ def _text(data: ReportData, faults: dict, events: dict, base: dict | None, plots
             f"rtctl [{r['rtctl_group']}] wake-up jitter p50/p99/max "
             + "/".join(f"{r['rtctl_jitter_us'][k]:.1f}" for k in ("p50", "p99", "max"))
             + " us; ratio rtctl/cyclictest " + "/".join(f"{r['ratio'][k]:.2f}" for k in ("p50", "p99", "max"))
+            + f" (rtctl busy-spins the last {r['spin_us']:g} us before a release, cyclictest only sleeps)"
         )
     lines.extend(f"note: {n}" for n in data.notes)
     lines.append(f"plots: {len(plots)} PNG in {plots[0].parent if plots else '-'}" + (f"; html: {html_path}" if html_path else ""))
