@@ -115,6 +115,7 @@ BENCHES = {
     "pampc": "tools.bench_pampc",
     "nepsac": "tools.bench_nepsac",
     "polytope": "tools.bench_polytope",
+    "recording": "tools.bench_recording",
 }
 
 

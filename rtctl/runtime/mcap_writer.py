@@ -41,6 +41,7 @@ import os
 from pathlib import Path
 from typing import Any, Mapping
 
+import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from rtctl.runtime.events import (
@@ -60,6 +61,10 @@ SCHEMA_VERSION = 1
 PROFILE = ""  # no ROS profile: plain JSON
 _NONFINITE = {math.inf: "inf", -math.inf: "-inf"}
 _SKIPPED = int(ReleaseStatus.SKIPPED)
+_BOOL = np.array(["false", "true"], dtype=object)
+_STATUS = np.array([STATUS_NAMES.get(i, str(i)) for i in range(max(STATUS_NAMES) + 1)], dtype=object)
+_FAULT = np.array([FAULT_NAMES.get(i, str(i)) for i in range(16)], dtype=object)
+_ACTION = np.array([ACTION_NAMES.get(i, str(i)) for i in range(4)], dtype=object)
 
 
 def _dumps(obj: Any) -> bytes:
@@ -187,6 +192,7 @@ class McapSink:
         self._ev_ch: dict[str, int] = {}
         self._epoch_written = False
         self._last_tick: dict[str, int | None] = {}
+        self._tmpl: dict[str, tuple[str, str]] = {}
         self.messages = 0
         self.chunks = 0
 
@@ -265,71 +271,83 @@ class McapSink:
                 pass
         self._w = None
 
-    # messages
+    # messages (hot for the supervisor: per-row JSON from %-templates made once per group;
+    # float %r is Python's shortest round-trip repr, the same text json.dumps writes)
+    def _templates(self, info: GroupInfo) -> tuple[str, str]:
+        t = self._tmpl.get(info.name)
+        if t is None:
+            q = lambda x: json.dumps(x).replace("%", "%%")  # noqa: E731  (units such as [%])
+            sig = '{"tick":%d,"t_s":%r' + "".join(f",{q(s)}:%r" for s in info.signals) + "}"
+            task = ('{"start_ns":%d,"end_ns":%d,"jitter_ns":%d,"exec_ns":%d,"response_ns":%d,"status":"%s",'
+                    '"overrun":%s,"deadline_miss":%s,"fault":"%s","fault_action":"%s"}')
+            tim = ('{"tick":%d,"t_s":%r,"release_ns":%d,"start_ns":%d,"end_ns":%d,"deadline_ns":%d,"jitter_ns":%d,'
+                   '"exec_ns":%d,"response_ns":%d,"overrun":%s,"deadline_miss":%s,"skipped_before":%d')
+            if info.tasks:
+                tim += ',"tasks":{' + ",".join(f"{q(name)}:{task}" for name in info.tasks) + "}"
+            t = self._tmpl[info.name] = (sig, tim + "}")
+        return t
+
     def _write_batch(self, w: Writer, info: GroupInfo, b: ReleaseBatch, epoch: int) -> None:
         n = len(b)
-        tick_ns = info.tick_ns
-        ticks = b.tick.tolist()
-        starts = b.start_ns.tolist()
-        ends = b.end_ns.tolist()
-        values = b.values.tolist()
-        sigs = info.signals
-        sig_ch = self._sig_ch[info.name]
-        tim_ch = self._tim_ch[info.name]
-        tasks = info.tasks
-        ts = b.task_start_ns.tolist()
-        te = b.task_end_ns.tolist()
-        st = b.task_status.tolist()
-        fl = b.task_fault.tolist()
-        P = info.period_ticks
-        period_ns = info.period_ns
+        sig_t, tim_t = self._templates(info)
+        tick = b.tick.astype(np.int64)
+        ideal = tick * info.tick_ns
+        t_s = (ideal / 1e9).tolist()
+        start = b.start_ns.astype(np.int64)
+        end = b.end_ns.astype(np.int64)
+        nxt = ideal + info.period_ns
         dl = info.deadline_ns
         last = self._last_tick[info.name]
+        prev = np.concatenate(([tick[0] - info.period_ticks if last is None else last], tick[:-1]))
+        skipped_before = ((tick - prev) // info.period_ticks - 1).tolist()
+        cols: list[list] = [
+            tick.tolist(), t_s, ideal.tolist(), start.tolist(), end.tolist(), (ideal + dl).tolist(), (start - ideal).tolist(),
+            (end - start).tolist(), (end - ideal).tolist(), _BOOL[(end > nxt).astype(np.int8)].tolist(),
+            _BOOL[((end - ideal) > dl).astype(np.int8)].tolist(), skipped_before,
+        ]
+        for j in range(len(info.tasks)):
+            ts = b.task_start_ns[:, j].astype(np.int64)
+            te = b.task_end_ns[:, j].astype(np.int64)
+            st = b.task_status[:, j].astype(np.int64)
+            fl = b.task_fault[:, j].astype(np.int64)
+            pub = st != _SKIPPED  # published outputs (as in rtctl.runtime.timing)
+            cols += [
+                ts.tolist(), te.tolist(), (ts - ideal).tolist(), (te - ts).tolist(), (te - ideal).tolist(),
+                _STATUS[st].tolist(), _BOOL[(pub & (te > nxt)).astype(np.int8)].tolist(),
+                _BOOL[(pub & ((te - ideal) > dl)).astype(np.int8)].tolist(), _FAULT[fl & 0xF].tolist(), _ACTION[(fl >> 4) & 3].tolist(),
+            ]
+        log_time = (ideal + epoch).tolist()
+        pub_time = (start + epoch).tolist()
+        finite = np.isfinite(b.values).all(axis=1).tolist() if b.values.shape[1] else [True] * n
+        values = b.values.tolist()
+        sig_ch, tim_ch = self._sig_ch[info.name], self._tim_ch[info.name]
+        sigs = info.signals
+        add = w.add_message
         seq0 = b.first_row
-        for i in range(n):
-            tick = ticks[i]
-            ideal = tick * tick_ns
-            t_s = ideal / 1e9
-            log_time = epoch + ideal
-            pub = epoch + starts[i]
-            row = values[i]
-            msg: dict[str, Any] = {"tick": tick, "t_s": t_s}
-            bad = None
-            for s, v in zip(sigs, row):
-                if v != v or v in _NONFINITE:
-                    msg[s] = None
-                    if bad is None:
-                        bad = {}
-                    bad[s] = "nan" if v != v else _NONFINITE[v]
-                else:
-                    msg[s] = v
-            if bad:
-                msg["nonfinite"] = bad
+        for i, targs in enumerate(zip(*cols)):
             seq = (seq0 + i) & 0xFFFFFFFF
-            w.add_message(sig_ch, log_time, _dumps(msg), pub, seq)
-            nxt = ideal + period_ns
-            end = ends[i]
-            tmsg: dict[str, Any] = {
-                "tick": tick, "t_s": t_s, "release_ns": ideal, "start_ns": starts[i], "end_ns": end,
-                "deadline_ns": ideal + dl, "jitter_ns": starts[i] - ideal, "exec_ns": end - starts[i],
-                "response_ns": end - ideal, "overrun": end > nxt, "deadline_miss": end - ideal > dl,
-                "skipped_before": 0 if last is None else (tick - last) // P - 1,
-            }
-            if tasks:
-                td = {}
-                for j, name in enumerate(tasks):
-                    a, z, s_, f = ts[i][j], te[i][j], st[i][j], fl[i][j]
-                    ran = s_ != _SKIPPED  # published outputs (as in rtctl.runtime.timing)
-                    td[name] = {
-                        "start_ns": a, "end_ns": z, "jitter_ns": a - ideal, "exec_ns": z - a, "response_ns": z - ideal,
-                        "status": STATUS_NAMES[s_], "overrun": ran and z > nxt, "deadline_miss": ran and z - ideal > dl,
-                        "fault": FAULT_NAMES.get(f & 0xF, str(f & 0xF)), "fault_action": ACTION_NAMES.get((f >> 4) & 3, str((f >> 4) & 3)),
-                    }
-                tmsg["tasks"] = td
-            w.add_message(tim_ch, log_time, _dumps(tmsg), pub, seq)
-            last = tick
-        self._last_tick[info.name] = last
+            row = values[i]
+            if finite[i]:
+                data = (sig_t % (targs[0], t_s[i], *row)).encode()
+            else:
+                data = _dumps(_nonfinite_row(targs[0], t_s[i], sigs, row))
+            add(sig_ch, log_time[i], data, pub_time[i], seq)
+            add(tim_ch, log_time[i], (tim_t % targs).encode(), pub_time[i], seq)
+        self._last_tick[info.name] = int(tick[-1]) if n else last
         self.messages += 2 * n
+
+
+def _nonfinite_row(tick: int, t_s: float, sigs, row) -> dict:
+    msg: dict[str, Any] = {"tick": tick, "t_s": t_s}
+    bad = {}
+    for s, v in zip(sigs, row):
+        if math.isfinite(v):
+            msg[s] = v
+        else:
+            msg[s] = None
+            bad[s] = "nan" if v != v else _NONFINITE[v]
+    msg["nonfinite"] = bad
+    return msg
 
 
 def _mcap_library() -> str:

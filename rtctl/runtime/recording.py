@@ -107,7 +107,7 @@ class RunRecording:
             self.drain()
 
     def drain(self) -> None:
-        if not self._started:
+        if not self._started or not self.sinks:  # no recording: the logs are only read at the end
             return
         t0 = time.perf_counter()
         with _signals_held():
