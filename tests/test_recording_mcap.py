@@ -177,13 +177,17 @@ def test_mode_switches_and_overrun_context_are_recorded_at_their_releases(tmp_pa
     resp = raw.task_end_ns[:, 0] - raw.tick * raw.tick_ns
     missed = np.flatnonzero(resp > raw.deadline_ns)
     assert set((np.arange(200) % 25 == 24).nonzero()[0]) <= set(missed.tolist())  # the burns did miss
-    over = rec.events["overrun"]
+    over = [e for e in rec.events["overrun"] if e["task"] is not None]
     assert [e["tick"] for e in over] == missed.tolist()
+    # a release whose publication (after the task) ran late on a loaded machine is a group event
+    g_resp = raw.end_ns - raw.tick * raw.tick_ns
+    g_only = np.flatnonzero((g_resp > raw.deadline_ns) & ~(resp > raw.deadline_ns))
+    assert [e["tick"] for e in rec.events["overrun"] if e["task"] is None] == g_only.tolist()
     for e in over:
         i = e["tick"]
         assert e["task"] == "phases" and e["deadline_miss"] and e["response_ns"] == int(resp[i])
         assert e["context"] == {"p.k[1]": float(k[i]), "p.phase[1]": float(phase[i])}
-    assert d.meta["recording"]["events"]["overrun"] == len(over)
+    assert d.meta["recording"]["events"]["overrun"] == len(over) + len(g_only)
 
 
 @real_clock

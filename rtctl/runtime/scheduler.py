@@ -839,7 +839,6 @@ class Scheduler:
         if threading.current_thread() is threading.main_thread():
             old_term = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
         try:
-            recording.start()
             if self.config.clock == "sim":
                 return self._run_sim(run_dir, started, recording)
             return self._run_real(run_dir, started, recording)
@@ -888,6 +887,7 @@ class Scheduler:
             for g in self.groups
         }
         recording.attach(logs)
+        recording.start()
         runners = [
             _GroupRunner(self.groups[i], self.plan, rings, logs[self.groups[i].name], cfg.tick_ns, self.periods, init)
             for i in self.order
@@ -972,6 +972,9 @@ class Scheduler:
                 if self.supervisor_cpus is not None and hasattr(os, "sched_setaffinity"):
                     old_affinity = os.sched_getaffinity(0)
                     supervisor["affinity"] = asdict(apply_affinity(self.supervisor_cpus))
+                # after the supervisor left the fastest group's CPUs: threads a sink starts
+                # (rerun's SDK has several) inherit this CPU set
+                recording.start()
                 for g in self.groups:
                     spec = _ChildSpec(
                         group=g,

@@ -1,4 +1,5 @@
-"""``rtctl replay RUN.mcap [--rerun | --rerun-save FILE.rrd]`` and the live-view options of ``rtctl run``."""
+"""``rtctl replay RUN.mcap [--rerun | --rerun-connect URL | --rerun-save FILE.rrd]`` and the
+live-view options of ``rtctl run`` (the same three)."""
 
 from __future__ import annotations
 
@@ -24,14 +25,18 @@ def add_live_arguments(parser) -> None:
     g = parser.add_mutually_exclusive_group()
     g.add_argument("--rerun", action="store_true", help="spawn the rerun viewer and stream the signals live")
     g.add_argument("--rerun-save", metavar="FILE.rrd", help="save the live rerun stream to FILE.rrd (headless machines)")
+    g.add_argument("--rerun-connect", metavar="URL", help="stream to a rerun viewer already running (rerun+http://127.0.0.1:9876/proxy)")
 
 
 def live_sinks(args, recording_name: str) -> list:
     """Sinks for ``--rerun`` / ``--rerun-save``; every check happens before the run starts."""
-    if not (getattr(args, "rerun", False) or getattr(args, "rerun_save", None)):
+    if not (getattr(args, "rerun", False) or getattr(args, "rerun_save", None) or getattr(args, "rerun_connect", None)):
         return []
     from rtctl.viz.rerun_view import RerunSink, check_display, require_rerun
 
+    if args.rerun_connect:
+        require_rerun("--rerun-connect")
+        return [RerunSink(connect=check_url(args.rerun_connect), recording_name=recording_name)]
     if args.rerun:
         require_rerun("--rerun")
         check_display("--rerun")
@@ -40,18 +45,26 @@ def live_sinks(args, recording_name: str) -> list:
     return [RerunSink(save=check_new_file(args.rerun_save, "--rerun-save"), recording_name=recording_name)]
 
 
+def check_url(url: str) -> str:
+    if not url.startswith(("rerun://", "rerun+http://", "rerun+https://")) or not url.rstrip("/").endswith("/proxy"):
+        raise ConfigError(f"--rerun-connect {url!r}: expected a rerun gRPC URL such as rerun+http://127.0.0.1:9876/proxy")
+    return url
+
+
 def _cmd_replay(args) -> int:
-    if not (args.rerun or args.rerun_save):
-        raise ConfigError("rtctl replay needs --rerun (spawn the viewer) or --rerun-save FILE.rrd")
+    if not (args.rerun or args.rerun_save or args.rerun_connect):
+        raise ConfigError("rtctl replay needs --rerun (spawn the viewer), --rerun-connect URL or --rerun-save FILE.rrd")
     from rtctl.viz.rerun_view import check_display, require_rerun
 
-    option = "--rerun" if args.rerun else "--rerun-save"
+    option = "--rerun" if args.rerun else "--rerun-save" if args.rerun_save else "--rerun-connect"
     require_rerun(option)
     out = None
     if args.rerun:
         check_display("--rerun")
-    else:
+    elif args.rerun_save:
         out = check_new_file(args.rerun_save, "--rerun-save")
+    else:
+        check_url(args.rerun_connect)
     from rtctl.runtime.mcap_reader import load_recording
     from rtctl.viz.rerun_view import replay
 
@@ -63,7 +76,8 @@ def _cmd_replay(args) -> int:
         tmp = out.with_name(f".{out.name}.partial")
         tmp.unlink(missing_ok=True)
     try:
-        replay(rec, save=tmp, spawn=args.rerun, recording_name=Path(args.recording).parent.name or "replay")
+        replay(rec, save=tmp, spawn=args.rerun, connect=args.rerun_connect,
+               recording_name=Path(args.recording).parent.name or "replay")
         if tmp is not None:
             tmp.replace(out)
     finally:

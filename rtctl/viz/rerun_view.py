@@ -93,14 +93,17 @@ def blueprint(signals: Mapping[str, SignalInfo] | list[str], groups: Mapping[str
 
 
 class RerunSink:
-    """Streams a run to a spawned rerun viewer (``spawn=True``) or saves it to ``save``."""
+    """Streams a run to rerun: a viewer it spawns (``spawn=True``, listening on 127.0.0.1 only),
+    a viewer already running (``connect="rerun+http://127.0.0.1:9876/proxy"``) or an ``.rrd``
+    file (``save=FILE``)."""
 
-    def __init__(self, *, save: str | Path | None = None, spawn: bool = False, recording_name: str = "run",
-                 port: int = 9876):
-        if (save is None) == (not spawn):
-            raise ValueError("RerunSink needs exactly one of save=FILE or spawn=True")
+    def __init__(self, *, save: str | Path | None = None, spawn: bool = False, connect: str | None = None,
+                 recording_name: str = "run", port: int = 9876):
+        if sum((save is not None, bool(spawn), connect is not None)) != 1:
+            raise ValueError("RerunSink needs exactly one of save=FILE, spawn=True or connect=URL")
         self.save = Path(save) if save is not None else None
         self.spawn = spawn
+        self.connect = connect
         self.port = port
         self.recording_name = recording_name
         self.rec = None
@@ -115,8 +118,11 @@ class RerunSink:
         self._plan = plan
         rec = self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_name)
         bp = blueprint(plan.signals, {g: i.tasks for g, i in plan.groups.items()})
-        if self.spawn:
-            rec.spawn(port=self.port, connect=True, default_blueprint=bp)
+        if self.spawn:  # a window the user closes; the viewer outlives the run
+            viewer = rr.Viewer.spawn(port=self.port, hide_welcome_screen=True, extra_args=["--bind", "127.0.0.1"])
+            rec.connect_grpc(viewer.url, default_blueprint=bp)
+        elif self.connect is not None:
+            rec.connect_grpc(self.connect, default_blueprint=bp)
         else:
             rec.save(str(self.save), default_blueprint=bp)
         rec.send_recording_name(self.recording_name)
@@ -270,10 +276,11 @@ def recording_plan(rec) -> tuple[RecordingPlan, list[ReleaseBatch], list[dict]]:
     return plan, batches, events
 
 
-def replay(rec, *, save: str | Path | None = None, spawn: bool = False, recording_name: str = "replay") -> RerunSink:
-    """Send a recording to rerun (a spawned viewer, or an ``.rrd`` file), with the run's blueprint."""
+def replay(rec, *, save: str | Path | None = None, spawn: bool = False, connect: str | None = None,
+           recording_name: str = "replay") -> RerunSink:
+    """Send a recording to rerun (a spawned or running viewer, or an ``.rrd`` file), with the run's blueprint."""
     plan, batches, events = recording_plan(rec)
-    sink = RerunSink(save=save, spawn=spawn, recording_name=recording_name)
+    sink = RerunSink(save=save, spawn=spawn, connect=connect, recording_name=recording_name)
     sink.start(plan)
     sink.consume(batches, events)
     sink.finish(rec.metadata.get("rtctl.final", {"status": rec.status}))
