@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))  # run from a source checkout (python tools/rerun_live_check.py)
 LVP = Path("/usr/share/vulkan/icd.d/lvp_icd.x86_64.json")
 
 
@@ -52,8 +53,18 @@ def main(argv: list[str] | None = None) -> int:
                "--duration", str(a.duration), "--out", str(run_dir), "--rerun-connect", viewer.url, "-q"]
         env = dict(os.environ, PYTHONPATH=str(ROOT))
         proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        if a.clock == "real":
-            time.sleep(min(a.duration / 2 + 2.0, a.duration + 1.0))
+        if a.clock == "real":  # mid-run: once the recording has a few drains behind it
+            from rtctl.runtime.mcap_reader import load_recording as _load
+
+            t_end = time.monotonic() + a.duration + 60
+            while proc.poll() is None and time.monotonic() < t_end:
+                try:
+                    if _load(run_dir / "run.mcap").end_s >= a.duration / 2:
+                        break
+                except (ValueError, OSError):
+                    pass
+                time.sleep(0.3)
+            time.sleep(1.0)
             if proc.poll() is None:
                 viewer.save_screenshot(str(a.out_dir / "live_mid_run.png"))
                 shots.append("live_mid_run.png")
@@ -74,9 +85,9 @@ def main(argv: list[str] | None = None) -> int:
         names = [c.name for c in full.root_container.contents] if hasattr(full, "root_container") else tabs
         ctl = rr.RecordingStream("rtctl", recording_id=run_dir.name)
         ctl.connect_grpc(viewer.url)
-        for name in names:
+        for k, name in enumerate(names):
             bpi = blueprint(plan.signals, {g: i.tasks for g, i in plan.groups.items()})
-            bpi.root_container.active_tab = name
+            bpi.root_container.active_tab = k  # by index: names only match views, not containers
             ctl.send_blueprint(bpi, make_active=True)
             ctl.flush(timeout_sec=5)
             time.sleep(2.5)

@@ -4,8 +4,9 @@ The layout is computed from the signal names alone, so the clutch and hydrostat 
 as soon as their plants' signals do, and any other plant gets views of its own:
 
 1. the subsystem of ``"clutch.p[bar]"`` is its first name component, ``clutch`` (titles:
-   ``hydro`` -> hydrostat); known applications come first (clutch, hydrostat), then the
-   others alphabetically; the timing view is separate (:func:`timing_panels`);
+   ``hydro`` -> hydrostat); known applications come first (clutch, hydrostat), then
+   subsystems with plant sensors, then the others alphabetically; the timing view is separate
+   (:func:`timing_panels`);
 2. inside a subsystem, one panel per unit, so measured, ground-truth (``*_true``) and set-point
    signals of the same quantity share axes (pressure [bar], speeds [rpm], strokes [%]);
 3. mode outputs (``Task.mode_outputs``) of a subsystem get a "modes" panel of their own;
@@ -92,8 +93,9 @@ def available_derived(signals: Iterable[str]) -> dict[str, Derived]:
     return {name: d for name, d in DERIVED.items() if name not in have and all(i in have for i in d.inputs)}
 
 
-def signal_views(signals: Iterable[str], modes: Iterable[str] = ()) -> list[View]:
-    """The views of a set of recorded signals (see the module docstring)."""
+def signal_views(signals: Iterable[str], modes: Iterable[str] = (), first: Iterable[str] = ()) -> list[View]:
+    """The views of a set of recorded signals (see the module docstring); subsystems named in
+    ``first`` (e.g. those with plant sensors) come right after the known applications."""
     sigs = list(dict.fromkeys(signals))
     sigs += list(available_derived(sigs))
     modes = set(modes)
@@ -120,7 +122,9 @@ def signal_views(signals: Iterable[str], modes: Iterable[str] = ()) -> list[View
             panel = by_sub.get(sub, {}).get(unit)
             if panel is not None and s not in panel:
                 panel.append(s)
-    subs = sorted(set(by_sub) | set(mode_sigs), key=lambda k: (_FIRST.index(k) if k in _FIRST else len(_FIRST), k))
+    first = set(first)
+    subs = sorted(set(by_sub) | set(mode_sigs),
+                  key=lambda k: (_FIRST.index(k) if k in _FIRST else len(_FIRST), k not in first, k))
     views = []
     for sub in subs:
         panels = [

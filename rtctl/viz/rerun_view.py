@@ -73,13 +73,15 @@ def blueprint(signals: Mapping[str, SignalInfo] | list[str], groups: Mapping[str
     """One tab per subsystem (a time-series panel per unit) and a timing tab."""
     import rerun.blueprint as rrb
 
+    first: list[str] = []
     if isinstance(signals, Mapping):
         modes = [s for s, i in signals.items() if i.mode]
         names = list(signals)
+        first = [subsystem_of(s) for s, i in signals.items() if i.producer_kind == "driver"]  # plants first
     else:
         names = list(signals)
     tabs = []
-    for view in signal_views(names, modes):
+    for view in signal_views(names, modes, first=first):
         tabs.append(
             rrb.Vertical(
                 *[rrb.TimeSeriesView(name=p.title, contents=[signal_entity(s) for s in p.signals]) for p in view.panels],
@@ -89,7 +91,8 @@ def blueprint(signals: Mapping[str, SignalInfo] | list[str], groups: Mapping[str
     timing = [rrb.TimeSeriesView(name=p.title, contents=[timing_entity(s) for s in p.signals]) for p in timing_panels(groups)]
     timing.append(rrb.TextLogView(name="events: faults, mode switches, overruns, policy actions", origin="/events"))
     tabs.append(rrb.Vertical(*timing, name="timing"))
-    return rrb.Blueprint(rrb.Tabs(*tabs), collapse_panels=True)
+    return rrb.Blueprint(rrb.Tabs(*tabs), rrb.TimePanel(timeline=TIMELINE, state="collapsed"),
+                         rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
 
 
 class RerunSink:
@@ -117,6 +120,8 @@ class RerunSink:
 
         self._plan = plan
         rec = self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_name)
+        rec.set_log_time_enabled(False)  # one timeline: the ideal release time
+        rec.set_log_tick_enabled(False)
         bp = blueprint(plan.signals, {g: i.tasks for g, i in plan.groups.items()})
         if self.spawn:  # a window the user closes; the viewer outlives the run
             viewer = rr.Viewer.spawn(port=self.port, hide_welcome_screen=True, extra_args=["--bind", "127.0.0.1"])
