@@ -343,3 +343,62 @@ def test_recording_can_be_switched_off(tmp_path):
     res = Scheduler(cfg, [RateGroup("g", 1, [Phases()])]).run(tmp_path / "run")
     assert not (tmp_path / "run" / "run.mcap").exists() and res.status == "completed"
     assert load_run(res.run_dir).meta["recording"]["mcap"] is None
+
+
+class TableTask(Task):
+    """An explicit table in the loop: u from the table, its region and certified-set membership
+    as outputs (region: overrun context; certified: a mode, so leaving the set is an event)."""
+
+    def __init__(self, path: Path):
+        super().__init__("fill", ("p.y[bar]",), ("fill.i[A]", "fill.region[1]", "fill.certified[1]"),
+                         mode_outputs=("fill.certified[1]",), context_outputs=("fill.region[1]",))
+        self.path = path
+        self.table = None
+
+    def recording_metadata(self):
+        from rtctl.control.explicit_table import ExplicitTable
+        from rtctl.runtime.mcap_writer import table_metadata
+
+        return {"tables": {"fill": table_metadata(ExplicitTable.load(self.path), str(self.path))}}
+
+    def configure(self):
+        from rtctl.control.explicit_table import ExplicitTable
+
+        self.table = ExplicitTable.load(self.path)
+
+    def step(self, t, inputs):
+        r = self.table.evaluate(np.array([inputs["p.y[bar]"]]))
+        return {"fill.i[A]": float(r.u[0]), "fill.region[1]": float(r.region), "fill.certified[1]": float(r.inside_certified)}
+
+
+class Ramp(Task):
+    def __init__(self):
+        super().__init__("ramp", (), ("p.y[bar]",))
+
+    def step(self, t, inputs):
+        return {"p.y[bar]": -2.0 + 20.0 * t}  # crosses the certified set [-1, 1] at t = 0.05 and 0.15 s
+
+
+def test_table_certificate_and_certified_set_switches_are_recorded(tmp_path):
+    from rtctl.certify.polytope import Polytope
+    from rtctl.control.epsac import Constraints, EPSACConfig, Horizons
+    from rtctl.control.explicit_table import ExplicitTable, build_table
+    from rtctl.control.iomodel import IOModel
+
+    model = IOModel(A=[1, -0.9], B=[0, 0.5], delay=0, Ts_s=0.001, u_unit="A", y_unit="bar")
+    cfg = EPSACConfig(horizons=Horizons(1, 3, 1), penalty="u", lam=0.1, constraints=Constraints(u_min=0, u_max=0.8))
+    table = build_table(model, cfg, Polytope.box([-5], [5]), setpoint=1.0)
+    table = table.with_certificate("persistent", True, "test: certified on |y| <= 1", [Polytope.box([-1], [1])])
+    path = tmp_path / "fill.table"
+    table.save(path)
+    saved = ExplicitTable.load(path)
+    res = Scheduler(SchedulerConfig(duration_s=0.2, clock="sim"), [RateGroup("g1ms", 1, [Ramp(), TableTask(path)])]).run(tmp_path / "run")
+    rec = load_recording(res.run_dir / "run.mcap")
+    tab = rec.metadata["rtctl.metadata"]["tasks"]["fill"]["tables"]["fill"]
+    assert tab["file"] == str(path) and tab["content_sha256"] == saved.content_sha256
+    assert tab["metadata"]["certificate"]["kind"] == "persistent" and tab["metadata"]["certificate"]["certified"]
+    assert tab["metadata"]["horizons"] == saved.metadata["horizons"]
+    cert = load_run(res.run_dir).signals["g1ms"]["fill.certified[1]"]
+    switches = [(e["tick"], e["from"], e["to"]) for e in rec.events["mode"]]
+    expect = [(0, None, int(cert[0]))] + [(i, int(cert[i - 1]), int(cert[i])) for i in range(1, len(cert)) if cert[i] != cert[i - 1]]
+    assert switches == expect and [s[2] for s in switches] == [0, 1, 0]  # outside, inside, outside again
