@@ -402,3 +402,31 @@ def test_table_certificate_and_certified_set_switches_are_recorded(tmp_path):
     switches = [(e["tick"], e["from"], e["to"]) for e in rec.events["mode"]]
     expect = [(0, None, int(cert[0]))] + [(i, int(cert[i - 1]), int(cert[i])) for i in range(1, len(cert)) if cert[i] != cert[i - 1]]
     assert switches == expect and [s[2] for s in switches] == [0, 1, 0]  # outside, inside, outside again
+
+
+def test_driver_mode_outputs_are_recorded_and_validated(tmp_path):
+    from drivers.base import Driver
+
+    class Bus(Driver):
+        mode_outputs = ("bus.ok[1]",)
+
+        def __init__(self):
+            super().__init__("bus", ("bus.ok[1]",), ())
+            self.k = 0
+
+        def read(self, t):
+            self.k += 1
+            return {"bus.ok[1]": 0.0 if 40 <= self.k < 60 else 1.0}  # the bus is lost for 20 releases
+
+        def write(self, t, commands):
+            pass
+
+    res = Scheduler(SchedulerConfig(duration_s=0.1, clock="sim"), [RateGroup("g", 1, (), [Bus()])]).run(tmp_path / "run")
+    modes = load_recording(res.run_dir / "run.mcap").events["mode"]
+    assert [(e["tick"], e["from"], e["to"], e["producer"]) for e in modes] == [(0, None, 1, "bus"), (39, 1, 0, "bus"), (59, 0, 1, "bus")]
+
+    class BadBus(Bus):
+        mode_outputs = ("bus.up[1]",)
+
+    with pytest.raises(ValueError, match="driver 'bus': mode_outputs names 'bus.up\\[1\\]', which is not one of its sensors"):
+        Scheduler(SchedulerConfig(duration_s=0.1, clock="sim"), [RateGroup("g", 1, (), [BadBus()])])

@@ -657,6 +657,10 @@ class Scheduler:
         self.order = sorted(range(len(groups)), key=lambda i: groups[i].period_ticks)
         self.priorities = self._priorities()
         self.affinity, self.supervisor_cpus = self._affinity()
+        # the recording's view of the groups (validates drivers' mode_outputs too)
+        self.group_infos, self.signal_infos = build_group_infos(
+            groups, self.plan.produced, config.tick_ns, {g.name: self._deadline_ns(g) for g in groups}
+        )
 
     # -- derived configuration -----------------------------------------------------------
     def _priorities(self) -> dict[str, int | None]:
@@ -848,9 +852,6 @@ class Scheduler:
 
     def _recording(self, run_dir: Path, meta: dict, sinks, metadata, started: float) -> RunRecording:
         cfg = self.config
-        infos, signals = build_group_infos(
-            self.groups, self.plan.produced, cfg.tick_ns, {g.name: self._deadline_ns(g) for g in self.groups}
-        )
         task_meta: dict[str, Any] = {}
         for g in self.groups:
             for t in g.tasks:
@@ -863,8 +864,8 @@ class Scheduler:
         plan = RecordingPlan(
             clock=cfg.clock,
             tick_ns=cfg.tick_ns,
-            groups=infos,
-            signals=signals,
+            groups=self.group_infos,
+            signals=self.signal_infos,
             run_meta=meta,
             metadata={**dict(metadata or {}), "tasks": task_meta},
             epoch_unix_ns=int(started * 1e9),
