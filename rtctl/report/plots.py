@@ -43,7 +43,7 @@ _DPI = 110
 def _save(fig: Figure, path: Path) -> Path:
     """Fixed margins instead of tight_layout (which costs seconds per figure on a loaded machine)."""
     w, h = fig.get_size_inches()
-    fig.subplots_adjust(left=0.75 / w, right=1 - 0.25 / w, bottom=0.55 / h, top=1 - 0.6 / h, hspace=0.55, wspace=0.22)
+    fig.subplots_adjust(left=0.95 / w, right=1 - 0.25 / w, bottom=0.55 / h, top=1 - 0.6 / h, hspace=0.5, wspace=0.25)
     fig.savefig(path, dpi=_DPI)
     return path
 

@@ -221,6 +221,8 @@ def _decode(path, complete, cut_at, chunks, schemas, channels, metadata, raw) ->
             timing[g] = _timing(g, ch, msgs)
         elif topic.startswith("/events/"):
             events.setdefault(topic[len("/events/"):], []).extend(msgs)
+    for evs in events.values():
+        evs.sort(key=lambda e: (e.get("tick", 0), str(e.get("group")), str(e.get("task"))))
     return Recording(
         path=path, complete=complete, cut_at_byte=cut_at, chunks=chunks, messages=messages, metadata=metadata,
         units=units, signals=signals, timing=timing, events=events,
