@@ -430,3 +430,25 @@ def test_driver_mode_outputs_are_recorded_and_validated(tmp_path):
 
     with pytest.raises(ValueError, match="driver 'bus': mode_outputs names 'bus.up\\[1\\]', which is not one of its sensors"):
         Scheduler(SchedulerConfig(duration_s=0.1, clock="sim"), [RateGroup("g", 1, (), [BadBus()])])
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_a_drain_is_delivered_after_it(sig):
+    from rtctl.runtime.recording import _signals_held
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(signum)
+
+    old = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        done = []
+        with pytest.raises(KeyboardInterrupt):
+            with _signals_held():
+                os.kill(os.getpid(), sig)
+                for _ in range(1000):  # Python runs pending handlers between bytecodes: here
+                    time.sleep(0)
+                done.append("drain finished")
+        assert done == ["drain finished"]
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler and signal.getsignal(signal.SIGTERM) is interrupt
+    finally:
+        signal.signal(signal.SIGTERM, old)

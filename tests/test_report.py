@@ -196,3 +196,30 @@ def test_report_of_a_cut_short_run_is_built_from_its_mcap(tmp_path, capsys):
     ex = (raw.task_end_ns[:n, j] - raw.task_start_ns[:n, j]).astype(float)
     assert rep["timing"]["tasks"]["epsac"]["exec"]["max"] == float(ex.max())
     assert len(rep["plots"]) >= 4
+
+
+def test_cyclictest_baseline_plan_and_sample_parser():
+    from rtctl.report.baseline import baseline_plan, parse_cyclictest_samples
+
+    out = b"# /dev/cpu_dma_latency set to 0us\n       0:       0:      51234\n       0:       1:      49876\n       1:       0:      999\n"
+    np.testing.assert_array_equal(parse_cyclictest_samples(out), [51234, 49876])  # thread 0 only, ns
+    meta = {"clock": "real", "duration_s": 30.0, "groups": {
+        "g10ms": {"period_ns": 10_000_000, "priority": 79, "cpus": [0]},
+        "g1ms": {"period_ns": 1_000_000, "priority": 80, "cpus": [1]}}}
+    assert baseline_plan(meta, None) == {"group": "g1ms", "period_us": 1000, "priority": 80, "cpu": 1, "duration_s": 30.0}
+    assert baseline_plan(meta, 5.0)["duration_s"] == 5.0
+    with pytest.raises(ValueError, match="real clock"):
+        baseline_plan(dict(meta, clock="sim"), None)
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::rtctl.runtime.rt_os.RtOsWarning")
+def test_cyclictest_baseline_on_a_real_clock_run(tmp_path, capsys):
+    """Needs Debian rt-tests (cyclictest); opt-in (pytest -m slow)."""
+    res = Scheduler(SchedulerConfig(duration_s=3.0, clock="real"), [RateGroup("g1ms", 1, [Learn()], [Bench()])]).run(tmp_path / "r")
+    assert main(["report", str(res.run_dir), "--json", "--baseline", "cyclictest", "--baseline-duration", "3"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    b = rep["baseline"]
+    assert b["group"] == "g1ms" and b["period_us"] == 1000 and b["samples"] > 2000
+    assert b["compare"]["ratio"]["p99"] == pytest.approx(rep["timing"]["groups"]["g1ms"]["jitter"]["p99"] / 1e3 / b["p99_us"])
+    assert np.load(res.run_dir / "report" / "cyclictest.npz")["samples_ns"].size == b["samples"]

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import shutil
 import subprocess
 import sys
@@ -27,12 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
+from rtctl.report.baseline import parse_cyclictest_samples  # one parser for both cyclictest users
 from rtctl.runtime.recorder import load_run
 from rtctl.runtime.rt_os import available_cpus
 from rtctl.runtime.scheduler import RateGroup, Scheduler, SchedulerConfig
 from rtctl.tasks import Task
-
-_SAMPLE_RE = re.compile(rb"^\s*0:\s*\d+:\s*(\d+)\s*$", re.M)
 
 
 class Empty(Task):
@@ -92,11 +90,6 @@ def cyclictest_command(duration_s: float, priority: int, cpu: int, rest: tuple[i
     if rest:
         cmd += [f"--mainaffinity={','.join(map(str, rest))}"]
     return cmd
-
-
-def parse_cyclictest_samples(stdout: bytes) -> np.ndarray:
-    """Per-cycle latencies [ns] from ``cyclictest -v -N`` output (lines ``thread: cycle: value``)."""
-    return np.array([int(m) for m in _SAMPLE_RE.findall(stdout)], dtype=np.int64)
 
 
 def run_cyclictest(duration_s: float, priority: int, cpu: int, rest: tuple[int, ...]) -> dict:

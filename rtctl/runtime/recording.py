@@ -7,9 +7,9 @@ new rows out of the group logs (:class:`~rtctl.runtime.events.LogDrain`), derive
 events and hands both to every sink (the MCAP file, optionally a rerun stream).
 
 - The rate groups never wait for the recording: they only write their own logs.
-- SIGINT and SIGTERM are held back while a drain writes (``pthread_sigmask``), so a Ctrl-C or
-  a SIGTERM lands between drains and the file never holds a half-written chunk that a later
-  write would follow.
+- SIGINT and SIGTERM are held back while a drain runs (:func:`_signals_held`), so a Ctrl-C or
+  a SIGTERM lands between drains: no batch is half consumed and the file never holds a
+  half-written chunk that a later write would follow.
 - A sink that fails (disk full, viewer gone) is closed and dropped with a warning; the run,
   the run directory and the other sinks go on. Its error is in ``errors`` (and in run.json).
 """
@@ -17,6 +17,7 @@ events and hands both to every sink (the MCAP file, optionally a rerun stream).
 from __future__ import annotations
 
 import signal
+import threading
 import time
 import warnings
 from contextlib import contextmanager
@@ -44,21 +45,33 @@ class RecordingSink(Protocol):
     def abort(self) -> None: ...
 
 
-_HELD = {signal.SIGINT, signal.SIGTERM}
+_DEFERRED = (signal.SIGINT, signal.SIGTERM)
 
 
 @contextmanager
 def _signals_held():
-    """Defer SIGINT/SIGTERM until the block is done (they are delivered right after)."""
+    """Run the block to its end even if SIGINT/SIGTERM arrive; deliver them right after.
+
+    Python runs signal handlers in the main thread between bytecodes, also for a signal that
+    arrived just before the block, so blocking the OS signal is not enough: the handlers
+    themselves are swapped for one that only notes the signal, then restored, and a noted
+    signal is raised again (to the restored handler, e.g. KeyboardInterrupt). Other threads
+    never get KeyboardInterrupt and need nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    old: dict[int, Any] = {}
     try:
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
-    except (AttributeError, OSError, ValueError):  # pragma: no cover - non-POSIX
-        old = None
-    try:
+        for s in _DEFERRED:
+            old[s] = signal.signal(s, lambda signum, frame: caught.append(signum))
         yield
     finally:
-        if old is not None:
-            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        for s, h in old.items():
+            signal.signal(s, h)
+        if caught:
+            signal.raise_signal(caught[0])
 
 
 class RunRecording:
