@@ -282,13 +282,24 @@ def test_sigkill_leaves_an_mcap_whose_completed_chunks_replay_reads(tmp_path):
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_sigterm_and_ctrl_c_finish_the_mcap(tmp_path, sig):
+    """A run stopped by SIGTERM or Ctrl-C has a complete run.mcap (summary, footer) equal to its npz."""
     scen = _long_sim_scenario(tmp_path)
     out = tmp_path / "stopped"
     proc = _rtctl("run", str(scen), "--clock", "sim", "--out", str(out), "-q")
     try:
         _wait_for_chunks(out / "run.mcap", 3, proc)
-        proc.send_signal(sig)
-        _, err = proc.communicate(timeout=60)
+        # OSQP (the EPSAC task's solver) replaces Python's SIGINT handler during each solve, so
+        # a Ctrl-C that lands there can be lost (see rtctl/control/qp.py); a user presses it
+        # again, and so does this test. SIGTERM is not affected.
+        for _ in range(15):
+            proc.send_signal(sig)
+            try:
+                _, err = proc.communicate(timeout=4)
+                break
+            except subprocess.TimeoutExpired:
+                assert sig == signal.SIGINT, "SIGTERM must stop the run at once"
+        else:
+            raise AssertionError("15 Ctrl-C did not stop the run")
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -452,3 +463,28 @@ def test_a_signal_during_a_drain_is_delivered_after_it(sig):
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler and signal.getsignal(signal.SIGTERM) is interrupt
     finally:
         signal.signal(signal.SIGTERM, old)
+
+
+def test_a_ctrl_c_that_osqp_catches_is_raised_again():
+    """OSQP swallows a SIGINT that arrives during its iterations (status "interrupted"); the
+    backend raises it again, so a Ctrl-C stops a loop of solves instead of failing one QP."""
+    import threading
+
+    from rtctl.control.qp import OSQPBackend
+
+    rng = np.random.default_rng(0)
+    n = 80
+    R = rng.standard_normal((n, n))
+    H = R @ R.T + np.eye(n)
+    M = rng.standard_normal((2 * n, n))
+    N = np.ones(2 * n)
+    qp = OSQPBackend(eps=1e-10, polish=False)
+    timer = threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGINT))
+    solves = 0
+    t0 = time.monotonic()
+    timer.start()
+    with pytest.raises(KeyboardInterrupt):
+        while time.monotonic() - t0 < 10.0:
+            qp.solve(H, rng.standard_normal(n), M, N)
+            solves += 1
+    assert time.monotonic() - t0 < 5.0 and solves > 0

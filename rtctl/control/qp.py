@@ -227,6 +227,13 @@ class OSQPBackend:
             res = self._solver.solve(raise_error=False)
         val = res.info.status_val
         _o = osqp
+        if val == _o.SolverStatus.OSQP_SIGINT:
+            # OSQP catches SIGINT during a solve (its own handler replaces Python's), so a Ctrl-C
+            # would be lost: raise it again under the process's own disposition (a KeyboardInterrupt
+            # in an interactive process, nothing in a rate-group process that ignores SIGINT).
+            import signal
+
+            signal.raise_signal(signal.SIGINT)
         if val == _o.SolverStatus.OSQP_SOLVED:
             status = QPStatus.OPTIMAL
         elif val in (_o.SolverStatus.OSQP_PRIMAL_INFEASIBLE, _o.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE):

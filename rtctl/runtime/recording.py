@@ -7,7 +7,7 @@ new rows out of the group logs (:class:`~rtctl.runtime.events.LogDrain`), derive
 events and hands both to every sink (the MCAP file, optionally a rerun stream).
 
 - The rate groups never wait for the recording: they only write their own logs.
-- SIGINT and SIGTERM are held back while a drain runs (:func:`_signals_held`), so a Ctrl-C or
+- SIGINT and SIGTERM are held back while a drain runs (:func:`~rtctl.runtime.interrupts.signals_deferred`), so a Ctrl-C or
   a SIGTERM lands between drains: no batch is half consumed and the file never holds a
   half-written chunk that a later write would follow.
 - A sink that fails (disk full, viewer gone) is closed and dropped with a warning; the run,
@@ -16,14 +16,12 @@ events and hands both to every sink (the MCAP file, optionally a rerun stream).
 
 from __future__ import annotations
 
-import signal
-import threading
 import time
 import warnings
-from contextlib import contextmanager
 from typing import Any, Mapping, Protocol, Sequence
 
 from rtctl.runtime.events import EventDeriver, LogDrain, RecordingPlan, ReleaseBatch
+from rtctl.runtime.interrupts import signals_deferred
 from rtctl.runtime.recorder import GroupLog
 
 __all__ = ["RecordingSink", "RunRecording", "RecordingWarning"]
@@ -43,35 +41,6 @@ class RecordingSink(Protocol):
     def finish(self, final: Mapping[str, Any]) -> None: ...
 
     def abort(self) -> None: ...
-
-
-_DEFERRED = (signal.SIGINT, signal.SIGTERM)
-
-
-@contextmanager
-def _signals_held():
-    """Run the block to its end even if SIGINT/SIGTERM arrive; deliver them right after.
-
-    Python runs signal handlers in the main thread between bytecodes, also for a signal that
-    arrived just before the block, so blocking the OS signal is not enough: the handlers
-    themselves are swapped for one that only notes the signal, then restored, and a noted
-    signal is raised again (to the restored handler, e.g. KeyboardInterrupt). Other threads
-    never get KeyboardInterrupt and need nothing.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[int] = []
-    old: dict[int, Any] = {}
-    try:
-        for s in _DEFERRED:
-            old[s] = signal.signal(s, lambda signum, frame: caught.append(signum))
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-        if caught:
-            signal.raise_signal(caught[0])
 
 
 class RunRecording:
@@ -105,7 +74,7 @@ class RunRecording:
         self.sinks.remove(sink)
 
     def start(self) -> None:
-        with _signals_held():
+        with signals_deferred():
             for sink in list(self.sinks):
                 try:
                     sink.start(self.plan)
@@ -123,7 +92,7 @@ class RunRecording:
         if not self._started or not self.sinks:  # no recording: the logs are only read at the end
             return
         t0 = time.perf_counter()
-        with _signals_held():
+        with signals_deferred():
             batches = self.drain_.take()
             events: list[dict] = []
             for b in batches:
@@ -142,7 +111,7 @@ class RunRecording:
     def finish(self, final: Mapping[str, Any]) -> None:
         """Last drain (after every group stopped), then close every sink."""
         self.drain()
-        with _signals_held():
+        with signals_deferred():
             for sink in list(self.sinks):
                 try:
                     sink.finish(final)
