@@ -27,7 +27,10 @@ EXIT_USAGE = 2
 # Modules that add subcommands: each has ``add_commands(subparsers)``, which registers its
 # parsers with ``set_defaults(fn=...)``; ``fn(args) -> int`` is called like the ones below.
 # Keep the imports inside those modules' command functions light (``rtctl --help`` loads them).
-COMMAND_MODULES: tuple[str, ...] = ("rtctl.viz.cli",)
+COMMAND_MODULES: tuple[str, ...] = (
+    "rtctl.identify_cli",
+    "rtctl.viz.cli",
+)
 
 
 def _cmd_validate(args) -> int:
@@ -116,6 +119,7 @@ BENCHES = {
     "nepsac": "tools.bench_nepsac",
     "polytope": "tools.bench_polytope",
     "recording": "tools.bench_recording",
+    "hydrostat": "tools.bench_hydrostat",
 }
 
 
