@@ -122,16 +122,19 @@ def test_clutch_view_is_built_from_signal_names_with_derived_slip(tmp_path):
 def test_layout_with_the_contract_names_of_clutch_and_hydrostat():
     sigs = ["clutch.p[bar]", "clutch.w_in[rpm]", "clutch.w_out[rpm]", "clutch.torque[Nm]", "clutch.i_cmd[A]",
             "clutch.x_piston_true[mm]", "fill.p_ref[bar]", "slip.slip_ref[1]", "clutch.phase[1]",
-            "hydro.w1[rpm]", "hydro.w2[rpm]", "hydro.w1_sp[rpm]", "hydro.stroke1[%]", "hydro.stroke2[%]",
+            "hydro.w1[rpm]", "hydro.w2[rpm]", "hydro.w1_sp[rpm]", "hydro.w2_sp[rpm]", "hydro.pump_true[rpm]",
+            "hydro.stroke1[%]", "hydro.stroke2[%]",
             "hydro.p_hp[bar]", "hydro.p_lp[bar]", "msd.y[mm]"]
     views = signal_views(sigs, modes={"clutch.phase[1]"})
     assert [v.title for v in views][:2] == ["clutch", "hydrostat"]
-    panels = {p.title.split(":")[0]: p.signals for v in views for p in v.panels}
+    panels = {p.title.split(":")[0]: p.signals for v in views for p in v.panels if p.signals[0] != "hydro.pump_true[rpm]"}
     assert panels["clutch [bar]"] == ("clutch.p[bar]", "fill.p_ref[bar]")  # pressure vs reference
     assert panels["clutch [1]"] == ("clutch.slip[1]", "slip.slip_ref[1]")  # derived slip vs reference
     assert panels["clutch modes"] == ("clutch.phase[1]",)
     assert panels["clutch [A]"] == ("clutch.i_cmd[A]",) and panels["clutch [Nm]"] == ("clutch.torque[Nm]",)
-    assert panels["hydrostat [rpm]"] == ("hydro.w1[rpm]", "hydro.w2[rpm]", "hydro.w1_sp[rpm]")  # speeds vs set-point
+    # speeds vs set-points together; the pump speed (no set-point) in a panel of its own
+    assert panels["hydrostat [rpm]"] == ("hydro.w1[rpm]", "hydro.w2[rpm]", "hydro.w1_sp[rpm]", "hydro.w2_sp[rpm]")
+    assert any(p.signals == ("hydro.pump_true[rpm]",) for v in views for p in v.panels)
     assert panels["hydrostat [%]"] == ("hydro.stroke1[%]", "hydro.stroke2[%]")
     assert panels["hydrostat [bar]"] == ("hydro.p_hp[bar]", "hydro.p_lp[bar]")
 

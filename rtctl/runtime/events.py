@@ -175,6 +175,10 @@ def build_group_infos(
                 modes[s] = d.name
         contexts = []
         for t in g.tasks:
+            for kind, sigs in (("mode_outputs", t.mode_outputs), ("context_outputs", t.context_outputs)):
+                bad = [s for s in sigs if s not in t.outputs]
+                if bad:  # checked by Task.__init__ too, but a subclass may set the attribute later
+                    raise ValueError(f"task '{t.name}': {kind} names '{bad[0]}', which is not one of its outputs")
             for s in t.outputs:
                 producer[s] = ("task", t.name)
             for s in t.mode_outputs:

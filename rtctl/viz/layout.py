@@ -8,7 +8,9 @@ as soon as their plants' signals do, and any other plant gets views of its own:
    subsystems with plant sensors, then the others alphabetically; the timing view is separate
    (:func:`timing_panels`);
 2. inside a subsystem, one panel per unit, so measured, ground-truth (``*_true``) and set-point
-   signals of the same quantity share axes (pressure [bar], speeds [rpm], strokes [%]);
+   signals of the same quantity share axes (pressure [bar], speeds [rpm], strokes [%]); when
+   a panel holds references (``*_ref``, ``*_sp``, ``*_set``), what they track (and its
+   ``*_true``/``*_meas``) stays together and the rest of that unit gets a panel of its own;
 3. mode outputs (``Task.mode_outputs``) of a subsystem get a "modes" panel of their own;
 4. a reference produced elsewhere (``fill.p_ref[bar]``, ``slip.slip_ref[1]``: a name ending in
    ``_ref``, ``_sp`` or ``_set``) also joins the panel of every signal ``<sub>.<base>[unit]``
@@ -88,6 +90,15 @@ def _ref_base(signal: str) -> str | None:
     return None
 
 
+def _base(signal: str) -> str:
+    """Leaf name without a reference or ground-truth/measurement suffix: w1_ref, w1_true -> w1."""
+    short = parse_signal(signal).name.rsplit(".", 1)[-1]
+    for suf in (*_REF_SUFFIXES, "_true", "_meas"):
+        if short.endswith(suf) and len(short) > len(suf):
+            return short[: -len(suf)]
+    return short
+
+
 def available_derived(signals: Iterable[str]) -> dict[str, Derived]:
     have = set(signals)
     return {name: d for name, d in DERIVED.items() if name not in have and all(i in have for i in d.inputs)}
@@ -123,13 +134,23 @@ def signal_views(signals: Iterable[str], modes: Iterable[str] = (), first: Itera
             if panel is not None and s not in panel:
                 panel.append(s)
     first = set(first)
+    # rule 2b: a unit panel with references splits off what no reference tracks (a pump speed
+    # beside the motor speeds and their set-points would flatten them)
+    split: dict[str, list[list[str]]] = {}
+    for sub, units in by_sub.items():
+        for unit, ss in units.items():
+            tracked = {b for x in ss if (b := _ref_base(x)) is not None}
+            a = [x for x in ss if _base(x) in tracked]
+            b = [x for x in ss if _base(x) not in tracked]
+            split.setdefault(sub, []).extend([a, b] if a and b else [ss])
     subs = sorted(set(by_sub) | set(mode_sigs),
                   key=lambda k: (_FIRST.index(k) if k in _FIRST else len(_FIRST), k not in first, k))
     views = []
     for sub in subs:
         panels = [
-            Panel(f"{SUBSYSTEM_TITLES.get(sub, sub)} [{unit}]: {', '.join(_label(s, sub) for s in ss)}", unit, tuple(ss))
-            for unit, ss in by_sub.get(sub, {}).items()
+            Panel(f"{SUBSYSTEM_TITLES.get(sub, sub)} [{parse_signal(ss[0]).unit}]: {', '.join(_label(s, sub) for s in ss)}",
+                  parse_signal(ss[0]).unit, tuple(ss))
+            for ss in split.get(sub, [])
         ]
         if sub in mode_sigs:
             ss = mode_sigs[sub]
