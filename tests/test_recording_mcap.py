@@ -445,7 +445,7 @@ def test_driver_mode_outputs_are_recorded_and_validated(tmp_path):
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_during_a_drain_is_delivered_after_it(sig):
-    from rtctl.runtime.recording import _signals_held
+    from rtctl.runtime.interrupts import signals_deferred as _signals_held
 
     def interrupt(signum, frame):
         raise KeyboardInterrupt(signum)

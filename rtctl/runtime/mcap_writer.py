@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -257,8 +256,7 @@ class McapSink:
             return
         w.add_metadata("rtctl.final", {str(k): json.dumps(_finite(v), default=_json_default, allow_nan=False) for k, v in final.items()})
         w.finish()
-        self._f.flush()
-        os.fsync(self._f.fileno())
+        self._f.flush()  # in the OS's hands: survives the process; no fsync (seconds on a busy disk)
         self._f.close()
         self._w = None
 
