@@ -1,7 +1,9 @@
 """rerun: .rrd saved headless (live sink and replay) read back with rerun's own reader; the blueprint.
 
 rerun's reader (``rerun.chunk.RrdReader``) is the check: entities, sample counts, values and
-the blueprint's view names come from the file as rerun decodes it.
+the blueprint's view names come from the file as rerun decodes it. The rerun work runs in a
+fresh (spawned) process, so the test process never loads rerun-sdk: real-clock tests fork rate
+groups from it, and a child that inherits the SDK mlocks all of it (seconds per group).
 """
 
 from __future__ import annotations
@@ -13,8 +15,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from rerun.chunk import RrdReader  # noqa: E402  (rerun-sdk is a declared dependency)
 
 from rtctl.run import run_scenario  # noqa: E402
 from rtctl.runtime.mcap_reader import load_recording  # noqa: E402
@@ -29,8 +29,18 @@ from drivers.base import Driver  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def _fresh(fn, *args):
+    """``fn(*args)`` in a spawned interpreter (see the module docstring)."""
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(1) as pool:
+        return pool.apply(fn, args)
+
+
 def _rrd_contents(path: Path) -> tuple[dict[str, np.ndarray], dict[str, int], set[str]]:
     """(values per scalar entity in time order, non-static row count per entity, blueprint view names)."""
+    from rerun.chunk import RrdReader  # rerun-sdk is a declared dependency
+
     r = RrdReader(path)
     vals: dict[str, list] = {}
     times: dict[str, list] = {}
@@ -58,25 +68,34 @@ def _rrd_contents(path: Path) -> tuple[dict[str, np.ndarray], dict[str, int], se
     return out, rows, {str(n) for n in names if n is not None}
 
 
-def test_live_rrd_and_replay_rrd_hold_every_sample_of_every_signal_and_the_blueprint(tmp_path):
+def _live_and_replay(tmp: str):
+    tmp_path = Path(tmp)
     live = tmp_path / "live.rrd"
-    run = run_scenario(load_scenario(default_scenario_path()), clock="sim", duration_s=3.0, run_dir=tmp_path / "run",
-                       sinks=[RerunSink(save=live, recording_name="t")])
-    d = load_run(run.result.run_dir)
+    run_scenario(load_scenario(default_scenario_path()), clock="sim", duration_s=3.0, run_dir=tmp_path / "run",
+                 sinks=[RerunSink(save=live, recording_name="t")])
     replayed = tmp_path / "replay.rrd"
     replay(load_recording(tmp_path / "run" / "run.mcap"), save=replayed)
+    return {"live": _rrd_contents(live), "replay": _rrd_contents(replayed),
+            "signal_entity": {s: signal_entity(s) for s in load_run(tmp_path / "run").signals["g10ms"].values},
+            "timing_entity": {f"g10ms/{t}/{q}": timing_entity(f"g10ms/{t}/{q}") for t in ("setpoint", "disturbance", "epsac")
+                              for q in ("exec_us", "misses")}}
+
+
+def test_live_rrd_and_replay_rrd_hold_every_sample_of_every_signal_and_the_blueprint(tmp_path):
+    got = _fresh(_live_and_replay, str(tmp_path))
+    d = load_run(tmp_path / "run")
     sig = d.signals["g10ms"]
     raw = d.raw["g10ms"]
-    for path in (live, replayed):
-        vals, rows, views = _rrd_contents(path)
+    for path in ("live", "replay"):
+        vals, rows, views = got[path]
         for name, col in sig.values.items():
-            e = signal_entity(name)
+            e = got["signal_entity"][name]
             assert rows[e] == 300, (path, name)
-            np.testing.assert_array_equal(vals[e], col, err_msg=f"{path.name} {name}")
+            np.testing.assert_array_equal(vals[e], col, err_msg=f"{path} {name}")
         for j, task in enumerate(raw.tasks):
-            ex = vals[timing_entity(f"g10ms/{task}/exec_us")]
+            ex = vals[got["timing_entity"][f"g10ms/{task}/exec_us"]]
             np.testing.assert_allclose(ex, (raw.task_end_ns[:, j] - raw.task_start_ns[:, j]) / 1e3, rtol=0, atol=1e-9)
-            assert rows[timing_entity(f"g10ms/{task}/misses")] == 300
+            assert rows[got["timing_entity"][f"g10ms/{task}/misses"]] == 300
         assert rows["/events/mode"] == 1  # epsac.status starts at 0 and never changes here
         assert {"msd", "epsac", "timing", "msd [mm]: y, w, n", "msd [N]: u", "epsac modes: status",
                 "g10ms: execution time [us]", "g10ms: release jitter [us]"} <= views, views
@@ -106,12 +125,17 @@ class Fill(Task):
         return {"clutch.i_cmd[A]": 0.3, "fill.p_ref[bar]": 2.0, "clutch.phase[1]": 0.0 if t < 0.1 else 1.0}
 
 
-def test_clutch_view_is_built_from_signal_names_with_derived_slip(tmp_path):
+def _clutch_view(tmp: str):
+    tmp_path = Path(tmp)
     out = tmp_path / "clutch.rrd"
     cfg = SchedulerConfig(duration_s=0.2, clock="sim")
     Scheduler(cfg, [RateGroup("g1ms", 1, [Fill()], [ShaftSpeeds()])]).run(tmp_path / "run", sinks=[RerunSink(save=out)])
-    vals, rows, views = _rrd_contents(out)
-    slip = vals[signal_entity("clutch.slip[1]")]
+    return _rrd_contents(out), signal_entity("clutch.slip[1]")
+
+
+def test_clutch_view_is_built_from_signal_names_with_derived_slip(tmp_path):
+    (vals, rows, views), slip_entity = _fresh(_clutch_view, str(tmp_path))
+    slip = vals[slip_entity]
     w_out = np.minimum(1500.0, 10.0 * np.arange(200))
     np.testing.assert_allclose(slip, (1500.0 - w_out) / 1500.0, rtol=0, atol=1e-15)
     assert {"clutch", "clutch [bar]: p, fill.p_ref", "clutch [rpm]: w_in, w_out", "clutch [A]: i_cmd",

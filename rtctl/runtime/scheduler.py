@@ -973,9 +973,6 @@ class Scheduler:
                 if self.supervisor_cpus is not None and hasattr(os, "sched_setaffinity"):
                     old_affinity = os.sched_getaffinity(0)
                     supervisor["affinity"] = asdict(apply_affinity(self.supervisor_cpus))
-                # after the supervisor left the fastest group's CPUs: threads a sink starts
-                # (rerun's SDK has several) inherit this CPU set
-                recording.start()
                 for g in self.groups:
                     spec = _ChildSpec(
                         group=g,
@@ -1006,6 +1003,11 @@ class Scheduler:
                     child_end.close()
                     procs[g.name] = p
                     conns[g.name] = parent_end
+                # the sinks start after the groups are forked (a child must not inherit, and
+                # mlockall, a rerun stream's threads and memory: seconds of start-up and GBs
+                # locked) and after the supervisor left the fastest group's CPUs (the threads
+                # a sink starts inherit the supervisor's CPU set)
+                recording.start()
 
                 interrupted = False
                 # -- startup: wait until every group is configured and ready --------------

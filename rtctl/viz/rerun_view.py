@@ -36,13 +36,19 @@ TIMELINE = "time"
 APPLICATION_ID = "rtctl"
 
 
-def require_rerun(option: str):
-    """Import rerun for ``option`` or raise a one-line ``ConfigError``."""
+def require_rerun(option: str) -> None:
+    """Check that rerun-sdk is installed for ``option`` (one-line ``ConfigError`` if not).
+
+    Not imported here: the supervisor imports it when the sink starts, after the rate-group
+    processes are forked (a child would otherwise map, and mlockall, the whole SDK)."""
+    import importlib.util
+
     try:
-        import rerun as rr
-    except ImportError as exc:
-        raise ConfigError(f"{option} needs the rerun-sdk package (pip install rerun-sdk): {exc}") from None
-    return rr
+        found = importlib.util.find_spec("rerun") is not None
+    except (ImportError, ValueError):  # e.g. sys.modules["rerun"] is None
+        found = False
+    if not found:
+        raise ConfigError(f"{option} needs the rerun-sdk package (pip install rerun-sdk): no module named 'rerun'")
 
 
 def check_display(option: str) -> None:
