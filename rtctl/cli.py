@@ -5,7 +5,8 @@
     rtctl replay RUN.mcap               show a recording in rerun (--rerun | --rerun-save FILE)
     rtctl report RUN_DIR                timing/jitter table + plots (--html, --json, --baseline cyclictest)
     rtctl reproduce CASE [--json]       reproduce a thesis result
-    rtctl compile SPEC -o TABLE         explicit PWA table + certificate
+    rtctl compile SPEC -o TABLE [--emit python|c]   explicit PWA table + certificate (+ generated code)
+    rtctl emit TABLE --emit python|c    generated code for a table; --check FILE verifies one
     rtctl certify SPEC                  print a certificate and write its plots
     rtctl bench NAME                    run a benchmark tool (wakeup, preemption, ...)
 
@@ -29,6 +30,8 @@ EXIT_USAGE = 2
 # Keep the imports inside those modules' command functions light (``rtctl --help`` loads them).
 COMMAND_MODULES: tuple[str, ...] = (
     "rtctl.identify_cli",
+    "rtctl.emit_cli",
+    "rtctl.campaign.cli",
     "rtctl.viz.cli",
 )
 
@@ -102,7 +105,9 @@ def _cmd_reproduce(args) -> int:
 def _cmd_compile(args) -> int:
     from rtctl.certify.cli import compile_spec
 
-    return compile_spec(Path(args.spec), Path(args.output), progress=_progress(args.quiet))
+    from rtctl.emit_cli import emit_options
+
+    return compile_spec(Path(args.spec), Path(args.output), progress=_progress(args.quiet), emit=emit_options(args))
 
 
 def _cmd_certify(args) -> int:
@@ -120,6 +125,9 @@ BENCHES = {
     "polytope": "tools.bench_polytope",
     "recording": "tools.bench_recording",
     "hydrostat": "tools.bench_hydrostat",
+    "qp": "tools.bench_qp",
+    "epsac": "tools.bench_epsac",
+    "campaign": "tools.bench_campaign",
 }
 
 
@@ -203,6 +211,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("spec")
     s.add_argument("-o", "--output", required=True)
     s.add_argument("-q", "--quiet", action="store_true")
+    from rtctl.emit_cli import add_emit_arguments
+
+    add_emit_arguments(s, required=False)
     s.set_defaults(fn=_cmd_compile)
 
     s = sub.add_parser("certify", help="print the certificate of a spec and write its plots")
