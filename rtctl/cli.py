@@ -1,7 +1,7 @@
 """The ``rtctl`` command line.
 
     rtctl validate FILE                 check a scenario (exit 2 with the culprit named)
-    rtctl run [FILE]                    run a scenario (default: the embedded MSD scenario)
+    rtctl run [FILE]                    run a scenario (default: the CAN rig, rtctl/scenarios/rig.toml)
     rtctl replay RUN.mcap               show a recording in rerun (--rerun | --rerun-save FILE)
     rtctl report RUN_DIR                timing/jitter table + plots (--html, --json, --baseline cyclictest)
     rtctl reproduce CASE [--json]       reproduce a thesis result
@@ -30,6 +30,7 @@ EXIT_USAGE = 2
 # Keep the imports inside those modules' command functions light (``rtctl --help`` loads them).
 COMMAND_MODULES: tuple[str, ...] = (
     "rtctl.identify_cli",
+    "rtctl.can_cli",
     "rtctl.emit_cli",
     "rtctl.campaign.cli",
     "rtctl.viz.cli",
@@ -48,11 +49,11 @@ def _cmd_validate(args) -> int:
 
 def _cmd_run(args) -> int:
     from rtctl.run import run_scenario
-    from rtctl.scenario import default_scenario_path, load_scenario
+    from rtctl.scenario import default_run_path, load_scenario
 
     from rtctl.viz.cli import live_sinks
 
-    path = Path(args.file) if args.file else default_scenario_path()
+    path = Path(args.file) if args.file else default_run_path()
     scen = load_scenario(path)
     run_dir = _new_run_dir(args.out) if args.out else None
     sinks = live_sinks(args, recording_name=run_dir.name if run_dir else scen.scenario.name)
@@ -125,6 +126,8 @@ BENCHES = {
     "polytope": "tools.bench_polytope",
     "recording": "tools.bench_recording",
     "hydrostat": "tools.bench_hydrostat",
+    "can": "tools.measure_can",
+    "can-lockstep": "tools.compare_can_lockstep",
     "qp": "tools.bench_qp",
     "epsac": "tools.bench_epsac",
     "campaign": "tools.bench_campaign",
@@ -182,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("file")
     s.set_defaults(fn=_cmd_validate)
 
-    s = sub.add_parser("run", help="run a scenario (default: embedded MSD/EPSAC scenario)")
+    s = sub.add_parser("run", help="run a scenario (default: the CAN rig: plant ECU processes on a local bus)")
     s.add_argument("file", nargs="?")
     s.add_argument("--clock", choices=["real", "sim"], help="override the scenario's clock")
     s.add_argument("--duration", type=float, help="override duration [s]")

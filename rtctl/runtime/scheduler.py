@@ -79,6 +79,7 @@ from rtctl.runtime.rt_os import (
     available_cpus,
     default_affinity,
     rate_monotonic_priorities,
+    set_process_name,
     system_info,
     warn_failed_features,
 )
@@ -173,6 +174,7 @@ class SchedulerConfig:
     initial_values: Mapping[str, float] = field(default_factory=dict)
     ring_slots: int = 8  # minimum ring depth per producer group (see Scheduler._ring_slots)
     start_delay_ns: int = 100_000_000
+    t0_ns: int | None = None  # absolute CLOCK_MONOTONIC time of tick 0 (real clock; processes sharing an epoch)
     startup_timeout_s: float = 60.0
     stop_timeout_s: float = 5.0
     start_method: Literal["fork", "spawn"] | None = None
@@ -203,6 +205,8 @@ class SchedulerConfig:
             raise ValueError(f"ring_slots must be an integer >= 3, got {self.ring_slots!r}")
         if not _is_int(self.start_delay_ns) or self.start_delay_ns < 0:
             raise ValueError(f"start_delay_ns must be a non-negative integer, got {self.start_delay_ns!r}")
+        if self.t0_ns is not None and (not _is_int(self.t0_ns) or self.t0_ns <= 0):
+            raise ValueError(f"t0_ns must be a positive integer (CLOCK_MONOTONIC ns), got {self.t0_ns!r}")
         for k in ("startup_timeout_s", "stop_timeout_s", "record_interval_s"):
             v = getattr(self, k)
             if not isinstance(v, (int, float)) or not v > 0:
@@ -577,6 +581,7 @@ def _group_process_main(spec: _ChildSpec, conn) -> None:
     """Entry point of a rate-group process."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the supervisor handles Ctrl-C and stops us
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the supervisor's handler (fork inherits it)
+    set_process_name(f"rtctl-{spec.group.name}")  # shows in ps/top and in per-process CPU reports
     phase = "setup"
     runner: _GroupRunner | None = None
     try:
@@ -824,6 +829,7 @@ class Scheduler:
         *,
         sinks: Sequence[RecordingSink] = (),
         metadata: Mapping[str, Any] | None = None,
+        on_ready: Callable[[], int | None] | None = None,
     ) -> RunResult:
         """Run for ``config.duration_s`` and write ``run_dir``.
 
@@ -832,6 +838,9 @@ class Scheduler:
         failed. ``run.mcap`` (unless ``config.record_mcap`` is False) and any extra ``sinks``
         (e.g. a live rerun stream) get the recording while the run goes; ``metadata``
         (JSON-able, e.g. the scenario) goes into the recording's ``rtctl.metadata`` record.
+        ``on_ready`` (real clock): called once every group is configured; it may return the
+        CLOCK_MONOTONIC time of tick 0 (e.g. one shared with other processes) instead of
+        ``t0_ns`` / now + ``start_delay_ns``.
         """
         run_dir = Path(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -845,7 +854,7 @@ class Scheduler:
         try:
             if self.config.clock == "sim":
                 return self._run_sim(run_dir, started, recording)
-            return self._run_real(run_dir, started, recording)
+            return self._run_real(run_dir, started, recording, on_ready)
         finally:
             if old_term is not None:
                 signal.signal(signal.SIGTERM, old_term)
@@ -942,7 +951,7 @@ class Scheduler:
         rt_os = {"clock": "sim", "system": system_info(), "groups": {}, "supervisor": {}, "warnings": []}
         return self._finish(run_dir, logs, status, None, rt_os, reports, errors, started, recording)
 
-    def _run_real(self, run_dir: Path, started: float, recording: RunRecording) -> RunResult:
+    def _run_real(self, run_dir: Path, started: float, recording: RunRecording, on_ready=None) -> RunResult:
         cfg = self.config
         method = cfg.start_method or ("fork" if "fork" in mp.get_all_start_methods() else "spawn")
         ctx = mp.get_context(method)
@@ -1019,6 +1028,22 @@ class Scheduler:
                     )
                 except KeyboardInterrupt:
                     interrupted = True
+                t0_fixed = cfg.t0_ns
+                if not errors and not interrupted and on_ready is not None:
+                    try:
+                        t0_fixed = on_ready() or t0_fixed
+                    except KeyboardInterrupt:
+                        interrupted = True
+                    except Exception as exc:  # e.g. another process of the rig did not get ready
+                        errors[self.groups[self.order[0]].name] = {
+                            "phase": "start", "tick": -1, "error": f"{type(exc).__name__}: {exc}",
+                        }
+                if not errors and not interrupted and t0_fixed is not None and t0_fixed < monotonic_ns() + 1_000_000:
+                    late_ms = (monotonic_ns() - t0_fixed) / 1e6
+                    errors[self.groups[self.order[0]].name] = {
+                        "phase": "start", "tick": -1,
+                        "error": f"the common start time t0_ns passed {late_ms:.1f} ms before every group was ready",
+                    }
                 if errors or interrupted:
                     # abort: every healthy group gets "abort" (read after it is ready) and
                     # answers "done" with its counters; a group stuck in configure() is
@@ -1045,11 +1070,11 @@ class Scheduler:
                         {g: _report_from_dict(r) for g, r in rt_reports.items()},
                         [("cpu_dma_latency", dma.result)],
                     )
-                    t0 = monotonic_ns() + cfg.start_delay_ns
+                    t0 = t0_fixed if t0_fixed is not None else monotonic_ns() + cfg.start_delay_ns
                     recording.plan.epoch_unix_ns = time.time_ns() + (t0 - monotonic_ns())
                     for c in conns.values():
                         c.send(("start", t0))
-                    deadline = time.monotonic() + cfg.start_delay_ns / 1e9 + cfg.duration_s + cfg.stop_timeout_s
+                    deadline = time.monotonic() + max(0, t0 - monotonic_ns()) / 1e9 + cfg.duration_s + cfg.stop_timeout_s
                     pending = set(procs)
                     while pending:
                         try:
