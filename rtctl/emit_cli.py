@@ -28,8 +28,7 @@ class EmitOptions:
 
 
 def add_emit_arguments(p: argparse.ArgumentParser, *, required: bool) -> None:
-    from rtctl.control.table_codegen import C_REALS, DEFAULT_BUDGET_KB, LANGUAGES
-    from rtctl.control.table_plan import LOCATIONS
+    from rtctl.control.codegen_options import C_REALS, DEFAULT_BUDGET_KB, LANGUAGES, LOCATIONS
 
     p.add_argument("--emit", action="append", choices=LANGUAGES, required=required,
                    help="write the table as generated code (repeatable: --emit python --emit c)")

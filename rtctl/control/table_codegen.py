@@ -42,13 +42,11 @@ from pathlib import Path
 
 import numpy as np
 
+from rtctl.control.codegen_options import C_REALS, DEFAULT_BUDGET_KB, LANGUAGES  # noqa: F401 (re-exported)
 from rtctl.control.explicit_table import ExplicitTable, TableFileError
 from rtctl.control.table_plan import CertNode, RegionCode, TablePlan, plan_table
 from rtctl.errors import ModelError, RtctlError
 
-LANGUAGES = ("python", "c")
-C_REALS = ("double", "float")
-DEFAULT_BUDGET_KB = 512
 PY_FORMAT = "rtctl-table-python"
 C_FORMAT = "rtctl-table-c"
 CODE_VERSION = 1

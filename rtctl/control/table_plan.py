@@ -33,7 +33,7 @@ from rtctl.geometry.polytope import Polytope
 from rtctl.control.explicit_table import ExplicitTable
 from rtctl.errors import ModelError
 
-LOCATIONS = ("auto", "sequential", "tree")
+from rtctl.control.codegen_options import LOCATIONS  # noqa: F401 (re-exported)
 SEQUENTIAL_MAX_REGIONS = 16  # "auto": sequential tests up to this many regions, the table's tree above
 MARGIN = 1e-6  # safety margin on LP / vertex answers used to simplify (their errors are ~1e-9)
 FACET_EPS = 1e-12  # a piece row this close to a facet of its region counts as that facet (see plan_table)
