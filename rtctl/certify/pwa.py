@@ -29,34 +29,10 @@ X_F^PWA(X, 0, N) = L_N^PWA(X) (remark 5.4.2).
 Persistent feasibility (corollary 5.4.2, eq. 5.13): for every mode i,
 R_i(X_F^PWA(X, Nu, N2)) ∩ X_F^PWA(X, Nu-1, N2-1) ⊆ X_F^PWA(X, Nu, N2).
 
-Explicit PWA MPC (algorithm 7). What is implemented is *mode-sequence enumeration*, not the
-dynamic programming recursion of [86] (Borrelli, Baotić, Bemporad, Morari 2005):
-
-1. enumerate, depth first, the mode sequences σ = (σ_0 .. σ_{N2-1}) for which the set of
-   (x, U) with every predicted state-input pair [x(t+k); u(t+k)] ∈ χ_{σ_k}, the mode
-   constraints, x(t+k) ∈ X (k = 0..N2) and u ∈ U is full-dimensional (prefixes that are
-   already infeasible are pruned with one LP each);
-2. for each sequence solve one mp-QP (theorem 2.4.3, :func:`rtctl.control.mpqp.solve_mpqp`)
-   in θ = x(t) for the cost of (5.10) along that sequence, with the region constraints;
-3. merge: where critical regions of different sequences overlap, the optimum is the one of
-   least cost. The cost difference of two candidates is a quadratic function of x, so the
-   exact partition has quadric boundaries in general. Overlaps are resolved exactly where the
-   difference is affine (one hyperplane split) or of one sign on the overlap (exact min/max of
-   the quadratic over the polytope by face enumeration); elsewhere the overlap is split along
-   tangent planes of the quadric {ΔJ = 0} up to ``resolve_depth`` times. Pieces still
-   undecided after that keep all their candidates: the table evaluates their costs online and
-   applies the cheapest, which is exact (this is how [86] stores multiple laws per region).
-
-The DP of [86] goes backwards over the *control* horizon and its cost-to-go needs a free move
-at every stage; with Nu < N2 (held input) the tail is not an independent optimal control
-problem, and for Nu = 1 the DP has a single stage whose cost-to-go is exactly the
-enumeration over the held-input tail done here. Both give the same optimal law; the
-enumeration is simply explicit about the sequences.
-
-The invariant subset O^PWA(X_F^PWA) of corollary 5.4.3 is algorithm 6
-(:func:`rtctl.certify.recursive.invariant_subset`) on the closed loop of the explicit law;
-pieces with several candidate laws must stay in the set under all of them (sound, possibly
-conservative).
+Explicit PWA MPC (algorithm 7) by mode-sequence enumeration, and how it relates to the DP of
+[86], is described in :mod:`rtctl.certify.pwa_mpc`; the invariant subset O^PWA(X_F^PWA) of
+corollary 5.4.3 is algorithm 6 (:func:`rtctl.certify.recursive.invariant_subset`) on its
+closed loop.
 
 This module is the public face of the PWA layer; the code is in one module per idea:
 :mod:`~rtctl.certify.pwa_system` (the system), :mod:`~rtctl.certify.pwa_sets` (pre/reach

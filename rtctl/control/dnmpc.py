@@ -49,6 +49,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from rtctl.control.config_checks import require_finite, require_int, require_lam_up
 from rtctl.control.epsac import Horizons
 from rtctl.control.mimo_model import MIMOModel
 from rtctl.control.plantwide import PlantwidePredictor, SampleContext, lm_step, references
@@ -75,16 +76,11 @@ class DNMPCConfig:
     def __post_init__(self):
         if not isinstance(self.horizons, Horizons):
             raise ModelError(f"horizons must be a Horizons(N1, N2, Nu), got {self.horizons!r}")
-        for k, strict in (("lam", True), ("cost_rtol", False), ("fd_step", True), ("fd_scale", True), ("sweep_tol", True)):
-            v = getattr(self, k)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or (v <= 0 if strict else v < 0):
-                raise ModelError(f"{k} must be a finite number {'>' if strict else '>='} 0, got {v!r}")
-        if not (math.isfinite(self.lam_up) and self.lam_up > 1):
-            raise ModelError(f"lam_up must be a finite number > 1, got {self.lam_up}")
-        for k in ("lam_retries", "sweeps"):
-            v = getattr(self, k)
-            if isinstance(v, bool) or int(v) != v or v < (0 if k == "lam_retries" else 1):
-                raise ModelError(f"{k} must be an integer >= {0 if k == 'lam_retries' else 1}, got {v!r}")
+        require_finite(self, ("lam", "fd_step", "fd_scale", "sweep_tol"), strict=True)
+        require_finite(self, ("cost_rtol",), strict=False)
+        require_lam_up(self.lam_up)
+        require_int(self, "lam_retries", 0)
+        require_int(self, "sweeps", 1)
         if not 0.0 <= self.ref_alpha < 1.0:
             raise ModelError(f"ref_alpha must be in [0, 1), got {self.ref_alpha}")
 
