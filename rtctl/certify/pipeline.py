@@ -81,10 +81,15 @@ def parameter_set(spec: ControllerSpec) -> Polytope:
             "an explicit table needs finite u_min, u_max, y_min and y_max: they bound the table's "
             f"parameters (got u in [{c.u_min}, {c.u_max}], y in [{c.y_min}, {c.y_max}])"
         )
-    real = realise(spec.io_model(), disturbance=False)
     ex = spec.explicit
+    real = realise(spec.io_model(), disturbance=ex.disturbance)
     cqp = condense(real, spec.epsac_config(), setpoint=None if ex.setpoint_is_parameter else ex.setpoint)
-    lo, hi = state_bounds(real, y=(c.y_min, c.y_max), u=(c.u_min, c.u_max) if "u" in real.blocks else None)
+    lo, hi = state_bounds(
+        real, y=(c.y_min, c.y_max), u=(c.u_min, c.u_max) if "u" in real.blocks else None,
+        n=(ex.n_min, ex.n_max) if ex.disturbance else None,
+    )
+    if ex.disturbance and "e" in real.blocks:
+        raise ModelError("an explicit table with a disturbance parameter needs C = 1 (no e(t) history in the state)")
     lo, hi = list(lo), list(hi)
     if cqp.layout.u_prev_extra:
         lo.append(c.u_min)
@@ -105,17 +110,24 @@ def explicit_table(spec: ControllerSpec, progress: Progress):
         progress(f"mp-QP: {p}")
 
     return build_table(
-        spec.io_model(), spec.epsac_config(), parameter_set(spec),
+        spec.io_model(), spec.epsac_config(), parameter_set(spec), disturbance=ex.disturbance,
         setpoint=None if ex.setpoint_is_parameter else ex.setpoint,
         options=MPQPOptions(max_regions=ex.max_regions), progress=prog,
     )
 
 
 def recursive_certificate(spec: ControllerSpec, table, progress: Progress):
-    """Closed loop of the table's law on the nominal realisation (eq. 3.21) + algorithm 6."""
+    """Closed loop of the table's law on the nominal realisation (eq. 3.21) + algorithm 6.
+
+    The closed loop lives in the table's parameter space θ. A set-point parameter w is held,
+    w(t+1) = w(t): the invariant subset O ⊂ {(x, w)} then certifies every constant set-point
+    it contains, so the table's online check is exact for the parameter it is evaluated at.
+    With ``disturbance = true`` the state holds n(t); the nominal loop (plant = model, e = 0)
+    propagates it by the C/D recursion (held for C/D = 1/Δ: a constant output offset).
+    """
     from rtctl.certify.recursive import InvariantOptions, closed_loop_dynamics, invariant_subset
 
-    real = realise(spec.io_model(), disturbance=False)
+    real = realise(spec.io_model(), disturbance=spec.explicit.disturbance)
     A, B = real.A, real.B
     layout = table.layout()
     if layout.u_prev_extra:  # u(t-1) is a parameter the state lacks: carry it as a state
@@ -123,8 +135,10 @@ def recursive_certificate(spec: ControllerSpec, table, progress: Progress):
         A = np.block([[A, np.zeros((n, 1))], [np.zeros((1, n + 1))]])
         B = np.vstack([B, [[1.0]]])
     laws = [(table.region(r), table.F[r], table.G[r]) for r in range(table.n_regions)]
-    p = np.array([spec.explicit.setpoint]) if layout.setpoint_index is not None else None
-    pieces = closed_loop_dynamics(A, B, laws, n_u=1, parameter=p)
+    n_held = 1 if layout.setpoint_index is not None else 0
+    if n_held and layout.setpoint_index != table.n_params - 1:
+        raise ModelError(f"the set-point must be the table's last parameter (index {layout.setpoint_index})")
+    pieces = closed_loop_dynamics(A, B, laws, n_u=1, n_held=n_held)
     return invariant_subset(pieces, InvariantOptions(max_iter=spec.certificate.max_iter), progress=progress)
 
 
@@ -186,14 +200,15 @@ def certify(spec: ControllerSpec, *, want_table: bool, progress: Progress) -> Ce
                 if inv.certified:
                     out.kind, out.certified = "recursive", True
                     out.reason = f"positively invariant subset with {inv.n_regions} regions (algorithm 6)"
+                    ex = spec.explicit
+                    if ex.setpoint_is_parameter:
+                        out.reason += (f" in (state, w), set-point held: certifies every constant set-point "
+                                       f"w in [{ex.setpoint_min}, {ex.setpoint_max}] at the states it contains")
                 else:
                     out.reason += f"; recursive: {inv.message}"
         sets = []
         if out.certified and out.kind == "recursive" and out.sets.get("invariant_subset") is not None:
-            if table.layout().setpoint_index is None:
-                sets = list(out.sets["invariant_subset"].polytopes)
-            else:  # certified at one set-point only: keep it out of the table's online check
-                out.reason += f" (at set-point w = {spec.explicit.setpoint}; the table's online check stays 'outside')"
+            sets = list(out.sets["invariant_subset"].polytopes)
         elif out.certified:
             sets = [_lift(out.sets.get("feasibility_set", table.feasible_set), table, spec)]
         out.table = table.with_certificate(

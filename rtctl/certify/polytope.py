@@ -99,19 +99,26 @@ def _lp(c, A_ub=None, b_ub=None, A_eq=None, b_eq=None, bounds=None) -> _LPResult
     quick = _lp_cdd_certified(c, A_ub, b_ub, A_eq, b_eq, bounds)
     if quick is not None:
         return quick
-    res = linprog(
-        c,
-        A_ub=A_ub,
-        b_ub=b_ub,
-        A_eq=A_eq,
-        b_eq=b_eq,
-        bounds=bounds if bounds is not None else (None, None),
-        method="highs",
-        options={
-            "primal_feasibility_tolerance": _LP_FEAS_TOL,
-            "dual_feasibility_tolerance": _LP_FEAS_TOL,
-        },
-    )
+    # HiGHS' presolve can stop with "numerical difficulties" (status 4) on degenerate LPs
+    # with many near-parallel rows (Chebyshev balls of flat region-difference pieces); the
+    # same LP then solves without presolve, or by the interior-point method.
+    for method, presolve in (("highs", True), ("highs-ds", False), ("highs-ipm", False)):
+        res = linprog(
+            c,
+            A_ub=A_ub,
+            b_ub=b_ub,
+            A_eq=A_eq,
+            b_eq=b_eq,
+            bounds=bounds if bounds is not None else (None, None),
+            method=method,
+            options={
+                "presolve": presolve,
+                "primal_feasibility_tolerance": _LP_FEAS_TOL,
+                "dual_feasibility_tolerance": _LP_FEAS_TOL,
+            },
+        )
+        if res.status != 4:
+            break
     if res.status == 0:
         return _LPResult("optimal", np.asarray(res.x), float(res.fun))
     if res.status == 2:
@@ -335,6 +342,47 @@ def _hrep_to_vrep_bounded(Az, bz, centre, tol):
     # hs.dual_vertices breaks on non-simplicial dual facets (ragged lists): use the facets
     keep = np.unique(np.concatenate([np.asarray(f, dtype=int) for f in hs.dual_facets]))
     return pts, keep
+
+
+def _hrep_to_vrep_preconditioned(Az, bz, tol):
+    """Vertices of a thin bounded full-dimensional {z | Az z <= bz} by Qhull after an affine
+    change of coordinates that makes it round.
+
+    Qhull's halfspace intersection works on the dual points a_i / (b_i - a_i c); for a thin
+    set (Chebyshev radius 1e-3 against an extent of 10) they spread over many orders of
+    magnitude and Qhull stops with a wide-merge error, while cddlib's floating-point double
+    description can return an incomplete vertex list. The shape is estimated from the
+    maximisers of LPs in the coordinate directions and a few fixed pseudo-random ones; with
+    z = m + T y (T from their SVD, the thin direction stretched) the set {y | Az T y <= bz -
+    Az m} is well-conditioned, and its vertices map back exactly (an affine bijection).
+    """
+    k = Az.shape[1]
+    dirs = np.vstack([np.eye(k), -np.eye(k), np.random.default_rng(0).standard_normal((4 * k, k))])
+    pts = []
+    for d in dirs:
+        res = _lp(-d, Az, bz)
+        if res.status != "optimal":
+            raise SolverError(f"preconditioning LP: {res.status}")
+        pts.append(res.x)
+    P = np.asarray(pts)
+    m = P.mean(axis=0)
+    _, s, Vt = np.linalg.svd(P - m, full_matrices=False)
+    if s[0] <= 0:
+        raise SolverError("preconditioning: the set has no extent")
+    T = Vt.T * np.maximum(s, 1e-9 * s[0])
+    Ay = Az @ T
+    by = bz - Az @ m
+    nrm = np.linalg.norm(Ay, axis=1)
+    Ay, by = Ay / nrm[:, None], by / nrm
+    centre, r = _chebyshev_lp(Ay, by)
+    if centre is None or not r > 0:
+        raise SolverError("preconditioning: no interior point")
+    Vy, keep = _hrep_to_vrep_bounded(Ay, by, centre, tol * min(1.0, float(np.min(s[s > 0]))))
+    V = m + Vy @ T.T
+    scale = max(1.0, np.abs(V).max(initial=0.0))
+    if np.max(Az @ V.T - bz[:, None], initial=0.0) > tol * scale:
+        raise SolverError("preconditioned vertex enumeration returned points outside the set")
+    return V[_unique_rows(V, tol)], keep
 
 
 def _cdd_h_to_v(Az, bz, tol):
@@ -1434,7 +1482,10 @@ def _compute_vrep(c: _Canon, centre: np.ndarray | None, n: int, tol: float) -> _
         try:
             Vz, keep = _hrep_to_vrep_bounded(c.Az, c.bz, centre, tol)
         except (QhullError, SolverError):
-            Vz, keep = _cdd_h_to_v(c.Az, c.bz, tol)[0], None
+            try:
+                Vz, keep = _hrep_to_vrep_preconditioned(c.Az, c.bz, tol)
+            except (QhullError, SolverError):
+                Vz, keep = _cdd_h_to_v(c.Az, c.bz, tol)[0], None
         return _VRep(c.x0 + Vz @ c.N.T, np.zeros((0, n)), np.zeros((0, n)), keep)
     Vz, Rz, Lz = _cdd_h_to_v(c.Az, c.bz, tol)
     R = Rz @ c.N.T

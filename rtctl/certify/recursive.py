@@ -174,6 +174,11 @@ def closed_loop_dynamics(
         if region.is_empty() or not region.is_full_dimensional():
             continue
         out.append(ClosedLoopPiece(region, (AffineMap(A + B @ Fx, B @ g + f),), r))
+    if p.size and laws and not out:
+        raise ModelError(
+            f"no region of the explicit law has a full-dimensional slice at the fixed parameter p = "
+            f"{p.tolist()} (it lies outside the law's parameter set)"
+        )
     return out
 
 

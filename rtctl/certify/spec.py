@@ -7,7 +7,9 @@
     [constraints]  u_min, u_max, du_min, du_max, y_min, y_max
     [disturbance]  gamma (bound on an additive output disturbance, robust certificate)
     [explicit]     setpoint (fixed value) or setpoint_min/setpoint_max (set-point as a table
-                   parameter), max_regions
+                   parameter), max_regions, disturbance (true: the table's parameters include
+                   the disturbance estimate n(t) of the C/D model, bounded by n_min/n_max,
+                   so the table is the law the online EPSAC runs; false: the nominal law)
     [certificate]  kind = "auto" | "persistent" | "recursive", max_iter
 
 Unknown keys and wrong types are errors naming the key and the file (``ConfigError``).
@@ -54,8 +56,17 @@ class ExplicitSection:
     setpoint_min: float | None = None
     setpoint_max: float | None = None
     max_regions: int = 5000
+    disturbance: bool = False
+    n_min: float | None = None
+    n_max: float | None = None
 
     def __post_init__(self):
+        if self.disturbance and (self.n_min is None or self.n_max is None):
+            raise ValueError("disturbance = true needs n_min and n_max (they bound the table's n(t) parameter)")
+        if not self.disturbance and (self.n_min is not None or self.n_max is not None):
+            raise ValueError("n_min/n_max bound the disturbance parameter: set disturbance = true or drop them")
+        if self.disturbance and not self.n_min < self.n_max:
+            raise ValueError(f"n_min = {self.n_min} must be < n_max = {self.n_max}")
         if (self.setpoint_min is None) != (self.setpoint_max is None):
             raise ValueError("give both setpoint_min and setpoint_max (set-point as a parameter) or neither")
         if self.setpoint_min is not None and not self.setpoint_min < self.setpoint_max:
