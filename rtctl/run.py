@@ -39,6 +39,23 @@ def build_groups(scen: Scenario) -> list[RateGroup]:
     return groups
 
 
+def build_selects(scen: Scenario, groups: list[RateGroup]):
+    """The scenario's [[select]] declarations, each bound to its rate group by period."""
+    by_ticks = {g.period_ticks: g.name for g in groups}
+    out = []
+    for sel in scen.selects:
+        group = None
+        if sel.period_ms is not None:
+            k = scen.period_ticks(sel.period_ms)
+            if k not in by_ticks:
+                from rtctl.errors import ConfigError
+
+                raise ConfigError(f"no rate group runs at period_ms = {sel.period_ms}", file=scen.file, key="select.period_ms")
+            group = by_ticks[k]
+        out.append(sel.to_select(group))
+    return out
+
+
 @dataclass
 class ScenarioRun:
     scenario: Scenario
@@ -68,12 +85,13 @@ def run_scenario(
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
         run_dir = Path(output_dir or sc.output_dir) / f"{sc.name}-{stamp}"
     groups = build_groups(scen)
+    selects = build_selects(scen, groups)
     config = SchedulerConfig(duration_s=duration, tick_ns=sc.tick_ns, clock=clock, spin_ns=round(sc.spin_us * 1e3))
     progress(
         f"running '{sc.name}' for {duration:g} s on the {clock} clock: "
         + ", ".join(f"{g.name} ({len(g.drivers)} driver(s), {len(g.tasks)} task(s))" for g in groups)
     )
-    result = Scheduler(config, groups).run(run_dir)
+    result = Scheduler(config, groups, selects).run(run_dir)
     (Path(result.run_dir) / "scenario.json").write_text(json.dumps({"file": scen.file, "name": sc.name}, indent=2))
     progress(f"run directory: {result.run_dir}")
     return ScenarioRun(scen, result)

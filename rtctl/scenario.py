@@ -4,6 +4,10 @@
     [[plant]]    name, model (see plants.registry), driver = "inprocess", period_ms,
                  params = {...}, held_inputs = {signal = value}, [[plant.sensor_faults]]
     [[task]]     name, type (see rtctl.tasklib), period_ms, type-specific keys
+    [[select]]   signal, mode, default, producers = [{mode = 1, task = "..."}, ...],
+                 period_ms (optional: the selecting rate group; default the fastest consumer)
+                 — one signal driven by different tasks in different modes
+                 (``rtctl.runtime.scheduler.SignalSelect``; every switch is recorded)
 
 ``load_scenario(path)`` parses and validates everything that can be checked before a run
 (keys, types, periods against the tick, plant steps, signal producers and consumers) and
@@ -69,6 +73,36 @@ class PlantSection:
     sensor_faults: list[SensorFaultConfig] = field(default_factory=list)
 
 
+@dataclass(frozen=True)
+class SelectProducer:
+    mode: int
+    task: str
+
+
+@dataclass(frozen=True)
+class SelectSection:
+    """[[select]]: ``signal`` comes from the task named for the current value of ``mode``,
+    ``default`` for any other mode value."""
+
+    signal: str
+    mode: str
+    producers: list[SelectProducer]
+    default: float
+    period_ms: float | None = None
+
+    def __post_init__(self):
+        if not self.producers:
+            raise ValueError("producers must name at least one {mode = ..., task = ...}")
+        modes = [p.mode for p in self.producers]
+        if len(set(modes)) != len(modes):
+            raise ValueError(f"mode values must be unique, got {modes}")
+
+    def to_select(self, group: str | None):
+        from rtctl.runtime.scheduler import SignalSelect
+
+        return SignalSelect(self.signal, self.mode, {p.mode: p.task for p in self.producers}, self.default, group)
+
+
 @dataclass
 class Scenario:
     """A validated scenario. ``tasks``/``plants`` hold the typed configs, not live objects."""
@@ -77,6 +111,7 @@ class Scenario:
     scenario: ScenarioSection
     plants: list[PlantSection]
     tasks: list[Any]
+    selects: list[SelectSection] = field(default_factory=list)
 
     def period_ticks(self, period_ms: float) -> int:
         return period_to_ticks(period_ms, self.scenario.tick_ms)
@@ -99,9 +134,9 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def parse_scenario(data: dict, file: str) -> Scenario:
-    unknown = [k for k in data if k not in ("scenario", "plant", "task")]
+    unknown = [k for k in data if k not in ("scenario", "plant", "task", "select")]
     if unknown:
-        raise ConfigError("unknown top-level key (known: scenario, plant, task)", file=file, key=unknown[0])
+        raise ConfigError("unknown top-level key (known: scenario, plant, task, select)", file=file, key=unknown[0])
     if "scenario" not in data:
         raise ConfigError("missing [scenario] table", file=file, key="scenario")
     sc = parse_section(ScenarioSection, data["scenario"], file=file, key="scenario")
@@ -130,7 +165,17 @@ def parse_scenario(data: dict, file: str) -> Scenario:
         cfg = parse_section(TASK_TYPES[ttype].config_cls, t, file=file, key=key)
         _check_period(cfg.period_ms, sc, file, f"{key}.period_ms")
         tasks.append(cfg)
-    scen = Scenario(file, sc, plants, tasks)
+    selects_raw = data.get("select", [])
+    if not isinstance(selects_raw, list):
+        raise ConfigError("select must be an array of tables ([[select]])", file=file, key="select")
+    selects = []
+    for i, t in enumerate(selects_raw):
+        key = f"select[{i}]"
+        sel = parse_section(SelectSection, t, file=file, key=key)
+        if sel.period_ms is not None:
+            _check_period(sel.period_ms, sc, file, f"{key}.period_ms")
+        selects.append(sel)
+    scen = Scenario(file, sc, plants, tasks, selects)
     _check_names_and_signals(scen)
     return scen
 
@@ -164,6 +209,17 @@ def _check_names_and_signals(scen: Scenario) -> None:
     names: dict[str, str] = {}
     producers: dict[str, str] = {}
     consumers: list[tuple[str, str, str]] = []
+    selected: dict[str, tuple[SelectSection, str]] = {}
+    for i, sel in enumerate(scen.selects):
+        key = f"select[{i}]"
+        try:
+            sel.to_select(None)
+        except ValueError as exc:
+            raise ConfigError(str(exc), file=file, key=key) from None
+        if sel.signal in selected:
+            raise ConfigError(f"signal '{sel.signal}' is selected twice", file=file, key=f"{key}.signal")
+        selected[sel.signal] = (sel, key)
+    task_outputs: dict[str, tuple[str, ...]] = {}
     for i, ps in enumerate(scen.plants):
         key = f"plant[{i}]"
         if ps.name in names:
@@ -192,12 +248,30 @@ def _check_names_and_signals(scen: Scenario) -> None:
             task = build_task(cfg)
         except ValueError as exc:
             raise ConfigError(str(exc), file=file, key=key) from None
+        task_outputs[cfg.name] = task.outputs
         for s in task.outputs:
+            if s in selected:
+                sel, skey = selected[s]
+                if cfg.name not in {p.task for p in sel.producers}:
+                    raise ConfigError(
+                        f"signal '{s}' is selected by mode, but task '{cfg.name}' that produces it is not among "
+                        f"its producers ({', '.join(p.task for p in sel.producers)})", file=file, key=key,
+                    )
+                producers[s] = f"selection {skey}"
+                continue
             if s in producers:
-                raise ConfigError(f"signal '{s}' is produced twice ({producers[s]} and task '{cfg.name}')", file=file, key=key)
+                hint = " (declare a [[select]] to drive one signal from several tasks by mode)"
+                raise ConfigError(f"signal '{s}' is produced twice ({producers[s]} and task '{cfg.name}'){hint}", file=file, key=key)
             producers[s] = f"task '{cfg.name}'"
         for s in task.inputs:
             consumers.append((s, f"task '{cfg.name}'", key))
+    for sig, (sel, key) in selected.items():
+        for j, p in enumerate(sel.producers):
+            if p.task not in task_outputs:
+                raise ConfigError(f"producer task '{p.task}' is not defined", file=file, key=f"{key}.producers[{j}].task")
+            if sig not in task_outputs[p.task]:
+                raise ConfigError(f"task '{p.task}' does not output '{sig}'", file=file, key=f"{key}.producers[{j}].task")
+        consumers.append((sel.mode, f"selection of '{sig}'", f"{key}.mode"))
     for s, who, key in consumers:
         parse_signal(s)
         if s not in producers:

@@ -17,6 +17,7 @@ from rtctl.runtime.scheduler import (
     Scheduler,
     SchedulerConfig,
     SignalPlan,
+    SignalSelect,
     build_signal_plan,
 )
 from rtctl.runtime.timing import GroupStats, ReleaseStats, TimingStats, format_table, load_stats
@@ -28,6 +29,7 @@ __all__ = [
     "RunResult",
     "GroupError",
     "SignalPlan",
+    "SignalSelect",
     "build_signal_plan",
     "ticks_for_period",
     "release_time_s",

@@ -11,7 +11,9 @@ A :class:`RateGroup` runs every ``period_ticks`` base ticks. One release of a gr
 
 Data flow (identical under both clocks, hence deterministic):
 
-- every signal has exactly one producer: a driver sensor or a task output;
+- every signal has exactly one producer: a driver sensor or a task output, or — declared by a
+  :class:`SignalSelect` — several task producers of which a mode signal picks one at every
+  release of the selecting group (see "Selected signals" below);
 - inside a group a consumer sees the value produced earlier in the same release; a value
   produced by a later-listed task is the one of the previous release;
 - across groups, logical execution time: release k of a group with period P (ideal tick k*P)
@@ -19,6 +21,17 @@ Data flow (identical under both clocks, hence deterministic):
   tau reads the newest publication valid at tau. A producer that misses its deadline leaves
   the consumer with the older value (counted as a stale read and as the producer's miss);
 - every signal starts at 0.0 or at ``SchedulerConfig.initial_values[signal]``.
+
+Selected signals (one signal, several producers chosen by mode): each producer task keeps
+the signal among its outputs, which the plan publishes as the producer's own column
+``<name>.by_<task>[<unit>]``. The selecting group (default: the fastest group that consumes
+the signal) reads those columns and the mode signal like any input (LET across groups, same
+release within the group) and, after its tasks and before its drivers write, sets the signal
+to the column of the producer the mode names, or to the declared default for any other mode
+value. It also publishes ``<name>.source[1]`` (index of the producer in the declaration, -1
+for the default) and records every change of source (tick, from, to, mode value). Tasks of the
+selecting group see the signal of the previous release, drivers the current one. All values
+come through the LET data flow, so selections and switches are identical under both clocks.
 
 Clocks:
 
@@ -49,6 +62,7 @@ group process works on its own copy (inherited through ``fork``, or pickled unde
 from __future__ import annotations
 
 import gc
+import math
 import multiprocessing as mp
 import multiprocessing.connection as mpc
 import os
@@ -85,6 +99,7 @@ from rtctl.tasks import OverrunPolicy, Task
 __all__ = [
     "RateGroup",
     "SchedulerConfig",
+    "SignalSelect",
     "SignalPlan",
     "SignalProducer",
     "build_signal_plan",
@@ -224,11 +239,69 @@ class SchedulerConfig:
 # ---------------------------------------------------------------------------------------
 
 
+_IDENT_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+@dataclass(frozen=True)
+class SignalSelect:
+    """One signal with several producer tasks, chosen at run time by a mode signal.
+
+    ``producers`` maps a mode value (integer) to the task that drives ``signal`` in that
+    mode; any other mode value (or a non-finite one) gives ``default``. ``group``: the rate
+    group that selects (default: the fastest group consuming the signal). See the module
+    docstring ("Selected signals") for the data flow.
+    """
+
+    signal: str
+    mode: str
+    producers: Mapping[int, str]
+    default: float
+    group: str | None = None
+
+    def __post_init__(self) -> None:
+        from rtctl.signals import parse_signal
+
+        sig = parse_signal(self.signal)
+        parse_signal(self.mode)
+        if self.mode == self.signal:
+            raise ValueError(f"selected signal '{self.signal}' cannot be its own mode signal")
+        prods = dict(self.producers)
+        if len(prods) < 1:
+            raise ValueError(f"selected signal '{self.signal}': give at least one mode -> producer task")
+        for m, task in prods.items():
+            if not _is_int(m):
+                raise ValueError(f"selected signal '{self.signal}': mode values must be integers, got {m!r}")
+            if not isinstance(task, str) or not _IDENT_RE.match(task):
+                raise ValueError(
+                    f"selected signal '{self.signal}': producer task name {task!r} must be an identifier "
+                    "(it names the producer's column)"
+                )
+        if not isinstance(self.default, (int, float)) or isinstance(self.default, bool) or not math.isfinite(self.default):
+            raise ValueError(f"selected signal '{self.signal}': default must be a finite number, got {self.default!r}")
+        object.__setattr__(self, "producers", prods)
+        object.__setattr__(self, "default", float(self.default))
+        object.__setattr__(self, "_sig", sig)
+
+    @property
+    def tasks(self) -> tuple[str, ...]:
+        """Producer tasks in declaration order (a task may serve several modes)."""
+        return tuple(dict.fromkeys(self.producers.values()))
+
+    def column(self, task: str) -> str:
+        """The producer's own column, e.g. ``clutch.i_cmd.by_fill[A]``."""
+        return f"{self._sig.name}.by_{task}[{self._sig.unit}]"
+
+    @property
+    def source_signal(self) -> str:
+        """Index of the selected producer in :attr:`tasks` (-1: default), e.g. ``clutch.i_cmd.source[1]``."""
+        return f"{self._sig.name}.source[1]"
+
+
 @dataclass(frozen=True)
 class SignalProducer:
-    """Who produces a signal: a driver sensor or a task output, and in which group."""
+    """Who produces a signal: a driver sensor, a task output or a selection, and in which group."""
 
-    kind: Literal["driver", "task"]
+    kind: Literal["driver", "task", "select"]
     name: str
     group: str
 
@@ -238,26 +311,48 @@ class SignalPlan:
     """The validated data-flow graph of a set of rate groups.
 
     ``produced[group]`` lists the signals a group publishes in a fixed order (driver sensors
-    in driver order, then task outputs in task order): the column order of its ring and log.
-    ``consumers[signal]`` lists ``(kind, name, group)`` of every consumer.
+    in driver order, then task outputs in task order, then selected signals and their
+    source indices): the column order of its ring and log.
+    ``consumers[signal]`` lists ``(kind, name, group)`` of every consumer (a selecting group
+    consumes the mode signal and the producers' columns as kind "select").
+    ``columns[(task, output)]`` is the column a task output is published under (the output
+    name itself, or the producer column of a selected signal). ``selects[group]`` are the
+    selections that group performs.
     """
 
     producers: dict[str, SignalProducer]
     produced: dict[str, tuple[str, ...]]
     consumers: dict[str, tuple[tuple[str, str, str], ...]]
+    columns: dict[tuple[str, str], str] = field(default_factory=dict)
+    selects: dict[str, tuple[SignalSelect, ...]] = field(default_factory=dict)
+
+    def column(self, task: str, output: str) -> str:
+        return self.columns.get((task, output), output)
 
     def as_dict(self) -> dict:
-        return {
+        out = {
             s: {"producer": asdict(p), "consumers": [list(c) for c in self.consumers.get(s, ())]}
             for s, p in self.producers.items()
         }
+        for g, sels in self.selects.items():
+            for sel in sels:
+                out[sel.signal]["select"] = {
+                    "mode": sel.mode, "group": g, "default": sel.default,
+                    "producers": {str(m): t for m, t in sel.producers.items()},
+                    "columns": {t: sel.column(t) for t in sel.tasks}, "source": sel.source_signal,
+                }
+        return out
 
 
-def build_signal_plan(groups: Sequence[RateGroup], initial_values: Mapping[str, float] = {}) -> SignalPlan:
-    """Check one producer per signal and a producer for every consumed signal.
+def build_signal_plan(
+    groups: Sequence[RateGroup], initial_values: Mapping[str, float] = {}, selects: Sequence[SignalSelect] = ()
+) -> SignalPlan:
+    """Check one producer per signal (or a declared selection) and a producer for every
+    consumed signal.
 
     Raises ``ValueError`` naming the signal (and both producers, or the consumer).
-    Also rejects duplicate group/task/driver names and initial values of unknown signals.
+    Also rejects duplicate group/task/driver names, initial values of unknown signals and
+    inconsistent selections (unknown task or group, a producer task without the output).
     """
     for kind, names in (
         ("rate group", [g.name for g in groups]),
@@ -272,13 +367,34 @@ def build_signal_plan(groups: Sequence[RateGroup], initial_values: Mapping[str, 
 
     producers: dict[str, SignalProducer] = {}
     produced: dict[str, list[str]] = {g.name: [] for g in groups}
+    columns: dict[tuple[str, str], str] = {}
+    selects = tuple(selects)
+    by_signal: dict[str, SignalSelect] = {}
+    for sel in selects:
+        if not isinstance(sel, SignalSelect):
+            raise ValueError(f"{sel!r} is not a SignalSelect")
+        if sel.signal in by_signal:
+            raise ValueError(f"signal '{sel.signal}' is selected twice")
+        by_signal[sel.signal] = sel
+    task_group = {t.name: g.name for g in groups for t in g.tasks}
+    task_obj = {t.name: t for g in groups for t in g.tasks}
+    periods = {g.name: g.period_ticks for g in groups}
+    for sel in selects:
+        for task in sel.tasks:
+            if task not in task_obj:
+                raise ValueError(f"selected signal '{sel.signal}': producer task '{task}' is not in any rate group")
+            if sel.signal not in task_obj[task].outputs:
+                raise ValueError(f"selected signal '{sel.signal}': task '{task}' does not output it")
+        if sel.group is not None and sel.group not in periods:
+            raise ValueError(f"selected signal '{sel.signal}': unknown rate group '{sel.group}' (groups: {list(periods)})")
 
     def _add(sig: str, prod: SignalProducer) -> None:
         old = producers.get(sig)
         if old is not None:
+            hint = " (or declare a SignalSelect for it)" if sig not in by_signal else ""
             raise ValueError(
                 f"signal '{sig}' has two producers: {old.kind} '{old.name}' (group '{old.group}') and "
-                f"{prod.kind} '{prod.name}' (group '{prod.group}'); every signal needs exactly one"
+                f"{prod.kind} '{prod.name}' (group '{prod.group}'); every signal needs exactly one{hint}"
             )
         producers[sig] = prod
         produced[prod.group].append(sig)
@@ -286,10 +402,23 @@ def build_signal_plan(groups: Sequence[RateGroup], initial_values: Mapping[str, 
     for g in groups:
         for d in g.drivers:
             for s in d.sensors:
+                if s in by_signal:
+                    raise ValueError(f"selected signal '{s}' is a sensor of driver '{d.name}': only task outputs can be selected")
                 _add(s, SignalProducer("driver", d.name, g.name))
         for t in g.tasks:
             for s in t.outputs:
-                _add(s, SignalProducer("task", t.name, g.name))
+                sel = by_signal.get(s)
+                if sel is not None:
+                    if t.name not in sel.tasks:
+                        raise ValueError(
+                            f"signal '{s}' is produced by task '{t.name}' (group '{g.name}'), which its selection "
+                            f"does not name (producers: {', '.join(sel.tasks)})"
+                        )
+                    col = sel.column(t.name)
+                    columns[(t.name, s)] = col
+                    _add(col, SignalProducer("task", t.name, g.name))
+                else:
+                    _add(s, SignalProducer("task", t.name, g.name))
 
     consumers: dict[str, list[tuple[str, str, str]]] = {}
     for g in groups:
@@ -299,6 +428,17 @@ def build_signal_plan(groups: Sequence[RateGroup], initial_values: Mapping[str, 
         for d in g.drivers:
             for s in d.actuators:
                 consumers.setdefault(s, []).append(("driver", d.name, g.name))
+    sel_groups: dict[str, list[SignalSelect]] = {}
+    for sel in selects:
+        g = sel.group
+        if g is None:
+            users = {c[2] for c in consumers.get(sel.signal, ())} or {task_group[t] for t in sel.tasks}
+            g = min(users, key=lambda name: (periods[name], [x.name for x in groups].index(name)))
+        sel_groups.setdefault(g, []).append(sel)
+        _add(sel.signal, SignalProducer("select", sel.signal, g))
+        _add(sel.source_signal, SignalProducer("select", sel.signal, g))
+        for s in (sel.mode, *(sel.column(t) for t in sel.tasks)):
+            consumers.setdefault(s, []).append(("select", sel.signal, g))
     for s, cons in consumers.items():
         if s not in producers:
             kind, name, group = cons[0]
@@ -313,6 +453,8 @@ def build_signal_plan(groups: Sequence[RateGroup], initial_values: Mapping[str, 
         producers=producers,
         produced={k: tuple(v) for k, v in produced.items()},
         consumers={k: tuple(v) for k, v in consumers.items()},
+        columns=columns,
+        selects={k: tuple(v) for k, v in sel_groups.items()},
     )
 
 
@@ -337,6 +479,7 @@ class RunResult:
     driver_health: dict[str, dict]
     rt_os: dict
     errors: dict[str, dict] = field(default_factory=dict)
+    switches: list[dict] = field(default_factory=list)  # source changes of selected signals, by tick
 
 
 class GroupError(RuntimeFault):
@@ -387,7 +530,9 @@ class _GroupRunner:
         self.n_prod = len(produced)
         index: dict[str, int] = {s: i for i, s in enumerate(produced)}
         external: dict[str, list[str]] = {}
-        for s in [*(s for t in group.tasks for s in t.inputs), *(s for d in group.drivers for s in d.actuators)]:
+        selects = plan.selects.get(group.name, ())
+        sel_inputs = [s for sel in selects for s in (sel.mode, *(sel.column(t) for t in sel.tasks))]
+        for s in [*(s for t in group.tasks for s in t.inputs), *(s for d in group.drivers for s in d.actuators), *sel_inputs]:
             if s not in index:
                 index[s] = len(index)
                 external.setdefault(plan.producers[s].group, []).append(s)
@@ -402,8 +547,24 @@ class _GroupRunner:
             for d in group.drivers
         ]
         self.tasks = [
-            (t, tuple((s, index[s]) for s in t.inputs), tuple((s, index[s]) for s in t.outputs)) for t in group.tasks
+            (t, tuple((s, index[s]) for s in t.inputs), tuple((s, index[plan.column(t.name, s)]) for s in t.outputs))
+            for t in group.tasks
         ]
+        # selections: (mode index, {mode value: position}, candidate indices, default, out, source index)
+        self.selects = [
+            (
+                index[sel.mode],
+                {m: sel.tasks.index(t) for m, t in sel.producers.items()},
+                tuple(index[sel.column(t)] for t in sel.tasks),
+                sel.default,
+                index[sel.signal],
+                index[sel.source_signal],
+            )
+            for sel in selects
+        ]
+        self._select_names = [(sel.signal, sel.tasks) for sel in selects]
+        self._source = [-2] * len(selects)  # -2: nothing selected yet
+        self.switches: list[tuple[str, int, str, str, float]] = []
         m = len(self.tasks)
         self.normal_modes = [_RAN] * m
         self.late_modes = [_POLICY_STATUS[t.overrun_policy] for t in group.tasks]
@@ -438,7 +599,27 @@ class _GroupRunner:
                 health[d.name] = asdict(d.health())
             except Exception as exc:
                 health[d.name] = {"ok": False, "counters": {}, "message": f"health() raised {type(exc).__name__}: {exc}"}
-        return {"counters": {t.name: t.counters.as_dict() for t in self.group.tasks}, "driver_health": health}
+        switches = [
+            {"signal": sig, "tick": tick, "from": frm, "to": to, "mode": mode} for sig, tick, frm, to, mode in self.switches
+        ]
+        return {"counters": {t.name: t.counters.as_dict() for t in self.group.tasks}, "driver_health": health,
+                "switches": switches}
+
+    def _select(self, tick: int, cur: list) -> None:
+        """Set every selected signal from its mode (after the tasks, before the drivers write)."""
+        for k, (mi, pos, cands, default, oi, si) in enumerate(self.selects):
+            m = cur[mi]
+            j = pos.get(int(m), -1) if m == m and abs(m) < 9.0e15 and m == int(m) else -1
+            cur[oi] = cur[cands[j]] if j >= 0 else default
+            cur[si] = float(j)
+            if j != self._source[k]:
+                sig, tasks = self._select_names[k]
+                old = self._source[k]
+                self.switches.append(
+                    (sig, tick, "none" if old == -2 else ("default" if old < 0 else tasks[old]),
+                     "default" if j < 0 else tasks[j], float(m))
+                )
+                self._source[k] = j
 
     # hot path
     def release(self, tick: int, start_ns: int, late: bool, clock: Callable[[], int]) -> None:
@@ -490,6 +671,8 @@ class _GroupRunner:
             log.count("releases_late")
             for j, what in self._late_counts:
                 log.count_task(what, j)
+        if self.selects:
+            self._select(tick, cur)
         for drv, _, acts in self.drivers:
             drv.write(t, {s: cur[li] for s, li in acts})
         prod = cur[: self.n_prod]
@@ -624,7 +807,7 @@ class Scheduler:
     priorities, CPU sets) and raises ``ValueError`` before anything runs.
     """
 
-    def __init__(self, config: SchedulerConfig, groups: Sequence[RateGroup]):
+    def __init__(self, config: SchedulerConfig, groups: Sequence[RateGroup], selects: Sequence[SignalSelect] = ()):
         if not isinstance(config, SchedulerConfig):
             raise ValueError(f"config must be a SchedulerConfig, got {type(config).__name__}")
         groups = tuple(groups)
@@ -635,7 +818,7 @@ class Scheduler:
                 raise ValueError(f"{g!r} is not a RateGroup")
         self.config = config
         self.groups = groups
-        self.plan = build_signal_plan(groups, config.initial_values)
+        self.plan = build_signal_plan(groups, config.initial_values, selects)
         self.periods = {g.name: g.period_ticks for g in groups}
         # rate-monotonic order: fastest first (stable for equal periods)
         self.order = sorted(range(len(groups)), key=lambda i: groups[i].period_ticks)
@@ -742,15 +925,24 @@ class Scheduler:
         stats = compute_stats(raws, clock=cfg.clock, tick_ns=cfg.tick_ns)
         counters: dict[str, dict] = {}
         health: dict[str, dict] = {}
+        switches = sorted(
+            (sw for g in self.groups for sw in (reports.get(g.name) or {}).get("switches", [])),
+            key=lambda sw: (sw["tick"], sw["signal"]),
+        )
+        for sw in switches:
+            sw["t_s"] = release_time_s(sw["tick"], cfg.tick_ns)
         for g in self.groups:
             rep = reports.get(g.name) or {}
             for t in g.tasks:
                 counters[t.name] = rep.get("counters", {}).get(t.name, {"unavailable": "the group process ended without reporting"})
             for d in g.drivers:
                 health[d.name] = rep.get("driver_health", {}).get(d.name, {"ok": False, "message": "unavailable: the group process ended without reporting"})
+        meta = self._meta(status, t0_ns, errors, started)
+        if self.plan.selects:
+            meta["signal_switches"] = switches
         write_run_dir(
             run_dir,
-            meta=self._meta(status, t0_ns, errors, started),
+            meta=meta,
             signals=signals,
             raws=raws,
             stats=stats,
@@ -766,6 +958,7 @@ class Scheduler:
             driver_health=health,
             rt_os=rt_os,
             errors=dict(errors),
+            switches=switches,
         )
         if errors:
             first = next(iter(errors))
