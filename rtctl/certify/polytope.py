@@ -1297,8 +1297,11 @@ class Polytope:
         if method == "qhull":
             if not c.bounded:
                 raise ValueError("the 'qhull' redundancy method needs a bounded set")
-            keep = self._vrep().keep
-            if keep is None:  # V-rep came from the cddlib fallback
+            try:
+                keep = self._vrep().keep
+            except (QhullError, SolverError):  # no vertex enumeration succeeded: LPs need none
+                keep = None
+            if keep is None:  # V-rep came from the cddlib fallback (or failed)
                 keep = _irredundant_lp(c.Az, c.bz, TOL)
         elif method == "lp":
             keep = _irredundant_lp(c.Az, c.bz, TOL)

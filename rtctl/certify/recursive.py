@@ -392,6 +392,15 @@ def _preimage(P: Polytope, M: AffineMap, tol: float = 1e-9) -> Polytope:
     return Polytope(rows[~small].reshape(-1, n), rhs[~small], erows[~esmall].reshape(-1, n), erhs[~esmall])
 
 
+def _is_convex(U: PolytopeUnion) -> bool:
+    """Convexity of a union of S-pieces; False when the hull cannot be computed numerically
+    (the pieces then stay separate regions, step 3b: the same set, more regions)."""
+    try:
+        return U.is_convex()
+    except (QhullError, SolverError):
+        return False
+
+
 def _safe_volume(P: Polytope) -> float:
     """Volume, NaN when the hull computation fails numerically (callers must not rely on it)."""
     try:
@@ -401,12 +410,25 @@ def _safe_volume(P: Polytope) -> float:
 
 
 def _box(P: Polytope) -> tuple[np.ndarray, np.ndarray]:
-    V = P.vertices
+    """Bounding box from the vertices, or by 2n LPs when no vertex enumeration succeeds
+    (thin pieces bounded by fans of nearly parallel facets)."""
+    try:
+        V = P.vertices
+    except (QhullError, SolverError):
+        E = np.eye(P.dim)
+        h = P.support(np.vstack([E, -E]), method="lp")
+        return -h[P.dim :], h[: P.dim]
     return V.min(axis=0), V.max(axis=0)
 
 
 def _image_box(P: Polytope, M: AffineMap) -> tuple[np.ndarray, np.ndarray]:
-    Y = M(P.vertices)
+    try:
+        Y = M(P.vertices)
+    except (QhullError, SolverError):
+        D = np.vstack([M.A, -M.A])
+        h = P.support(D, method="lp")
+        n = M.A.shape[0]
+        return -h[n:] + M.c, h[:n] + M.c
     return Y.min(axis=0), Y.max(axis=0)
 
 
@@ -563,7 +585,7 @@ class _Alg6:
                 R.lo, R.hi = _box(R.poly)
                 continue
             U = PolytopeUnion(pieces)
-            if self.opt.merge_convex and U.is_convex():  # step 3a
+            if self.opt.merge_convex and _is_convex(U):  # step 3a
                 R.poly = U.hull().remove_redundancy()
                 R.lo, R.hi = _box(R.poly)
                 continue
