@@ -109,9 +109,11 @@ def explicit_table(spec: ControllerSpec, progress: Progress):
     def prog(p) -> None:
         progress(f"mp-QP: {p}")
 
+    op = spec.operating_point
     return build_table(
         spec.io_model(), spec.epsac_config(), parameter_set(spec), disturbance=ex.disturbance,
         setpoint=None if ex.setpoint_is_parameter else ex.setpoint,
+        extra_metadata={"operating_point": {"u": op.u, "y": op.y, "note": op.note}, "spec_name": spec.spec.name},
         options=MPQPOptions(max_regions=ex.max_regions), progress=prog,
     )
 
@@ -139,7 +141,8 @@ def recursive_certificate(spec: ControllerSpec, table, progress: Progress):
     if n_held and layout.setpoint_index != table.n_params - 1:
         raise ModelError(f"the set-point must be the table's last parameter (index {layout.setpoint_index})")
     pieces = closed_loop_dynamics(A, B, laws, n_u=1, n_held=n_held)
-    return invariant_subset(pieces, InvariantOptions(max_iter=spec.certificate.max_iter), progress=progress)
+    opts = InvariantOptions(max_iter=spec.certificate.max_iter, min_radius=spec.certificate.min_radius)
+    return invariant_subset(pieces, opts, progress=progress)
 
 
 def _lift(P: Polytope, table, spec: ControllerSpec) -> Polytope:
@@ -202,8 +205,10 @@ def certify(spec: ControllerSpec, *, want_table: bool, progress: Progress) -> Ce
                     out.reason = f"positively invariant subset with {inv.n_regions} regions (algorithm 6)"
                     ex = spec.explicit
                     if ex.setpoint_is_parameter:
+                        y0 = spec.operating_point.y
+                        rng = f"[{ex.setpoint_min + y0:g}, {ex.setpoint_max + y0:g}]"
                         out.reason += (f" in (state, w), set-point held: certifies every constant set-point "
-                                       f"w in [{ex.setpoint_min}, {ex.setpoint_max}] at the states it contains")
+                                       f"w in {rng} at the states it contains")
                 else:
                     out.reason += f"; recursive: {inv.message}"
         sets = []

@@ -10,13 +10,20 @@
                    parameter), max_regions, disturbance (true: the table's parameters include
                    the disturbance estimate n(t) of the C/D model, bounded by n_min/n_max,
                    so the table is the law the online EPSAC runs; false: the nominal law)
-    [certificate]  kind = "auto" | "persistent" | "recursive", max_iter
+    [operating_point] u, y: the model is incremental, y - y0 = q^-d B/A (u - u0) (an identified
+                   model around an operating point). Constraints and set-points are written
+                   in absolute units; the spec holds them shifted into the model's deviation
+                   variables and the table records the operating point.
+    [certificate]  kind = "auto" | "persistent" | "recursive", max_iter, min_radius (algorithm 6
+                   drops pieces thinner than that, relative to the set's size: sound, as it
+                   only removes points, and the result is verified invariant independently)
 
 Unknown keys and wrong types are errors naming the key and the file (``ConfigError``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -83,10 +90,36 @@ class ExplicitSection:
 class CertificateSection:
     kind: str = "auto"
     max_iter: int = 200
+    min_radius: float = 0.0  # algorithm 6: drop S-pieces thinner than this (relative Chebyshev radius)
 
     def __post_init__(self):
         if self.kind not in ("auto", "persistent", "recursive"):
             raise ValueError(f"kind must be 'auto', 'persistent' or 'recursive', got {self.kind!r}")
+        if not 0.0 <= self.min_radius < 1.0:
+            raise ValueError(f"min_radius must be in [0, 1), got {self.min_radius}")
+
+
+@dataclass(frozen=True)
+class OperatingPointSection:
+    u: float = 0.0
+    y: float = 0.0
+    note: str = ""
+
+    @property
+    def is_zero(self) -> bool:
+        return self.u == 0.0 and self.y == 0.0
+
+    def shift_constraints(self, c: Constraints) -> Constraints:
+        def sh(v, d):
+            return None if v is None else v - d
+
+        return Constraints(u_min=sh(c.u_min, self.u), u_max=sh(c.u_max, self.u), du_min=c.du_min, du_max=c.du_max,
+                           y_min=sh(c.y_min, self.y), y_max=sh(c.y_max, self.y))
+
+    def shift_explicit(self, ex: "ExplicitSection") -> "ExplicitSection":
+        if ex.setpoint_is_parameter:
+            return dataclasses.replace(ex, setpoint_min=ex.setpoint_min - self.y, setpoint_max=ex.setpoint_max - self.y)
+        return dataclasses.replace(ex, setpoint=ex.setpoint - self.y)
 
 
 @dataclass(frozen=True)
@@ -100,6 +133,7 @@ class ControllerSpec:
     disturbance: DisturbanceSection
     explicit: ExplicitSection
     certificate: CertificateSection
+    operating_point: OperatingPointSection = field(default_factory=OperatingPointSection)
 
     def io_model(self):
         return self.model.build(self.spec.u_unit, self.spec.y_unit)
@@ -114,7 +148,7 @@ class ControllerSpec:
 _SECTIONS = {
     "spec": SpecSection, "model": IOModelConfig, "horizons": Horizons, "cost": CostSection,
     "constraints": Constraints, "disturbance": DisturbanceSection, "explicit": ExplicitSection,
-    "certificate": CertificateSection,
+    "certificate": CertificateSection, "operating_point": OperatingPointSection,
 }
 _REQUIRED = ("spec", "model", "horizons", "constraints")
 
@@ -128,6 +162,13 @@ def load_spec(path: str | Path) -> ControllerSpec:
         if k not in data:
             raise ConfigError(f"missing [{k}] table", file=file, key=k)
     parsed = {k: parse_section(cls, data.get(k, {}), file=file, key=k) for k, cls in _SECTIONS.items()}
+    op = parsed["operating_point"]
+    if not op.is_zero:  # everything below works in the model's deviation variables
+        try:
+            parsed["constraints"] = op.shift_constraints(parsed["constraints"])
+            parsed["explicit"] = op.shift_explicit(parsed["explicit"])
+        except ValueError as exc:
+            raise ConfigError(str(exc), file=file, key="operating_point") from None
     spec = ControllerSpec(file=file, **parsed)
     try:
         spec.io_model()

@@ -544,12 +544,14 @@ def build_table(
     options: MPQPOptions | None = None,
     progress: Callable[[MPQPProgress], None] | None = None,
     tree_leaf_size: int = 4,
+    extra_metadata: dict | None = None,
 ) -> ExplicitTable:
     """Input-output model + EPSAC settings → realisation → condensed QP → mp-QP → table.
 
     ``parameter_set`` bounds θ (its layout: the state of ``realise(model, disturbance=...)``,
     then u(t-1) if the state lacks it and the problem needs it, then w if ``setpoint`` is
-    None); it must be bounded and full-dimensional.
+    None); it must be bounded and full-dimensional. ``extra_metadata`` (JSON values) is
+    stored with the table's provenance (e.g. the operating point of an incremental model).
     """
     real = realise(model, disturbance=disturbance)
     cqp = condense(real, config, setpoint=setpoint, state_constraints=state_constraints)
@@ -579,5 +581,6 @@ def build_table(
             "H": state_constraints.H, "h": state_constraints.h, "k_min": int(state_constraints.k_min),
         },
         "mpqp_options": {k: getattr(opts, k) for k in opts.__dataclass_fields__},
+        **(extra_metadata or {}),
     }
     return ExplicitTable.from_solution(sol, meta, n_inputs=real.n_inputs, tree_leaf_size=tree_leaf_size)

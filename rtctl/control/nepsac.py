@@ -77,6 +77,8 @@ class GUpdate(str, enum.Enum):
 class WarmStart(str, enum.Enum):
     SHIFT = "shift"  # u*(t+k|t−1) shifted, last move held (section 5.2 step 1)
     HOLD = "hold"  # u(t−1) held over the horizon (EPSAC's default base)
+    FIXED = "fixed"  # a given base input over the horizon (set_base_input; the clutch slip
+    # controller's base at p_low's current, section 5.7.3)
 
 
 @dataclass(frozen=True)
@@ -271,6 +273,7 @@ class NEPSAC:
         self.clock_ns = clock_ns
         self._x0 = np.array(model.x0 if x0 is None else x0, dtype=float).reshape(model.n_states)
         self._u0 = float(u0)
+        self.u_base = float(u0)
         self._t0 = float(t0_s)
         Nu = config.horizons.Nu
         self._qp = OSQPBackend() if config.solver is Solver.OSQP else ActiveSetQP()
@@ -296,6 +299,12 @@ class NEPSAC:
         depth = max(cfg.disturbance.C.size, cfg.disturbance.D.size, 2)
         self._n = np.zeros(depth)  # n(t−1), n(t−2), ... (the model starts where the plant is)
         self._e = np.zeros(depth)
+
+    def set_base_input(self, u: float) -> None:
+        """The base input of ``WarmStart.FIXED`` (real-time safe)."""
+        if not math.isfinite(u):
+            raise ModelError(f"base input must be finite, got {u}")
+        self.u_base = float(u)
 
     def set_state(self, x) -> None:
         """Re-align the parallel model with a measured/estimated state (real-time safe)."""
@@ -344,6 +353,8 @@ class NEPSAC:
         cfg = self.config
         if cfg.warm_start is WarmStart.SHIFT:
             moves = np.concatenate([self.U_prev[1:], self.U_prev[-1:]])
+        elif cfg.warm_start is WarmStart.FIXED:
+            moves = np.full(cfg.horizons.Nu, self.u_base)
         else:
             moves = np.full(cfg.horizons.Nu, self.u_prev)
         cons = cfg.constraints

@@ -1,0 +1,353 @@
+"""Wet-clutch engagement sequencer: the 1 ms half of the supervisor (thesis fig. 5.8).
+
+Everything that needs millisecond resolution runs here, in the fill task's rate group: the
+phase sequence (idle -> fill -> slip at t_switch = p_wid + 100 ms -> lock-up -> idle), the
+pressure reference (5.22), the detection of drag and contact from the shaft speeds, lock-up,
+the slip and its derivatives (jerk), the sensor monitor and the engagement record. The
+learning update itself runs in the 100 ms supervisor (:mod:`rtctl.tasklib.learning_supervisor`),
+which sees only every 100th sample: it gets the record as signals when an engagement ends,
+and the sequencer starts the next engagement once the supervisor has published the parameters
+for it (``<learner>.for_engagement[1]`` equals the engagement index) — a handshake through the
+LET data flow, so sim and real clock run the same sequence.
+
+Phases (``clutch.phase[1]``, also the mode that selects the valve-current producer):
+
+* IDLE (0): safe current (the selection's default); at its start a bench-reset pulse
+  (``clutch.bench_reset[1]``) restores the initial engagement state; after ``rest_s`` and the
+  parameter handshake the next engagement starts, its parameters latched.
+* FILL (1): p_ref of (5.22) for the fill task. Drag: the filtered slip has fallen by
+  ``drag_slip`` (the drag torque has reached its threshold, section 5.7.2.1); contact: the
+  filtered slip falls faster than ``contact_slip_rate``. Both times are corrected by the
+  low-pass filter's DC group delay.
+* SLIP (2) from t_switch: the slip task tracks the bang-bang reference. The slip and its
+  derivative are captured at t_switch (zero-lag: the filtered values one group delay later)
+  for the slip initial-condition update; the current that held p_low (mean applied current
+  over the last ``i_plow_window_ms`` of the fill) is the slip task's base input. Lock-up: the
+  slip stays below ``lock_slip`` for ``lock_confirm_ms``; the slip phase continues for
+  ``hold_after_lock_s`` (the lock-up jerk counts) and then the engagement is DONE.
+* ABORT (4): safe current at once when the pressure or a speed sensor is NaN or the pressure
+  is frozen (bit-identical for ``frozen_ms``), when contact is not detected within
+  ``contact_timeout_s`` after t_switch, or when lock-up is not reached within ΔT +
+  ``lock_timeout_s``; the engagement is closed with the fault flags in its record after
+  ``abort_hold_s``; the next one runs normally.
+
+The engagement record (``clutch.rec.*``, see :mod:`rtctl.tasklib.clutch_signals`; -1 = not
+observed) is published in the release that closes an engagement and held until the next.
+Jerk is the causal estimate of :class:`rtctl.control.engagement.SlipDifferentiator` (max over
+the engagement, from its command to the end of the hold).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+from scipy import signal as sps
+
+from rtctl.control.clutch_reference import pressure_reference, t_switch
+from rtctl.control.engagement import JerkFilterConfig, SlipDifferentiator
+from rtctl.control.learning import FAULT_CONTACT_TIMEOUT, FAULT_LOCK_TIMEOUT, FAULT_NO_DRAG, FAULT_SENSOR, fault_names
+from rtctl.errors import ModelError
+from rtctl.tasklib import clutch_signals as cs
+from rtctl.tasklib.common import TaskCommon
+from rtctl.tasks import FaultPolicy, Task, TaskCounters
+
+PARAM_NAMES = ("p_wid[s]", "p_low[bar]", "s_init[1]", "s_dot_init[1/s]")  # learner names of cs.ACTIVE_PARAMS
+
+
+@dataclass(frozen=True, kw_only=True)
+class ClutchSequencerConfig(TaskCommon):
+    learner: str = "learn"  # prefix of the supervisor's parameter signals
+    first_start_s: float = 0.5  # the first engagement starts no earlier (speeds settle)
+    rest_s: float = 0.4  # between engagements (bench reset at its start)
+    reset_pulse_ms: float = 5.0
+    slip_duration_s: float = 1.0  # ΔT of the slip reference
+    drag_slip: float = 0.003  # 1 - s_f at which drag is detected
+    contact_slip_rate_per_s: float = 0.5  # -ds_f/dt at which contact is detected
+    lock_slip: float = 0.005
+    lock_confirm_ms: float = 10.0
+    hold_after_lock_s: float = 0.1
+    contact_timeout_s: float = 0.5  # after t_switch
+    lock_timeout_s: float = 1.0  # beyond ΔT after t_switch
+    abort_hold_s: float = 0.05
+    frozen_ms: float = 20.0  # 0 disables the frozen-pressure check
+    w_in_min_rpm: float = 100.0  # below it the slip is not defined (sensor fault in an engagement)
+    i_plow_window_ms: float = 20.0
+    jerk_cutoff_Hz: float = 10.0
+    jerk_order: int = 2
+    n_engagements: int = 0  # 0: keep engaging until the run ends
+    fault_policy: FaultPolicy = FaultPolicy.HOLD
+
+    def __post_init__(self):
+        pos = ("first_start_s", "rest_s", "reset_pulse_ms", "slip_duration_s", "drag_slip", "contact_slip_rate_per_s",
+               "lock_slip", "lock_confirm_ms", "contact_timeout_s", "lock_timeout_s", "w_in_min_rpm", "i_plow_window_ms")
+        for k in pos:
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ModelError(f"task '{self.name}': {k} must be > 0, got {v}")
+        for k in ("hold_after_lock_s", "abort_hold_s", "frozen_ms"):
+            if not getattr(self, k) >= 0:
+                raise ModelError(f"task '{self.name}': {k} must be >= 0, got {getattr(self, k)}")
+        if self.n_engagements < 0:
+            raise ModelError(f"task '{self.name}': n_engagements must be >= 0")
+        JerkFilterConfig(self.jerk_cutoff_Hz, self.jerk_order, self.period_s)  # validates
+
+    def samples(self, ms: float) -> int:
+        return max(1, round(ms * 1e-3 / self.period_s))
+
+
+class SequencerCounters(TaskCounters):
+    """Task counters plus the sequencer's own."""
+
+    def __init__(self):
+        super().__init__()
+        self.engagements = 0
+        self.aborted_engagements = 0
+        self.sensor_faults = 0
+        self.contact_timeouts = 0
+        self.lock_timeouts = 0
+
+
+def _group_delay_s(cfg: JerkFilterConfig) -> float:
+    b, a = sps.sos2tf(cfg.sos())
+    _, gd = sps.group_delay((b, a), w=[1e-4], fs=1.0 / cfg.Ts_s)
+    return float(gd[0]) * cfg.Ts_s
+
+
+class ClutchSequencer(Task):
+    def __init__(self, cfg: ClutchSequencerConfig):
+        self.cfg = cfg
+        self._learn_in = tuple(cs.learned(cfg.learner, n) for n in PARAM_NAMES)
+        self._for = cs.learned(cfg.learner, "for_engagement[1]")
+        self._sensors = (cs.P, cs.W_IN, cs.W_OUT, cs.TORQUE)
+        inputs = (*self._sensors, cs.I_CMD, *self._learn_in, self._for)
+        outputs = (
+            cs.PHASE, cs.P_REF, cs.RESET, cs.SLIP, cs.SLIP_F, cs.SLIP_DOT, cs.JERK, cs.T_ENG, cs.T_SWITCH_ABS,
+            cs.I_PLOW, cs.ENG_INDEX, *cs.ACTIVE_PARAMS, *cs.REC_SIGNALS,
+        )
+        super().__init__(cfg.name, inputs, outputs, fault_policy=cfg.fault_policy, overrun_policy=cfg.overrun_policy)
+        self.counters = SequencerCounters()
+        self.mode_outputs = (cs.PHASE,)
+        self.context_outputs = (cs.T_ENG, cs.ENG_INDEX)
+        self._checked_here = set(self._sensors)
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def configure(self) -> None:
+        cfg = self.cfg
+        self.Ts = cfg.period_s
+        self.jf = JerkFilterConfig(cfg.jerk_cutoff_Hz, cfg.jerk_order, self.Ts)
+        self.diff = SlipDifferentiator(self.jf)
+        self.tau_g = _group_delay_s(self.jf)
+        self.k_tau = max(0, round(self.tau_g / self.Ts))
+        self.n_reset = cfg.samples(cfg.reset_pulse_ms)
+        self.n_rest = max(self.n_reset + 1, round(cfg.rest_s / self.Ts))
+        self.n_first = round(cfg.first_start_s / self.Ts)
+        self.n_lock = cfg.samples(cfg.lock_confirm_ms)
+        self.n_hold = round(cfg.hold_after_lock_s / self.Ts)
+        self.n_abort = round(cfg.abort_hold_s / self.Ts)
+        self.n_frozen = round(cfg.frozen_ms * 1e-3 / self.Ts) if cfg.frozen_ms > 0 else 0
+        self.n_plow = cfg.samples(cfg.i_plow_window_ms)
+        self.i_hist = [0.0] * self.n_plow
+        self.phase = cs.PH_IDLE
+        self.k_phase = 0  # releases since the phase began
+        self.k_total = 0
+        self.eng_index = 0
+        self.params = [0.0] * len(PARAM_NAMES)
+        self.rec = {f: cs.NOT_OBSERVED for f, _ in cs.REC_FIELDS}
+        self.rec["count"] = 0.0
+        self.rec["faults"] = 0.0
+        self.i_plow = 0.0
+        self.t_switch_abs = cs.NOT_OBSERVED
+        self.s = 1.0
+        self.p_last = math.nan
+        self.n_same = 0
+        self.last_out: dict[str, float] | None = None
+        self._start_engagement_state()
+
+    def _start_engagement_state(self) -> None:
+        self.k_eng = 0
+        self.k_switch = 0
+        self.t_start = 0.0
+        self.t_drag = math.nan
+        self.t_contact = math.nan
+        self.t_lock = math.nan
+        self.k_lock_run = 0
+        self.k_locked_at = -1
+        self.s_sw = math.nan
+        self.sd_sw = math.nan
+        self.max_jerk = 0.0
+        self.torque_peak = 0.0
+        self.faults = 0
+
+    def _check_inputs(self, inputs: Mapping[str, float]) -> str | None:
+        """Sensors are checked by the sequencer's own monitor (a NaN or frozen sensor is an
+        engagement fault it handles); the learner's signals the usual way."""
+        for name in self.inputs:
+            if name in self._checked_here:
+                continue
+            if not math.isfinite(inputs[name]):
+                self.counters.nan_inputs += 1
+                return f"non-finite input {name}={inputs[name]}"
+        return None
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _sensor_fault(self, p: float, w_in: float, w_out: float) -> str | None:
+        if not (math.isfinite(p) and math.isfinite(w_in) and math.isfinite(w_out)):
+            return "non-finite pressure or speed"
+        if w_in < self.cfg.w_in_min_rpm:
+            return f"input speed {w_in:.1f} rpm below {self.cfg.w_in_min_rpm} rpm"
+        if self.n_frozen and self.n_same >= self.n_frozen:
+            return f"pressure frozen at {p} bar for {self.n_same} samples"
+        return None
+
+    def _enter(self, phase: int) -> None:
+        self.phase = phase
+        self.k_phase = 0
+
+    def _close(self, t_s: float) -> None:
+        """End of an engagement: publish its record (called in the DONE / ABORT phase)."""
+        c = self.counters
+        c.engagements += 1
+        c.aborted_engagements += int(self.phase == cs.PH_ABORT)
+        if self.faults:
+            c.last_fault = f"t={t_s:.3f}s engagement {self.eng_index}: " + ", ".join(fault_names(self.faults))
+        nan = cs.NOT_OBSERVED
+
+        def v(x):
+            return x if math.isfinite(x) else nan
+
+        ts = self.k_switch * self.Ts if self.k_switch else math.nan
+        self.rec.update({
+            "count": float(self.eng_index + 1), "t_start": self.t_start, "t_drag": v(self.t_drag),
+            "t_contact": v(self.t_contact), "t_switch": v(ts), "t_lock": v(self.t_lock),
+            "s_switch": v(self.s_sw), "s_dot_switch": v(self.sd_sw) if math.isfinite(self.sd_sw) else 0.0,
+            "max_jerk": self.max_jerk, "eng_time": v(self.t_lock),
+            "slip_time": v(self.t_lock - ts) if math.isfinite(self.t_lock) and math.isfinite(ts) else nan,
+            "torque_peak": self.torque_peak, "t_observed": self.k_eng * self.Ts, "faults": float(self.faults),
+        })
+        if not math.isfinite(self.sd_sw):
+            self.rec["s_switch"] = nan  # both or neither
+        self.eng_index += 1
+        self._enter(cs.PH_IDLE)
+
+    # -- the release -----------------------------------------------------------------------
+    def step(self, t_s: float, inputs: Mapping[str, float]) -> dict[str, float]:
+        cfg = self.cfg
+        p, w_in, w_out, torque = (inputs[s] for s in self._sensors)
+        i_applied = inputs[cs.I_CMD]
+        # slip and its filtered derivatives (1 ms)
+        if math.isfinite(w_in) and math.isfinite(w_out) and w_in >= cfg.w_in_min_rpm:
+            self.s = (w_in - w_out) / w_in
+        s_f, s_d, s_dd = self.diff.update(self.s)
+        # frozen-pressure counter
+        if p == self.p_last:
+            self.n_same += 1
+        else:
+            self.n_same = 0
+        self.p_last = p
+        self.i_hist[self.k_total % self.n_plow] = i_applied
+        self.k_total += 1
+        self.k_phase += 1
+        reset = 0.0
+        p_ref = 0.0
+        phase = self.phase
+
+        if phase == cs.PH_IDLE:
+            if self.k_phase <= self.n_reset and self.k_total > 1:
+                reset = 1.0
+            ready = (
+                self.k_phase > self.n_rest and self.k_total > self.n_first
+                and int(inputs[self._for]) == self.eng_index
+                and (cfg.n_engagements == 0 or self.eng_index < cfg.n_engagements)
+                and self._sensor_fault(p, w_in, w_out) is None
+            )
+            if ready:
+                self.params = [float(inputs[s]) for s in self._learn_in]
+                self._start_engagement_state()
+                self.t_start = t_s
+                self.diff.reset(self.s)
+                s_f, s_d, s_dd = self.s, 0.0, 0.0
+                self.k_switch = round(t_switch(self.params[0]) / self.Ts)
+                self.t_switch_abs = cs.NOT_OBSERVED
+                self._enter(cs.PH_FILL)
+                phase = cs.PH_FILL
+
+        if phase in (cs.PH_FILL, cs.PH_SLIP):
+            self.k_eng += 1
+            k = self.k_eng - 1  # samples since the command: t_eng = k Ts
+            t_eng = k * self.Ts
+            fault = self._sensor_fault(p, w_in, w_out)
+            if fault is not None:
+                self.faults |= FAULT_SENSOR
+                self.counters.sensor_faults += 1
+                self.counters.last_fault = f"t={t_s:.3f}s engagement {self.eng_index}: {fault}"
+                self._enter(cs.PH_ABORT)
+                phase = cs.PH_ABORT
+            else:
+                self.max_jerk = max(self.max_jerk, abs(s_dd))
+                if math.isfinite(torque):
+                    self.torque_peak = max(self.torque_peak, abs(torque))
+                if math.isnan(self.t_drag) and 1.0 - s_f >= cfg.drag_slip:
+                    self.t_drag = max(t_eng - self.tau_g, 0.0)
+                if math.isnan(self.t_contact) and -s_d >= cfg.contact_slip_rate_per_s:
+                    self.t_contact = max(t_eng - self.tau_g, 0.0)
+                if k == self.k_switch + self.k_tau:  # zero-lag capture of s, ds/dt at t_switch
+                    self.s_sw, self.sd_sw = s_f, s_d
+        if phase == cs.PH_FILL:
+            p_ref = pressure_reference(t_eng, self.params[0], self.params[1])
+            if k >= self.k_switch:
+                self.i_plow = sum(self.i_hist) / self.n_plow
+                self.t_switch_abs = t_s
+                self._enter(cs.PH_SLIP)
+                phase = cs.PH_SLIP
+        if phase == cs.PH_SLIP:
+            p_ref = self.params[1]
+            t_after = t_eng - self.k_switch * self.Ts
+            if math.isnan(self.t_lock):
+                if self.s <= cfg.lock_slip:
+                    self.k_lock_run += 1
+                    if self.k_lock_run >= self.n_lock:
+                        self.t_lock = t_eng - (self.n_lock - 1) * self.Ts
+                        self.k_locked_at = k
+                else:
+                    self.k_lock_run = 0
+                if math.isnan(self.t_contact) and t_after > cfg.contact_timeout_s:
+                    self.faults |= FAULT_CONTACT_TIMEOUT
+                    self.counters.contact_timeouts += 1
+                    self._enter(cs.PH_ABORT)
+                    phase = cs.PH_ABORT
+                elif t_after > cfg.slip_duration_s + cfg.lock_timeout_s:
+                    self.faults |= FAULT_LOCK_TIMEOUT
+                    self.counters.lock_timeouts += 1
+                    self._enter(cs.PH_ABORT)
+                    phase = cs.PH_ABORT
+            elif k - self.k_locked_at >= self.n_hold:
+                if math.isnan(self.t_drag):
+                    self.faults |= FAULT_NO_DRAG
+                self._close(t_s)
+                phase = cs.PH_DONE
+        if phase == cs.PH_ABORT:
+            if self.k_phase > self.n_abort:
+                if math.isnan(self.t_drag):
+                    self.faults |= FAULT_NO_DRAG
+                self._close(t_s)
+                phase = cs.PH_DONE
+
+        in_eng = phase in (cs.PH_FILL, cs.PH_SLIP, cs.PH_ABORT)
+        out = {
+            cs.PHASE: float(phase), cs.P_REF: p_ref, cs.RESET: reset, cs.SLIP: self.s, cs.SLIP_F: s_f,
+            cs.SLIP_DOT: s_d, cs.JERK: s_dd, cs.T_ENG: (self.k_eng - 1) * self.Ts if in_eng else 0.0,
+            cs.T_SWITCH_ABS: self.t_switch_abs, cs.I_PLOW: self.i_plow, cs.ENG_INDEX: float(self.eng_index),
+        }
+        for sig, val in zip(cs.ACTIVE_PARAMS, self.params):
+            out[sig] = val
+        for (f, _), sig in zip(cs.REC_FIELDS, cs.REC_SIGNALS):
+            out[sig] = float(self.rec[f])
+        if phase == cs.PH_DONE:
+            self.phase = cs.PH_IDLE  # DONE lasts one release
+        return out
+
+
+def build_sequencer(cfg: ClutchSequencerConfig) -> ClutchSequencer:
+    return ClutchSequencer(cfg)

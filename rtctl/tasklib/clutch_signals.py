@@ -1,0 +1,66 @@
+"""Signal names and engagement phases shared by the wet-clutch tasks.
+
+Plant signals follow SIGNALS.md ("wet_clutch"). The sequencer (1 ms) owns the phase and the
+engagement record; the learning supervisor (100 ms) owns the learned parameters.
+"""
+
+from __future__ import annotations
+
+# plant (SIGNALS.md)
+I_CMD = "clutch.i_cmd[A]"
+RESET = "clutch.bench_reset[1]"
+P = "clutch.p[bar]"
+W_IN = "clutch.w_in[rpm]"
+W_OUT = "clutch.w_out[rpm]"
+TORQUE = "clutch.torque[Nm]"
+
+# engagement phase (clutch.phase[1]) — also the mode of the valve-current selection
+PH_IDLE = 0  # between engagements: safe current, bench reset, rest, wait for parameters
+PH_FILL = 1  # pressure control (fill task)
+PH_SLIP = 2  # slip control (slip task), until lock-up + hold
+PH_DONE = 3  # engagement finished (one release), record published
+PH_ABORT = 4  # fault: safe current until the engagement is closed
+
+# sequencer outputs
+PHASE = "clutch.phase[1]"
+P_REF = "clutch.p_ref[bar]"
+SLIP = "clutch.slip[1]"  # (w_in - w_out) / w_in, measured
+SLIP_F = "clutch.slip_f[1]"  # low-pass filtered
+SLIP_DOT = "clutch.slip_dot[1/s]"
+JERK = "clutch.jerk[1/s2]"  # online estimate of d2 slip / dt2
+T_ENG = "clutch.t_eng[s]"  # time since the engagement command (0 outside engagements)
+T_SWITCH_ABS = "clutch.t_switch_abs[s]"  # run time of the switch to slip control (-1 before)
+I_PLOW = "clutch.i_plow[A]"  # current that held p_low at the end of the fill (slip base input)
+ENG_INDEX = "clutch.eng_index[1]"  # index of the current / next engagement (0, 1, ...)
+# the parameters the current engagement runs with (latched at its start)
+P_WID = "clutch.p_wid[s]"
+P_LOW = "clutch.p_low[bar]"
+S_INIT = "clutch.s_init[1]"
+S_DOT_INIT = "clutch.s_dot_init[1/s]"
+ACTIVE_PARAMS = (P_WID, P_LOW, S_INIT, S_DOT_INIT)
+
+# engagement record, published when an engagement ends (values -1: not observed)
+REC_PREFIX = "clutch.rec"
+REC_FIELDS = (
+    ("count", "1"),  # engagements completed so far (the record below is of engagement count-1)
+    ("t_start", "s"),  # run time of its command
+    ("t_drag", "s"), ("t_contact", "s"), ("t_switch", "s"), ("t_lock", "s"),
+    ("s_switch", "1"), ("s_dot_switch", "1/s"),
+    ("max_jerk", "1/s2"), ("eng_time", "s"), ("slip_time", "s"), ("torque_peak", "Nm"),
+    ("t_observed", "s"), ("faults", "1"),
+)
+
+
+def rec(field: str) -> str:
+    unit = dict(REC_FIELDS)[field]
+    return f"{REC_PREFIX}.{field}[{unit}]"
+
+
+REC_SIGNALS = tuple(rec(f) for f, _ in REC_FIELDS)
+REC_PARAMS = tuple(f"{REC_PREFIX}.{s.split('.', 1)[1]}" for s in ACTIVE_PARAMS)  # parameters it ran with
+NOT_OBSERVED = -1.0
+
+
+def learned(prefix: str, name: str) -> str:
+    """Signal of learned parameter ``name`` ("p_wid[s]") published by supervisor ``prefix``."""
+    return f"{prefix}.{name}"
