@@ -142,4 +142,7 @@ def report_text(run_dir: Path) -> str:
         if nz:
             out.append(f"  driver {drv}: " + ", ".join(f"{k}={v}" for k, v in nz.items()))
     out.extend(_constraint_lines(run))
+    from rtctl.clutch_metrics import engagement_lines
+
+    out.extend(engagement_lines(run))
     return "\n".join(out)

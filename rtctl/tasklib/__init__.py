@@ -11,7 +11,11 @@ from dataclasses import dataclass
 from typing import Callable
 
 from rtctl.tasklib.burn import BurnConfig, build_burn
+from rtctl.tasklib.clutch_fill import ClutchFillConfig, build_fill
+from rtctl.tasklib.clutch_sequencer import ClutchSequencerConfig, build_sequencer
+from rtctl.tasklib.clutch_slip import ClutchSlipConfig, build_slip
 from rtctl.tasklib.epsac_task import EPSACTaskConfig, build_epsac
+from rtctl.tasklib.learning_supervisor import LearningSupervisorConfig, build_supervisor
 from rtctl.tasklib.profile import ProfileConfig, build_profile
 
 
@@ -26,4 +30,8 @@ TASK_TYPES: dict[str, TaskType] = {
     "epsac": TaskType(EPSACTaskConfig, build_epsac, "constrained EPSAC controller (thesis section 2.2)"),
     "profile": TaskType(ProfileConfig, build_profile, "piecewise-constant signal generator (set-points, disturbances)"),
     "burn": TaskType(BurnConfig, build_burn, "CPU load of a fixed duration per release (preemption tests)"),
+    "clutch_fill": TaskType(ClutchFillConfig, build_fill, "wet-clutch fill: certified explicit EPSAC table + monitor (5.7.3)"),
+    "clutch_slip": TaskType(ClutchSlipConfig, build_slip, "wet-clutch slip: NEPSAC on the identified slip model (5.7.3)"),
+    "clutch_sequencer": TaskType(ClutchSequencerConfig, build_sequencer, "wet-clutch engagement phases, detection, record (5.7.2)"),
+    "learning_supervisor": TaskType(LearningSupervisorConfig, build_supervisor, "learning laws between engagements (alg. 8)"),
 }

@@ -24,7 +24,8 @@ Phases (``clutch.phase[1]``, also the mode that selects the valve-current produc
   for the slip initial-condition update; the current that held p_low (mean applied current
   over the last ``i_plow_window_ms`` of the fill) is the slip task's base input. Lock-up: the
   slip stays below ``lock_slip`` for ``lock_confirm_ms``; the slip phase continues for
-  ``hold_after_lock_s`` (the lock-up jerk counts) and then the engagement is DONE.
+  ``hold_after_lock_s`` (the lock-up jerk counts) and then the engagement is DONE. An
+  overfilled engagement that locks up before t_switch stays in the fill phase until then.
 * ABORT (4): safe current at once when the pressure or a speed sensor is NaN or the pressure
   is frozen (bit-identical for ``frozen_ms``), when contact is not detected within
   ``contact_timeout_s`` after t_switch, or when lock-up is not reached within ΔT +
@@ -63,11 +64,11 @@ class ClutchSequencerConfig(TaskCommon):
     rest_s: float = 0.4  # between engagements (bench reset at its start)
     reset_pulse_ms: float = 5.0
     slip_duration_s: float = 1.0  # ΔT of the slip reference
-    drag_slip: float = 0.003  # 1 - s_f at which drag is detected
+    drag_slip: float = 0.0015  # 1 - s_f at which drag is detected (1.2 rpm at 800 rpm)
     contact_slip_rate_per_s: float = 0.5  # -ds_f/dt at which contact is detected
     lock_slip: float = 0.005
     lock_confirm_ms: float = 10.0
-    hold_after_lock_s: float = 0.1
+    hold_after_lock_s: float = 0.2
     contact_timeout_s: float = 0.5  # after t_switch
     lock_timeout_s: float = 1.0  # beyond ΔT after t_switch
     abort_hold_s: float = 0.05
@@ -217,13 +218,13 @@ class ClutchSequencer(Task):
         def v(x):
             return x if math.isfinite(x) else nan
 
-        ts = self.k_switch * self.Ts if self.k_switch else math.nan
+        ts = self.k_switch * self.Ts if self.t_switch_abs >= 0 else math.nan  # switch reached?
         self.rec.update({
             "count": float(self.eng_index + 1), "t_start": self.t_start, "t_drag": v(self.t_drag),
             "t_contact": v(self.t_contact), "t_switch": v(ts), "t_lock": v(self.t_lock),
             "s_switch": v(self.s_sw), "s_dot_switch": v(self.sd_sw) if math.isfinite(self.sd_sw) else 0.0,
             "max_jerk": self.max_jerk, "eng_time": v(self.t_lock),
-            "slip_time": v(self.t_lock - ts) if math.isfinite(self.t_lock) and math.isfinite(ts) else nan,
+            "slip_time": v(self.t_lock - ts) if math.isfinite(self.t_lock) and self.t_lock >= ts else nan,
             "torque_peak": self.torque_peak, "t_observed": self.k_eng * self.Ts, "faults": float(self.faults),
         })
         if not math.isfinite(self.sd_sw):
@@ -292,11 +293,25 @@ class ClutchSequencer(Task):
                     self.t_drag = max(t_eng - self.tau_g, 0.0)
                 if math.isnan(self.t_contact) and -s_d >= cfg.contact_slip_rate_per_s:
                     self.t_contact = max(t_eng - self.tau_g, 0.0)
-                if k == self.k_switch + self.k_tau:  # zero-lag capture of s, ds/dt at t_switch
+                if k == self.k_switch + self.k_tau and self.t_switch_abs >= 0:  # zero-lag s, ds/dt at t_switch
                     self.s_sw, self.sd_sw = s_f, s_d
+        if phase in (cs.PH_FILL, cs.PH_SLIP) and math.isnan(self.t_lock):
+            if self.s <= cfg.lock_slip:
+                self.k_lock_run += 1
+                if self.k_lock_run >= self.n_lock:
+                    self.t_lock = t_eng - (self.n_lock - 1) * self.Ts
+                    self.k_locked_at = k
+            else:
+                self.k_lock_run = 0
         if phase == cs.PH_FILL:
             p_ref = pressure_reference(t_eng, self.params[0], self.params[1])
-            if k >= self.k_switch:
+            if not math.isnan(self.t_lock):  # locked up during the fill (overfilled): no slip phase
+                if k - self.k_locked_at >= self.n_hold:
+                    if math.isnan(self.t_drag):
+                        self.faults |= FAULT_NO_DRAG
+                    self._close(t_s)
+                    phase = cs.PH_DONE
+            elif k >= self.k_switch:
                 self.i_plow = sum(self.i_hist) / self.n_plow
                 self.t_switch_abs = t_s
                 self._enter(cs.PH_SLIP)
@@ -305,13 +320,6 @@ class ClutchSequencer(Task):
             p_ref = self.params[1]
             t_after = t_eng - self.k_switch * self.Ts
             if math.isnan(self.t_lock):
-                if self.s <= cfg.lock_slip:
-                    self.k_lock_run += 1
-                    if self.k_lock_run >= self.n_lock:
-                        self.t_lock = t_eng - (self.n_lock - 1) * self.Ts
-                        self.k_locked_at = k
-                else:
-                    self.k_lock_run = 0
                 if math.isnan(self.t_contact) and t_after > cfg.contact_timeout_s:
                     self.faults |= FAULT_CONTACT_TIMEOUT
                     self.counters.contact_timeouts += 1
