@@ -17,12 +17,18 @@ from plants.base import Plant
 
 @dataclass(frozen=True)
 class SensorFault:
-    """Inject ``value`` (e.g. nan) into ``signal`` for t in [t_s, t_s + duration_s)."""
+    """For t in [t_s, t_s + duration_s): ``kind = "value"`` injects ``value`` (e.g. nan) into
+    ``signal``; ``kind = "freeze"`` holds the sensor at its last reading before t_s."""
 
     signal: str
     t_s: float
     duration_s: float
     value: float = math.nan
+    kind: str = "value"
+
+    def __post_init__(self):
+        if self.kind not in ("value", "freeze"):
+            raise ValueError(f"sensor fault kind must be 'value' or 'freeze', got {self.kind!r}")
 
 
 class InProcessPlantDriver(Driver):
@@ -43,6 +49,8 @@ class InProcessPlantDriver(Driver):
         self.period_s = period_s
         self._held = held
         self._faults = list(sensor_faults or [])
+        self._frozen: dict[int, float] = {}  # fault index -> held reading
+        self._last: dict[str, float] = {}
         self._injected = 0
         self._nonfinite_outputs = 0
 
@@ -51,10 +59,14 @@ class InProcessPlantDriver(Driver):
 
     def read(self, t_s: float) -> dict[str, float]:
         out = self.plant.output()
-        for f in self._faults:
+        for j, f in enumerate(self._faults):
             if f.t_s <= t_s + 1e-12 < f.t_s + f.duration_s:
-                out[f.signal] = f.value
+                if f.kind == "freeze":
+                    out[f.signal] = self._frozen.setdefault(j, self._last.get(f.signal, out[f.signal]))
+                else:
+                    out[f.signal] = f.value
                 self._injected += 1
+        self._last = out
         for v in out.values():
             if not math.isfinite(v):
                 self._nonfinite_outputs += 1

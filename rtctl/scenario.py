@@ -60,6 +60,11 @@ class SensorFaultConfig:
     t_s: float
     duration_s: float
     value: float = math.nan
+    kind: str = "value"  # "value": inject `value`; "freeze": hold the last reading
+
+    def __post_init__(self):
+        if self.kind not in ("value", "freeze"):
+            raise ValueError(f"kind must be 'value' or 'freeze', got {self.kind!r}")
 
 
 @dataclass(frozen=True)
@@ -196,7 +201,7 @@ def build_driver(ps: PlantSection):
     from drivers.inprocess import InProcessPlantDriver, SensorFault
 
     plant = build_plant(ps)
-    faults = [SensorFault(f.signal, f.t_s, f.duration_s, f.value) for f in ps.sensor_faults]
+    faults = [SensorFault(f.signal, f.t_s, f.duration_s, f.value, f.kind) for f in ps.sensor_faults]
     return InProcessPlantDriver(ps.name, plant, ps.period_ms * 1e-3, held_inputs=ps.held_inputs, sensor_faults=faults)
 
 

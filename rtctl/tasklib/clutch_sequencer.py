@@ -180,6 +180,7 @@ class ClutchSequencer(Task):
         self.max_jerk = 0.0
         self.torque_peak = 0.0
         self.faults = 0
+        self.fault_detail = ""
 
     def _check_inputs(self, inputs: Mapping[str, float]) -> str | None:
         """Sensors are checked by the sequencer's own monitor (a NaN or frozen sensor is an
@@ -212,7 +213,8 @@ class ClutchSequencer(Task):
         c.engagements += 1
         c.aborted_engagements += int(self.phase == cs.PH_ABORT)
         if self.faults:
-            c.last_fault = f"t={t_s:.3f}s engagement {self.eng_index}: " + ", ".join(fault_names(self.faults))
+            c.last_fault = (f"t={t_s:.3f}s engagement {self.eng_index}: " + ", ".join(fault_names(self.faults))
+                            + (f" ({self.fault_detail})" if self.fault_detail else ""))
         nan = cs.NOT_OBSERVED
 
         def v(x):
@@ -282,6 +284,7 @@ class ClutchSequencer(Task):
             if fault is not None:
                 self.faults |= FAULT_SENSOR
                 self.counters.sensor_faults += 1
+                self.fault_detail = f"t={t_s:.3f}s {fault}"
                 self.counters.last_fault = f"t={t_s:.3f}s engagement {self.eng_index}: {fault}"
                 self._enter(cs.PH_ABORT)
                 phase = cs.PH_ABORT
@@ -337,8 +340,6 @@ class ClutchSequencer(Task):
                 phase = cs.PH_DONE
         if phase == cs.PH_ABORT:
             if self.k_phase > self.n_abort:
-                if math.isnan(self.t_drag):
-                    self.faults |= FAULT_NO_DRAG
                 self._close(t_s)
                 phase = cs.PH_DONE
 

@@ -1,0 +1,229 @@
+"""The two-level wet-clutch controller end to end on the simulated clock, and its parts.
+
+* the fill table equals the same EPSAC QP solved online (table metadata -> EPSAC), on
+  parameters sampled from the certified set; the certificate monitor's two policies;
+* the runtime spec carries the identified fill model, the committed table that spec;
+* closed-loop engagements: the phase sequence, the recorded valve-current switches, (5.34) and
+  (5.36) at every step, no NaN, and bit-for-bit repeatability of the whole recording;
+* faults (acceptance 6): a pressure sensor that returns NaN and one that freezes, contact never
+  detected within the time-out, learning that drives a parameter out of its range — each
+  detected, logged, bounded (safe current / clamped parameter), and the next engagement runs.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rtctl.clutch_metrics import constraint_check, engagements
+from rtctl.control.explicit_table import ExplicitTable
+from rtctl.run import run_scenario
+from rtctl.runtime.recorder import load_run
+from rtctl.scenario import parse_scenario
+from rtctl.tasklib import clutch_signals as cs
+from rtctl.tasklib.clutch_fill import ClutchFillConfig, ClutchFillTask, epsac_from_table
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIO = ROOT / "rtctl" / "scenarios" / "clutch_2l.toml"
+TABLE = ROOT / "tables" / "clutch_fill_runtime.npz"
+
+
+def scenario(tmp_path, *, duration_s: float, n_engagements: int, learn: dict | None = None,
+             faults: list | None = None, plant: dict | None = None):
+    data = tomllib.loads(SCENARIO.read_text())
+    data["scenario"].update(clock="sim", duration_s=duration_s, output_dir=str(tmp_path))
+    tasks = {t["name"]: t for t in data["task"]}
+    tasks["seq"]["n_engagements"] = n_engagements
+    tasks["fill"]["table"] = str(TABLE)
+    if learn:
+        tasks["learn"]["two_level"].update(learn)
+    if faults:
+        data["plant"][0]["sensor_faults"] = faults
+    if plant:
+        data["plant"][0]["params"].update(plant)
+    return parse_scenario(copy.deepcopy(data), "clutch-test.toml")
+
+
+def run(tmp_path, name, **kw):
+    r = run_scenario(scenario(tmp_path, **kw), run_dir=tmp_path / name)
+    assert r.ok
+    return load_run(r.result.run_dir)
+
+
+# -- the fill law ------------------------------------------------------------------------------
+
+
+def test_runtime_spec_is_the_identified_fill_model_and_the_table_is_that_spec():
+    spec = tomllib.loads((ROOT / "specs" / "clutch_fill_runtime.toml").read_text())
+    ident = tomllib.loads((ROOT / "specs" / "clutch_fill_model.toml").read_text())
+    assert spec["model"]["A"] == ident["model"]["A"] and spec["model"]["B"] == ident["model"]["B"]
+    assert spec["operating_point"]["u"] == ident["units"]["operating_point_current_A"]
+    assert spec["operating_point"]["y"] == ident["units"]["operating_point_pressure_bar"]
+    table = ExplicitTable.load(TABLE)
+    m = table.metadata
+    assert m["model"]["A"] == spec["model"]["A"] and m["model"]["D"] == [1.0, -1.0]
+    assert m["horizons"] == {"N1": 2, "N2": 10, "Nu": 1} and m["lam"] == 1e-3 and m["penalty"] == "increment"
+    op = m["operating_point"]
+    assert m["constraints"]["u_min"] == pytest.approx(0.0 - op["u"]) and m["constraints"]["y_max"] == pytest.approx(14.0 - op["y"])
+    assert table.parameter_names == ["yhat(t)", "yhat(t-1)", "yhat(t-2)", "u(t-1)", "n(t)", "w"]
+    cert = table.certificate
+    assert cert["certified"] and cert["kind"] == "recursive" and cert["sets"]
+
+
+def _certified_samples(table, n, seed=0):
+    rng = np.random.default_rng(seed)
+    from rtctl.certify.polytope import Polytope
+
+    sets = [Polytope(np.array(s["A"]), np.array(s["b"])) for s in table.certificate["sets"]]
+    vols = np.array([P.volume() for P in sets])
+    pick = rng.choice(len(sets), size=n, p=vols / vols.sum())
+    return np.vstack([sets[i].sample(1, rng) for i in pick])
+
+
+def test_fill_table_equals_the_online_epsac_qp_on_the_certified_set():
+    table = ExplicitTable.load(TABLE)
+    model, cfg = epsac_from_table(table)
+    from rtctl.control.epsac import EPSAC
+
+    ctrl = EPSAC(model, cfg)
+    a1, a2, a3 = model.A[1:]
+    b2 = model.Bd[2]
+    worst = 0.0
+    for th in _certified_samples(table, 300):
+        res = table.evaluate(th)
+        assert res.inside_certified and res.region >= 0
+        # EPSAC memory with ŷ(t-1), ŷ(t-2), u(t-1) of θ, u(t-2) = 0 and ŷ(t-3) such that the
+        # model recursion gives ŷ(t) = θ0: ŷ(t) = -a1 ŷ(t-1) - a2 ŷ(t-2) - a3 ŷ(t-3) + b2 u(t-2)
+        mem = ctrl.mem
+        mem.yhat[:] = 0.0
+        mem.u[:] = 0.0
+        mem.n[:] = 0.0
+        mem.e[:] = 0.0
+        mem.yhat[0], mem.yhat[1] = th[1], th[2]
+        mem.yhat[2] = (-th[0] - a1 * th[1] - a2 * th[2]) / a3
+        mem.u[0] = th[3]
+        assert abs(ctrl.current_yhat() - th[0]) < 1e-9
+        step = ctrl.step(th[0] + th[4], th[5])  # y = ŷ + n
+        assert abs(step.n - th[4]) < 1e-9
+        worst = max(worst, abs(step.u - float(res.u[0])))
+    assert worst < 1e-6
+
+
+def test_certificate_monitor_counts_and_applies_its_policy(tmp_path):
+    for policy, want in (("online_qp", "fallback_solves"), ("safe_current", "safe_steps")):
+        cfg = ClutchFillConfig(name="fill", type="clutch_fill", period_ms=1.0, table=str(TABLE), outside_policy=policy,
+                               safe_current_A=0.05)
+        task = ClutchFillTask(cfg)
+        task.configure()
+        ins = {cs.P: 2.25, cs.P_REF: 5.0, cs.PHASE: float(cs.PH_FILL), cs.I_CMD: 0.135}
+        out = task.update(0.0, ins)
+        assert out["fill.certified[1]"] == 1.0 and task.counters.uncertified_steps == 0
+        ins[cs.P] = 13.5  # measured pressure far above the model: |n| beyond the table's n range
+        out = task.update(0.001, ins)
+        assert out["fill.certified[1]"] == 0.0 and task.counters.uncertified_steps == 1
+        assert getattr(task.counters, want) == 1
+        if policy == "safe_current":
+            assert out[cs.I_CMD] == 0.05
+        else:
+            assert 0.0 <= out[cs.I_CMD] <= 0.8
+
+
+# -- closed loop ---------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def nominal(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("nominal")
+    return run(tmp, "a", duration_s=7.0, n_engagements=3), run(tmp, "b", duration_s=7.0, n_engagements=3)
+
+
+def test_engagements_run_the_phase_sequence_within_the_constraints(nominal):
+    data, _ = nominal
+    engs = engagements(data)
+    assert len(engs) == 3 and all(not e.faults for e in engs)
+    assert all(np.isfinite(e.engagement_time_s) and e.torque_peak_Nm > 0 for e in engs)
+    # learning acts: the overfilled first engagement shortens the pulse
+    assert engs[1].params["p_wid[s]"] < engs[0].params["p_wid[s]"]
+    c = constraint_check(data)
+    assert c["violations"] == 0 and c["nan_samples"] == 0 and c["i_5_34"] == 0 and c["i_5_36"] == 0
+    # every source change of the valve current is recorded: default -> fill -> (slip) -> default
+    sw = [(s["from"], s["to"]) for s in data.meta["signal_switches"] if s["signal"] == cs.I_CMD]
+    assert sw[0] == ("none", "default")
+    assert sw.count(("default", "fill")) == 3
+    assert all(b != a for a, b in sw)
+    g = data.signals["g1ms"]
+    src = g["clutch.i_cmd.source[1]"]
+    ph = g[cs.PHASE]
+    assert np.all(src[ph == cs.PH_FILL] == 0) and np.all(src[ph == cs.PH_SLIP] == 1)
+    assert np.all(g[cs.I_CMD][(ph != cs.PH_FILL) & (ph != cs.PH_SLIP)] == 0.0)
+
+
+def test_the_simulated_clock_is_bit_for_bit_repeatable(nominal):
+    a, b = nominal
+    for grp in a.signals:
+        assert a.signals[grp].columns == b.signals[grp].columns
+        for sig, v in a.signals[grp].values.items():
+            assert np.array_equal(v, b.signals[grp][sig], equal_nan=True), f"{grp} {sig}"
+    assert a.meta["signal_switches"] == b.meta["signal_switches"]
+
+
+# -- faults (acceptance 6) -----------------------------------------------------------------------
+
+
+def test_pressure_sensor_nan_and_frozen_are_detected_and_the_next_engagement_runs(tmp_path):
+    # start times of the first two engagements without faults (the runs are deterministic up
+    # to the fault): NaN from 60 ms into engagement 0's fill, frozen from 60 ms into engagement 1's
+    probe = engagements(run(tmp_path, "probe", duration_s=3.5, n_engagements=2))
+    t_fill0, t_fill1 = probe[0].t_start_s, probe[1].t_start_s
+    faults = [{"signal": cs.P, "t_s": t_fill0 + 0.06, "duration_s": 0.02}]
+    data = run(tmp_path, "nan", duration_s=6.0, n_engagements=3, faults=faults)
+    engs = engagements(data)
+    assert engs[0].faults == ["sensor_fault"] and not engs[1].faults and not engs[2].faults
+    seq = data.task_counters["seq"]
+    assert seq["sensor_faults"] == 1 and seq["aborted_engagements"] == 1 and "sensor_fault" in seq["last_fault"]
+    g = data.signals["g1ms"]
+    t = g.t_s
+    k = int(np.searchsorted(t, t_fill0 + 0.06))
+    assert g[cs.PHASE][k] == cs.PH_ABORT and g[cs.I_CMD][k] == 0.0  # safe current at once
+    assert data.task_counters["learn"]["faulted_records"] == 1
+    # the parameters are kept after the faulted engagement (no learning from it)
+    assert engs[1].params == engs[0].params
+    # frozen pressure in engagement 1's fill
+    faults = [{"signal": cs.P, "t_s": t_fill1 + 0.06, "duration_s": 0.1, "kind": "freeze"}]
+    data = run(tmp_path, "frozen", duration_s=6.0, n_engagements=3, faults=faults)
+    engs = engagements(data)
+    assert not engs[0].faults and engs[1].faults == ["sensor_fault"] and not engs[2].faults
+    assert "frozen" in data.task_counters["seq"]["last_fault"]
+    assert np.isfinite(engs[2].engagement_time_s)
+
+
+def test_contact_never_detected_times_out_to_the_safe_current_and_the_next_engagement_runs(tmp_path):
+    # the output-shaft encoder reads 0 rpm (stuck) through engagement 0: the slip never moves,
+    # so neither drag nor contact is seen; the time-out after t_switch aborts the engagement
+    faults = [{"signal": cs.W_OUT, "t_s": 0.45, "duration_s": 1.5, "value": 0.0}]
+    data = run(tmp_path, "timeout", duration_s=5.0, n_engagements=2, faults=faults)
+    engs = engagements(data)
+    assert engs[0].faults == ["contact_timeout"]
+    seq = data.task_counters["seq"]
+    assert seq["contact_timeouts"] == 1 and "contact_timeout" in seq["last_fault"]
+    g = data.signals["g1ms"]
+    ph = g[cs.PHASE]
+    assert np.any(ph == cs.PH_ABORT) and np.all(g[cs.I_CMD][ph == cs.PH_ABORT] == 0.0)
+    t_abort = g.t_s[np.argmax(ph == cs.PH_ABORT)]
+    assert t_abort - engs[0].t_start_s == pytest.approx(engs[0].params["p_wid[s]"] + 0.1 + 0.5, abs=0.003)
+    # the censored contact time moved p_low within its range; engagement 1 makes contact
+    assert 3.0 <= engs[1].params["p_low[bar]"] <= 12.0
+    assert not engs[1].faults and np.isfinite(engs[1].t_contact_s) and np.isfinite(engs[1].engagement_time_s)
+
+
+def test_learning_out_of_range_is_clamped_logged_and_the_next_engagement_runs(tmp_path):
+    data = run(tmp_path, "clamp", duration_s=5.0, n_engagements=2, learn={"eta2": -1000.0})
+    engs = engagements(data)
+    learn = data.task_counters["learn"]
+    assert learn["clamped_parameters"] >= 1 and "clamped p_low[bar]" in learn["last_fault"]
+    assert engs[1].params["p_low[bar]"] == 3.0  # the range's lower end, not the proposal
+    assert np.isfinite(engs[1].engagement_time_s) and not engs[1].faults
