@@ -101,6 +101,7 @@ BENCHES = {
     "pampc": "tools.bench_pampc",
     "nepsac": "tools.bench_nepsac",
     "polytope": "tools.bench_polytope",
+    "clutch": "tools.bench_clutch",
 }
 
 

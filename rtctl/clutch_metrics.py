@@ -25,7 +25,7 @@ from rtctl.tasklib import clutch_signals as cs
 
 JERK_WINDOW_AFTER_LOCK_S = 0.1
 P_NOISE_BAND_BAR = 0.06  # 3 sigma of the pressure sensor noise (SIGNALS.md plant: 0.02 bar)
-SLIP_BAND = 0.002  # ~ two encoder counts of slip at 800 rpm (0.75 rpm steps)
+SLIP_BAND = 0.004  # ~ four encoder counts of slip at 800 rpm (0.75 rpm steps): a locked clutch reads +-3
 
 
 def offline_jerk_filter(Ts_s: float, online: JerkFilterConfig | None = None) -> JerkFilterConfig:

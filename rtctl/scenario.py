@@ -28,7 +28,7 @@ from rtctl.errors import ConfigError
 from rtctl.signals import parse_signal
 from rtctl.tasklib import TASK_TYPES
 
-DEFAULT_SCENARIO = "msd_epsac.toml"
+DEFAULT_SCENARIO = "clutch_2l.toml"
 
 
 @dataclass(frozen=True)
@@ -129,8 +129,13 @@ def period_to_ticks(period_ms: float, tick_ms: float) -> int:
     return k
 
 
+def scenario_path(name: str) -> Path:
+    """A scenario shipped with rtctl (rtctl/scenarios/<name>)."""
+    return Path(str(resources.files("rtctl") / "scenarios" / name))
+
+
 def default_scenario_path() -> Path:
-    return Path(str(resources.files("rtctl") / "scenarios" / DEFAULT_SCENARIO))
+    return scenario_path(DEFAULT_SCENARIO)
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from rtctl.scenario import default_scenario_path
+from rtctl.scenario import scenario_path
 
-DEFAULT = default_scenario_path().read_text()
+DEFAULT = scenario_path("msd_epsac.toml").read_text()
 
 
 def _validate(tmp_path: Path, text: str | None, name="s.toml"):

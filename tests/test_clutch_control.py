@@ -12,7 +12,7 @@
 
 from __future__ import annotations
 
-import copy
+import dataclasses
 import tomllib
 from pathlib import Path
 
@@ -20,32 +20,23 @@ import numpy as np
 import pytest
 
 from rtctl.clutch_metrics import constraint_check, engagements
+from rtctl.clutch_scenarios import clutch_scenario
 from rtctl.control.explicit_table import ExplicitTable
 from rtctl.run import run_scenario
 from rtctl.runtime.recorder import load_run
-from rtctl.scenario import parse_scenario
 from rtctl.tasklib import clutch_signals as cs
 from rtctl.tasklib.clutch_fill import ClutchFillConfig, ClutchFillTask, epsac_from_table
 
 ROOT = Path(__file__).resolve().parent.parent
-SCENARIO = ROOT / "rtctl" / "scenarios" / "clutch_2l.toml"
 TABLE = ROOT / "tables" / "clutch_fill_runtime.npz"
 
 
 def scenario(tmp_path, *, duration_s: float, n_engagements: int, learn: dict | None = None,
              faults: list | None = None, plant: dict | None = None):
-    data = tomllib.loads(SCENARIO.read_text())
-    data["scenario"].update(clock="sim", duration_s=duration_s, output_dir=str(tmp_path))
-    tasks = {t["name"]: t for t in data["task"]}
-    tasks["seq"]["n_engagements"] = n_engagements
-    tasks["fill"]["table"] = str(TABLE)
-    if learn:
-        tasks["learn"]["two_level"].update(learn)
-    if faults:
-        data["plant"][0]["sensor_faults"] = faults
-    if plant:
-        data["plant"][0]["params"].update(plant)
-    return parse_scenario(copy.deepcopy(data), "clutch-test.toml")
+    scen = clutch_scenario(clock="sim", n_engagements=n_engagements, learner=learn, sensor_faults=faults, plant=plant,
+                           table=str(TABLE), output_dir=str(tmp_path))
+    scen.scenario = dataclasses.replace(scen.scenario, duration_s=duration_s)
+    return scen
 
 
 def run(tmp_path, name, **kw):

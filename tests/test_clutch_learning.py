@@ -50,7 +50,7 @@ def test_out_of_range_proposals_are_clamped_and_reported():
 
 
 def test_missed_detections_are_censored_and_sensor_faults_keep_the_parameters():
-    L = TwoLevelLearner()
+    L = TwoLevelLearner(TwoLevelConfig(eta2=-10.0))
     # contact never detected within the time-out: censored at the end of observation (0.7 s)
     step = L.update(EngagementRecord(0, P0, t_drag_s=0.14, t_observed_s=0.7, faults=FAULT_CONTACT_TIMEOUT))
     assert step.params["p_low[bar]"] == pytest.approx(5.0 - 10.0 * (0.20 - 0.7))  # more pressure next time

@@ -6,12 +6,12 @@ import numpy as np
 
 from rtctl.run import report_text, run_scenario
 from rtctl.runtime.recorder import load_run
-from rtctl.scenario import default_scenario_path, load_scenario, parse_scenario
+from rtctl.scenario import load_scenario, parse_scenario, scenario_path
 import tomllib
 
 
 def _scenario_with_faults():
-    data = tomllib.loads(default_scenario_path().read_text())
+    data = tomllib.loads(scenario_path("msd_epsac.toml").read_text())
     data["plant"][0]["sensor_faults"] = [
         {"signal": "msd.y[mm]", "t_s": 3.0, "duration_s": 0.05},  # NaN for 5 samples
         {"signal": "msd.y[mm]", "t_s": 6.0, "duration_s": 0.02, "value": 500.0},  # out of range
@@ -20,7 +20,7 @@ def _scenario_with_faults():
 
 
 def test_default_scenario_sim_run_dir_is_complete_and_constraints_hold(tmp_path):
-    scen = load_scenario(default_scenario_path())
+    scen = load_scenario(scenario_path("msd_epsac.toml"))
     run = run_scenario(scen, clock="sim", run_dir=tmp_path / "run")
     assert run.ok
     data = load_run(run.result.run_dir)

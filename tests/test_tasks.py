@@ -5,12 +5,12 @@ import math
 import numpy as np
 
 from plants.msd import MSDDiscrete
-from rtctl.scenario import build_task, default_scenario_path, load_scenario
+from rtctl.scenario import build_task, load_scenario, scenario_path
 from rtctl.tasks import FaultPolicy, Task
 
 
 def _epsac_task():
-    scen = load_scenario(default_scenario_path())
+    scen = load_scenario(scenario_path("msd_epsac.toml"))
     cfg = next(t for t in scen.tasks if t.type == "epsac")
     task = build_task(cfg)
     task.configure()

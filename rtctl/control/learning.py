@@ -145,10 +145,10 @@ class TwoLevelConfig:
     sensor fault leaves every parameter unchanged.
     """
 
-    eta1: float = -0.25
-    eta2: float = -10.0
+    eta1: float = -0.12
+    eta2: float = -30.0
     eta_slip: float = 1.0
-    p_wid_s: tuple[float, float, float] = (0.02, 0.60, 0.25)  # low, high, initial
+    p_wid_s: tuple[float, float, float] = (0.02, 0.60, 0.20)  # low, high, initial
     p_low_bar: tuple[float, float, float] = (3.0, 12.0, 6.0)  # >= the plates' contact pressure
     s_init: tuple[float, float, float] = (0.5, 1.0, 1.0)
     s_dot_init_per_s: tuple[float, float, float] = (-5.0, 0.5, 0.0)

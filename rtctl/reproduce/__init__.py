@@ -17,6 +17,7 @@ CASES: dict[str, str] = {
     "pampc-msd2": "rtctl.reproduce.pampc_msd2",
     "nepsac-flight": "rtctl.reproduce.nepsac_flight",
     "relay-pid-msd2": "rtctl.reproduce.relay_pid_msd2",
+    "clutch-2l": "rtctl.reproduce.clutch_2l",
 }
 
 

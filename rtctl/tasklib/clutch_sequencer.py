@@ -25,7 +25,8 @@ Phases (``clutch.phase[1]``, also the mode that selects the valve-current produc
   over the last ``i_plow_window_ms`` of the fill) is the slip task's base input. Lock-up: the
   slip stays below ``lock_slip`` for ``lock_confirm_ms``; the slip phase continues for
   ``hold_after_lock_s`` (the lock-up jerk counts) and then the engagement is DONE. An
-  overfilled engagement that locks up before t_switch stays in the fill phase until then.
+  overfilled engagement that locks up before t_switch (or is locking up at t_switch) stays in
+  the fill phase until it is closed.
 * ABORT (4): safe current at once when the pressure or a speed sensor is NaN or the pressure
   is frozen (bit-identical for ``frozen_ms``), when contact is not detected within
   ``contact_timeout_s`` after t_switch, or when lock-up is not reached within ΔT +
@@ -314,7 +315,7 @@ class ClutchSequencer(Task):
                         self.faults |= FAULT_NO_DRAG
                     self._close(t_s)
                     phase = cs.PH_DONE
-            elif k >= self.k_switch:
+            elif k >= self.k_switch and self.k_lock_run == 0:  # (slipping: not about to lock up)
                 self.i_plow = sum(self.i_hist) / self.n_plow
                 self.t_switch_abs = t_s
                 self._enter(cs.PH_SLIP)

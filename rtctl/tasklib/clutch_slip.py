@@ -14,6 +14,13 @@ lag is the current already on its way), so NEPSAC's N1 = 1 output is fixed and t
 act on y(t+2..t+5). At the first slip release the model state is set from the measured slip
 history and the currents applied (``set_state``), so the disturbance estimate starts at 0.
 
+λ. The thesis gives λ = O(1e2) in its units. On the identified model (normalised slip, current
+in A, 10 ms) the entries of G are O(1) per A (diag GᵀG ≈ 1), so λ = 1e2 makes every
+Levenberg–Marquardt step about 1 % of the Gauss–Newton step: within the 4 iterations the
+current stays at the base input, and with the 28.6 kg m² load the slip phase took 1.30-1.63 s
+instead of ΔT = 1 s (reproduction runs). λ = 10 (the default here) keeps the damped,
+low-activity character (steps ~10 %) and tracks the reference under both loads.
+
 Outside the slip phase the task tracks: it outputs the current applied at present, clipped
 to (5.36) (a bumpless hand-over at t_switch, when the selection switches to this task's
 column) and records the slip and current history.
@@ -43,7 +50,7 @@ from rtctl.tasks import FaultPolicy, Task, TaskCounters
 class ClutchSlipConfig(TaskCommon):
     model: str = "specs/clutch_slip_model.json"
     horizons: Horizons = field(default_factory=lambda: Horizons(N1=1, N2=5, Nu=4))
-    lam: float = 100.0  # Λ = λ I (eq. 5.7), O(1e2) in the thesis
+    lam: float = 10.0  # Λ = λ I (eq. 5.7); the thesis's O(1e2) is discussed in the module docstring
     u_min_A: float = 0.15  # (5.36)
     u_max_A: float = 0.25
     y_min: float = 0.0
