@@ -222,13 +222,13 @@ def load_fill_model(path: str | Path) -> IOModel:
 class SlipExperiment:
     """Engagements with an open-loop fill and a multisine current in the slip phase."""
 
-    n_train: int = 24
-    n_valid: int = 8
+    n_train: int = 60
+    n_valid: int = 12
     seed: int = 7
     Ts_s: float = 0.01  # slip model sampling time (thesis: 10 ms)
-    p_wid_s: tuple[float, float] = (0.07, 0.09)  # fill: 12 bar duration, drawn per engagement
-    p_low_bar: tuple[float, float] = (4.0, 6.0)  # fill: end pressure, drawn per engagement
-    base_A: tuple[float, float] = (0.15, 0.21)  # slip phase: random levels of the current ..
+    p_wid_s: tuple[float, float] = (0.06, 0.10)  # fill: 12 bar duration, drawn per engagement
+    p_low_bar: tuple[float, float] = (3.5, 8.0)  # fill: end pressure, drawn per engagement
+    base_A: tuple[float, float] = (0.15, 0.23)  # slip phase: random levels of the current ..
     base_hold_samples: tuple[int, int] = (5, 30)  # .. each held 50..300 ms (abrupt moves, as NEPSAC tries)
     rms_A: float = 0.012  # slip phase: multisine rms on top, clipped to (5.36)
     period_samples: int = 256  # multisine period at 10 ms (2.56 s)
@@ -338,12 +338,15 @@ class SlipIdentification:
     valid_nrmse_linear: float
     valid_vaf_linear_pct: float
     valid_per_record_nrmse: list
+    valid_5step_rmse: float
+    valid_5step_rmse_linear: float
     n_train_samples: int
     n_valid_samples: int
     lm_status: int
     lm_message: str
     lm_nfev: int
     bibo: dict = field(default_factory=dict)
+    bibo_outside: dict = field(default_factory=dict)  # the same check with currents 0.10..0.30 A
 
 
 def _held_out(model: PolyNARX, recs: list[Record]) -> tuple[float, float, list]:
@@ -359,10 +362,22 @@ def _held_out(model: PolyNARX, recs: list[Record]) -> tuple[float, float, list]:
     return sysid.nrmse(y, p), sysid.vaf(y, p), per
 
 
+def k_step_rmse(model: PolyNARX, recs: list[Record], k: int = 5) -> float:
+    """RMS error of k-step-ahead predictions (from every measured state of every record)."""
+    k0 = max(model.n_y, model.n_u) - 1
+    errs = []
+    for r in recs:
+        for s in range(k0, r.y.size - k):
+            y_init = r.y[s - np.arange(model.n_y)]
+            up = r.u[s - 1 - np.arange(model.n_u - 1)]
+            errs.append(model.simulate(y_init, up, r.u[s : s + k])[-1] - r.y[s + k])
+    return float(np.sqrt(np.mean(np.square(errs)))) if errs else math.nan
+
+
 def bibo_check(model: PolyNARX, starts: list[Record], *, n_cases: int = 200, n_steps: int = 300, seed: int = 0,
-               y_tol: float = 0.05) -> dict:
+               y_tol: float = 0.05, u_range_A: tuple[float, float] = (SLIP_U_MIN_A, SLIP_U_MAX_A)) -> dict:
     """Free runs with random piecewise-constant currents inside (5.36) (levels held 10..150 ms,
-    jumps across the whole range) from slip-phase start states measured on the plant
+    jumps across the whole range ``u_range_A``) from slip-phase start states measured on the plant
     (the first lags of the ``starts`` records).
 
     The physical slip phase ends when the slip reaches 0 (lock-up), so a run is judged on the
@@ -384,7 +399,7 @@ def bibo_check(model: PolyNARX, starts: list[Record], *, n_cases: int = 200, n_s
             k = 0
             while k < n_steps:
                 L = int(rng.integers(1, 16))
-                U[k : k + L] = rng.uniform(SLIP_U_MIN_A, SLIP_U_MAX_A)
+                U[k : k + L] = rng.uniform(*u_range_A)
                 k += L
             y = model.simulate(y_init, up, U)
             neg = np.flatnonzero(~(y >= 0))  # first negative (or non-finite) value
@@ -401,7 +416,7 @@ def bibo_check(model: PolyNARX, starts: list[Record], *, n_cases: int = 200, n_s
                 if np.all(np.isfinite(rest)) and np.all((rest >= -1) & (rest <= 2)):
                     bounded_after += 1
     return {
-        "cases": n_cases, "steps": n_steps, "u_range_A": [SLIP_U_MIN_A, SLIP_U_MAX_A], "y_tol": y_tol,
+        "cases": n_cases, "steps": n_steps, "u_range_A": list(u_range_A), "y_tol": y_tol,
         "start_states": "measured slip-phase starts of the held-out engagements",
         "bounded_while_slip_ge_0": bounded_phys, "max_abs_y_while_slip_ge_0": max_phys,
         "reached_zero": crossed, "median_steps_to_zero": float(np.median(steps_to_zero)) if steps_to_zero else None,
@@ -431,9 +446,11 @@ def identify_slip(params: ClutchParams = ClutchParams(), exp: SlipExperiment = S
     return SlipIdentification(
         experiment=exp, model=model, linear=linear, train_nrmse_linear=rep.train_nrmse_linear, train_nrmse=rep.train_nrmse,
         valid_nrmse=v_nrmse, valid_vaf_pct=v_vaf, valid_nrmse_linear=l_nrmse, valid_vaf_linear_pct=l_vaf,
-        valid_per_record_nrmse=per, n_train_samples=int(sum(r.y.size - k0 - 1 for r in train)),
+        valid_per_record_nrmse=per, valid_5step_rmse=k_step_rmse(model, valid), valid_5step_rmse_linear=k_step_rmse(linear, valid),
+        n_train_samples=int(sum(r.y.size - k0 - 1 for r in train)),
         n_valid_samples=int(sum(r.y.size - k0 - 1 for r in valid)), lm_status=rep.lm_status, lm_message=rep.lm_message,
         lm_nfev=rep.lm_nfev, bibo=bibo_check(model, valid),
+        bibo_outside=bibo_check(model, valid, u_range_A=(0.10, 0.30)),
     )
 
 
@@ -444,15 +461,19 @@ def slip_model_with_meta(ident: SlipIdentification, params: ClutchParams, proven
         "description": "normalised slip s = (w_in - w_out)/w_in from valve current, wet clutch slip phase (rtctl identify slip)",
         "valid": {"u_min_A": SLIP_U_MIN_A, "u_max_A": SLIP_U_MAX_A, "y_min": 0.0, "y_max": 1.0,
                   "note": "fitted on slip-phase data with the current inside (5.36) and slip in (0.02, 1); "
-                          "outside that range the polynomial is not trusted (see bibo)"},
+                          "outside that range the polynomial is not trusted: bounded inside (5.36) (bibo), "
+                          "not outside it (bibo_outside_5_36); below ~0.14 A (no contact force) it extrapolates "
+                          "linearly and predicts a rising slip"},
         "fit": {"held_out_nrmse": ident.valid_nrmse, "held_out_vaf_pct": ident.valid_vaf_pct,
                 "held_out_nrmse_linear_arx": ident.valid_nrmse_linear, "held_out_vaf_linear_arx_pct": ident.valid_vaf_linear_pct,
+                "held_out_5step_rmse": ident.valid_5step_rmse, "held_out_5step_rmse_linear_arx": ident.valid_5step_rmse_linear,
                 "train_nrmse": ident.train_nrmse, "train_nrmse_linear_arx": ident.train_nrmse_linear,
                 "held_out_per_engagement_nrmse": [float(x) for x in ident.valid_per_record_nrmse],
                 "n_train_samples": ident.n_train_samples, "n_valid_samples": ident.n_valid_samples,
                 "lm": {"status": ident.lm_status, "message": ident.lm_message, "nfev": ident.lm_nfev},
                 "metric": "free-run simulation from the measured initial lags of each held-out engagement"},
         "bibo": ident.bibo,
+        "bibo_outside_5_36": ident.bibo_outside,
         "linear_arx_theta": [float(x) for x in ident.linear.theta],
         "experiment": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(exp).items()},
         "plant": dataclasses.asdict(params),
