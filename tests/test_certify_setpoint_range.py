@@ -137,3 +137,16 @@ def test_thin_six_dimensional_polytope_gets_all_its_vertices():
     Q = P.remove_redundancy()
     assert np.max(A @ Q.vertices.T - b[:, None]) < 1e-6
     assert abs(Q.volume() - P.volume()) < 1e-6 * P.volume()
+
+
+def test_per_region_certificate_lookup_gives_the_full_check(certified_msd):
+    _, out = certified_msd
+    table = out.table
+    assert all("region" in s for s in table.certificate["sets"])
+    rng = np.random.default_rng(5)
+    box = table.parameter_set
+    lo, hi = box.bounding_box()
+    theta = lo + (hi - lo) * rng.random((2000, table.n_params))
+    _, _, cert_all = table.evaluate_batch(theta)  # every certified piece
+    one = np.array([table.evaluate(th).inside_certified for th in theta])  # located region's pieces first
+    assert np.array_equal(one, cert_all) and 0 < cert_all.sum() < len(theta)

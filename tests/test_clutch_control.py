@@ -218,3 +218,28 @@ def test_learning_out_of_range_is_clamped_logged_and_the_next_engagement_runs(tm
     assert learn["clamped_parameters"] >= 1 and "clamped p_low[bar]" in learn["last_fault"]
     assert engs[1].params["p_low[bar]"] == 3.0  # the range's lower end, not the proposal
     assert np.isfinite(engs[1].engagement_time_s) and not engs[1].faults
+
+
+def test_one_variable_active_set_is_exact_against_osqp_and_a_grid():
+    # EPSAC with Nu = 1 (the fill law online): ½hx² + fx on {m x <= n} is the clipped
+    # unconstrained minimiser (remark 5.2.2); compared with OSQP and a dense grid search
+    from rtctl.control.qp import ActiveSetQP, OSQPBackend, QPStatus
+
+    rng = np.random.default_rng(2)
+    aset, osqp = ActiveSetQP(), OSQPBackend()
+    for _ in range(200):
+        h, f = rng.uniform(0.1, 5.0), rng.normal(0, 3)
+        m = rng.normal(0, 1, 6)
+        n = rng.uniform(-1, 2, 6)
+        res = aset.solve(np.array([[h]]), np.array([f]), m[:, None], n)
+        grid = np.linspace(-20, 20, 400_001)
+        feas = np.all(np.outer(grid, m) <= n, axis=1)
+        if not feas.any():
+            assert res.status is QPStatus.INFEASIBLE
+            continue
+        g = grid[feas]
+        best = g[np.argmin(0.5 * h * g**2 + f * g)]
+        assert res.ok and abs(res.x[0] - best) < 2e-4
+        ref = osqp.solve(np.array([[h]]), np.array([f]), m[:, None], n)
+        if ref.ok:
+            assert abs(res.x[0] - ref.x[0]) < 1e-3 * max(1.0, abs(ref.x[0]))

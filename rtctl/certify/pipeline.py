@@ -200,6 +200,7 @@ def certify(spec: ControllerSpec, *, want_table: bool, progress: Progress) -> Ce
                 out.timings_s["algorithm 6"] = time.perf_counter() - t0
                 out.recursive = inv.summary()
                 out.sets["invariant_subset"] = inv.union if inv.regions else None
+                inv_labels = [pc.label for pc in inv.regions]
                 if inv.certified:
                     out.kind, out.certified = "recursive", True
                     out.reason = f"positively invariant subset with {inv.n_regions} regions (algorithm 6)"
@@ -212,13 +213,15 @@ def certify(spec: ControllerSpec, *, want_table: bool, progress: Progress) -> Ce
                 else:
                     out.reason += f"; recursive: {inv.message}"
         sets = []
+        regions = None
         if out.certified and out.kind == "recursive" and out.sets.get("invariant_subset") is not None:
             sets = list(out.sets["invariant_subset"].polytopes)
+            regions = list(inv_labels)
         elif out.certified:
             sets = [_lift(out.sets.get("feasibility_set", table.feasible_set), table, spec)]
         out.table = table.with_certificate(
             out.kind.replace("-", "_") if out.certified else "none", out.certified, out.reason, sets,
-            details={"persistent": out.persistent, "recursive": out.recursive},
+            details={"persistent": out.persistent, "recursive": out.recursive}, regions=regions,
         )
     if not out.reason:
         out.reason = "no certificate requested"

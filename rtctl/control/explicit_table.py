@@ -225,11 +225,25 @@ class ExplicitTable:
         self._G0 = np.ascontiguousarray(self.G[:, : self.n_inputs])
         cert = meta.get("certificate", {})
         sets = cert.get("sets", [])
+        self._creg = None
         if sets:
             self._cA = np.vstack([np.asarray(s["A"], dtype=float).reshape(-1, self.n_params) for s in sets])
             self._cb = np.concatenate([np.asarray(s["b"], dtype=float).ravel() for s in sets])
             counts = [len(np.asarray(s["b"]).ravel()) for s in sets]
             self._coff = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+            if all("region" in s for s in sets):
+                # pieces of a recursive certificate lie in the controller region they came
+                # from: the online check first looks at the pieces of the located region
+                self._creg = []
+                for r in range(self.n_regions):
+                    idx = [i for i, s in enumerate(sets) if int(s["region"]) == r]
+                    if not idx:
+                        self._creg.append(None)
+                        continue
+                    rows = np.concatenate([np.arange(self._coff[i], self._coff[i + 1]) for i in idx])
+                    starts = np.concatenate([[0], np.cumsum([self._coff[i + 1] - self._coff[i] for i in idx])[:-1]])
+                    self._creg.append((np.ascontiguousarray(self._cA[rows]), np.ascontiguousarray(self._cb[rows]),
+                                       starts.astype(np.intp)))
         else:
             self._cA = None
         self._nan_u = np.full(self.n_inputs, np.nan)
@@ -306,11 +320,17 @@ class ExplicitTable:
             raise ModelError(f"table metadata lacks {exc} needed to rebuild its QP") from None
         return condense(real, cfg, setpoint=sp, state_constraints=sc)
 
-    def with_certificate(self, kind: str, certified: bool, reason: str, sets: list = (), details: dict | None = None) -> "ExplicitTable":
+    def with_certificate(self, kind: str, certified: bool, reason: str, sets: list = (), details: dict | None = None,
+                         regions: list[int] | None = None) -> "ExplicitTable":
         """A copy with the certificate filled in (the certification code calls this).
 
         ``sets``: the certified set as a union of polytopes (``Polytope`` or (A, b) pairs).
+        ``regions``: for each set, the controller region that contains it (a recursive
+        certificate's pieces carry it); the online check then tests the located region's
+        pieces first (the answer is the same, only faster).
         """
+        if regions is not None and len(regions) != len(sets):
+            raise ModelError(f"regions has {len(regions)} entries for {len(sets)} certified sets")
         if kind not in CERTIFICATE_KINDS:
             raise ModelError(f"certificate kind must be one of {CERTIFICATE_KINDS}, got {kind!r}")
         out = []
@@ -322,6 +342,11 @@ class ExplicitTable:
             if A.shape[1] != self.n_params:
                 raise ModelError(f"certified set has {A.shape[1]} columns, the table has {self.n_params} parameters")
             out.append({"A": A.tolist(), "b": np.ravel(b).tolist()})
+            if regions is not None:
+                r = int(regions[len(out) - 1])
+                if not 0 <= r < self.n_regions:
+                    raise ModelError(f"certified set {len(out) - 1}: region {r} is not a region of the table")
+                out[-1]["region"] = r
         meta = self.metadata
         meta["certificate"] = {
             "kind": kind, "certified": bool(certified), "reason": str(reason), "sets": out,
@@ -392,9 +417,17 @@ class ExplicitTable:
         """Index of the region containing θ, -1 outside X_F (or for non-finite θ)."""
         return self._locate(self._theta(theta), method)
 
-    def _certified(self, th: np.ndarray) -> bool:
+    def _certified(self, th: np.ndarray, region: int = -1) -> bool:
         if self._cA is None:
             return False
+        if self._creg is not None and region >= 0:
+            own = self._creg[region]
+            if own is not None:
+                A, b, starts = own
+                s = A @ th
+                s -= b
+                if (np.maximum.reduceat(s, starts) <= self.point_tol).any():
+                    return True  # else: θ may sit on a boundary and belong to a neighbour's piece
         s = self._cA @ th
         s -= self._cb
         return bool((np.maximum.reduceat(s, self._coff[:-1]) <= self.point_tol).any())
@@ -411,7 +444,7 @@ class ExplicitTable:
         if r < 0:
             return TableResult(self._nan_u.copy(), -1, False)
         u = np.clip(self._F0[r] @ th + self._G0[r], self._u_lo, self._u_hi)
-        return TableResult(u, r, self._certified(th))
+        return TableResult(u, r, self._certified(th, r))
 
     def evaluate_sequence(self, theta, method: str = "vector") -> tuple[np.ndarray, int]:
         """The whole optimal sequence U*(θ) (n_U,) and the region; NaN/-1 outside X_F."""

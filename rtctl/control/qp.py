@@ -12,6 +12,7 @@ Three independent solvers with one result type:
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -72,6 +73,8 @@ class ActiveSetQP:
         self._warm_active: list[int] = []
 
     def solve(self, H: np.ndarray, f: np.ndarray, M: np.ndarray, N: np.ndarray) -> QPResult:
+        if H.shape == (1, 1) and M.shape[0]:
+            return self._solve_scalar(float(H[0, 0]), float(f[0]), M[:, 0], N)
         chol = check_hessian(H)
         Hinv_f = sla.cho_solve(chol, f)
         x_unc = -Hinv_f
@@ -117,6 +120,24 @@ class ActiveSetQP:
             if block >= 0 and np.linalg.matrix_rank(M[W + [block]], tol=1e-10) == len(W) + 1:
                 W.append(block)
         return QPResult(x, QPStatus.MAX_ITER, self.max_iter, np.array(W, dtype=int))
+
+    def _solve_scalar(self, h: float, f: float, m: np.ndarray, n: np.ndarray) -> QPResult:
+        """One variable (EPSAC with Nu = 1): the minimiser of ½hx² + fx on the interval
+        {x | m x <= n} is the unconstrained one clipped to it (remark 5.2.2), exactly."""
+        if not (h > 0 and math.isfinite(h)):
+            check_hessian(np.array([[h]]))
+        up, lo_rows, zero = m > 1e-14, m < -1e-14, np.abs(m) <= 1e-14
+        hi = float(np.min(n[up] / m[up])) if up.any() else math.inf
+        lo = float(np.max(n[lo_rows] / m[lo_rows])) if lo_rows.any() else -math.inf
+        if lo > hi + self.tol * max(1.0, abs(lo), abs(hi)) or np.any(n[zero] < -self.tol):
+            return QPResult(np.full(1, np.nan), QPStatus.INFEASIBLE, 0)
+        x = min(max(-f / h, lo), hi)
+        active = np.zeros(0, dtype=int)
+        if x == hi and up.any():
+            active = np.array([int(np.flatnonzero(up)[np.argmin(n[up] / m[up])])])
+        elif x == lo and lo_rows.any():
+            active = np.array([int(np.flatnonzero(lo_rows)[np.argmax(n[lo_rows] / m[lo_rows])])])
+        return QPResult(np.array([x]), QPStatus.OPTIMAL, 1 if active.size else 0, active)
 
     @staticmethod
     def _independent(M: np.ndarray, W: list[int]) -> list[int]:
