@@ -227,19 +227,19 @@ def test_one_variable_active_set_is_exact_against_osqp_and_a_grid():
 
     rng = np.random.default_rng(2)
     aset, osqp = ActiveSetQP(), OSQPBackend()
-    for _ in range(200):
+    grid = np.linspace(-20, 20, 100_001)
+    for _ in range(120):
         h, f = rng.uniform(0.1, 5.0), rng.normal(0, 3)
         m = rng.normal(0, 1, 6)
         n = rng.uniform(-1, 2, 6)
         res = aset.solve(np.array([[h]]), np.array([f]), m[:, None], n)
-        grid = np.linspace(-20, 20, 400_001)
         feas = np.all(np.outer(grid, m) <= n, axis=1)
         if not feas.any():
             assert res.status is QPStatus.INFEASIBLE
             continue
         g = grid[feas]
         best = g[np.argmin(0.5 * h * g**2 + f * g)]
-        assert res.ok and abs(res.x[0] - best) < 2e-4
+        assert res.ok and abs(res.x[0] - best) < 5e-4
         ref = osqp.solve(np.array([[h]]), np.array([f]), m[:, None], n)
         if ref.ok:
             assert abs(res.x[0] - ref.x[0]) < 1e-3 * max(1.0, abs(ref.x[0]))

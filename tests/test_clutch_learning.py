@@ -109,3 +109,21 @@ def test_both_jerk_estimates_recover_the_bang_bang_jerk_from_noisy_encoder_slip(
     m_on, m_off = np.max(np.abs(j_on[window])), np.max(np.abs(j_off[window]))
     assert 0.9 * J <= m_off <= 1.5 * J
     assert 0.9 * J <= m_on <= 2.5 * J
+
+
+def test_let_delayed_slip_model_is_the_narx_with_the_input_one_sample_later():
+    from pathlib import Path
+
+    from rtctl.control.poly_narx import PolyNARX
+    from rtctl.tasklib.clutch_slip import slip_prediction_model
+
+    narx = PolyNARX.from_json(Path(__file__).resolve().parent.parent / "specs" / "clutch_slip_model.json")
+    model = slip_prediction_model(narx, let_delay=1)
+    rng = np.random.default_rng(4)
+    U = rng.uniform(0.15, 0.25, 12)
+    u_flight, u_past = 0.19, [0.18, 0.2]  # current in flight (computed last release), applied before
+    x0 = np.array([0.9, 0.905, u_flight, *u_past])
+    y_model = model.simulate(0.0, x0, U)
+    # second computation: the NARX driven by the applied currents [u_flight, U[0], U[1], ...]
+    y_ref = narx.simulate([0.9, 0.905], u_past, np.r_[u_flight, U[:-1]])
+    np.testing.assert_allclose(y_model, y_ref, rtol=1e-12, atol=1e-12)
