@@ -66,13 +66,15 @@ def test_runtime_spec_is_the_identified_fill_model_and_the_table_is_that_spec():
 
 
 def _certified_samples(table, n, seed=0):
+    """Uniform samples of the certified set: rejection from the bounding box of X_F."""
     rng = np.random.default_rng(seed)
-    from rtctl.certify.polytope import Polytope
-
-    sets = [Polytope(np.array(s["A"]), np.array(s["b"])) for s in table.certificate["sets"]]
-    vols = np.array([P.volume() for P in sets])
-    pick = rng.choice(len(sets), size=n, p=vols / vols.sum())
-    return np.vstack([sets[i].sample(1, rng) for i in pick])
+    lo, hi = table.feasible_set.bounding_box()
+    out = []
+    while sum(len(o) for o in out) < n:
+        th = lo + (hi - lo) * rng.random((4000, table.n_params))
+        _, _, cert = table.evaluate_batch(th)
+        out.append(th[cert])
+    return np.vstack(out)[:n]
 
 
 def test_fill_table_equals_the_online_epsac_qp_on_the_certified_set():

@@ -84,8 +84,11 @@ def parameter_set(spec: ControllerSpec) -> Polytope:
     ex = spec.explicit
     real = realise(spec.io_model(), disturbance=ex.disturbance)
     cqp = condense(real, spec.epsac_config(), setpoint=None if ex.setpoint_is_parameter else ex.setpoint)
+    # the model output ŷ = y - n ranges over [y_min - n_max, y_max - n_min]: a box of y's own
+    # bounds would cut the closed loop's steady states ŷ = w - n off at the box's faces
+    y_box = (c.y_min - ex.n_max, c.y_max - ex.n_min) if ex.disturbance else (c.y_min, c.y_max)
     lo, hi = state_bounds(
-        real, y=(c.y_min, c.y_max), u=(c.u_min, c.u_max) if "u" in real.blocks else None,
+        real, y=y_box, u=(c.u_min, c.u_max) if "u" in real.blocks else None,
         n=(ex.n_min, ex.n_max) if ex.disturbance else None,
     )
     if ex.disturbance and "e" in real.blocks:
