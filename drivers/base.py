@@ -14,15 +14,26 @@ from typing import Mapping
 
 @dataclass
 class DriverHealth:
-    """Health counters of a driver (stale frames, plant faults, ...)."""
+    """Health counters of a driver (stale frames, plant faults, ...).
+
+    ``counters`` are integer fault/traffic counts (the report prints the non-zero ones);
+    ``details`` is free-form structured data (e.g. per-frame latency of a CAN driver).
+    """
 
     ok: bool = True
     counters: dict = field(default_factory=dict)
     message: str = ""
+    details: dict = field(default_factory=dict)
 
 
 class Driver(ABC):
-    """Moves named signals between the tasks and a plant (in-process or over a bus)."""
+    """Moves named signals between the tasks and a plant (in-process or over a bus).
+
+    ``mode_outputs`` (class or instance attribute): sensors that name a state with an integer
+    value (e.g. a bus-up flag); the recording has an event whenever one changes.
+    """
+
+    mode_outputs: tuple[str, ...] = ()
 
     def __init__(self, name: str, sensors: tuple[str, ...], actuators: tuple[str, ...]):
         self.name = name

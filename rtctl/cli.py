@@ -1,10 +1,12 @@
 """The ``rtctl`` command line.
 
     rtctl validate FILE                 check a scenario (exit 2 with the culprit named)
-    rtctl run [FILE]                    run a scenario (default: the embedded MSD scenario)
-    rtctl report RUN_DIR                print the timing/jitter table of a run
+    rtctl run [FILE]                    run a scenario (default: the CAN rig, rtctl/scenarios/rig.toml)
+    rtctl replay RUN.mcap               show a recording in rerun (--rerun | --rerun-save FILE)
+    rtctl report RUN_DIR                timing/jitter table + plots (--html, --json, --baseline cyclictest)
     rtctl reproduce CASE [--json]       reproduce a thesis result
-    rtctl compile SPEC -o TABLE         explicit PWA table + certificate
+    rtctl compile SPEC -o TABLE [--emit python|c]   explicit PWA table + certificate (+ generated code)
+    rtctl emit TABLE --emit python|c    generated code for a table; --check FILE verifies one
     rtctl certify SPEC                  print a certificate and write its plots
     rtctl bench NAME                    run a benchmark tool (wakeup, preemption, ...)
 
@@ -28,6 +30,10 @@ EXIT_USAGE = 2
 # Keep the imports inside those modules' command functions light (``rtctl --help`` loads them).
 COMMAND_MODULES: tuple[str, ...] = (
     "rtctl.identify_cli",
+    "rtctl.can_cli",
+    "rtctl.emit_cli",
+    "rtctl.campaign.cli",
+    "rtctl.viz.cli",
 )
 
 
@@ -43,21 +49,36 @@ def _cmd_validate(args) -> int:
 
 def _cmd_run(args) -> int:
     from rtctl.run import run_scenario
-    from rtctl.scenario import default_scenario_path, load_scenario
+    from rtctl.scenario import default_run_path, load_scenario
 
-    path = Path(args.file) if args.file else default_scenario_path()
+    from rtctl.viz.cli import live_sinks
+
+    path = Path(args.file) if args.file else default_run_path()
     scen = load_scenario(path)
+    run_dir = _new_run_dir(args.out) if args.out else None
+    sinks = live_sinks(args, recording_name=run_dir.name if run_dir else scen.scenario.name)
     result = run_scenario(
-        scen, clock=args.clock, duration_s=args.duration, output_dir=args.output_dir, progress=_progress(args.quiet)
+        scen, clock=args.clock, duration_s=args.duration, output_dir=args.output_dir, run_dir=run_dir,
+        progress=_progress(args.quiet), sinks=sinks,
     )
     print(result.summary_text())
     return 0 if result.ok else 1
 
 
-def _cmd_report(args) -> int:
-    from rtctl.run import report_text
+def _new_run_dir(path: str) -> Path:
+    """``--out DIR``: a new or empty directory (an existing run is never overwritten)."""
+    d = Path(path)
+    if d.exists() and (not d.is_dir() or any(d.iterdir())):
+        raise ConfigError(f"--out {d}: {'not a directory' if not d.is_dir() else 'the directory is not empty'}; "
+                          "choose a new run directory (runs are never overwritten)")
+    return d
 
-    print(report_text(Path(args.run_dir)))
+
+def _cmd_report(args) -> int:
+    from rtctl.report.report import make_report
+
+    rep = make_report(Path(args.run_dir), html_out=args.html, baseline=args.baseline, baseline_duration_s=args.baseline_duration)
+    print(json.dumps(rep.summary, default=_json_default) if args.json else rep.text)
     return 0
 
 
@@ -85,7 +106,9 @@ def _cmd_reproduce(args) -> int:
 def _cmd_compile(args) -> int:
     from rtctl.certify.cli import compile_spec
 
-    return compile_spec(Path(args.spec), Path(args.output), progress=_progress(args.quiet))
+    from rtctl.emit_cli import emit_options
+
+    return compile_spec(Path(args.spec), Path(args.output), progress=_progress(args.quiet), emit=emit_options(args))
 
 
 def _cmd_certify(args) -> int:
@@ -102,6 +125,13 @@ BENCHES = {
     "nepsac": "tools.bench_nepsac",
     "polytope": "tools.bench_polytope",
     "clutch": "tools.bench_clutch",
+    "recording": "tools.bench_recording",
+    "hydrostat": "tools.bench_hydrostat",
+    "can": "tools.measure_can",
+    "can-lockstep": "tools.compare_can_lockstep",
+    "qp": "tools.bench_qp",
+    "epsac": "tools.bench_epsac",
+    "campaign": "tools.bench_campaign",
 }
 
 
@@ -142,6 +172,12 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"rtctl: error: {message}\n")
 
 
+def _add_live_arguments(parser) -> None:
+    from rtctl.viz.cli import add_live_arguments
+
+    add_live_arguments(parser)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="rtctl", description="Real-time predictive control runtime (see README.md).")
     sub = p.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
@@ -150,16 +186,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("file")
     s.set_defaults(fn=_cmd_validate)
 
-    s = sub.add_parser("run", help="run a scenario (default: embedded MSD/EPSAC scenario)")
+    s = sub.add_parser("run", help="run a scenario (default: the CAN rig: plant ECU processes on a local bus)")
     s.add_argument("file", nargs="?")
     s.add_argument("--clock", choices=["real", "sim"], help="override the scenario's clock")
     s.add_argument("--duration", type=float, help="override duration [s]")
-    s.add_argument("--output-dir", help="override the output directory")
+    s.add_argument("--output-dir", help="override the output directory (the run goes to a timestamped folder in it)")
+    s.add_argument("--out", metavar="DIR", help="the run directory itself (new or empty); default: <output-dir>/<name>-<time>")
+    _add_live_arguments(s)
     s.add_argument("-q", "--quiet", action="store_true")
     s.set_defaults(fn=_cmd_run)
 
-    s = sub.add_parser("report", help="print the timing/jitter table of a run directory")
+    s = sub.add_parser("report", help="timing/jitter table, plots (RUN_DIR/report/) and HTML of a run directory")
     s.add_argument("run_dir")
+    s.add_argument("--html", action="store_true", help="also write RUN_DIR/report/report.html (self-contained)")
+    s.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    s.add_argument("--baseline", choices=["cyclictest"], help="measure cyclictest at the run's period and priority")
+    s.add_argument("--baseline-duration", type=float, metavar="S", help="seconds of cyclictest (default: the run's, at most 60)")
     s.set_defaults(fn=_cmd_report)
 
     s = sub.add_parser("reproduce", help="reproduce a thesis result")
@@ -173,6 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("spec")
     s.add_argument("-o", "--output", required=True)
     s.add_argument("-q", "--quiet", action="store_true")
+    from rtctl.emit_cli import add_emit_arguments
+
+    add_emit_arguments(s, required=False)
     s.set_defaults(fn=_cmd_compile)
 
     s = sub.add_parser("certify", help="print the certificate of a spec and write its plots")

@@ -10,31 +10,65 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
 from rtctl.runtime.recorder import load_run
+from rtctl.runtime.recording import RecordingSink
 from rtctl.runtime.scheduler import RateGroup, RunResult, Scheduler, SchedulerConfig
 from rtctl.runtime.timing import format_table
-from rtctl.scenario import Scenario, build_driver, build_task
+from rtctl.scenario import CanBinding, Scenario, build_driver, build_task
 
 
-def build_groups(scen: Scenario) -> list[RateGroup]:
-    """One rate group per period, named ``g<period>ms``, drivers before tasks."""
+def build_groups(scen: Scenario, can: CanBinding | None = None, process: str = "main") -> list[RateGroup]:
+    """One rate group per period, named ``g<period>ms``, drivers before tasks.
+
+    ``can``: how the CAN plants' drivers reach their ECUs (from :class:`~rtctl.can_rig.CanRig`).
+    ``process``: with ``[[node]]`` sections, the process whose tasks and CAN drivers to build
+    ("main": the supervisor's; or a node's name), see :mod:`rtctl.can_nodes`.
+    """
     by_ticks: dict[int, dict] = {}
-    for ps in scen.plants:
-        k = scen.period_ticks(ps.period_ms)
-        by_ticks.setdefault(k, {"drivers": [], "tasks": [], "ms": ps.period_ms})["drivers"].append(build_driver(ps))
-    for cfg in scen.tasks:
-        k = scen.period_ticks(cfg.period_ms)
-        by_ticks.setdefault(k, {"drivers": [], "tasks": [], "ms": cfg.period_ms})["tasks"].append(build_task(cfg))
+
+    def add(period_ms: float, kind: str, obj) -> None:
+        k = scen.period_ticks(period_ms)
+        by_ticks.setdefault(k, {"drivers": [], "tasks": [], "ms": period_ms})[kind].append(obj)
+
+    if scen.nodes:
+        from rtctl.can_nodes import build_can_driver, plan_processes
+
+        plan = plan_processes(scen)
+        binding = can or CanBinding()
+        if process == "main":
+            for ps in scen.plants:
+                if ps.driver != "can":
+                    add(ps.period_ms, "drivers", build_driver(ps))
+        for spec in plan.drivers[process]:
+            add(spec.period_ms, "drivers", build_can_driver(spec, binding))
+        cfgs = [cfg for cfg in scen.tasks if plan.task_process[cfg.name] == process]
+    else:
+        can_index = {ps.name: i for i, ps in enumerate(scen.can_plants)}
+        for ps in scen.plants:
+            add(ps.period_ms, "drivers", build_driver(ps, can, can_index.get(ps.name, 0)))
+        cfgs = list(scen.tasks)
+    quantise = None
+    if scen.quantised_outputs:
+        from rtctl.can_nodes import exchange_frames, quantise_outputs
+
+        quantise = exchange_frames()
+    for cfg in cfgs:
+        task = build_task(cfg)
+        if quantise is not None and cfg.name in scen.quantised_outputs:
+            task = quantise_outputs(task, scen.quantised_outputs[cfg.name], quantise)
+        add(cfg.period_ms, "tasks", task)
     groups = []
     for k in sorted(by_ticks):
         g = by_ticks[k]
         name = f"g{g['ms']:g}ms".replace(".", "p")
+        if process != "main":
+            name = f"{process}-{name}"  # a node's groups (process names, reports)
         groups.append(RateGroup(name=name, period_ticks=k, tasks=g["tasks"], drivers=g["drivers"]))
     return groups
 
@@ -77,24 +111,57 @@ def run_scenario(
     output_dir: str | None = None,
     run_dir: Path | None = None,
     progress: Callable[[str], None] = lambda msg: None,
+    sinks: Sequence[RecordingSink] = (),
 ) -> ScenarioRun:
+    """Run ``scen``; ``run_dir`` (default: a timestamped folder under the output directory)
+    gets the run directory and ``run.mcap``; ``sinks`` get the recording live too."""
     sc = scen.scenario
     clock = clock or sc.clock
     duration = duration_s if duration_s is not None else sc.duration_s
     if run_dir is None:
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
         run_dir = Path(output_dir or sc.output_dir) / f"{sc.name}-{stamp}"
-    groups = build_groups(scen)
-    selects = build_selects(scen, groups)
     config = SchedulerConfig(duration_s=duration, tick_ns=sc.tick_ns, clock=clock, spin_ns=round(sc.spin_us * 1e3))
-    progress(
-        f"running '{sc.name}' for {duration:g} s on the {clock} clock: "
-        + ", ".join(f"{g.name} ({len(g.drivers)} driver(s), {len(g.tasks)} task(s))" for g in groups)
-    )
-    result = Scheduler(config, groups, selects).run(run_dir)
-    (Path(result.run_dir) / "scenario.json").write_text(json.dumps({"file": scen.file, "name": sc.name}, indent=2))
+    run_dir = Path(run_dir)
+    if scen.can_plants:
+        from rtctl.can_rig import CanRig
+
+        with CanRig(scen, clock=clock, run_dir=run_dir, progress=progress, duration_s=duration) as rig:
+            groups = build_groups(scen, rig.binding)
+            rig.run_starts()
+            result = _run_groups(scen, config, groups, run_dir, progress, clock, duration, sinks, on_ready=rig.on_ready)
+            rig.run_finished(result.status)
+    else:
+        result = _run_groups(scen, config, build_groups(scen), run_dir, progress, clock, duration, sinks)
     progress(f"run directory: {result.run_dir}")
     return ScenarioRun(scen, result)
+
+
+def _run_groups(scen: Scenario, config: SchedulerConfig, groups, run_dir: Path, progress, clock: str, duration: float,
+                sinks: Sequence[RecordingSink] = (), on_ready=None) -> RunResult:
+    progress(
+        f"running '{scen.scenario.name}' for {duration:g} s on the {clock} clock: "
+        + ", ".join(f"{g.name} ({len(g.drivers)} driver(s), {len(g.tasks)} task(s))" for g in groups)
+    )
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "scenario.json").write_text(json.dumps({"file": scen.file, "name": scen.scenario.name}, indent=2))
+    selects = build_selects(scen, groups)
+    return Scheduler(config, groups, selects).run(run_dir, sinks=sinks, metadata={"scenario": scenario_metadata(scen)},
+                                                  on_ready=on_ready)
+
+
+def scenario_metadata(scen: Scenario) -> dict:
+    """What the recording keeps about the scenario: file, name, description and its text."""
+    try:
+        text = Path(scen.file).read_text()
+    except OSError:
+        text = None
+    sc = scen.scenario
+    return {
+        "file": str(scen.file), "name": sc.name, "description": sc.description, "toml": text,
+        "config": {"scenario": asdict(sc), "plants": [asdict(p) for p in scen.plants], "tasks": [asdict(t) for t in scen.tasks],
+                   "selects": [asdict(s) for s in scen.selects]},
+    }
 
 
 def _constraint_lines(run) -> list[str]:
@@ -145,4 +212,7 @@ def report_text(run_dir: Path) -> str:
     from rtctl.clutch_metrics import engagement_lines
 
     out.extend(engagement_lines(run))
+    from rtctl.can_report import can_report_lines
+
+    out.extend(can_report_lines(run))
     return "\n".join(out)

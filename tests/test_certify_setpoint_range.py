@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from rtctl.certify import polytope as pm
 from rtctl.certify.pipeline import certify
-from rtctl.certify.polytope import Polytope
 from rtctl.certify.recursive import closed_loop_dynamics
 from rtctl.certify.spec import load_spec
 from rtctl.control.realisation import realise
 from rtctl.errors import ModelError
+from rtctl.geometry import lp as glp
+from rtctl.geometry import Polytope
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = np.load(Path(__file__).resolve().parent / "data" / "degenerate_polytopes.npz")
@@ -92,7 +92,7 @@ def test_degenerate_chebyshev_lp_is_solved_when_presolve_gives_up():
     # a Chebyshev-ball LP of a flat region-difference piece (u(t-1) pinned at 0.8 A) from
     # algorithm 6 on the clutch fill table; HiGHS with presolve reported status 4 on it
     c, A, b = DATA["cheb_c"], DATA["cheb_A"], DATA["cheb_b"]
-    res = pm._lp(c, A, b)
+    res = glp.solve_lp(c, A, b)
     ref = linprog(c, A_ub=A, b_ub=b, bounds=(None, None), method="highs-ipm")
     assert res.status == "optimal" and ref.status == 0
     assert abs(res.fun - ref.fun) < 1e-7
@@ -101,7 +101,7 @@ def test_degenerate_chebyshev_lp_is_solved_when_presolve_gives_up():
 
 def test_lp_retries_without_presolve_on_numerical_difficulties(monkeypatch):
     calls = []
-    real_linprog = pm.linprog
+    real_linprog = glp.linprog
 
     def flaky(*args, method, options, **kw):
         calls.append((method, options["presolve"]))
@@ -111,9 +111,9 @@ def test_lp_retries_without_presolve_on_numerical_difficulties(monkeypatch):
             return R()
         return real_linprog(*args, method=method, options=options, **kw)
 
-    monkeypatch.setattr(pm, "linprog", flaky)
-    monkeypatch.setattr(pm, "_lp_cdd_certified", lambda *a: None)
-    res = pm._lp(np.array([1.0, 1.0]), np.array([[-1.0, 0.0], [0.0, -1.0]]), np.array([-1.0, -2.0]))
+    monkeypatch.setattr(glp, "linprog", flaky)
+    monkeypatch.setattr(glp, "_lp_cdd_certified", lambda *a: None)
+    res = glp.solve_lp(np.array([1.0, 1.0]), np.array([[-1.0, 0.0], [0.0, -1.0]]), np.array([-1.0, -2.0]))
     assert res.status == "optimal" and abs(res.fun - 3.0) < 1e-9
     assert calls[0] == ("highs", True) and calls[1][1] is False
 

@@ -18,6 +18,8 @@ CASES: dict[str, str] = {
     "nepsac-flight": "rtctl.reproduce.nepsac_flight",
     "relay-pid-msd2": "rtctl.reproduce.relay_pid_msd2",
     "clutch-2l": "rtctl.reproduce.clutch_2l",
+    "hydrostat-openloop": "rtctl.reproduce.hydrostat_openloop",
+    "hydrostat-dnmpc": "rtctl.reproduce.hydrostat_dnmpc",
 }
 
 

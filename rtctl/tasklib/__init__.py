@@ -16,6 +16,17 @@ from rtctl.tasklib.clutch_sequencer import ClutchSequencerConfig, build_sequence
 from rtctl.tasklib.clutch_slip import ClutchSlipConfig, build_slip
 from rtctl.tasklib.epsac_task import EPSACTaskConfig, build_epsac
 from rtctl.tasklib.learning_supervisor import LearningSupervisorConfig, build_supervisor
+from rtctl.tasklib.hydrostat_tasks import (
+    HydroCNMPCConfig,
+    HydroDNMPCAgentConfig,
+    HydroDNMPCConfig,
+    HydroPIDConfig,
+    build_cnmpc,
+    build_dnmpc,
+    build_dnmpc_agent,
+    build_pid,
+)
+from rtctl.tasklib.link import LinkConfig, build_link
 from rtctl.tasklib.profile import ProfileConfig, build_profile
 
 
@@ -34,4 +45,10 @@ TASK_TYPES: dict[str, TaskType] = {
     "clutch_slip": TaskType(ClutchSlipConfig, build_slip, "wet-clutch slip: NEPSAC on the identified slip model (5.7.3)"),
     "clutch_sequencer": TaskType(ClutchSequencerConfig, build_sequencer, "wet-clutch engagement phases, detection, record (5.7.2)"),
     "learning_supervisor": TaskType(LearningSupervisorConfig, build_supervisor, "learning laws between engagements (alg. 8)"),
+    "link": TaskType(LinkConfig, build_link, "signal link (transport stand-in) with optional drop windows"),
+    "hydro_dnmpc_agent": TaskType(HydroDNMPCAgentConfig, build_dnmpc_agent,
+                                  "one hydrostat DNMPC agent of algorithm 9 (+ its distributed RLS)"),
+    "hydro_dnmpc": TaskType(HydroDNMPCConfig, build_dnmpc, "both hydrostat DNMPC agents in one task (sweeps: lemma 6.2.1)"),
+    "hydro_cnmpc": TaskType(HydroCNMPCConfig, build_cnmpc, "centralised multivariable NEPSAC baseline (hydrostat)"),
+    "hydro_pid": TaskType(HydroPIDConfig, build_pid, "sum/ratio decoupled PID pair (6.28-6.31, hydrostat)"),
 }
