@@ -45,9 +45,13 @@ def _rtctl(*args):
 
 @pytest.fixture(scope="module")
 def clutch():
-    """The certified clutch-fill table of specs/clutch_fill.toml, its plan and generated code."""
+    """The certified clutch-fill table of specs/clutch_fill.toml at the fixed set-point 5 bar (the
+    9-region, 4-parameter problem of the hot-path issue), its plan and generated code. With the
+    set-point as a parameter over [2, 12] bar the recursive certificate has hundreds of pieces
+    and the generated code exceeds the default size budget (the fill task then falls back to the generic evaluator)."""
     spec = load_spec(ROOT / "specs" / "clutch_fill.toml")
-    spec = replace(spec, certificate=replace(spec.certificate, kind="recursive"))  # the persistent test fails anyway
+    spec = replace(spec, explicit=replace(spec.explicit, setpoint=5.0, setpoint_min=None, setpoint_max=None),
+                   certificate=replace(spec.certificate, kind="recursive"))  # the persistent test fails anyway
     table = certify(spec, want_table=True, progress=lambda m: None).table
     assert table.certificate["certified"] and len(table.certificate["sets"]) > 10
     plan = plan_table(table)
