@@ -124,6 +124,7 @@ BENCHES = {
     "pampc": "tools.bench_pampc",
     "nepsac": "tools.bench_nepsac",
     "polytope": "tools.bench_polytope",
+    "clutch": "tools.bench_clutch",
     "recording": "tools.bench_recording",
     "hydrostat": "tools.bench_hydrostat",
     "can": "tools.measure_can",

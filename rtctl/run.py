@@ -73,6 +73,23 @@ def build_groups(scen: Scenario, can: CanBinding | None = None, process: str = "
     return groups
 
 
+def build_selects(scen: Scenario, groups: list[RateGroup]):
+    """The scenario's [[select]] declarations, each bound to its rate group by period."""
+    by_ticks = {g.period_ticks: g.name for g in groups}
+    out = []
+    for sel in scen.selects:
+        group = None
+        if sel.period_ms is not None:
+            k = scen.period_ticks(sel.period_ms)
+            if k not in by_ticks:
+                from rtctl.errors import ConfigError
+
+                raise ConfigError(f"no rate group runs at period_ms = {sel.period_ms}", file=scen.file, key="select.period_ms")
+            group = by_ticks[k]
+        out.append(sel.to_select(group))
+    return out
+
+
 @dataclass
 class ScenarioRun:
     scenario: Scenario
@@ -128,8 +145,9 @@ def _run_groups(scen: Scenario, config: SchedulerConfig, groups, run_dir: Path, 
     )
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "scenario.json").write_text(json.dumps({"file": scen.file, "name": scen.scenario.name}, indent=2))
-    return Scheduler(config, groups).run(run_dir, sinks=sinks, metadata={"scenario": scenario_metadata(scen)},
-                                         on_ready=on_ready)
+    selects = build_selects(scen, groups)
+    return Scheduler(config, groups, selects).run(run_dir, sinks=sinks, metadata={"scenario": scenario_metadata(scen)},
+                                                  on_ready=on_ready)
 
 
 def scenario_metadata(scen: Scenario) -> dict:
@@ -141,7 +159,8 @@ def scenario_metadata(scen: Scenario) -> dict:
     sc = scen.scenario
     return {
         "file": str(scen.file), "name": sc.name, "description": sc.description, "toml": text,
-        "config": {"scenario": asdict(sc), "plants": [asdict(p) for p in scen.plants], "tasks": [asdict(t) for t in scen.tasks]},
+        "config": {"scenario": asdict(sc), "plants": [asdict(p) for p in scen.plants], "tasks": [asdict(t) for t in scen.tasks],
+                   "selects": [asdict(s) for s in scen.selects]},
     }
 
 
@@ -190,6 +209,9 @@ def report_text(run_dir: Path) -> str:
         if nz:
             out.append(f"  driver {drv}: " + ", ".join(f"{k}={v}" for k, v in nz.items()))
     out.extend(_constraint_lines(run))
+    from rtctl.clutch_metrics import engagement_lines
+
+    out.extend(engagement_lines(run))
     from rtctl.can_report import can_report_lines
 
     out.extend(can_report_lines(run))

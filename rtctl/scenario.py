@@ -6,6 +6,10 @@
                  params = {...}, held_inputs = {signal = value}, [[plant.sensor_faults]],
                  dbc_quantise (inprocess), [[plant.can_faults]] and ecu_phase_ms (can)
     [[task]]     name, type (see rtctl.tasklib), period_ms, type-specific keys
+    [[select]]   signal, mode, default, producers = [{mode = 1, task = "..."}, ...],
+                 period_ms (optional: the selecting rate group; default the fastest consumer)
+                 — one signal driven by different tasks in different modes
+                 (``rtctl.runtime.scheduler.SignalSelect``; every switch is recorded)
     [[node]]     name, tasks, phase_ms: tasks that run as a separate process on the CAN bus
 
 ``load_scenario(path)`` parses and validates everything that can be checked before a run
@@ -62,6 +66,11 @@ class SensorFaultConfig:
     t_s: float
     duration_s: float
     value: float = math.nan
+    kind: str = "value"  # "value": inject `value`; "freeze": hold the last reading
+
+    def __post_init__(self):
+        if self.kind not in ("value", "freeze"):
+            raise ValueError(f"kind must be 'value' or 'freeze', got {self.kind!r}")
 
 
 @dataclass(frozen=True)
@@ -176,6 +185,36 @@ class CanSection:
         return self.mode or ("lockstep" if clock == "sim" else "free")
 
 
+@dataclass(frozen=True)
+class SelectProducer:
+    mode: int
+    task: str
+
+
+@dataclass(frozen=True)
+class SelectSection:
+    """[[select]]: ``signal`` comes from the task named for the current value of ``mode``,
+    ``default`` for any other mode value."""
+
+    signal: str
+    mode: str
+    producers: list[SelectProducer]
+    default: float
+    period_ms: float | None = None
+
+    def __post_init__(self):
+        if not self.producers:
+            raise ValueError("producers must name at least one {mode = ..., task = ...}")
+        modes = [p.mode for p in self.producers]
+        if len(set(modes)) != len(modes):
+            raise ValueError(f"mode values must be unique, got {modes}")
+
+    def to_select(self, group: str | None):
+        from rtctl.runtime.scheduler import SignalSelect
+
+        return SignalSelect(self.signal, self.mode, {p.mode: p.task for p in self.producers}, self.default, group)
+
+
 @dataclass
 class Scenario:
     """A validated scenario. ``tasks``/``plants`` hold the typed configs, not live objects."""
@@ -187,6 +226,7 @@ class Scenario:
     can: CanSection | None = None
     nodes: list[Any] = field(default_factory=list)  # rtctl.can_nodes.NodeSection
     quantised_outputs: dict[str, list[str]] = field(default_factory=dict)  # task -> outputs published through their frame
+    selects: list[SelectSection] = field(default_factory=list)
 
     @property
     def can_plants(self) -> list[PlantSection]:
@@ -203,8 +243,13 @@ def period_to_ticks(period_ms: float, tick_ms: float) -> int:
     return k
 
 
+def scenario_path(name: str) -> Path:
+    """A scenario shipped with rtctl (rtctl/scenarios/<name>)."""
+    return Path(str(resources.files("rtctl") / "scenarios" / name))
+
+
 def default_scenario_path() -> Path:
-    return Path(str(resources.files("rtctl") / "scenarios" / DEFAULT_SCENARIO))
+    return scenario_path(DEFAULT_SCENARIO)
 
 
 def default_run_path() -> Path:
@@ -218,9 +263,9 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def parse_scenario(data: dict, file: str) -> Scenario:
-    unknown = [k for k in data if k not in ("scenario", "can", "plant", "task", "node")]
+    unknown = [k for k in data if k not in ("scenario", "can", "plant", "task", "node", "select")]
     if unknown:
-        raise ConfigError("unknown top-level key (known: scenario, can, plant, task, node)", file=file, key=unknown[0])
+        raise ConfigError("unknown top-level key (known: scenario, can, plant, task, node, select)", file=file, key=unknown[0])
     if "scenario" not in data:
         raise ConfigError("missing [scenario] table", file=file, key="scenario")
     sc = parse_section(ScenarioSection, data["scenario"], file=file, key="scenario")
@@ -259,6 +304,16 @@ def parse_scenario(data: dict, file: str) -> Scenario:
         cfg = parse_section(TASK_TYPES[ttype].config_cls, t, file=file, key=key)
         _check_period(cfg.period_ms, sc, file, f"{key}.period_ms")
         tasks.append(cfg)
+    selects_raw = data.get("select", [])
+    if not isinstance(selects_raw, list):
+        raise ConfigError("select must be an array of tables ([[select]])", file=file, key="select")
+    selects = []
+    for i, t in enumerate(selects_raw):
+        key = f"select[{i}]"
+        sel = parse_section(SelectSection, t, file=file, key=key)
+        if sel.period_ms is not None:
+            _check_period(sel.period_ms, sc, file, f"{key}.period_ms")
+        selects.append(sel)
     from rtctl.can_nodes import NodeSection
 
     nodes_raw = data.get("node", [])
@@ -267,7 +322,7 @@ def parse_scenario(data: dict, file: str) -> Scenario:
     nodes = [parse_section(NodeSection, n, file=file, key=f"node[{i}]") for i, n in enumerate(nodes_raw)]
     if len({n.name for n in nodes}) != len(nodes):
         raise ConfigError("node names must be unique", file=file, key="node")
-    scen = Scenario(file, sc, plants, tasks, can=can, nodes=nodes)
+    scen = Scenario(file, sc, plants, tasks, can=can, nodes=nodes, selects=selects)
     _check_names_and_signals(scen)
     if nodes:
         from rtctl.can_nodes import plan_processes
@@ -326,7 +381,7 @@ def build_driver(ps: PlantSection, can: CanBinding | None = None, ecu_index: int
         return CanDriver(ps.name, frames, sensors=sensors, actuators=actuators, period_s=ps.period_ms * 1e-3,
                          bus=can.bus, held_inputs=held, mode=can.mode, ecu_index=ecu_index,
                          startup_timeout_s=can.startup_timeout_s, lockstep_timeout_s=can.lockstep_timeout_s)
-    faults = [SensorFault(f.signal, f.t_s, f.duration_s, f.value) for f in ps.sensor_faults]
+    faults = [SensorFault(f.signal, f.t_s, f.duration_s, f.value, f.kind) for f in ps.sensor_faults]
     frames = plant_frames_of(ps, plant) if ps.dbc_quantise else None
     return InProcessPlantDriver(ps.name, plant, ps.period_ms * 1e-3, held_inputs=ps.held_inputs, sensor_faults=faults,
                                 frames=frames)
@@ -341,6 +396,17 @@ def _check_names_and_signals(scen: Scenario) -> None:
     names: dict[str, str] = {}
     producers: dict[str, str] = {}
     consumers: list[tuple[str, str, str]] = []
+    selected: dict[str, tuple[SelectSection, str]] = {}
+    for i, sel in enumerate(scen.selects):
+        key = f"select[{i}]"
+        try:
+            sel.to_select(None)
+        except ValueError as exc:
+            raise ConfigError(str(exc), file=file, key=key) from None
+        if sel.signal in selected:
+            raise ConfigError(f"signal '{sel.signal}' is selected twice", file=file, key=f"{key}.signal")
+        selected[sel.signal] = (sel, key)
+    task_outputs: dict[str, tuple[str, ...]] = {}
     for i, ps in enumerate(scen.plants):
         key = f"plant[{i}]"
         if ps.name in names:
@@ -388,12 +454,30 @@ def _check_names_and_signals(scen: Scenario) -> None:
             task = build_task(cfg)
         except ValueError as exc:
             raise ConfigError(str(exc), file=file, key=key) from None
+        task_outputs[cfg.name] = task.outputs
         for s in task.outputs:
+            if s in selected:
+                sel, skey = selected[s]
+                if cfg.name not in {p.task for p in sel.producers}:
+                    raise ConfigError(
+                        f"signal '{s}' is selected by mode, but task '{cfg.name}' that produces it is not among "
+                        f"its producers ({', '.join(p.task for p in sel.producers)})", file=file, key=key,
+                    )
+                producers[s] = f"selection {skey}"
+                continue
             if s in producers:
-                raise ConfigError(f"signal '{s}' is produced twice ({producers[s]} and task '{cfg.name}')", file=file, key=key)
+                hint = " (declare a [[select]] to drive one signal from several tasks by mode)"
+                raise ConfigError(f"signal '{s}' is produced twice ({producers[s]} and task '{cfg.name}'){hint}", file=file, key=key)
             producers[s] = f"task '{cfg.name}'"
         for s in task.inputs:
             consumers.append((s, f"task '{cfg.name}'", key))
+    for sig, (sel, key) in selected.items():
+        for j, p in enumerate(sel.producers):
+            if p.task not in task_outputs:
+                raise ConfigError(f"producer task '{p.task}' is not defined", file=file, key=f"{key}.producers[{j}].task")
+            if sig not in task_outputs[p.task]:
+                raise ConfigError(f"task '{p.task}' does not output '{sig}'", file=file, key=f"{key}.producers[{j}].task")
+        consumers.append((sel.mode, f"selection of '{sig}'", f"{key}.mode"))
     for s, who, key in consumers:
         parse_signal(s)
         if s not in producers:

@@ -19,6 +19,7 @@ whose matrices are constant, as EPSAC's are. ``make_backend(name)`` builds one b
 from __future__ import annotations
 
 import enum
+import math
 
 import numpy as np
 import scipy.linalg as sla
@@ -158,6 +159,7 @@ class ActiveSetQP:
     def prepare(self, H: np.ndarray, M: np.ndarray) -> None:
         """Factorise H and form H^-1 M' once for constant matrices (not real-time safe)."""
         self._chol = check_hessian(H)
+        self._h11 = float(H[0, 0]) if H.shape == (1, 1) else None
         self._rows = DataRows(np.array(M, dtype=float).reshape(-1, H.shape[0]))
         self._M = self._rows.M
         self._Hinv_Mt = sla.cho_solve(self._chol, self._M.T) if self._M.shape[0] else None
@@ -170,6 +172,8 @@ class ActiveSetQP:
         if rows.violated(N):
             return QPResult(np.full(M.shape[1], np.nan), QPStatus.INFEASIBLE, 0)
         N = rows.reduce(N)
+        if self._h11 is not None and M.shape[0]:
+            return self._solve_scalar(self._h11, float(f[0]), M[:, 0], N, rows)
         Hinv_f = sla.cho_solve(chol, f)
         x_unc = -Hinv_f
         if M.shape[0] == 0 or np.all(M @ x_unc <= N + self.tol):
@@ -215,6 +219,29 @@ class ActiveSetQP:
             if block >= 0 and np.linalg.matrix_rank(M[W + [block]], tol=1e-10) == len(W) + 1:
                 W.append(block)
         return QPResult(x, QPStatus.MAX_ITER, self.max_iter, rows.active(W))
+
+    def _solve_scalar(self, h: float, f: float, m: np.ndarray, n: np.ndarray, rows: DataRows) -> QPResult:
+        """One variable (EPSAC with Nu = 1): the minimiser of ½hx² + fx on the interval
+        {x | m x <= n} is the unconstrained one clipped to it (remark 5.2.2), exactly; the
+        active row's multiplier from stationarity h x + f + λ m = 0."""
+        up, lo_rows = m > 1e-14, m < -1e-14
+        hi = float(np.min(n[up] / m[up])) if up.any() else math.inf
+        lo = float(np.max(n[lo_rows] / m[lo_rows])) if lo_rows.any() else -math.inf
+        if lo > hi + self.tol * max(1.0, abs(lo), abs(hi)):
+            return QPResult(np.full(1, np.nan), QPStatus.INFEASIBLE, 0)
+        x = min(max(-f / h, lo), hi)
+        lam = np.zeros(m.shape[0])
+        if x == hi and up.any():
+            i = int(np.flatnonzero(up)[np.argmin(n[up] / m[up])])
+        elif x == lo and lo_rows.any():
+            i = int(np.flatnonzero(lo_rows)[np.argmax(n[lo_rows] / m[lo_rows])])
+        else:
+            i = -1
+        if i >= 0:
+            lam[i] = max(0.0, -(h * x + f) / m[i])
+        W = [i] if i >= 0 else []
+        self._warm, self._warm_active = np.array([x]), W
+        return QPResult(np.array([x]), QPStatus.OPTIMAL, len(W), rows.active(W), rows.expand(lam))
 
     @staticmethod
     def _independent(M: np.ndarray, W: list[int]) -> list[int]:

@@ -11,7 +11,12 @@ from scipy.spatial import QhullError
 
 from rtctl.errors import SolverError
 from rtctl.geometry.lp import chebyshev_lp, implicit_rows
-from rtctl.geometry.representation import cdd_h_to_v, hrep_to_vrep_bounded, is_bounded_fulldim
+from rtctl.geometry.representation import (
+    cdd_h_to_v,
+    hrep_to_vrep_bounded,
+    hrep_to_vrep_preconditioned,
+    is_bounded_fulldim,
+)
 from rtctl.geometry.rows import affine_param, readonly
 
 __all__ = ["Canon", "VRep", "compute_canon", "compute_vrep", "hit_and_run"]
@@ -106,7 +111,10 @@ def compute_vrep(c: Canon, centre: np.ndarray | None, n: int, tol: float) -> VRe
         try:
             Vz, keep = hrep_to_vrep_bounded(c.Az, c.bz, centre, tol)
         except (QhullError, SolverError):
-            Vz, keep = cdd_h_to_v(c.Az, c.bz, tol)[0], None
+            try:
+                Vz, keep = hrep_to_vrep_preconditioned(c.Az, c.bz, tol)
+            except (QhullError, SolverError):
+                Vz, keep = cdd_h_to_v(c.Az, c.bz, tol)[0], None
         return VRep(c.x0 + Vz @ c.N.T, np.zeros((0, n)), np.zeros((0, n)), keep)
     Vz, Rz, Lz = cdd_h_to_v(c.Az, c.bz, tol)
     R = Rz @ c.N.T

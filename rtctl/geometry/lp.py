@@ -40,19 +40,26 @@ def solve_lp(c, A_ub=None, b_ub=None, A_eq=None, b_eq=None, bounds=None) -> LPRe
     quick = _lp_cdd_certified(c, A_ub, b_ub, A_eq, b_eq, bounds)
     if quick is not None:
         return quick
-    res = linprog(
-        c,
-        A_ub=A_ub,
-        b_ub=b_ub,
-        A_eq=A_eq,
-        b_eq=b_eq,
-        bounds=bounds if bounds is not None else (None, None),
-        method="highs",
-        options={
-            "primal_feasibility_tolerance": LP_FEAS_TOL,
-            "dual_feasibility_tolerance": LP_FEAS_TOL,
-        },
-    )
+    # HiGHS' presolve can stop with "numerical difficulties" (status 4) on degenerate LPs
+    # with many near-parallel rows (Chebyshev balls of flat region-difference pieces); the
+    # same LP then solves without presolve, or by the interior-point method.
+    for method, presolve in (("highs", True), ("highs-ds", False), ("highs-ipm", False)):
+        res = linprog(
+            c,
+            A_ub=A_ub,
+            b_ub=b_ub,
+            A_eq=A_eq,
+            b_eq=b_eq,
+            bounds=bounds if bounds is not None else (None, None),
+            method=method,
+            options={
+                "presolve": presolve,
+                "primal_feasibility_tolerance": LP_FEAS_TOL,
+                "dual_feasibility_tolerance": LP_FEAS_TOL,
+            },
+        )
+        if res.status != 4:
+            break
     if res.status == 0:
         return LPResult("optimal", np.asarray(res.x), float(res.fun))
     if res.status == 2:

@@ -43,6 +43,7 @@ from typing import Literal
 
 import cdd
 import numpy as np
+from scipy.spatial import QhullError
 
 from rtctl.errors import SolverError
 from rtctl.geometry.canonical import Canon, VRep, compute_canon, compute_vrep, hit_and_run
@@ -696,8 +697,11 @@ class Polytope:
         if method == "qhull":
             if not c.bounded:
                 raise ValueError("the 'qhull' redundancy method needs a bounded set")
-            keep = self._vrep().keep
-            if keep is None:  # V-rep came from the cddlib fallback
+            try:
+                keep = self._vrep().keep
+            except (QhullError, SolverError):  # no vertex enumeration succeeded: LPs need none
+                keep = None
+            if keep is None:  # V-rep came from the cddlib fallback (or failed)
                 keep = irredundant_lp(c.Az, c.bz, TOL)
         elif method == "lp":
             keep = irredundant_lp(c.Az, c.bz, TOL)

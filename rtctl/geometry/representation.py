@@ -16,7 +16,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError, cKDTree
 
 from rtctl.errors import SolverError
-from rtctl.geometry.lp import dist_to_hull_l1, solve_lp
+from rtctl.geometry.lp import chebyshev_lp, dist_to_hull_l1, solve_lp
 from rtctl.geometry.rows import RANK_TOL, ZERO_ROW, normalize_rows, unique_rows
 
 __all__ = [
@@ -24,6 +24,7 @@ __all__ = [
     "cdd_v_to_h",
     "facet_rows",
     "hrep_to_vrep_bounded",
+    "hrep_to_vrep_preconditioned",
     "hull_volume",
     "irredundant_cdd",
     "irredundant_lp",
@@ -84,6 +85,47 @@ def hrep_to_vrep_bounded(Az, bz, centre, tol):
     # hs.dual_vertices breaks on non-simplicial dual facets (ragged lists): use the facets
     keep = np.unique(np.concatenate([np.asarray(f, dtype=int) for f in hs.dual_facets]))
     return pts, keep
+
+
+def hrep_to_vrep_preconditioned(Az, bz, tol):
+    """Vertices of a thin bounded full-dimensional {z | Az z <= bz} by Qhull after an affine
+    change of coordinates that makes it round.
+
+    Qhull's halfspace intersection works on the dual points a_i / (b_i - a_i c); for a thin
+    set (Chebyshev radius 1e-3 against an extent of 10) they spread over many orders of
+    magnitude and Qhull stops with a wide-merge error, while cddlib's floating-point double
+    description can return an incomplete vertex list. The shape is estimated from the
+    maximisers of LPs in the coordinate directions and a few fixed pseudo-random ones; with
+    z = m + T y (T from their SVD, the thin direction stretched) the set {y | Az T y <= bz -
+    Az m} is well-conditioned, and its vertices map back exactly (an affine bijection).
+    """
+    k = Az.shape[1]
+    dirs = np.vstack([np.eye(k), -np.eye(k), np.random.default_rng(0).standard_normal((4 * k, k))])
+    pts = []
+    for d in dirs:
+        res = solve_lp(-d, Az, bz)
+        if res.status != "optimal":
+            raise SolverError(f"preconditioning LP: {res.status}")
+        pts.append(res.x)
+    P = np.asarray(pts)
+    m = P.mean(axis=0)
+    _, s, Vt = np.linalg.svd(P - m, full_matrices=False)
+    if s[0] <= 0:
+        raise SolverError("preconditioning: the set has no extent")
+    T = Vt.T * np.maximum(s, 1e-9 * s[0])
+    Ay = Az @ T
+    by = bz - Az @ m
+    nrm = np.linalg.norm(Ay, axis=1)
+    Ay, by = Ay / nrm[:, None], by / nrm
+    centre, r = chebyshev_lp(Ay, by)
+    if centre is None or not r > 0:
+        raise SolverError("preconditioning: no interior point")
+    Vy, keep = hrep_to_vrep_bounded(Ay, by, centre, tol * min(1.0, float(np.min(s[s > 0]))))
+    V = m + Vy @ T.T
+    scale = max(1.0, np.abs(V).max(initial=0.0))
+    if np.max(Az @ V.T - bz[:, None], initial=0.0) > tol * scale:
+        raise SolverError("preconditioned vertex enumeration returned points outside the set")
+    return V[unique_rows(V, tol)], keep
 
 
 def cdd_h_to_v(Az, bz, tol):

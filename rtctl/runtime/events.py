@@ -66,7 +66,7 @@ class SignalInfo:
     name: str  # full name with unit, "msd.y[mm]"
     unit: str
     group: str
-    producer_kind: str  # "driver" | "task"
+    producer_kind: str  # "driver" | "task" | "select"
     producer: str
     mode: bool = False
     context: bool = False
@@ -155,9 +155,20 @@ class LogDrain:
 
 
 def build_group_infos(
-    groups: Sequence[Any], produced: Mapping[str, Sequence[str]], tick_ns: int, deadlines: Mapping[str, int]
+    groups: Sequence[Any],
+    produced: Mapping[str, Sequence[str]],
+    tick_ns: int,
+    deadlines: Mapping[str, int],
+    columns: Mapping[tuple[str, str], str] = {},
+    selects: Mapping[str, Sequence[Any]] = {},
 ) -> tuple[dict[str, GroupInfo], dict[str, SignalInfo]]:
-    """Group layouts and signal roles from rate groups (``RateGroup``) and the signal plan."""
+    """Group layouts and signal roles from rate groups (``RateGroup``) and the signal plan.
+
+    ``columns[(task, output)]`` is the column a task output is published under (a producer
+    column of a selected signal) and ``selects[group]`` the selections (``SignalSelect``) a
+    group performs: each selection's source index (``<signal>.source[1]``) is a mode of the
+    group, so every switch of producer is a mode event in the recording.
+    """
     infos: dict[str, GroupInfo] = {}
     signals: dict[str, SignalInfo] = {}
     for g in groups:
@@ -179,12 +190,20 @@ def build_group_infos(
                 bad = [s for s in sigs if s not in t.outputs]
                 if bad:  # checked by Task.__init__ too, but a subclass may set the attribute later
                     raise ValueError(f"task '{t.name}': {kind} names '{bad[0]}', which is not one of its outputs")
+
+            def column(s: str, t=t) -> str:
+                return columns.get((t.name, s), s)
+
             for s in t.outputs:
-                producer[s] = ("task", t.name)
+                producer[column(s)] = ("task", t.name)
             for s in t.mode_outputs:
-                modes[s] = t.name
-            contexts.append(tuple((s, col[s]) for s in t.context_outputs))
-            ctx_all.update(t.context_outputs)
+                modes[column(s)] = t.name
+            contexts.append(tuple((column(s), col[column(s)]) for s in t.context_outputs))
+            ctx_all.update(column(s) for s in t.context_outputs)
+        for sel in selects.get(g.name, ()):
+            producer[sel.signal] = ("select", sel.signal)
+            producer[sel.source_signal] = ("select", sel.signal)
+            modes[sel.source_signal] = f"select {sel.signal}"
         infos[g.name] = GroupInfo(
             name=g.name,
             period_ticks=g.period_ticks,
