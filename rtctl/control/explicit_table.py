@@ -19,6 +19,16 @@ location either by one matrix product over all stacked rows plus a per-region ma
 region hyperplanes (``method="tree"``), then the affine law. A parameter outside X_F (beyond
 ``point_tol``) is reported as infeasible — the table never extrapolates — and every result
 says whether θ lies inside the certified set.
+
+Certified-set answer: for a certificate whose pieces carry the controller region they lie in
+(the recursive certificate, algorithm 6: piece P ⊂ R_r with the closed loop of region r's law
+proved to map P into the certified set), ``evaluate`` answers "θ lies in a piece of the
+region whose law is applied" — the located region's own pieces. That is the statement the
+certificate proves; it differs from the plain union test only for θ within ``point_tol`` of
+a region facet that lies in a neighbour's piece, where it answers "not certified"
+(conservative: never certified where the union test says no). Without regions on the pieces
+(persistent certificates) the answer is the union test. ``in_certified(θ)`` is always the
+union test.
 """
 
 from __future__ import annotations
@@ -233,7 +243,7 @@ class ExplicitTable:
             self._coff = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
             if all("region" in s for s in sets):
                 # pieces of a recursive certificate lie in the controller region they came
-                # from: the online check first looks at the pieces of the located region
+                # from: the online check tests the pieces of the located region
                 self._creg = []
                 for r in range(self.n_regions):
                     idx = [i for i, s in enumerate(sets) if int(s["region"]) == r]
@@ -326,8 +336,8 @@ class ExplicitTable:
 
         ``sets``: the certified set as a union of polytopes (``Polytope`` or (A, b) pairs).
         ``regions``: for each set, the controller region that contains it (a recursive
-        certificate's pieces carry it); the online check then tests the located region's
-        pieces first (the answer is the same, only faster).
+        certificate's pieces carry it); the online check then tests only the located
+        region's pieces (see the module docstring).
         """
         if regions is not None and len(regions) != len(sets):
             raise ModelError(f"regions has {len(regions)} entries for {len(sets)} certified sets")
@@ -422,12 +432,12 @@ class ExplicitTable:
             return False
         if self._creg is not None and region >= 0:
             own = self._creg[region]
-            if own is not None:
-                A, b, starts = own
-                s = A @ th
-                s -= b
-                if (np.maximum.reduceat(s, starts) <= self.point_tol).any():
-                    return True  # else: θ may sit on a boundary and belong to a neighbour's piece
+            if own is None:
+                return False
+            A, b, starts = own
+            s = A @ th
+            s -= b
+            return bool((np.maximum.reduceat(s, starts) <= self.point_tol).any())
         s = self._cA @ th
         s -= self._cb
         return bool((np.maximum.reduceat(s, self._coff[:-1]) <= self.point_tol).any())
@@ -436,6 +446,18 @@ class ExplicitTable:
         """Whether θ lies in the certified set (False when nothing is certified)."""
         th = self._theta(theta)
         return bool(np.isfinite(th).all()) and self._certified(th)
+
+    def certified_in_region(self, theta, region: int) -> bool:
+        """The certified-set answer of ``evaluate`` for θ located in ``region`` (its own
+        pieces for a per-region certificate, else the union test). Real-time safe; the
+        generated Python calls it for pieces it does not carry as code."""
+        th = self._theta(theta)
+        return region >= 0 and bool(np.isfinite(th).all()) and self._certified(th, region)
+
+    @property
+    def per_region_certificate(self) -> bool:
+        """Every certified piece carries the controller region it lies in."""
+        return self._creg is not None
 
     def evaluate(self, theta, method: str = "vector") -> TableResult:
         """u(t) = F_r θ + G_r for the region r containing θ; outside X_F: (NaN, -1, False)."""
@@ -489,7 +511,16 @@ class ExplicitTable:
             r = reg[inside]
             u[inside] = np.clip(np.einsum("kij,kj->ki", self._F0[r], T[inside]) + self._G0[r], self._u_lo, self._u_hi)
         cert = np.zeros(k, dtype=bool)
-        if self._cA is not None and inside.any():
+        if self._cA is not None and self._creg is not None:
+            for r in np.unique(reg[inside]):
+                own = self._creg[r]
+                if own is None:
+                    continue
+                A, b, starts = own
+                sel = reg == r
+                S = T[sel] @ A.T - b
+                cert[sel] = np.any(np.maximum.reduceat(S, starts, axis=1) <= self.point_tol, axis=1)
+        elif self._cA is not None and inside.any():
             S = T[inside] @ self._cA.T - self._cb
             cert[inside] = np.any(np.maximum.reduceat(S, self._coff[:-1], axis=1) <= self.point_tol, axis=1)
         return u, reg, cert

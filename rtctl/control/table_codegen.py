@@ -49,7 +49,7 @@ from rtctl.errors import ModelError, RtctlError
 
 PY_FORMAT = "rtctl-table-python"
 C_FORMAT = "rtctl-table-c"
-CODE_VERSION = 1
+CODE_VERSION = 2  # 2: per-region certified pieces; size-limited Python asks the table for the rest
 _BODY_MARK_PY = "# ---- generated code below; CODE_SHA256 covers it ----\n"
 _BODY_MARK_C = "/* ---- generated code below; CODE_SHA256 covers it ---- */\n"
 
@@ -131,17 +131,23 @@ class _Lang:
             return "True" if self.name == "python" else "1"
         return self.AND.join(tests)
 
-    def cert_expr(self, node: CertNode) -> str:
-        """The certified-set decision tree as one lazily evaluated expression."""
+    def cert_expr(self, node: CertNode, keep=None, rest: str = "") -> str:
+        """The certified-set decision tree as one lazily evaluated expression. ``keep(piece)``
+        (Python only) selects the pieces written as code; an "any" leaf that drops some ends
+        with the ``rest`` call (the table's own test), so the answer never changes."""
         f, t = ("False", "True") if self.name == "python" else ("0", "1")
         if node.kind == "true":
             return t
         if node.kind == "false":
             return f
         if node.kind == "any":
-            return "(" + self.OR.join(f"({self.conj(A, b)})" for A, b in node.pieces) + ")"
+            ids = node.ids or [None] * len(node.pieces)
+            terms = [f"({self.conj(A, b)})" for (A, b), pid in zip(node.pieces, ids) if keep is None or keep(pid)]
+            if len(terms) < len(node.pieces):
+                terms.append(rest)
+            return "(" + self.OR.join(terms) + ")"
         test = self.row_test(node.a, node.rhs)
-        left, right = self.cert_expr(node.left), self.cert_expr(node.right)
+        left, right = self.cert_expr(node.left, keep, rest), self.cert_expr(node.right, keep, rest)
         if self.name == "python":
             if left == t and right == f:
                 return f"({test})"
@@ -151,7 +157,7 @@ class _Lang:
         return f"(({test}) ? {left} : {right})"
 
 
-def _lines_law_py(lang: _Lang, plan: TablePlan, rc: RegionCode, r: int, ind: str) -> list[str]:
+def _lines_law_py(lang: _Lang, plan: TablePlan, rc: RegionCode, r: int, ind: str, keep=None) -> list[str]:
     out = []
     names = []
     for i in range(plan.n_inputs):
@@ -168,7 +174,9 @@ def _lines_law_py(lang: _Lang, plan: TablePlan, rc: RegionCode, r: int, ind: str
         if np.isfinite(plan.u_hi):
             out.append(f"{ind}{'elif' if np.isfinite(plan.u_lo) else 'if'} {v} > {lang.lit(plan.u_hi)}:")
             out.append(f"{ind}    {v} = {lang.lit(plan.u_hi)}")
-    out.append(f"{ind}return ({', '.join(names)},), {r}, {lang.cert_expr(rc.cert)}")
+    tv = ", ".join(lang.var(j) for j in range(plan.n_params))
+    cert = lang.cert_expr(rc.cert, keep, f"_REST(({tv},), {r})")
+    out.append(f"{ind}return ({', '.join(names)},), {r}, {cert}")
     return out
 
 
@@ -224,23 +232,58 @@ def _code_hash(body: str) -> str:
 
 
 def python_source(table: ExplicitTable, *, location: str = "auto", budget_kb: float = DEFAULT_BUDGET_KB,
-                  plan: TablePlan | None = None) -> str:
-    """The generated Python module for ``table`` (see the module docstring)."""
+                  plan: TablePlan | None = None, hot_pieces: int | None = None) -> str:
+    """The generated Python module for ``table`` (see the module docstring).
+
+    The certified-set test is written as code for every piece when that fits ``budget_kb``;
+    otherwise for the ``hot_pieces`` best-ranked pieces (``TablePlan.piece_rank``; by default
+    as many as fit), and θ that none of them holds is answered by the table's own test
+    (``ExplicitTable.certified_in_region``, bound by the loader): same answer, numpy cost."""
     plan = plan or plan_table(table, location)
+    n_pieces = int(plan.stats.get("certified_pieces", 0))
+    if hot_pieces is not None or n_pieces == 0 or plan.piece_rank is None:
+        text = _python_text(plan, n_pieces if hot_pieces is None else int(hot_pieces), n_pieces)
+        _check_budget(text, "python", budget_kb, plan)
+        return text
+    text = _python_text(plan, n_pieces, n_pieces)
+    if _fits(text, budget_kb):
+        return text
+    lo, hi = 0, n_pieces - 1  # largest k that fits: bisection on the generated size
+    best = _python_text(plan, 0, n_pieces)
+    _check_budget(best, "python", budget_kb, plan)  # not even the region tests and laws fit
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        cand = _python_text(plan, mid, n_pieces)
+        if _fits(cand, budget_kb):
+            lo, best = mid, cand
+        else:
+            hi = mid - 1
+    return best
+
+
+def _fits(text: str, budget_kb: float) -> bool:
+    return len(text.encode()) <= budget_kb * 1024
+
+
+def _python_text(plan: TablePlan, hot: int, n_pieces: int) -> str:
+    """The module with the certified-set code of the ``hot`` best-ranked pieces."""
     lang = _Lang("python")
+    rank = plan.piece_rank
+    keep = None if hot >= n_pieces or rank is None else (lambda pid: pid is not None and rank[pid] < hot)
     p = plan.n_params
     tv = ", ".join(lang.var(j) for j in range(p))
     nan_u = "(" + ", ".join(["_NAN"] * plan.n_inputs) + ",)"
     body: list[str] = [
         "_NAN = float(\"nan\")",
         f"_OUTSIDE = ({nan_u}, -1, False)",
+        "_REST = None  # (theta, region) -> bool: the table's certified-set test, bound by the loader",
         "",
     ]
     if plan.location == "tree":  # one function per region (leaves share them): test, law, certified set
         for r, rc in enumerate(plan.regions):
             body += ["", f"def _r{r}({tv}):", f"    \"\"\"Region {r}: None unless θ is in it.\"\"\"",
                      f"    if {lang.conj(rc.rows, rc.rhs)}:"]
-            body += _lines_law_py(lang, plan, rc, r, "        ")
+            body += _lines_law_py(lang, plan, rc, r, "        ", keep)
         body.append("")
 
     def leaf_body(regs, ind):
@@ -262,16 +305,19 @@ def python_source(table: ExplicitTable, *, location: str = "auto", budget_kb: fl
     if plan.location == "sequential":
         for r, rc in enumerate(plan.regions):
             body.append(f"    if {lang.conj(rc.rows, rc.rhs)}:")
-            body += _lines_law_py(lang, plan, rc, r, "        ")
+            body += _lines_law_py(lang, plan, rc, r, "        ", keep)
         body.append("    return _OUTSIDE")
     else:
         body += _tree_lines(plan, 0, "    ", leaf_body)
     body_text = "\n".join(body) + "\n"
+    uses_rest = "_REST((" in body_text
     header = (
         f'"""Explicit table {plan.sha256[:16]}… as straight-line Python (generated by rtctl; do not edit).\n\n'
         f"evaluate(theta) -> (u: tuple of {plan.n_inputs} float, region: int, inside_certified: bool), the same as\n"
         f"ExplicitTable.evaluate(theta, method=\"{'vector' if plan.location == 'sequential' else 'tree'}\"). "
-        "Load it with rtctl.control.table_eval.load_evaluator.\n\"\"\"\n\n"
+        "Load it with rtctl.control.table_eval.load_evaluator"
+        + (" (it binds _REST: the certified-set test of the pieces not written here)" if uses_rest else "")
+        + ".\n\"\"\"\n\n"
         f'FORMAT = "{PY_FORMAT}"\n'
         f"CODE_VERSION = {CODE_VERSION}\n"
         f'CONTENT_SHA256 = "{plan.sha256}"\n'
@@ -280,11 +326,12 @@ def python_source(table: ExplicitTable, *, location: str = "auto", budget_kb: fl
         f"N_INPUTS = {plan.n_inputs}\n"
         f"N_REGIONS = {len(plan.regions)}\n"
         f'LOCATION = "{plan.location}"\n'
-        f"PARAMETERS = {tuple(plan.parameter_names)!r}\n\n"
+        f"PARAMETERS = {tuple(plan.parameter_names)!r}\n"
+        f"CERT_PIECES = {n_pieces}\n"
+        f"CODE_PIECES = {min(hot, n_pieces)}  # certified pieces written as code (best-ranked first)\n"
+        f"USES_REST = {uses_rest}\n\n"
     )
-    text = header + _BODY_MARK_PY + body_text
-    _check_budget(text, "python", budget_kb, plan)
-    return text
+    return header + _BODY_MARK_PY + body_text
 
 
 # ------------------------------------------------------------------------------------------

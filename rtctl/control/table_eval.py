@@ -22,7 +22,9 @@ refused with :class:`~rtctl.control.table_codegen.StaleGeneratedCode` naming the
 * ``"auto"`` (default): ``generated_path`` if given (Python or C by its suffix); otherwise the
   table is generated as Python in memory when it fits the size budget — straight-line Python
   is faster than the generic evaluator on every table within the budget (``rtctl bench qp``)
-  — and the generic evaluator is used when it does not (``ev.reason`` says why);
+  — and the generic evaluator is used when it does not (``ev.reason`` says why). A large
+  certified set is written as code for as many of its best-ranked pieces as fit; θ that
+  none of them holds is answered by the table's own test (same answer, numpy cost);
 * ``"generic"``: numpy point location (``location="tree"`` selects the tree method);
 * ``"python"``: generated Python (from ``generated_path`` or in memory; over budget → error);
 * ``"c"``: the C export compiled with gcc and called through ctypes (each call costs the
@@ -120,6 +122,10 @@ class PythonEvaluator(TableEvaluator):
         super().__init__(table, "vector" if module.LOCATION == "sequential" else "tree", reason)
         self.module = module
         self.source = source
+        self.code_pieces = int(getattr(module, "CODE_PIECES", 0))
+        self.cert_pieces = int(getattr(module, "CERT_PIECES", 0))
+        if getattr(module, "USES_REST", False):
+            module._REST = table.certified_in_region  # pieces not written as code: the table's own test
         self._fn = module.evaluate
 
     def evaluate_raw(self, theta) -> tuple[tuple[float, ...], int, bool]:
@@ -171,7 +177,16 @@ def _location_of_c(c_path: Path) -> str:
 def _load_python_file(table: ExplicitTable, path: Path, reason: str) -> PythonEvaluator:
     check_generated(table, path)
     source = path.read_text()
-    return PythonEvaluator(table, _module_from_source(source, str(path)), source, reason)
+    ev = PythonEvaluator(table, _module_from_source(source, str(path)), source, reason)
+    ev.reason = f"{reason}: {_coverage(ev)}"
+    return ev
+
+
+def _coverage(ev: PythonEvaluator) -> str:
+    if ev.cert_pieces == 0 or ev.code_pieces >= ev.cert_pieces:
+        return f"certified-set test as code ({ev.cert_pieces} pieces)"
+    return (f"certified-set code for the {ev.code_pieces} best-ranked of {ev.cert_pieces} pieces, "
+            "the rest through the table's own test")
 
 
 def _load_c(table: ExplicitTable, c_path: Path, build_dir: Path | None, reason: str) -> CEvaluator:
@@ -230,4 +245,6 @@ def load_evaluator(
             raise
         return GenericEvaluator(tab, generic_method, f"generic: {exc}")
     name = f"<rtctl table {tab.content_sha256[:16]}>"
-    return PythonEvaluator(tab, _module_from_source(source, name), source, "Python generated in memory")
+    ev = PythonEvaluator(tab, _module_from_source(source, name), source, "Python generated in memory")
+    ev.reason = f"Python generated in memory ({len(source.encode()) / 1024:.0f} kB): {_coverage(ev)}"
+    return ev

@@ -49,6 +49,7 @@ class CertNode:
 
     kind: str
     pieces: list = field(default_factory=list)  # "any": [(A, rhs)], OR over pieces of AND of rows
+    ids: list = field(default_factory=list)  # "any": the certified-set piece index of each entry
     a: np.ndarray | None = None  # "split": a·θ ≤ rhs → left, else right
     rhs: float = 0.0
     left: "CertNode | None" = None
@@ -82,6 +83,7 @@ class TablePlan:
     u_hi: float
     tree: dict | None = None  # the table's search tree arrays (tree mode)
     stats: dict = field(default_factory=dict)
+    piece_rank: np.ndarray | None = None  # piece index -> rank (0 = most sample mass): code for the hottest first
 
 
 # ------------------------------------------------------------------------------------------
@@ -242,7 +244,8 @@ class _CertBuilder:
                 if left.kind == right.kind and left.kind in ("true", "false"):
                     return left
                 return CertNode("split", a=a, rhs=rhs, left=left, right=right)
-        return CertNode("any", pieces=[(self.pieces[pid][0][und], self.pieces[pid][1][und]) for pid, und in alive])
+        return CertNode("any", pieces=[(self.pieces[pid][0][und], self.pieces[pid][1][und]) for pid, und in alive],
+                        ids=[pid for pid, _ in alive])
 
     def _best_split(self, alive, pts):
         base = self.cost(alive, pts)
@@ -267,9 +270,13 @@ class _CertBuilder:
 # ------------------------------------------------------------------------------------------
 
 
-def _certified_pieces(table: ExplicitTable) -> list[tuple[np.ndarray, np.ndarray]]:
+def _certified_pieces(table: ExplicitTable) -> tuple[list[tuple[np.ndarray, np.ndarray]], list[int] | None]:
+    """The certified set's pieces (A, b) and, when every piece carries the controller region
+    it lies in (recursive certificates), those regions (else None)."""
     sets = table.certificate.get("sets", [])
-    return [(np.asarray(s["A"], float).reshape(-1, table.n_params), np.asarray(s["b"], float).ravel()) for s in sets]
+    pieces = [(np.asarray(s["A"], float).reshape(-1, table.n_params), np.asarray(s["b"], float).ravel()) for s in sets]
+    owners = [int(s["region"]) for s in sets] if sets and all("region" in s for s in sets) else None
+    return pieces, owners
 
 
 def _facet_rows(A: np.ndarray, b: np.ndarray, Hr: np.ndarray, Kr: np.ndarray, theta_max: float) -> list[int]:
@@ -308,8 +315,11 @@ def plan_table(table: ExplicitTable, location: str = "auto", *, sample_points: i
 
     pts = uniform_points(table.feasible_set, sample_points, np.random.default_rng(seed))
     _, first, _ = table.evaluate_batch(pts)
-    pieces = [(A, b + tol) for A, b in _certified_pieces(table)]
-    piece_boxes = [_bounds(_vertices(A, b), p) for A, b in pieces]
+    raw, owners = _certified_pieces(table)
+    pieces = [(A, b + tol) for A, b in raw]
+    # per-region certificate: region r tests only its own pieces (as ExplicitTable.evaluate);
+    # otherwise every piece whose bounding box meets the region's
+    piece_boxes = None if owners is not None else [_bounds(_vertices(A, b), p) for A, b in pieces]
     builder = _CertBuilder(pieces)
     regions = []
     for r in range(table.n_regions):
@@ -323,7 +333,10 @@ def plan_table(table: ExplicitTable, location: str = "auto", *, sample_points: i
             theta_max = float(np.max(np.abs(np.concatenate([lo, hi]))))
             alive = []
             for i, (A, b) in enumerate(pieces):
-                if np.any(piece_boxes[i][0] > hi + 1e-6) or np.any(piece_boxes[i][1] < lo - 1e-6):
+                if owners is not None:
+                    if owners[i] != r:
+                        continue
+                elif np.any(piece_boxes[i][0] > hi + 1e-6) or np.any(piece_boxes[i][1] < lo - 1e-6):
                     continue
                 facets = set(_facet_rows(A, b, Hr, Kr, theta_max))
                 alive.append((i, [j for j in range(len(b)) if j not in facets]))
@@ -333,6 +346,7 @@ def plan_table(table: ExplicitTable, location: str = "auto", *, sample_points: i
     if location == "tree":
         a = table.arrays
         tree = {k: np.array(a[k]) for k in ("tree_a", "tree_b", "tree_left", "tree_right", "tree_leaf_offsets", "tree_leaf_regions")}
+    rank = _piece_rank(table, pieces, owners, seed) if pieces else None
     stats = {
         "location": location,
         "certified_pieces": len(pieces),
@@ -341,6 +355,31 @@ def plan_table(table: ExplicitTable, location: str = "auto", *, sample_points: i
         "cert_tree_nodes": [rc.cert.n_nodes() for rc in regions],
         "cert_nodes_built": builder.nodes,
         "lps": builder.lps,
+        "per_region_certificate": owners is not None,
     }
     return TablePlan(table.content_sha256, p, table.n_inputs, table.parameter_names, location, regions,
-                     u_lo, u_hi, tree, stats)
+                     u_lo, u_hi, tree, stats, rank)
+
+
+RANK_POINTS = 20000
+
+
+def _piece_rank(table: ExplicitTable, pieces, owners, seed: int) -> np.ndarray:
+    """Rank of every certified piece by the share of X_F it answers for: the number of
+    uniform points of X_F (``RANK_POINTS``) located in its region (own pieces) or anywhere
+    (union certificates) that it contains; ties: fewer rows first. A size-limited generated
+    module carries the certified-set code of the best-ranked pieces and asks the table for
+    the rest, so this order decides only its speed, never its answer."""
+    from rtctl.control.table_check import uniform_points
+
+    pts = uniform_points(table.feasible_set, RANK_POINTS, np.random.default_rng(seed + 1))
+    _, reg, _ = table.evaluate_batch(pts)
+    mass = np.zeros(len(pieces))
+    for i, (A, b) in enumerate(pieces):
+        X = pts[reg == owners[i]] if owners is not None else pts[reg >= 0]
+        if len(X):
+            mass[i] = float(np.sum(np.all(X @ A.T <= b, axis=1)))
+    order = sorted(range(len(pieces)), key=lambda i: (-mass[i], len(pieces[i][1]), i))
+    rank = np.empty(len(pieces), dtype=np.int64)
+    rank[order] = np.arange(len(pieces))
+    return rank
