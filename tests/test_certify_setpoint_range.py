@@ -139,14 +139,32 @@ def test_thin_six_dimensional_polytope_gets_all_its_vertices():
     assert abs(Q.volume() - P.volume()) < 1e-6 * P.volume()
 
 
-def test_per_region_certificate_lookup_gives_the_full_check(certified_msd):
+def test_per_region_certificate_answer_is_the_union_test_off_the_region_facets(certified_msd):
+    """evaluate() answers with the located region's own pieces (the statement algorithm 6
+    proves); the plain union of all pieces, computed here from the certificate, agrees on
+    random parameters, and on region facets the own-piece answer is never certified where
+    the union says no (conservative there)."""
+    from rtctl.control.table_check import boundary_points
+
     _, out = certified_msd
     table = out.table
-    assert all("region" in s for s in table.certificate["sets"])
+    assert all("region" in s for s in table.certificate["sets"]) and table.per_region_certificate
+    pieces = [(np.asarray(s["A"]), np.asarray(s["b"])) for s in table.certificate["sets"]]
+
+    def union(th):
+        return any(np.all(A @ th - b <= table.point_tol) for A, b in pieces)
+
     rng = np.random.default_rng(5)
-    box = table.parameter_set
-    lo, hi = box.bounding_box()
+    lo, hi = table.parameter_set.bounding_box()
     theta = lo + (hi - lo) * rng.random((2000, table.n_params))
-    _, _, cert_all = table.evaluate_batch(theta)  # every certified piece
-    one = np.array([table.evaluate(th).inside_certified for th in theta])  # located region's pieces first
-    assert np.array_equal(one, cert_all) and 0 < cert_all.sum() < len(theta)
+    _, reg, cert_batch = table.evaluate_batch(theta)
+    one = np.array([table.evaluate(th).inside_certified for th in theta])
+    full = np.array([r >= 0 and union(th) for th, r in zip(theta, reg)])
+    assert np.array_equal(one, cert_batch) and np.array_equal(one, full) and 0 < full.sum() < len(theta)
+    assert all(table.in_certified(th) == union(th) for th in theta[:300])
+    edge = boundary_points(table, 1000, 6)
+    own = np.array([table.evaluate(th).inside_certified for th in edge])
+    full = np.array([table.evaluate(th).region >= 0 and union(th) for th in edge])
+    assert not np.any(own & ~full)
+    assert np.array_equal(own, [table.certified_in_region(th, table.locate(th)) for th in edge])
+    print(f"\nfacet points: own-piece answer certified {own.sum()}, union {full.sum()} of {len(edge)}")

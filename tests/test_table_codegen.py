@@ -117,6 +117,39 @@ def test_clutch_python_and_c_agree_with_the_generic_table(clutch, tmp_path):
         assert r1 == table.evaluate(p).region and c1 == table.evaluate(p).inside_certified
 
 
+def test_size_limited_python_carries_the_best_pieces_and_asks_the_table_for_the_rest(clutch):
+    """Over its budget, the generated Python writes the certified-set code of the
+    best-ranked pieces only; θ none of them holds is answered by the table's own test (bound
+    by the loader): the same region, u and certified flag as the generic table everywhere."""
+    table, plan = clutch
+    full = python_source(table, plan=plan)
+    src = python_source(table, plan=plan, budget_kb=0.6 * len(full.encode()) / 1024)
+    assert len(src.encode()) <= 0.6 * len(full.encode())
+    from rtctl.control.table_eval import _module_from_source
+
+    ev = PythonEvaluator(table, _module_from_source(src, "limited"), src)
+    assert ev.module.USES_REST and 0 < ev.code_pieces < ev.cert_pieces == len(table.certificate["sets"])
+    calls = []
+    bound = ev.module._REST
+
+    def counted(th, r):
+        calls.append(r)
+        return bound(th, r)
+
+    ev.module._REST = counted
+    pts = np.vstack([interior_points(table, 4000, 7), boundary_points(table, 1000, 8)])
+    res = [ev.evaluate_raw(p.tolist()) for p in pts]
+    _assert_matches_generic(table, np.array([r[0] for r in res]), np.array([r[1] for r in res]),
+                            np.array([r[2] for r in res]), pts)
+    answered_by_code = sum(1 for r in res if r[2]) - sum(1 for _ in calls)  # lower bound
+    assert calls and answered_by_code > 0  # both paths ran
+    # the unbound module (loaded without the table) cannot answer for the rest
+    from rtctl.control.table_eval import _module_from_source as load
+
+    raw = load(src, "raw")
+    assert raw._REST is None
+
+
 def test_plan_simplifies_the_certified_set_test(clutch):
     """The union test over 45 pieces becomes a few rows per region on average."""
     table, plan = clutch
@@ -212,7 +245,9 @@ def test_stale_or_edited_generated_files_are_refused(msd, clutch, tmp_path):
         with pytest.raises(StaleGeneratedCode, match="stale"):
             load_evaluator(other, generated_path=f)
     old = py.read_text()
-    py.write_text(old.replace("CODE_VERSION = 1", "CODE_VERSION = 0"))  # an older generator's file
+    from rtctl.control.table_codegen import CODE_VERSION
+
+    py.write_text(old.replace(f"CODE_VERSION = {CODE_VERSION}\n", "CODE_VERSION = 0\n"))  # an older generator's file
     with pytest.raises(StaleGeneratedCode, match="generator version 0"):
         load_evaluator(table, generated_path=py)
     py.write_text(old.replace(" <= ", " < ", 1))  # an edit that keeps the table hash
@@ -225,8 +260,14 @@ def test_stale_or_edited_generated_files_are_refused(msd, clutch, tmp_path):
 
 def test_size_budget_names_the_option(clutch):
     table, plan = clutch
+    # C carries the whole certified-set test; Python over its budget drops pieces (answered by
+    # the table) and fails only when the region tests and laws alone do not fit
+    with pytest.raises(CodeBudgetExceeded, match=r"generated C code .* over the budget of 20 kB \(--code-budget-kb"):
+        write_c(table, Path("/nonexistent/never_written.c"), budget_kb=20)
     with pytest.raises(CodeBudgetExceeded, match=r"over the budget of 20 kB \(--code-budget-kb"):
-        python_source(table, budget_kb=20, plan=plan)
+        python_source(table, budget_kb=20, plan=plan, hot_pieces=len(table.certificate["sets"]))
+    with pytest.raises(CodeBudgetExceeded, match=r"over the budget of 2 kB \(--code-budget-kb"):
+        python_source(table, budget_kb=2, plan=plan)
 
 
 def test_cli_compile_emit_check_and_bad_input(tmp_path, clutch):

@@ -1,22 +1,25 @@
 """The one place a consumer gets its explicit-table evaluator from.
 
-``table_evaluator(table)`` returns a callable θ -> TableResult(u, region, inside_certified).
-Today that is the generic numpy point location :meth:`ExplicitTable.evaluate`; the generated
-code of the hotpath branch (same result, straight-line code) replaces it by changing the
-single ``return`` line below (SIGNALS.md, "Explicit table evaluation").
+``table_evaluator(table, generated_path=...)`` returns a
+:class:`rtctl.control.table_eval.TableEvaluator`: ``evaluate_raw(list of floats)`` ->
+(u tuple, region, inside_certified), the result of ``ExplicitTable.evaluate``. It is the
+generated Python of the table when it is faster (a shipped file, hash-checked against the
+table and refused when stale, or code generated here), the generic evaluator otherwise;
+``ev.reason`` says which and why (SIGNALS.md, "Explicit table evaluation").
+Not real-time safe (a task's ``configure``); the evaluator it returns is, after ``warm()``.
 """
 
 from __future__ import annotations
 
-from typing import Callable
+import os
 
-import numpy as np
-
-from rtctl.control.explicit_table import ExplicitTable, TableResult
-
-TableEvaluator = Callable[[np.ndarray], TableResult]
+from rtctl.control.explicit_table import ExplicitTable
+from rtctl.control.table_eval import TableEvaluator, load_evaluator
 
 
-def table_evaluator(table: ExplicitTable) -> TableEvaluator:
-    """θ -> (u, region, inside_certified) for ``table`` (real-time safe callable)."""
-    return table.evaluate
+def table_evaluator(table: ExplicitTable, generated_path: str | os.PathLike | None = None,
+                    prefer: str = "auto") -> TableEvaluator:
+    """The evaluator for ``table`` (``prefer``: "auto" | "generic" | "python"), warmed."""
+    ev = load_evaluator(table, prefer=prefer, generated_path=generated_path)
+    ev.warm()
+    return ev

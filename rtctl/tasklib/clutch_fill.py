@@ -7,8 +7,20 @@ with θ = [ŷ(t), ŷ(t−1), ŷ(t−2), u(t−1), n(t), w] (model output, past i
 estimate n = y − ŷ, set-point) in the deviation variables of the table's operating point.
 The task keeps EPSAC's memory (:class:`rtctl.control.epsac.EPSAC`, built from the table's own
 metadata, so the online QP is the same problem) and evaluates the table through
-:func:`rtctl.control.table_adapter.table_evaluator` (the hotpath branch's generated code
-replaces the evaluator there).
+:func:`rtctl.control.table_adapter.table_evaluator`: the generated Python of the table named by
+``generated`` (``rtctl emit TABLE --emit python -o TABLESTEM_table.py``; by default the file
+of that name next to the table; hash-checked, a stale or edited file is refused at
+configure), or, without one, Python generated at configure (the code generator's
+LPs: seconds to minutes for a large certificate) or the generic evaluator (``evaluator``:
+"auto" | "python" | "generic"). The choice and its reason are in the task counters
+(``evaluator``) and the recording (``recording_metadata``: the table's file, content hash,
+certificate kind/verdict/reason/details and the pieces' count, the generated file). All
+evaluators give the same (u, region, certified) (tests/test_table_codegen.py).
+
+Observability: ``<name>.certified[1]`` is a mode output (leaving or entering the certified set
+is a recorded event); ``<name>.region[1]``, ``<name>.input_age[ms]`` (time since the pressure
+reading last changed: a frozen or stale sensor/frame shows as a growing age) and
+``<name>.n[bar]`` are the overrun context.
 
 Certificate monitor: at every active release the task knows whether θ lies in the certified
 set (the table's ``inside_certified``) and publishes it (``<name>.certified[1]``, a mode
@@ -42,7 +54,7 @@ from rtctl.control.epsac import EPSAC, Constraints, EPSACConfig, Horizons, Solve
 from rtctl.control.explicit_table import ExplicitTable
 from rtctl.control.iomodel import IOModel
 from rtctl.control.table_adapter import table_evaluator
-from rtctl.errors import ModelError
+from rtctl.errors import ModelError, RtctlError
 from rtctl.tasklib import clutch_signals as cs
 from rtctl.tasklib.common import TaskCommon
 from rtctl.tasks import FaultPolicy, Task, TaskCounters
@@ -51,6 +63,9 @@ from rtctl.tasks import FaultPolicy, Task, TaskCounters
 @dataclass(frozen=True, kw_only=True)
 class ClutchFillConfig(TaskCommon):
     table: str  # compiled table file (relative paths: to the working directory, then the repository)
+    generated: str = "auto"  # generated Python of the table: a file, "auto" (<table stem>_table.py next to the
+    # table if it exists) or "" (none: code generated at configure, or the generic evaluator; see `evaluator`)
+    evaluator: str = "auto"  # "auto" (generated Python when it fits its budget) | "python" | "generic"
     law: str = "table"  # "table" | "online"
     outside_policy: str = "online_qp"  # "online_qp" | "safe_current"
     safe_current_A: float = 0.0
@@ -65,6 +80,10 @@ class ClutchFillConfig(TaskCommon):
     def __post_init__(self):
         if self.law not in ("table", "online"):
             raise ModelError(f"task '{self.name}': law must be 'table' or 'online', got {self.law!r}")
+        if self.evaluator not in ("auto", "python", "generic"):
+            raise ModelError(f"task '{self.name}': evaluator must be 'auto', 'python' or 'generic', got {self.evaluator!r}")
+        if self.generated not in ("", "auto") and self.evaluator == "generic":
+            raise ModelError(f"task '{self.name}': generated = {self.generated!r} needs evaluator 'auto' or 'python'")
         if self.outside_policy not in ("online_qp", "safe_current"):
             raise ModelError(f"task '{self.name}': outside_policy must be 'online_qp' or 'safe_current', got {self.outside_policy!r}")
 
@@ -79,6 +98,16 @@ def resolve_path(path: str) -> Path:
     return root / p
 
 
+def generated_file(cfg: ClutchFillConfig, table_path: Path) -> Path | None:
+    """The generated Python the fill task loads for its table (None: none named or found)."""
+    if cfg.evaluator == "generic" or cfg.generated == "":
+        return None
+    if cfg.generated == "auto":
+        p = table_path.with_name(table_path.stem + "_table.py")
+        return p if p.is_file() else None
+    return resolve_path(cfg.generated)
+
+
 class FillCounters(TaskCounters):
     def __init__(self):
         super().__init__()
@@ -87,6 +116,7 @@ class FillCounters(TaskCounters):
         self.outside_feasible_steps = 0
         self.fallback_solves = 0
         self.safe_steps = 0
+        self.evaluator = ""  # which table evaluator runs, and why (set at configure)
 
 
 def epsac_from_table(table: ExplicitTable) -> tuple[IOModel, EPSACConfig]:
@@ -109,12 +139,30 @@ class ClutchFillTask(Task):
         self._region = f"{cfg.name}.region[1]"
         self._n = f"{cfg.name}.n[bar]"
         self._yhat = f"{cfg.name}.yhat[bar]"
+        self._age = f"{cfg.name}.input_age[ms]"
         inputs = tuple(dict.fromkeys((cfg.pressure, cfg.reference, cfg.phase, cfg.applied)))
-        super().__init__(cfg.name, inputs, (cfg.output, self._cert, self._region, self._n, self._yhat),
-                         fault_policy=cfg.fault_policy, overrun_policy=cfg.overrun_policy)
+        super().__init__(cfg.name, inputs, (cfg.output, self._cert, self._region, self._n, self._yhat, self._age),
+                         fault_policy=cfg.fault_policy, overrun_policy=cfg.overrun_policy,
+                         mode_outputs=(self._cert,), context_outputs=(self._region, self._age, self._n))
         self.counters = FillCounters()
-        self.mode_outputs = (self._cert,)
-        self.context_outputs = (self._region, self._n)
+
+    def recording_metadata(self) -> dict:
+        """The table in use (file, content hash, provenance, certificate) and the generated
+        file named in the configuration. The certified set itself is summarised (pieces,
+        rows): the table file with its content hash holds it exactly."""
+        from rtctl.runtime.mcap_writer import table_metadata
+
+        path = resolve_path(self.cfg.table)
+        table = ExplicitTable.load(path)
+        tm = table_metadata(table, str(path))
+        cert = tm["metadata"].get("certificate", {})
+        sets = cert.pop("sets", [])
+        cert["pieces"] = len(sets)
+        cert["rows"] = int(sum(len(s["b"]) for s in sets))
+        cert["per_region"] = bool(sets) and all("region" in s for s in sets)
+        gen = generated_file(self.cfg, path)
+        gen = str(gen) if gen is not None else None
+        return {"tables": {self.cfg.name: tm}, "evaluator": {"prefer": self.cfg.evaluator, "generated": gen}}
 
     # -- lifecycle -------------------------------------------------------------------------
     def configure(self) -> None:
@@ -137,8 +185,19 @@ class ClutchFillTask(Task):
         self.u0, self.y0 = float(op["u"]), float(op["y"])
         self.ctrl = EPSAC(model, ecfg, u0=0.0)
         self.ctrl.step(0.0, 0.0)  # warm the solver (allocations here, not in the first release)
-        self.evaluate = table_evaluator(self.table)
-        self.theta = np.zeros(6)
+        gen = generated_file(cfg, path)
+        try:
+            self.evaluator = table_evaluator(self.table, gen, prefer=cfg.evaluator)
+        except FileNotFoundError:
+            raise ModelError(f"task '{cfg.name}': generated table code {gen} not found "
+                             f"(write it with rtctl emit {cfg.table} --emit python -o {cfg.generated})") from None
+        except RtctlError as exc:  # stale / edited generated file, over the size budget
+            raise ModelError(f"task '{cfg.name}': {exc}") from None
+        self.counters.evaluator = f"{self.evaluator.kind}: {self.evaluator.reason}"
+        self.evaluate_raw = self.evaluator.evaluate_raw
+        self.theta = [0.0] * 6
+        self.p_last = math.nan
+        self.p_age_ms = 0.0
         self.u_safe = float(cfg.safe_current_A)
         c = ecfg.constraints
         self.u_lo, self.u_hi = c.u_min + self.u0, c.u_max + self.u0
@@ -160,7 +219,12 @@ class ClutchFillTask(Task):
     # -- the release -----------------------------------------------------------------------
     def step(self, t_s: float, inputs: Mapping[str, float]) -> dict[str, float]:
         cfg = self.cfg
-        y = inputs[cfg.pressure] - self.y0
+        p = inputs[cfg.pressure]
+        if p == self.p_last:
+            self.p_age_ms += cfg.period_ms
+        else:
+            self.p_last, self.p_age_ms = p, 0.0
+        y = p - self.y0
         u_prev = inputs[cfg.applied] - self.u0
         active = int(inputs[cfg.phase]) == cfg.active_phase
         ctrl = self.ctrl
@@ -179,20 +243,20 @@ class ClutchFillTask(Task):
         w = inputs[cfg.reference] - self.y0
         yhat, n, e = ctrl.disturbance_update(y)
         th = self.theta
-        th[0] = yhat
-        th[1] = mem.yhat[0]
-        th[2] = mem.yhat[1]
-        th[3] = mem.u[0]
-        th[4] = n
+        th[0] = float(yhat)  # Python floats: the generated code's arithmetic at full speed
+        th[1] = float(mem.yhat[0])
+        th[2] = float(mem.yhat[1])
+        th[3] = float(mem.u[0])
+        th[4] = float(n)
         th[5] = w
-        res = self.evaluate(th)
-        self.region = float(res.region)
-        self.certified = 1.0 if res.inside_certified else 0.0
-        if not res.inside_certified:
+        u_tab, region, inside = self.evaluate_raw(th)
+        self.region = float(region)
+        self.certified = 1.0 if inside else 0.0
+        if not inside:
             c.uncertified_steps += 1
-            if res.region < 0:
+            if region < 0:
                 c.outside_feasible_steps += 1
-        if cfg.law == "online" or not res.inside_certified:
+        if cfg.law == "online" or not inside:
             if cfg.law == "table" and cfg.outside_policy == "safe_current":
                 c.safe_steps += 1
                 u_dev = self.u_safe - self.u0
@@ -206,18 +270,18 @@ class ClutchFillTask(Task):
                     c.last_fault = f"t={t_s:.6f}s fill QP {stp.status.value}, {'relaxed' if stp.relaxed else 'held'}"
                 u_dev = stp.u
         else:
-            u_dev = float(res.u[0])
+            u_dev = u_tab[0]
             ctrl.commit(u_dev, yhat, n, e)
         self.yhat, self.n_est = yhat + self.y0, n
         return self._out(min(max(u_dev + self.u0, self.u_lo), self.u_hi))
 
     def _out(self, u: float) -> dict[str, float]:
         return {self.cfg.output: u, self._cert: self.certified, self._region: self.region,
-                self._n: self.n_est, self._yhat: self.yhat}
+                self._n: self.n_est, self._yhat: self.yhat, self._age: self.p_age_ms}
 
     def safe_outputs(self) -> dict[str, float]:
         return {self.cfg.output: float(self.cfg.safe_current_A), self._cert: 0.0, self._region: -1.0,
-                self._n: 0.0, self._yhat: 0.0}
+                self._n: 0.0, self._yhat: 0.0, self._age: self.p_age_ms if hasattr(self, "p_age_ms") else 0.0}
 
     def after_fault(self, t_s: float, applied: Mapping[str, float]) -> None:
         """A bad measurement: the plant gets the safe current; the memory follows it next release."""

@@ -128,10 +128,9 @@ class ClutchSequencer(Task):
             cs.PHASE, cs.P_REF, cs.RESET, cs.SLIP, cs.SLIP_F, cs.SLIP_DOT, cs.JERK, cs.T_ENG, cs.T_SWITCH_ABS,
             cs.I_PLOW, cs.ENG_INDEX, *cs.ACTIVE_PARAMS, *cs.REC_SIGNALS,
         )
-        super().__init__(cfg.name, inputs, outputs, fault_policy=cfg.fault_policy, overrun_policy=cfg.overrun_policy)
+        super().__init__(cfg.name, inputs, outputs, fault_policy=cfg.fault_policy, overrun_policy=cfg.overrun_policy,
+                         mode_outputs=(cs.PHASE,), context_outputs=(cs.PHASE, cs.T_ENG, cs.ENG_INDEX))
         self.counters = SequencerCounters()
-        self.mode_outputs = (cs.PHASE,)
-        self.context_outputs = (cs.T_ENG, cs.ENG_INDEX)
         self._checked_here = set(self._sensors)
 
     # -- lifecycle -------------------------------------------------------------------------

@@ -106,11 +106,14 @@ class ClutchSlipTask(Task):
         self._iters = f"{cfg.name}.iterations[1]"
         self._sref = f"{cfg.name}.s_ref[1]"
         self._cost = f"{cfg.name}.cost[1]"
+        self._age = f"{cfg.name}.input_age[ms]"  # time since the slip measurement last changed
         inputs = (cs.SLIP, cs.PHASE, cs.T_SWITCH_ABS, cs.S_INIT, cs.S_DOT_INIT, cs.I_PLOW, cs.I_CMD)
-        super().__init__(cfg.name, inputs, (cs.I_CMD, self._iters, self._sref, self._cost),
-                         fault_policy=cfg.fault_policy, overrun_policy=cfg.overrun_policy)
+        super().__init__(cfg.name, inputs, (cs.I_CMD, self._iters, self._sref, self._cost, self._age),
+                         fault_policy=cfg.fault_policy, overrun_policy=cfg.overrun_policy,
+                         context_outputs=(self._iters, self._age, self._cost))
         self.counters = SlipCounters()
-        self.context_outputs = (self._iters,)
+        self.y_last = math.nan
+        self.y_age_ms = 0.0
 
     def configure(self) -> None:
         cfg = self.cfg
@@ -142,6 +145,10 @@ class ClutchSlipTask(Task):
     def step(self, t_s: float, inputs: Mapping[str, float]) -> dict[str, float]:
         cfg = self.cfg
         y = float(inputs[cs.SLIP])
+        if y == self.y_last:
+            self.y_age_ms += cfg.period_ms
+        else:
+            self.y_last, self.y_age_ms = y, 0.0
         applied = float(inputs[cs.I_CMD])  # the current during the last millisecond
         in_slip = int(inputs[cs.PHASE]) == cs.PH_SLIP and inputs[cs.T_SWITCH_ABS] >= 0.0
         self._push(self.y_hist, y)
@@ -185,10 +192,11 @@ class ClutchSlipTask(Task):
         return self._out(res.u)
 
     def _out(self, u: float) -> dict[str, float]:
-        return {cs.I_CMD: u, self._iters: self.iters, self._sref: self.s_ref, self._cost: self.cost}
+        return {cs.I_CMD: u, self._iters: self.iters, self._sref: self.s_ref, self._cost: self.cost, self._age: self.y_age_ms}
 
     def safe_outputs(self) -> dict[str, float]:
-        return {cs.I_CMD: float(self.cfg.u_min_A), self._iters: 0.0, self._sref: 0.0, self._cost: -1.0}
+        return {cs.I_CMD: float(self.cfg.u_min_A), self._iters: 0.0, self._sref: 0.0, self._cost: -1.0,
+                self._age: self.y_age_ms}
 
 
 def build_slip(cfg: ClutchSlipConfig) -> ClutchSlipTask:
