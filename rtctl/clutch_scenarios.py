@@ -26,12 +26,17 @@ def clutch_scenario(
     learner: dict | None = None,
     sensor_faults: list | None = None,
     shadow_online: bool = False,
+    shadow_generic: bool = False,
     table: str | None = None,
     output_dir: str | None = None,
     name: str | None = None,
 ) -> Scenario:
     """The default clutch scenario with its duration sized for ``n_engagements``.
 
+    ``shadow_online`` / ``shadow_generic``: a second fill task in the same 1 ms group on the same
+    inputs, output not applied, that solves the EPSAC QP online at every release / evaluates
+    the table with the generic evaluator (benchmarks: same run, same θ).
+    ``table``: another table file (its generated Python: ``<stem>_table.py`` next to it, if any).
     ``initial``: initial learned parameters by learner name (``{"p_wid[s]": 0.074, ...}``);
     ``learner``: other [task.two_level] keys; ``plant``: plant parameters (temperature_C, ...).
     """
@@ -47,6 +52,7 @@ def clutch_scenario(
     tasks["seq"]["n_engagements"] = n_engagements
     if table is not None:
         tasks["fill"]["table"] = table
+        tasks["fill"]["generated"] = "auto"
     if plant:
         data["plant"][0].setdefault("params", {}).update(plant)
     if sensor_faults:
@@ -62,5 +68,9 @@ def clutch_scenario(
     if shadow_online:
         shadow = copy.deepcopy(tasks["fill"])
         shadow.update(name="fill_online", law="online", output="fill_online.i[A]")
+        data["task"].insert(data["task"].index(tasks["fill"]) + 1, shadow)
+    if shadow_generic:
+        shadow = copy.deepcopy(tasks["fill"])
+        shadow.update(name="fill_generic", evaluator="generic", generated="", output="fill_generic.i[A]")
         data["task"].insert(data["task"].index(tasks["fill"]) + 1, shadow)
     return parse_scenario(data, str(CLUTCH_SCENARIO))

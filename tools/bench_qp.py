@@ -41,6 +41,14 @@ from rtctl.control.qp import BACKENDS, make_backend
 BLOCK = 100  # points per block in the blocked timing
 
 
+def _maxdiff(a: np.ndarray, ref: np.ndarray) -> float:
+    """Largest |a - ref| where both are finite; inf when one is NaN (outside X_F) and the other not."""
+    if np.any(np.isnan(a) != np.isnan(ref)):
+        return float("inf")
+    ok = ~np.isnan(ref)
+    return float(np.max(np.abs(a[ok] - ref[ok]), initial=0.0))
+
+
 def _stats(ns: np.ndarray) -> dict:
     return {"median_us": float(np.median(ns) / 1e3), "p99_us": float(np.percentile(ns, 99) / 1e3)}
 
@@ -55,13 +63,19 @@ def _table(spec, table_path: str | None, quiet: bool):
     return certify(spec, want_table=True, progress=progress).table
 
 
-def bench_table(table, n_points: int, seed: int, work: Path) -> dict:
+def bench_table(table, n_points: int, seed: int, work: Path, *, points: np.ndarray | None = None,
+                generated_path=None, c_budget_kb: float | None = None) -> dict:
+    """Table paths and QP solvers on ``n_points`` uniform θ in X_F (or on ``points``). The
+    generated Python is the one a task loads (``generated_path``, else generated at the
+    default budget); the C export is written with ``c_budget_kb`` (default budget if None)."""
+    from rtctl.control.codegen_options import DEFAULT_BUDGET_KB
     from rtctl.control.table_cbuild import CTable, build_shared
     from rtctl.control.table_codegen import write_c
     from rtctl.control.table_eval import load_evaluator
 
-    py = load_evaluator(table, prefer="python")
-    c_path, _ = write_c(table, work / "bench_table.c")
+    py = load_evaluator(table, prefer="python", generated_path=generated_path)
+    c_path, h_path = write_c(table, work / "bench_table.c", budget_kb=c_budget_kb or DEFAULT_BUDGET_KB)
+    c_kb = (c_path.stat().st_size + h_path.stat().st_size) / 1024
     ct = CTable(build_shared(c_path, work, with_bench=True), c_path)
     cqp = table.condensed_qp()
     H, M = cqp.Phi, cqp.Xi
@@ -72,7 +86,11 @@ def bench_table(table, n_points: int, seed: int, work: Path) -> dict:
         solvers[name] = s
     from rtctl.control.table_check import uniform_points
 
-    pts = uniform_points(table.feasible_set, n_points, np.random.default_rng(seed))
+    if points is None:
+        pts = uniform_points(table.feasible_set, n_points, np.random.default_rng(seed))
+    else:
+        pts = np.ascontiguousarray(points, dtype=float)
+        n_points = len(pts)
     lists = [p.tolist() for p in pts]
     Om, om, f0, Pi = cqp.Omega, cqp.omega, cqp.f, cqp.Pi
     clock = time.perf_counter_ns
@@ -128,10 +146,10 @@ def bench_table(table, n_points: int, seed: int, work: Path) -> dict:
     inter = {k: float(np.median(v) / 1e3) for k, v in ns_inter.items()}
     out = {
         "table_generic": {**_stats(ns["table_generic"]), "max_abs_diff": 0.0, "interleaved_median_us": inter["table_generic"]},
-        "table_python": {**_stats(ns["table_python"]), "max_abs_diff": float(np.max(np.abs(u["table_python"] - ref))),
+        "table_python": {**_stats(ns["table_python"]), "max_abs_diff": _maxdiff(u["table_python"], ref),
                          "interleaved_median_us": inter["table_python"]},
         "table_c": {
-            **_stats(cb["ns_per_eval"]), "max_abs_diff": float(np.max(np.abs(cb["u"][:, 0] - ref))),
+            **_stats(cb["ns_per_eval"]), "max_abs_diff": _maxdiff(cb["u"][:, 0], ref),
             "ctypes_median_us": _stats(ns["ctypes"])["median_us"], "ctypes_p99_us": _stats(ns["ctypes"])["p99_us"],
             "sweep_mean_us": cb["sweep_ns_per_eval"] / 1e3,
         },
@@ -142,7 +160,8 @@ def bench_table(table, n_points: int, seed: int, work: Path) -> dict:
                      "interleaved_median_us": inter[name]}
     info = {"n_points": n_points, "n_regions": table.n_regions, "n_params": table.n_params,
             "qp": {"n_vars": int(H.shape[0]), "n_rows": int(M.shape[0])}, "location": py.module.LOCATION,
-            "python_code_kb": len(py.source.encode()) / 1024,
+            "python_code_kb": len(py.source.encode()) / 1024, "c_code_kb": c_kb,
+            "python_code_pieces": py.code_pieces, "certified_pieces": py.cert_pieces, "python_reason": py.reason,
             "certified_fraction": float(np.mean([table.evaluate(p).inside_certified for p in pts]))}
     return out, info
 
@@ -200,6 +219,8 @@ def main(argv=None) -> int:
     ap.add_argument("-n", "--points", type=int, default=1400, help="random parameters (default 1400)")
     ap.add_argument("--seconds", type=float, default=5.0, help="closed-loop time for EPSAC.step (default 5 s, >= 200 steps)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--code-budget-kb", type=float, default=None,
+                    help="size budget of the C export (default 512 kB; the C carries the whole certified-set test)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     from rtctl.certify.spec import load_spec
@@ -207,7 +228,7 @@ def main(argv=None) -> int:
     spec = load_spec(args.spec)
     table = _table(spec, args.table, args.json)
     with tempfile.TemporaryDirectory(prefix="rtctl-bench-qp-") as tmp:
-        res, info = bench_table(table, args.points, args.seed, Path(tmp))
+        res, info = bench_table(table, args.points, args.seed, Path(tmp), c_budget_kb=args.code_budget_kb)
     res["epsac_step"], n_steps = bench_epsac(spec, args.seconds)
     if args.json:
         print(json.dumps(res, indent=1))
@@ -215,7 +236,8 @@ def main(argv=None) -> int:
     load = os.getloadavg()[0]
     print(f"{args.spec}: {info['n_regions']} regions, θ ∈ R^{info['n_params']}, QP {info['qp']['n_vars']} var x "
           f"{info['qp']['n_rows']} rows, {info['n_points']} random θ in X_F ({100 * info['certified_fraction']:.0f} % certified), "
-          f"generated Python {info['python_code_kb']:.0f} kB ({info['location']}); load average {load:.2f}")
+          f"generated Python {info['python_code_kb']:.0f} kB ({info['location']}; {info['python_reason']}), "
+          f"C {info['c_code_kb']:.0f} kB; load average {load:.2f}")
     print(f"  {'path':<16}{'median us':>11}{'p99 us':>10}{'max|du|':>11}   note")
     notes = {"table_c": f"timed in C; through ctypes {res['table_c']['ctypes_median_us']:.2f} us median",
              "table_python": f"{res['daqp']['median_us'] / res['table_python']['median_us']:.1f}x faster than DAQP"}
