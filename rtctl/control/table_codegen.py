@@ -29,7 +29,13 @@ numpy's by round-off only (the tests check 1e-12).
 Every generated file carries the table's content hash (``CONTENT_SHA256``) and a hash of its
 own generated body (``CODE_SHA256``): the loader refuses a file generated from another table
 (stale) or edited by hand. A size budget (``budget_kb``; CLI ``--code-budget-kb``) stops
-tables too large for straight-line code with an error naming the option.
+tables too large for straight-line code with an error naming the option. The certified-set
+test is per region (the located region's own pieces for a recursive certificate, as
+``ExplicitTable.evaluate``); generated Python over its budget keeps the best-ranked pieces as
+code and calls ``_REST(theta, region)`` — bound by the loader to
+``ExplicitTable.certified_in_region`` — for θ none of them holds (same answer; ``CODE_PIECES``
+/ ``CERT_PIECES`` / ``USES_REST`` in the module say how much is code). The C export always
+carries every piece.
 """
 
 from __future__ import annotations

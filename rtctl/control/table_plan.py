@@ -19,6 +19,12 @@ For each critical region r of an explicit table the generated code needs (eq. 3.
   edge of the region's tolerance band. Splits are kept only where the sample says they save
   row tests (``MIN_GAIN``).
 
+For a per-region certificate (every piece carries its controller region: algorithm 6) region
+r's tree is built over r's own pieces only — the answer ``ExplicitTable.evaluate`` gives —
+otherwise over every piece whose bounding box meets the region. ``TablePlan.piece_rank``
+orders the pieces by the sample mass they answer for, so a size-limited generated module can
+carry the best-ranked ones (``table_codegen.python_source``).
+
 Exactness is checked by the tests against ``ExplicitTable.evaluate`` on random parameters
 and on region boundaries.
 """
