@@ -207,13 +207,15 @@ def _same_run_agreement(data) -> dict:
     }
 
 
-def fill_thetas(task, data) -> np.ndarray:
+def fill_thetas(table, data) -> np.ndarray:
     """θ = [ŷ(t), ŷ(t-1), ŷ(t-2), u(t-1), n(t), w] (deviation variables) of the fill releases,
     rebuilt from the recorded ŷ, n, p_ref and applied current (the first 3 releases of each
     fill phase, where the memory is re-aligned, are left out)."""
     g = data.signals["g1ms"]
     ph = g[cs.PHASE]
-    yh, n, w, i = g["fill.yhat[bar]"] - task.y0, g["fill.n[bar]"], g[cs.P_REF] - task.y0, g[cs.I_CMD] - task.u0
+    op = table.metadata.get("operating_point") or {"u": 0.0, "y": 0.0}  # the task's deviation variables
+    y0, u0 = float(op["y"]), float(op["u"])
+    yh, n, w, i = g["fill.yhat[bar]"] - y0, g["fill.n[bar]"], g[cs.P_REF] - y0, g[cs.I_CMD] - u0
     k = np.flatnonzero((ph[3:] == cs.PH_FILL) & (ph[2:-1] == cs.PH_FILL) & (ph[1:-2] == cs.PH_FILL) & (ph[:-3] == cs.PH_FILL)) + 3
     return np.column_stack([yh[k], yh[k - 1], yh[k - 2], i[k - 1], n[k], w[k]])
 
@@ -229,7 +231,7 @@ def _offline(task, data, args) -> dict | None:
     path = resolve_path(task.cfg.table)
     table = ExplicitTable.load(path)
     gen = generated_file(task.cfg, path)
-    pts = fill_thetas(task, data)
+    pts = fill_thetas(table, data)
     if len(pts) == 0:
         return None
     pts = pts[:: max(1, len(pts) // 3000)]
