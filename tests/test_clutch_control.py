@@ -181,7 +181,10 @@ def test_pressure_sensor_nan_and_frozen_are_detected_and_the_next_engagement_run
     g = data.signals["g1ms"]
     t = g.t_s
     k = int(np.searchsorted(t, t_fill0 + 0.06))
-    assert g[cs.PHASE][k] == cs.PH_ABORT and g[cs.I_CMD][k] == 0.0  # safe current at once
+    # the stale-input policy holds the last reading for stale_timeout_ms (10), then aborts
+    n = 10
+    assert np.all(g[cs.PHASE][k:k + n] == cs.PH_FILL) and seq["stale_aborts"] == 1
+    assert g[cs.PHASE][k + n] == cs.PH_ABORT and g[cs.I_CMD][k + n] == 0.0  # safe current
     assert data.task_counters["learn"]["faulted_records"] == 1
     # the parameters are kept after the faulted engagement (no learning from it)
     assert engs[1].params == engs[0].params

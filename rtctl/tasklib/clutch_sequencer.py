@@ -27,11 +27,21 @@ Phases (``clutch.phase[1]``, also the mode that selects the valve-current produc
   ``hold_after_lock_s`` (the lock-up jerk counts) and then the engagement is DONE. An
   overfilled engagement that locks up before t_switch (or is locking up at t_switch) stays in
   the fill phase until it is closed.
-* ABORT (4): safe current at once when the pressure or a speed sensor is NaN or the pressure
-  is frozen (bit-identical for ``frozen_ms``), when contact is not detected within
+* ABORT (4): safe current at once when a sensor has had no valid reading for longer than
+  ``stale_timeout_ms`` (see "Stale inputs") or the pressure is frozen (bit-identical for
+  ``frozen_ms``), when contact is not detected within
   ``contact_timeout_s`` after t_switch, or when lock-up is not reached within ΔT +
   ``lock_timeout_s``; the engagement is closed with the fault flags in its record after
   ``abort_hold_s``; the next one runs normally.
+
+Stale inputs: a pressure or speed reading that is not finite (over CAN: older than its DBC
+time-out, the driver's NaN; in-process: a NaN sensor) is replaced by the sensor's last valid
+reading, and every such read is counted (``stale_reads``; the longest gap ``stale_max_ms``).
+A gap of up to ``stale_timeout_ms`` is ridden through; one that lasts longer aborts the
+engagement (``stale_aborts``, a sensor fault in its record; 0 ms: abort at the first stale
+read). Held readings do not count as a frozen pressure. The pressure the sequencer used is
+published as ``clutch.p_held[bar]`` (equal to ``clutch.p[bar]`` whenever that is valid), so
+the fill task in the same release can read it and ride through the same gaps.
 
 The engagement record (``clutch.rec.*``, see :mod:`rtctl.tasklib.clutch_signals`; -1 = not
 observed) is published in the release that closes an engagement and held until the next.
@@ -53,7 +63,7 @@ from rtctl.control.learning import FAULT_CONTACT_TIMEOUT, FAULT_LOCK_TIMEOUT, FA
 from rtctl.errors import ModelError
 from rtctl.tasklib import clutch_signals as cs
 from rtctl.tasklib.common import TaskCommon
-from rtctl.tasks import FaultPolicy, Task, TaskCounters
+from rtctl.tasks import FaultCode, FaultPolicy, Task, TaskCounters
 
 PARAM_NAMES = ("p_wid[s]", "p_low[bar]", "s_init[1]", "s_dot_init[1/s]")  # learner names of cs.ACTIVE_PARAMS
 
@@ -74,6 +84,7 @@ class ClutchSequencerConfig(TaskCommon):
     lock_timeout_s: float = 1.0  # beyond ΔT after t_switch
     abort_hold_s: float = 0.05
     frozen_ms: float = 20.0  # 0 disables the frozen-pressure check
+    stale_timeout_ms: float = 10.0  # a sensor gap (non-finite readings) held up to this; longer aborts
     w_in_min_rpm: float = 100.0  # below it the slip is not defined (sensor fault in an engagement)
     i_plow_window_ms: float = 20.0
     jerk_cutoff_Hz: float = 10.0
@@ -88,7 +99,7 @@ class ClutchSequencerConfig(TaskCommon):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ModelError(f"task '{self.name}': {k} must be > 0, got {v}")
-        for k in ("hold_after_lock_s", "abort_hold_s", "frozen_ms"):
+        for k in ("hold_after_lock_s", "abort_hold_s", "frozen_ms", "stale_timeout_ms"):
             if not getattr(self, k) >= 0:
                 raise ModelError(f"task '{self.name}': {k} must be >= 0, got {getattr(self, k)}")
         if self.n_engagements < 0:
@@ -109,6 +120,9 @@ class SequencerCounters(TaskCounters):
         self.sensor_faults = 0
         self.contact_timeouts = 0
         self.lock_timeouts = 0
+        self.stale_reads = 0  # sensor reads (pressure, speeds) replaced by the last valid one
+        self.stale_max_ms = 0.0  # longest run of stale reads of one sensor
+        self.stale_aborts = 0  # engagements aborted because a gap exceeded stale_timeout_ms
 
 
 def _group_delay_s(cfg: JerkFilterConfig) -> float:
@@ -125,7 +139,7 @@ class ClutchSequencer(Task):
         self._sensors = (cs.P, cs.W_IN, cs.W_OUT, cs.TORQUE)
         inputs = (*self._sensors, cs.I_CMD, *self._learn_in, self._for)
         outputs = (
-            cs.PHASE, cs.P_REF, cs.RESET, cs.SLIP, cs.SLIP_F, cs.SLIP_DOT, cs.JERK, cs.T_ENG, cs.T_SWITCH_ABS,
+            cs.PHASE, cs.P_REF, cs.RESET, cs.SLIP, cs.P_HELD, cs.SLIP_F, cs.SLIP_DOT, cs.JERK, cs.T_ENG, cs.T_SWITCH_ABS,
             cs.I_PLOW, cs.ENG_INDEX, *cs.ACTIVE_PARAMS, *cs.REC_SIGNALS,
         )
         super().__init__(cfg.name, inputs, outputs, fault_policy=cfg.fault_policy, overrun_policy=cfg.overrun_policy)
@@ -133,6 +147,7 @@ class ClutchSequencer(Task):
         self.mode_outputs = (cs.PHASE,)
         self.context_outputs = (cs.T_ENG, cs.ENG_INDEX)
         self._checked_here = set(self._sensors)
+        self._held_sensors = (cs.P, cs.W_IN, cs.W_OUT)  # torque: illustration only, never held
 
     # -- lifecycle -------------------------------------------------------------------------
     def configure(self) -> None:
@@ -149,6 +164,9 @@ class ClutchSequencer(Task):
         self.n_hold = round(cfg.hold_after_lock_s / self.Ts)
         self.n_abort = round(cfg.abort_hold_s / self.Ts)
         self.n_frozen = round(cfg.frozen_ms * 1e-3 / self.Ts) if cfg.frozen_ms > 0 else 0
+        self.n_stale = round(cfg.stale_timeout_ms * 1e-3 / self.Ts)
+        self.held = [math.nan] * len(self._held_sensors)  # last valid reading per sensor
+        self.age = [0] * len(self._held_sensors)  # stale reads since it
         self.n_plow = cfg.samples(cfg.i_plow_window_ms)
         self.i_hist = [0.0] * self.n_plow
         self.phase = cs.PH_IDLE
@@ -183,21 +201,38 @@ class ClutchSequencer(Task):
         self.faults = 0
         self.fault_detail = ""
 
-    def _check_inputs(self, inputs: Mapping[str, float]) -> str | None:
-        """Sensors are checked by the sequencer's own monitor (a NaN or frozen sensor is an
+    def _check_inputs(self, inputs: Mapping[str, float]) -> tuple[FaultCode, str] | None:
+        """Sensors are checked by the sequencer's own monitor (a stale or frozen sensor is an
         engagement fault it handles); the learner's signals the usual way."""
         for name in self.inputs:
             if name in self._checked_here:
                 continue
             if not math.isfinite(inputs[name]):
                 self.counters.nan_inputs += 1
-                return f"non-finite input {name}={inputs[name]}"
+                return FaultCode.NAN_INPUT, f"non-finite input {name}={inputs[name]}"
         return None
+
+    def _hold_inputs(self, inputs: Mapping[str, float]) -> tuple[float, float, float]:
+        """Pressure and speeds with each stale (non-finite) reading replaced by the last valid one."""
+        c = self.counters
+        out = []
+        for i, name in enumerate(self._held_sensors):
+            v = inputs[name]
+            if math.isfinite(v):
+                self.held[i] = v
+                self.age[i] = 0
+            else:
+                self.age[i] += 1
+                c.stale_reads += 1
+                c.stale_max_ms = max(c.stale_max_ms, self.age[i] * self.Ts * 1e3)
+            out.append(self.held[i])
+        return out[0], out[1], out[2]
 
     # -- helpers ---------------------------------------------------------------------------
     def _sensor_fault(self, p: float, w_in: float, w_out: float) -> str | None:
-        if not (math.isfinite(p) and math.isfinite(w_in) and math.isfinite(w_out)):
-            return "non-finite pressure or speed"
+        for name, age, v in zip(self._held_sensors, self.age, (p, w_in, w_out)):
+            if age > self.n_stale or not math.isfinite(v):
+                return f"{name} stale (no valid reading) for {age * self.Ts * 1e3:g} ms"
         if w_in < self.cfg.w_in_min_rpm:
             return f"input speed {w_in:.1f} rpm below {self.cfg.w_in_min_rpm} rpm"
         if self.n_frozen and self.n_same >= self.n_frozen:
@@ -238,18 +273,20 @@ class ClutchSequencer(Task):
     # -- the release -----------------------------------------------------------------------
     def step(self, t_s: float, inputs: Mapping[str, float]) -> dict[str, float]:
         cfg = self.cfg
-        p, w_in, w_out, torque = (inputs[s] for s in self._sensors)
+        p, w_in, w_out = self._hold_inputs(inputs)
+        torque = inputs[cs.TORQUE]
         i_applied = inputs[cs.I_CMD]
         # slip and its filtered derivatives (1 ms)
         if math.isfinite(w_in) and math.isfinite(w_out) and w_in >= cfg.w_in_min_rpm:
             self.s = (w_in - w_out) / w_in
         s_f, s_d, s_dd = self.diff.update(self.s)
-        # frozen-pressure counter
-        if p == self.p_last:
-            self.n_same += 1
-        else:
-            self.n_same = 0
-        self.p_last = p
+        # frozen-pressure counter (fresh readings only)
+        if self.age[0] == 0:
+            if p == self.p_last:
+                self.n_same += 1
+            else:
+                self.n_same = 0
+            self.p_last = p
         self.i_hist[self.k_total % self.n_plow] = i_applied
         self.k_total += 1
         self.k_phase += 1
@@ -285,6 +322,7 @@ class ClutchSequencer(Task):
             if fault is not None:
                 self.faults |= FAULT_SENSOR
                 self.counters.sensor_faults += 1
+                self.counters.stale_aborts += int(max(self.age) > self.n_stale)
                 self.fault_detail = f"t={t_s:.3f}s {fault}"
                 self.counters.last_fault = f"t={t_s:.3f}s engagement {self.eng_index}: {fault}"
                 self._enter(cs.PH_ABORT)
@@ -346,7 +384,8 @@ class ClutchSequencer(Task):
 
         in_eng = phase in (cs.PH_FILL, cs.PH_SLIP, cs.PH_ABORT)
         out = {
-            cs.PHASE: float(phase), cs.P_REF: p_ref, cs.RESET: reset, cs.SLIP: self.s, cs.SLIP_F: s_f,
+            cs.PHASE: float(phase), cs.P_REF: p_ref, cs.RESET: reset, cs.SLIP: self.s,
+            cs.P_HELD: p if math.isfinite(p) else 0.0, cs.SLIP_F: s_f,
             cs.SLIP_DOT: s_d, cs.JERK: s_dd, cs.T_ENG: (self.k_eng - 1) * self.Ts if in_eng else 0.0,
             cs.T_SWITCH_ABS: self.t_switch_abs, cs.I_PLOW: self.i_plow, cs.ENG_INDEX: float(self.eng_index),
         }

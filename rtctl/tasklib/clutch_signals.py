@@ -25,6 +25,7 @@ PH_ABORT = 4  # fault: safe current until the engagement is closed
 PHASE = "clutch.phase[1]"
 P_REF = "clutch.p_ref[bar]"
 SLIP = "clutch.slip[1]"  # (w_in - w_out) / w_in, measured
+P_HELD = "clutch.p_held[bar]"  # the pressure reading the sequencer used (last good one while stale)
 SLIP_F = "clutch.slip_f[1]"  # low-pass filtered
 SLIP_DOT = "clutch.slip_dot[1/s]"
 JERK = "clutch.jerk[1/s2]"  # online estimate of d2 slip / dt2
