@@ -124,6 +124,8 @@ def constraint_check(run: RunData) -> dict:
     nans = 0
     for grp in run.signals.values():
         for name, v in grp.values.items():
+            if ".latency_" in name:  # CAN transport latency: NaN by definition when no new frame came
+                continue
             nans += int(np.sum(~np.isfinite(v)))
     out["nan_samples"] = nans
     out["violations"] = out["i_5_34"] + out["p_5_34"] + out["i_5_36"] + out["slip_5_36"]

@@ -113,3 +113,45 @@ def test_the_dnmpc_agents_as_processes_exchange_in_algorithm_9s_order_and_equal_
     assert w1[-1] - w1[5] > 10  # the set-point change was followed
     can = json.loads((tmp_path / "lockstep" / "can" / "can.json").read_text())
     assert {n: v["exit_code"] for n, v in can["nodes"].items()} == {"agent1": 0, "agent2": 0}
+
+
+CLUTCH_TASKS = ("seq", "fill", "slip", "learn")
+
+
+def rig_clutch_part(duration_s: float) -> dict:
+    """The default rig's clutch part (ECU + the two-level controller and its [[select]]), one
+    engagement on the simulated clock from parameters that give a slip phase."""
+    data = tomllib.loads((ROOT / "rtctl" / "scenarios" / "rig.toml").read_text())
+    data["scenario"].update(duration_s=duration_s, clock="sim")
+    data["can"] = {"create_vcan": False}
+    data["plant"] = [p for p in data["plant"] if p["name"] == "clutch"]
+    data["task"] = [t for t in data["task"] if t["name"] in CLUTCH_TASKS]
+    data.pop("node")
+    tasks = {t["name"]: t for t in data["task"]}
+    tasks["seq"]["n_engagements"] = 1
+    tasks["learn"]["two_level"]["p_wid_s"][2] = 0.166  # slips before it locks (the rig's third engagement)
+    tasks["learn"]["two_level"]["p_low_bar"][2] = 3.0
+    return data
+
+
+def test_the_rigs_two_level_clutch_loop_over_the_hub_equals_in_process_with_the_same_quantisation(tmp_path, no_leftovers):
+    from rtctl.clutch_metrics import engagements
+    from rtctl.tasklib import clutch_signals as cs
+
+    scen = parse_scenario(rig_clutch_part(2.0), "rig-clutch.toml")
+    dist = run_scenario(scen, run_dir=tmp_path / "lockstep")
+    ref = run_scenario(inprocess_reference(scen), run_dir=tmp_path / "inprocess")
+    a, r = load_run(dist.result.run_dir), load_run(ref.result.run_dir)
+    assert a.status == r.status == "completed"
+    common = sorted({s for g in a.signals.values() for s in g.values} & {s for g in r.signals.values() for s in g.values})
+    assert {cs.P, cs.P_HELD, cs.I_CMD, cs.PHASE, cs.SLIP, "clutch.i_cmd.by_slip[A]", "slip.s_ref[1]", "learn.p_wid[s]"} <= set(common)
+    for s in common:
+        assert np.array_equal(a.signal(s)[1], r.signal(s)[1], equal_nan=True), s
+    # the same valve-current switches (fill -> slip -> default), the same counters
+    assert a.meta["signal_switches"] == r.meta["signal_switches"]
+    assert ("fill", "slip") in [(s["from"], s["to"]) for s in a.meta["signal_switches"]]
+    for t in CLUTCH_TASKS:
+        assert a.task_counters[t] == r.task_counters[t], t
+    (e,) = engagements(a)
+    assert not e.faults and e.slip_phase_s > 0.1 and np.isfinite(e.engagement_time_s)
+    assert a.task_counters["seq"]["stale_reads"] == 0  # lockstep: every frame of its step arrives

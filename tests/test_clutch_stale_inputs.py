@@ -75,7 +75,7 @@ def test_a_gap_of_the_time_out_is_ridden_through_and_one_more_sample_aborts(sign
     phases, held = gap(seq, t, 10, signal)
     assert phases == [cs.PH_FILL] * 11  # 10 stale reads held, then the sensor is back
     c = seq.counters
-    assert c.stale_reads == 10 and c.stale_max_ms == pytest.approx(10.0) and c.stale_aborts == 0 and c.sensor_faults == 0
+    assert c.stale_reads == 10 and c.stale_releases == 10 and c.stale_max_ms == pytest.approx(10.0) and c.stale_aborts == 0 and c.sensor_faults == 0
     if signal == cs.P:  # the last valid pressure is held, then the new one is used
         assert held[:10] == [2.0] * 10 and held[10] == pytest.approx(2.1)
 
@@ -141,7 +141,7 @@ def test_closed_loop_a_brief_gap_is_ridden_through_and_a_persistent_one_aborts(t
     engs = engagements(data)
     assert [e.faults for e in engs] == [[], []] and all(np.isfinite(e.engagement_time_s) for e in engs)
     seq = data.task_counters["seq"]
-    assert seq["stale_reads"] == 8 and seq["stale_max_ms"] == pytest.approx(5.0) and seq["stale_aborts"] == 0
+    assert seq["stale_reads"] == 8 and seq["stale_releases"] == 8 and seq["stale_max_ms"] == pytest.approx(5.0) and seq["stale_aborts"] == 0
     assert data.task_counters["fill"]["nan_inputs"] == 0  # the fill task used the held pressure
     g = data.signals["g1ms"]
     k = int(np.searchsorted(g.t_s, t0 + 0.06))

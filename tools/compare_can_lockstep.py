@@ -7,7 +7,10 @@ Runs SCENARIO (default: the default `rtctl run` rig) on the simulated clock with
 as ECU processes in lockstep over the bus the scenario names (``auto``: vcan0 or a local hub)
 and its ``[[node]]`` tasks as separate processes, then the same scenario in one process with
 the CAN path's quantisation (:func:`rtctl.can_nodes.inprocess_reference`), and prints the
-largest absolute difference of every signal both record.
+largest absolute difference of every signal both record, per part (a plant's signals with the
+tasks that drive it: the rig's clutch part is the 2L controller, seq/fill/slip/learn), and
+whether the selected-signal switches, the task counters and the clutch engagement records are
+equal.
 
 What is compared: every signal the supervisor produces or receives from an ECU, and every
 signal a node produces (from the node's own run directory). Not compared, because they are
@@ -71,7 +74,57 @@ def compare(scen_path: str | None, duration_s: float | None, out: Path) -> dict:
     worst = max((v["max_abs_diff"] for v in rows.values() if v["max_abs_diff"] is not None), default=0.0)
     return {"scenario": scen.file, "duration_s": duration_s or scen.scenario.duration_s, "signals": len(rows),
             "max_abs_diff": worst, "nan_mismatches": sum(v.get("nan_mismatch", 0) for v in rows.values()),
-            "status": [dist.result.status, ref.result.status], "rows": rows}
+            "status": [dist.result.status, ref.result.status], "parts": _parts(rows, scen),
+            "events": _events(a, r), "rows": rows}
+
+
+def _parts(rows: dict, scen) -> dict:
+    """Largest difference per part: each plant's signals (its name prefix) together with the
+    signals of the tasks that work on it (a task belongs to the plant most of its inputs and
+    outputs name: the rig's clutch part is seq/fill/slip/learn); anything else under its prefix."""
+    from collections import Counter
+
+    from rtctl.scenario import build_task
+
+    plants = {p.name for p in scen.plants}
+    owner = {}
+    for cfg in scen.tasks:
+        t = build_task(cfg)  # construction only (no configure)
+        hits = Counter(x for x in (s.split(".")[0] for s in (*t.inputs, *t.outputs)) if x in plants)
+        owner[cfg.name] = hits.most_common(1)[0][0] if hits else cfg.name
+    parts: dict[str, dict] = {}
+    for key, v in rows.items():
+        prefix = key.split(":", 1)[1].split(".")[0]
+        p = parts.setdefault(owner.get(prefix, prefix), {"signals": 0, "max_abs_diff": 0.0, "nan_mismatches": 0})
+        p["signals"] += 1
+        p["nan_mismatches"] += v.get("nan_mismatch", 0)
+        if v["max_abs_diff"] is None:
+            p["max_abs_diff"] = None
+        elif p["max_abs_diff"] is not None:
+            p["max_abs_diff"] = max(p["max_abs_diff"], v["max_abs_diff"])
+    return parts
+
+
+def _events(a, r) -> dict:
+    """Beyond the sampled signals: the selected signals' switches, the task counters and (a clutch
+    run) the engagement records, each equal or not in the two runs."""
+    out = {"signal_switches": len(a.meta.get("signal_switches", [])),
+           "signal_switches_equal": a.meta.get("signal_switches") == r.meta.get("signal_switches")}
+    both = sorted(set(a.task_counters) & set(r.task_counters))
+    out["task_counters_differ"] = [t for t in both if a.task_counters[t] != r.task_counters[t]]
+    from rtctl.clutch_metrics import engagements, is_clutch_run
+
+    if is_clutch_run(a) and is_clutch_run(r):
+        ea, er = engagements(a), engagements(r)
+        out["engagements"] = [len(ea), len(er)]
+        out["aborted"] = [sum(bool(e.faults) for e in ea), sum(bool(e.faults) for e in er)]
+        same = json.dumps([vars(e) for e in ea], sort_keys=True, default=str)  # NaN == NaN here
+        out["engagements_equal"] = same == json.dumps([vars(e) for e in er], sort_keys=True, default=str)
+    return out
+
+
+def _events_ok(ev: dict) -> bool:
+    return ev["signal_switches_equal"] and not ev["task_counters_differ"] and ev.get("engagements_equal", True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -87,9 +140,18 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     for k, v in sorted(res["rows"].items(), key=lambda kv: -(kv[1]["max_abs_diff"] or 0)):
         print(f"{k:48s} max |diff| {v['max_abs_diff']!s:>12}  {v.get('note', '')}")
+    for part, v in sorted(res["parts"].items()):
+        print(f"part {part:10s} {v['signals']:4d} signals, max |diff| {v['max_abs_diff']!s}, NaN mismatches {v['nan_mismatches']}")
+    ev = res["events"]
+    line = (f"events: {ev['signal_switches']} selected-signal switches {'equal' if ev['signal_switches_equal'] else 'DIFFER'}, "
+            f"task counters {'equal' if not ev['task_counters_differ'] else 'DIFFER: ' + ', '.join(ev['task_counters_differ'])}")
+    if "engagements" in ev:
+        line += (f", engagements {ev['engagements'][0]} vs {ev['engagements'][1]} (aborted {ev['aborted'][0]} vs "
+                 f"{ev['aborted'][1]}), records {'equal' if ev['engagements_equal'] else 'DIFFER'}")
+    print(line)
     print(f"{res['scenario']}: {res['signals']} signals over {res['duration_s']:g} s, max |lockstep - in-process| = "
           f"{res['max_abs_diff']:g}, NaN mismatches {res['nan_mismatches']}; runs in {out}")
-    return 0 if res["max_abs_diff"] <= 1e-9 and not res["nan_mismatches"] else 1
+    return 0 if res["max_abs_diff"] <= 1e-9 and not res["nan_mismatches"] and _events_ok(ev) else 1
 
 
 if __name__ == "__main__":

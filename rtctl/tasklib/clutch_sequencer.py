@@ -36,7 +36,8 @@ Phases (``clutch.phase[1]``, also the mode that selects the valve-current produc
 
 Stale inputs: a pressure or speed reading that is not finite (over CAN: older than its DBC
 time-out, the driver's NaN; in-process: a NaN sensor) is replaced by the sensor's last valid
-reading, and every such read is counted (``stale_reads``; the longest gap ``stale_max_ms``).
+reading, and every such read is counted (``stale_reads`` per sensor value, ``stale_releases``
+per release; the longest gap ``stale_max_ms``).
 A gap of up to ``stale_timeout_ms`` is ridden through; one that lasts longer aborts the
 engagement (``stale_aborts``, a sensor fault in its record; 0 ms: abort at the first stale
 read). Held readings do not count as a frozen pressure. The pressure the sequencer used is
@@ -121,6 +122,7 @@ class SequencerCounters(TaskCounters):
         self.contact_timeouts = 0
         self.lock_timeouts = 0
         self.stale_reads = 0  # sensor reads (pressure, speeds) replaced by the last valid one
+        self.stale_releases = 0  # releases with at least one such read
         self.stale_max_ms = 0.0  # longest run of stale reads of one sensor
         self.stale_aborts = 0  # engagements aborted because a gap exceeded stale_timeout_ms
 
@@ -226,6 +228,8 @@ class ClutchSequencer(Task):
                 c.stale_reads += 1
                 c.stale_max_ms = max(c.stale_max_ms, self.age[i] * self.Ts * 1e3)
             out.append(self.held[i])
+        if any(self.age):
+            c.stale_releases += 1
         return out[0], out[1], out[2]
 
     # -- helpers ---------------------------------------------------------------------------
