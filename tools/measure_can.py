@@ -11,7 +11,8 @@
 3. prints, per rate group: releases, deadline misses, overruns/skipped, wake-up jitter
    p50/p99/max and execution p99; cyclictest's wake-up latency p50/p99/max and how many of
    its cycles woke more than 1 ms late (what a C loop would have missed); the one-way frame
-   latency p50/p99/max per frame id at each receiver; the CPU use of every process.
+   latency p50/p99/max per frame id at each receiver; the CPU use of every process; for a
+   clutch run the engagements completed and aborted and the sequencer's stale-input counts.
 """
 
 from __future__ import annotations
@@ -58,6 +59,20 @@ def _cyclictest_in_background(duration_s: float, priority: int, cpu: int, rest: 
     return t
 
 
+def _clutch_summary(d) -> dict | None:
+    """A clutch run: engagements completed/aborted and the sequencer's stale-input counts."""
+    from rtctl.clutch_metrics import constraint_check, engagements, is_clutch_run
+
+    if not is_clutch_run(d):
+        return None
+    engs = engagements(d)
+    seq = next((c for c in d.task_counters.values() if "stale_reads" in c), {})
+    return {"completed": sum(not e.faults for e in engs), "aborted": sum(bool(e.faults) for e in engs),
+            "faults": [e.faults for e in engs], "stale_reads": seq.get("stale_reads", 0),
+            "stale_releases": seq.get("stale_releases", 0), "stale_max_ms": seq.get("stale_max_ms", 0.0),
+            "stale_aborts": seq.get("stale_aborts", 0), "violations": constraint_check(d)["violations"]}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", help="scenario file (default: the default `rtctl run` scenario)")
@@ -96,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     out = {"scenario": scen.scenario.name, "duration_s": args.duration, "status": res.result.status, "run_dir": str(run_dir),
            "bus": can.get("bus"), "groups": groups, "cyclictest": ct or None, "frames": frames, "cpu": can.get("cpu"),
            "driver_faults": faults, "task_faults": {t: {k: v for k, v in c.items() if v and k != "last_fault"} for t, c in d.task_counters.items()}}
+    out["clutch"] = _clutch_summary(d)
     if args.json:
         print(json.dumps(out, default=str))
         return 0
@@ -115,6 +131,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{f['receiver'][:22]:22s} {f['id']:6s} {str(f['name'])[:18]:18s} {f['n'] or 0:7d} "
               f"{f.get('p50_us')}/{f.get('p99_us')}/{f.get('max_us')}")
     print("CPU per process: " + ", ".join(f"{k} {v['cpu_percent']:.0f} %" for k, v in sorted((out["cpu"] or {}).items(), key=lambda kv: -kv[1]["cpu_s"])))
+    c = out["clutch"]
+    if c:
+        print(f"clutch engagements: {c['completed']} completed, {c['aborted']} aborted ({c['stale_aborts']} on stale inputs); "
+              f"sequencer stale reads {c['stale_reads']} in {c['stale_releases']} releases, longest gap {c['stale_max_ms']:g} ms; "
+              f"(5.34)/(5.36) violations {c['violations']}")
     print("driver faults: " + json.dumps(faults))
     print("task faults: " + json.dumps(out["task_faults"]))
     return 0
