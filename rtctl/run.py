@@ -196,6 +196,9 @@ def _constraint_lines(run) -> list[str]:
 def report_text(run_dir: Path) -> str:
     run = load_run(run_dir)
     out = [f"run {run.run_dir}  status: {run.status}", format_table(run.stats)]
+    from rtctl.can_report import can_report_lines
+
+    out.extend(can_report_lines(run))  # the bus's timing next to the groups'; the engagement metrics last
     faults = []
     for task, c in sorted(run.task_counters.items()):
         nz = {k: v for k, v in c.items() if v and k != "last_fault"}
@@ -212,7 +215,4 @@ def report_text(run_dir: Path) -> str:
     from rtctl.clutch_metrics import engagement_lines
 
     out.extend(engagement_lines(run))
-    from rtctl.can_report import can_report_lines
-
-    out.extend(can_report_lines(run))
     return "\n".join(out)
