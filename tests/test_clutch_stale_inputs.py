@@ -156,3 +156,16 @@ def test_closed_loop_a_brief_gap_is_ridden_through_and_a_persistent_one_aborts(t
     g = data.signals["g1ms"]
     ph = g[cs.PHASE]
     assert np.all(ph[k:k + 10] == cs.PH_FILL) and ph[k + 10] == cs.PH_ABORT and g[cs.I_CMD][k + 10] == 0.0
+
+
+def test_a_non_finite_learner_signal_is_a_task_input_fault_not_a_crash():
+    from rtctl.tasks import FaultAction, FaultCode, decode_fault
+
+    seq = sequencer()
+    t = into_fill(seq)
+    good = seq.update(t, inputs())
+    x = inputs()
+    x[cs.learned("learn", "p_wid[s]")] = math.nan
+    out = seq.update(t + 1e-3, x)
+    assert decode_fault(seq.release_fault) == (FaultCode.NAN_INPUT, FaultAction.HELD)  # hold: the previous outputs
+    assert out == good and seq.counters.nan_inputs == 1 and seq.counters.stale_reads == 0
