@@ -8,6 +8,9 @@ the same Butterworth filter (order ``order``, cut-off ``cutoff_Hz``):
 * :class:`SlipDifferentiator` — causal, sample by sample (the 1 ms sequencer task): the
   filtered slip y, ṡ ≈ (y_k − y_{k−1})/T, s̈ ≈ (y_k − 2y_{k−1} + y_{k−2})/T². It lags by the
   filter's group delay (≈ 30 ms at 10 Hz, 2nd order).
+* :class:`WindowPolyEstimator` — least-squares polynomial over a short window of raw samples,
+  value and slope at one instant: the slip and its derivative at t_switch for the slip
+  initial-condition update (section 5.7.2.2), from the encoder slip without a filter transient.
 * :func:`jerk_offline` — zero-phase (``scipy.signal.filtfilt`` with the same filter, i.e. the
   squared magnitude) and central differences (``numpy.gradient`` twice): no lag, for plots,
   reports and as the second computation of the online value.
@@ -78,6 +81,54 @@ class SlipDifferentiator:
         self.y = [x, y1, y2]
         T = self._Ts
         return x, (x - y1) / T, (x - 2.0 * y1 + y2) / (T * T)
+
+
+class WindowPolyEstimator:
+    """Value and first derivative at one instant from a least-squares polynomial fit.
+
+    The fit runs over the samples at offsets ``-before .. +after`` (samples, period ``Ts_s``)
+    around the instant; ``delay_samples`` shifts the window later by the sensor's own delay (an
+    encoder speed differenced over a window of n samples reports the speed n/2 samples late),
+    so the estimate is of the signal at the instant itself. The estimate is a fixed linear
+    combination of the samples (rows of the Vandermonde pseudo-inverse, computed once), so
+    :meth:`estimate` is real-time safe. Against a sampled polynomial of degree <= ``order`` it
+    is exact.
+    """
+
+    def __init__(self, *, before: int, after: int, order: int, Ts_s: float, delay_samples: int = 0):
+        if int(before) != before or int(after) != after or before < 0 or after < 0:
+            raise ModelError(f"window estimator: before/after must be integers >= 0, got {before}, {after}")
+        if int(order) != order or order < 1:
+            raise ModelError(f"window estimator: order must be an integer >= 1, got {order}")
+        if before + after + 1 < order + 2:
+            raise ModelError(f"window estimator: {before + after + 1} samples are too few for order {order} "
+                             "(need order + 2: at least one degree of freedom for the noise)")
+        if not (math.isfinite(Ts_s) and Ts_s > 0) or int(delay_samples) != delay_samples or delay_samples < 0:
+            raise ModelError(f"window estimator: need Ts_s > 0 and delay_samples >= 0, got {Ts_s}, {delay_samples}")
+        self.before, self.after, self.order = int(before), int(after), int(order)
+        self.delay = int(delay_samples)
+        self.Ts_s = float(Ts_s)
+        x = np.arange(-self.before, self.after + 1) * self.Ts_s  # time relative to the instant
+        V = np.vander(x, self.order + 1, increasing=True)  # columns 1, x, x², ...
+        P = np.linalg.pinv(V)
+        self._w_value = [float(v) for v in P[0]]
+        self._w_slope = [float(v) for v in P[1]]
+
+    @property
+    def n_samples(self) -> int:
+        return self.before + self.after + 1
+
+    @property
+    def lag_samples(self) -> int:
+        """How many samples after the instant the newest sample of the window is taken."""
+        return self.after + self.delay
+
+    def estimate(self, samples) -> tuple[float, float]:
+        """(value, slope per second) at the instant, from the last :attr:`n_samples` samples
+        (oldest first; the newest is :attr:`lag_samples` after the instant)."""
+        if len(samples) != self.n_samples:
+            raise ModelError(f"window estimator: need {self.n_samples} samples, got {len(samples)}")
+        return (sum(a * b for a, b in zip(self._w_value, samples)), sum(a * b for a, b in zip(self._w_slope, samples)))
 
 
 def jerk_offline(t_s: np.ndarray, slip: np.ndarray, config: JerkFilterConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -20,9 +20,13 @@ Phases (``clutch.phase[1]``, also the mode that selects the valve-current produc
   filtered slip falls faster than ``contact_slip_rate``. Both times are corrected by the
   low-pass filter's DC group delay.
 * SLIP (2) from t_switch: the slip task tracks the bang-bang reference. The slip and its
-  derivative are captured at t_switch (zero-lag: the filtered values one group delay later)
-  for the slip initial-condition update; the current that held p_low (mean applied current
-  over the last ``i_plow_window_ms`` of the fill) is the slip task's base input. Lock-up: the
+  derivative at t_switch, for the slip initial-condition update, come from a least-squares
+  polynomial (order ``ic_fit_order``) through the raw slip samples within
+  ``ic_window_before_ms`` / ``ic_window_after_ms`` of t_switch, the window shifted by the
+  speed sensors' delay ``speed_delay_ms`` (:class:`~rtctl.control.engagement.WindowPolyEstimator`:
+  no filter transient, and only ``ic_window_after_ms`` of the slip controller's response in
+  it); the current that held p_low (mean applied current over the last ``i_plow_window_ms``
+  of the fill) is the slip task's base input. Lock-up: the
   slip stays below ``lock_slip`` for ``lock_confirm_ms``; the slip phase continues for
   ``hold_after_lock_s`` (the lock-up jerk counts) and then the engagement is DONE. An
   overfilled engagement that locks up before t_switch (or is locking up at t_switch) stays in
@@ -48,7 +52,7 @@ from typing import Mapping
 from scipy import signal as sps
 
 from rtctl.control.clutch_reference import pressure_reference, t_switch
-from rtctl.control.engagement import JerkFilterConfig, SlipDifferentiator
+from rtctl.control.engagement import JerkFilterConfig, SlipDifferentiator, WindowPolyEstimator
 from rtctl.control.learning import FAULT_CONTACT_TIMEOUT, FAULT_LOCK_TIMEOUT, FAULT_NO_DRAG, FAULT_SENSOR, fault_names
 from rtctl.errors import ModelError
 from rtctl.tasklib import clutch_signals as cs
@@ -76,6 +80,11 @@ class ClutchSequencerConfig(TaskCommon):
     frozen_ms: float = 20.0  # 0 disables the frozen-pressure check
     w_in_min_rpm: float = 100.0  # below it the slip is not defined (sensor fault in an engagement)
     i_plow_window_ms: float = 20.0
+    # slip and ds/dt at t_switch (slip initial conditions): LS polynomial through the raw slip
+    ic_window_before_ms: float = 10.0
+    ic_window_after_ms: float = 10.0
+    ic_fit_order: int = 3  # a cubic follows the contact onset at t_switch (see the docstring)
+    speed_delay_ms: float = 2.0  # encoder speeds are counts differenced over 4 ms: 2 ms late
     jerk_cutoff_Hz: float = 10.0
     jerk_order: int = 2
     n_engagements: int = 0  # 0: keep engaging until the run ends
@@ -88,12 +97,20 @@ class ClutchSequencerConfig(TaskCommon):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ModelError(f"task '{self.name}': {k} must be > 0, got {v}")
-        for k in ("hold_after_lock_s", "abort_hold_s", "frozen_ms"):
+        for k in ("hold_after_lock_s", "abort_hold_s", "frozen_ms", "ic_window_before_ms", "ic_window_after_ms",
+                  "speed_delay_ms"):
             if not getattr(self, k) >= 0:
                 raise ModelError(f"task '{self.name}': {k} must be >= 0, got {getattr(self, k)}")
         if self.n_engagements < 0:
             raise ModelError(f"task '{self.name}': n_engagements must be >= 0")
         JerkFilterConfig(self.jerk_cutoff_Hz, self.jerk_order, self.period_s)  # validates
+        self.ic_estimator()  # validates
+
+    def ic_estimator(self) -> WindowPolyEstimator:
+        """The estimator of the slip and its derivative at t_switch."""
+        n = lambda ms: round(ms * 1e-3 / self.period_s)  # noqa: E731
+        return WindowPolyEstimator(before=n(self.ic_window_before_ms), after=n(self.ic_window_after_ms),
+                                   order=self.ic_fit_order, Ts_s=self.period_s, delay_samples=n(self.speed_delay_ms))
 
     def samples(self, ms: float) -> int:
         return max(1, round(ms * 1e-3 / self.period_s))
@@ -150,6 +167,8 @@ class ClutchSequencer(Task):
         self.n_abort = round(cfg.abort_hold_s / self.Ts)
         self.n_frozen = round(cfg.frozen_ms * 1e-3 / self.Ts) if cfg.frozen_ms > 0 else 0
         self.n_plow = cfg.samples(cfg.i_plow_window_ms)
+        self.ic_est = cfg.ic_estimator()
+        self.s_hist = [1.0] * self.ic_est.n_samples  # raw slip ring buffer for the estimator
         self.i_hist = [0.0] * self.n_plow
         self.phase = cs.PH_IDLE
         self.k_phase = 0  # releases since the phase began
@@ -244,6 +263,7 @@ class ClutchSequencer(Task):
         if math.isfinite(w_in) and math.isfinite(w_out) and w_in >= cfg.w_in_min_rpm:
             self.s = (w_in - w_out) / w_in
         s_f, s_d, s_dd = self.diff.update(self.s)
+        self.s_hist[self.k_total % len(self.s_hist)] = self.s
         # frozen-pressure counter
         if p == self.p_last:
             self.n_same += 1
@@ -297,8 +317,9 @@ class ClutchSequencer(Task):
                     self.t_drag = max(t_eng - self.tau_g, 0.0)
                 if math.isnan(self.t_contact) and -s_d >= cfg.contact_slip_rate_per_s:
                     self.t_contact = max(t_eng - self.tau_g, 0.0)
-                if k == self.k_switch + self.k_tau and self.t_switch_abs >= 0:  # zero-lag s, ds/dt at t_switch
-                    self.s_sw, self.sd_sw = s_f, s_d
+                if k == self.k_switch + self.ic_est.lag_samples and self.t_switch_abs >= 0:  # s, ds/dt at t_switch
+                    j = self.k_total % len(self.s_hist)  # the oldest sample of the ring
+                    self.s_sw, self.sd_sw = self.ic_est.estimate(self.s_hist[j:] + self.s_hist[:j])
         if phase in (cs.PH_FILL, cs.PH_SLIP) and math.isnan(self.t_lock):
             if self.s <= cfg.lock_slip:
                 self.k_lock_run += 1
