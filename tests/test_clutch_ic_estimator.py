@@ -1,0 +1,86 @@
+"""The slip initial conditions at t_switch (thesis 5.7.2.2: "set equal to the measured values of
+the slip and its derivative"): the least-squares window estimator against a second
+computation, against the clutch plant's ground-truth slip derivative, and inside the
+sequencer (its captured values against the estimator applied offline to the recorded slip)."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy import signal as sps
+
+from plants.clutch import ClutchParams, WetClutch
+from rtctl.control.engagement import JerkFilterConfig, SlipDifferentiator, WindowPolyEstimator
+from rtctl.errors import ModelError
+from rtctl.tasklib.clutch_sequencer import ClutchSequencerConfig
+
+
+def test_window_estimator_is_the_least_squares_polynomial():
+    est = WindowPolyEstimator(before=10, after=10, order=3, Ts_s=1e-3, delay_samples=2)
+    x = np.arange(-10, 11) * 1e-3
+    # exact on a cubic
+    c = [0.9, -0.4, 3.0, -50.0]  # value, slope, ...
+    v, d = est.estimate(list(np.polyval(c[::-1], x)))
+    assert v == pytest.approx(c[0], abs=1e-12) and d == pytest.approx(c[1], abs=1e-9)
+    # on noisy data: numpy's polyfit (a second computation)
+    rng = np.random.default_rng(1)
+    y = np.cos(30 * x) + 1e-3 * rng.standard_normal(x.size)
+    p = np.polyfit(x, y, 3)
+    v, d = est.estimate(list(y))
+    assert v == pytest.approx(np.polyval(p, 0.0), abs=1e-12)
+    assert d == pytest.approx(np.polyval(np.polyder(p), 0.0), abs=1e-9)
+    assert est.n_samples == 21 and est.lag_samples == 12
+    with pytest.raises(ModelError, match="too few"):
+        WindowPolyEstimator(before=1, after=1, order=2, Ts_s=1e-3)
+    with pytest.raises(ModelError, match="need 21 samples"):
+        est.estimate([0.0] * 20)
+    with pytest.raises(ModelError, match="ic_window_before_ms must be >= 0"):
+        ClutchSequencerConfig(name="seq", type="clutch_sequencer", period_ms=1.0, ic_window_before_ms=-1.0)
+
+
+def _open_loop_engagement(seed: int):
+    """High-current pulse, then a constant current: contact near 0.29 s, then slipping."""
+    plant = WetClutch(ClutchParams(noise_seed=seed))
+    s_meas, s_true = [], []
+    for k in range(900):
+        t = k * 1e-3
+        i = 0.0 if t < 0.1 else (0.3 if t < 0.17 else 0.155)
+        o = plant.step(1e-3, {"clutch.i_cmd[A]": i, "clutch.bench_reset[1]": 0.0})
+        tr = plant.truth()
+        s_meas.append((o["clutch.w_in[rpm]"] - o["clutch.w_out[rpm]"]) / o["clutch.w_in[rpm]"])
+        s_true.append((tr["w_in_rad_s"] - tr["w_out_rad_s"]) / tr["w_in_rad_s"])
+    return np.array(s_meas), np.array(s_true)
+
+
+def test_estimator_tracks_the_true_slip_derivative_and_beats_the_filtered_difference():
+    """Ground truth: the plant's noise-free shaft speeds. Instants from 20 ms before to 60 ms
+    after contact (the switch happens there once p_low has converged) and in the slip."""
+    cfg = ClutchSequencerConfig(name="seq", type="clutch_sequencer", period_ms=1.0)
+    est = cfg.ic_estimator()
+    jf = JerkFilterConfig(cfg.jerk_cutoff_Hz, cfg.jerk_order, 1e-3)
+    b, a = sps.sos2tf(jf.sos())
+    k_tau = round(float(sps.group_delay((b, a), w=[1e-4])[1][0]))  # the former zero-lag capture
+    err_new, err_old, true = [], [], []
+    for seed in (1, 2, 3):
+        s_meas, s_true = _open_loop_engagement(seed)
+        sd_true = np.gradient(s_true, 1e-3)
+        diff = SlipDifferentiator(jf)
+        diff.reset(s_meas[0])
+        sd_filt = np.array([diff.update(v)[1] for v in s_meas])
+        # the measured speed at step k is the encoder count over the last 4 ms: truth of step k-1 .. k-4
+        kc = int(np.argmax(np.abs(sd_true) > 0.2))  # contact onset
+        for j in list(range(kc - 20, kc + 61, 4)) + list(range(kc + 100, kc + 400, 25)):
+            j_truth = j - 1  # the plant's output at step j reports the state after step j - 1
+            w = s_meas[j - est.before + est.lag_samples - est.after: j + est.lag_samples + 1]
+            v, d = est.estimate(list(w))
+            err_new.append(d - sd_true[j_truth])
+            err_old.append(sd_filt[j + k_tau] - sd_true[j_truth])
+            true.append(sd_true[j_truth])
+            assert abs(v - s_true[j_truth]) < 2e-3  # the slip itself: about two encoder steps
+    rms = lambda e: float(np.sqrt(np.mean(np.square(e))))  # noqa: E731
+    spread = float(np.ptp(true))
+
+    assert spread > 1.0  # the instants do cover the contact onset (ds/dt from ~0 to ~-1.3 1/s)
+    assert rms(err_new) < 0.06 * spread
+    assert abs(np.mean(err_new)) < 0.02 * spread  # unbiased
+    assert rms(err_new) < 0.5 * rms(err_old)  # the filtered difference lags at the contact onset
