@@ -84,3 +84,48 @@ def test_estimator_tracks_the_true_slip_derivative_and_beats_the_filtered_differ
     assert rms(err_new) < 0.06 * spread
     assert abs(np.mean(err_new)) < 0.02 * spread  # unbiased
     assert rms(err_new) < 0.5 * rms(err_old)  # the filtered difference lags at the contact onset
+
+
+def test_learning_converges_on_a_short_run_and_the_capture_is_the_estimator(tmp_path):
+    """12 engagements from a milder poor start (p_wid 0.12 s: still overfilled, contact in the
+    high-pressure pulse; the reproduction starts at 0.20 s): p_wid and s_init settle (< 2 % per engagement over the
+    last three), the jerk falls well below the first engagement's, and every captured
+    (s, ds/dt) at t_switch is the window estimator applied to the recorded 1 ms slip."""
+    import dataclasses
+    from pathlib import Path
+
+    from rtctl.clutch_metrics import engagements
+    from rtctl.clutch_scenarios import clutch_scenario
+    from rtctl.run import run_scenario
+    from rtctl.runtime.recorder import load_run
+    from rtctl.tasklib import clutch_signals as cs
+
+    table = Path(__file__).resolve().parent.parent / "tables" / "clutch_fill_runtime.npz"
+    scen = clutch_scenario(clock="sim", n_engagements=12, table=str(table), output_dir=str(tmp_path),
+                           learner={"p_wid_s": [0.02, 0.60, 0.12]})
+    scen.scenario = dataclasses.replace(scen.scenario, duration_s=20.5)
+    r = run_scenario(scen, run_dir=tmp_path / "short")
+    assert r.ok
+    data = load_run(r.result.run_dir)
+    engs = engagements(data)
+    assert len(engs) == 12 and not any(e.faults for e in engs)
+    for name in ("p_wid[s]", "s_init[1]"):
+        v = [e.params[name] for e in engs[-4:]]
+        assert all(abs(b - a) < 0.02 * abs(a) for a, b in zip(v, v[1:])), (name, v)
+    assert engs[-1].max_abs_jerk < 0.3 * engs[0].max_abs_jerk
+    g = data.signals["g1ms"]
+    est = ClutchSequencerConfig(name="seq", type="clutch_sequencer", period_ms=1.0).ic_estimator()
+    s, count = g[cs.SLIP], g[cs.rec("count")]
+    checked = 0
+    for e in engs[1:]:
+        k0 = int(np.searchsorted(g.t_s, e.t_start_s - 1e-9))
+        ks = round((e.params["p_wid[s]"] + 0.1) / 1e-3)
+        j = k0 + ks + est.lag_samples  # release of the capture
+        v, d = est.estimate(list(s[j - est.n_samples + 1: j + 1]))
+        jj = int(np.argmax(count >= e.index + 1))  # the record of this engagement
+        if g[cs.rec("s_switch")][jj] == cs.NOT_OBSERVED:
+            continue  # locked up in the fill (no switch)
+        assert g[cs.rec("s_switch")][jj] == pytest.approx(v, abs=1e-12)
+        assert g[cs.rec("s_dot_switch")][jj] == pytest.approx(d, abs=1e-9)
+        checked += 1
+    assert checked >= 8
