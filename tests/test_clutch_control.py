@@ -198,9 +198,11 @@ def test_pressure_sensor_nan_and_frozen_are_detected_and_the_next_engagement_run
 
 
 def test_contact_never_detected_times_out_to_the_safe_current_and_the_next_engagement_runs(tmp_path):
-    # the output-shaft encoder reads 0 rpm (stuck) through engagement 0: the slip never moves,
-    # so neither drag nor contact is seen; the time-out after t_switch aborts the engagement
-    faults = [{"signal": cs.W_OUT, "t_s": 0.45, "duration_s": 1.5, "value": 0.0}]
+    # both encoders stuck (output 0 rpm, input 800 rpm) through engagement 0: the slip and the
+    # input speed never move, so neither drag nor contact (the input-speed dip) is seen; the
+    # time-out after t_switch aborts the engagement
+    faults = [{"signal": cs.W_OUT, "t_s": 0.45, "duration_s": 1.5, "value": 0.0},
+              {"signal": cs.W_IN, "t_s": 0.45, "duration_s": 1.5, "value": 800.0}]
     data = run(tmp_path, "timeout", duration_s=5.0, n_engagements=2, faults=faults)
     engs = engagements(data)
     assert engs[0].faults == ["contact_timeout"]

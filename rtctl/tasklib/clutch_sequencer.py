@@ -16,9 +16,14 @@ Phases (``clutch.phase[1]``, also the mode that selects the valve-current produc
   (``clutch.bench_reset[1]``) restores the initial engagement state; after ``rest_s`` and the
   parameter handshake the next engagement starts, its parameters latched.
 * FILL (1): p_ref of (5.22) for the fill task. Drag: the filtered slip has fallen by
-  ``drag_slip`` (the drag torque has reached its threshold, section 5.7.2.1); contact: the
-  filtered slip falls faster than ``contact_slip_rate``. Both times are corrected by the
-  low-pass filter's DC group delay.
+  ``drag_slip`` (the drag torque has reached its threshold, section 5.7.2.1), corrected by the
+  low-pass filter's DC group delay. Contact (the cue of law 5.24, "observed from the speed
+  changes of the in- and output shafts"): the input shaft's speed, averaged over
+  ``contact_avg_ms``, has dipped ``contact_w_in_dip_rpm`` below its level over the
+  ``w_in_base_ms`` before the command. The dip is the clutch torque acting on the
+  speed-controlled input side, so the cue does not depend on the output inertia (a slip-rate
+  threshold does: ds/dt = -T/(J_out w_in)); the drag (< ~150 Nm) dips it < ~2 rpm, contact
+  (~1 kN within a few ms) 6-25 rpm. Corrected by the average's and the encoders' delay.
 * SLIP (2) from t_switch: the slip task tracks the bang-bang reference. The slip and its
   derivative at t_switch, for the slip initial-condition update, come from a least-squares
   polynomial (order ``ic_fit_order``) through the raw slip samples within
@@ -81,7 +86,9 @@ class ClutchSequencerConfig(TaskCommon):
     reset_pulse_ms: float = 5.0
     slip_duration_s: float = 1.0  # ΔT of the slip reference
     drag_slip: float = 0.0015  # 1 - s_f at which drag is detected (1.2 rpm at 800 rpm)
-    contact_slip_rate_per_s: float = 0.5  # -ds_f/dt at which contact is detected
+    contact_w_in_dip_rpm: float = 4.0  # input-speed dip at which contact is detected (~400 Nm on the bench)
+    contact_avg_ms: float = 4.0  # the input speed is averaged over this for the contact cue
+    w_in_base_ms: float = 20.0  # input-speed level before the command: the dip's reference
     lock_slip: float = 0.005
     lock_confirm_ms: float = 10.0
     hold_after_lock_s: float = 0.2
@@ -103,7 +110,8 @@ class ClutchSequencerConfig(TaskCommon):
     fault_policy: FaultPolicy = FaultPolicy.HOLD
 
     def __post_init__(self):
-        pos = ("first_start_s", "rest_s", "reset_pulse_ms", "slip_duration_s", "drag_slip", "contact_slip_rate_per_s",
+        pos = ("first_start_s", "rest_s", "reset_pulse_ms", "slip_duration_s", "drag_slip", "contact_w_in_dip_rpm",
+               "contact_avg_ms", "w_in_base_ms",
                "lock_slip", "lock_confirm_ms", "contact_timeout_s", "lock_timeout_s", "w_in_min_rpm", "i_plow_window_ms")
         for k in pos:
             v = getattr(self, k)
@@ -188,6 +196,11 @@ class ClutchSequencer(Task):
         self.age = [0] * len(self._held_sensors)  # stale reads since it
         self.n_plow = cfg.samples(cfg.i_plow_window_ms)
         self.ic_est = cfg.ic_estimator()
+        self.n_avg = cfg.samples(cfg.contact_avg_ms)
+        self.n_base = cfg.samples(cfg.w_in_base_ms)
+        self.w_hist = [0.0] * max(self.n_avg, self.n_base)  # held input speed, ring buffer
+        self.w_base = math.nan  # input-speed level before the command
+        self.contact_delay_s = (self.n_avg - 1) / 2 * self.Ts + cfg.speed_delay_ms * 1e-3
         self.s_hist = [1.0] * self.ic_est.n_samples  # raw slip ring buffer for the estimator
         self.i_hist = [0.0] * self.n_plow
         self.phase = cs.PH_IDLE
@@ -262,6 +275,12 @@ class ClutchSequencer(Task):
             return f"pressure frozen at {p} bar for {self.n_same} samples"
         return None
 
+    def _w_in_mean(self, n: int) -> float:
+        """Mean of the last n input-speed readings (this release's included)."""
+        m = len(self.w_hist)
+        j = (self.k_total - 1) % m  # this release's slot (k_total already advanced)
+        return sum(self.w_hist[(j - i) % m] for i in range(n)) / n
+
     def _enter(self, phase: int) -> None:
         self.phase = phase
         self.k_phase = 0
@@ -304,6 +323,7 @@ class ClutchSequencer(Task):
             self.s = (w_in - w_out) / w_in
         s_f, s_d, s_dd = self.diff.update(self.s)
         self.s_hist[self.k_total % len(self.s_hist)] = self.s
+        self.w_hist[self.k_total % len(self.w_hist)] = w_in
         # frozen-pressure counter (fresh readings only)
         if self.age[0] == 0:
             if p == self.p_last:
@@ -332,6 +352,7 @@ class ClutchSequencer(Task):
                 self._start_engagement_state()
                 self.t_start = t_s
                 self.diff.reset(self.s)
+                self.w_base = self._w_in_mean(self.n_base)
                 s_f, s_d, s_dd = self.s, 0.0, 0.0
                 self.k_switch = round(t_switch(self.params[0]) / self.Ts)
                 self.t_switch_abs = cs.NOT_OBSERVED
@@ -357,8 +378,8 @@ class ClutchSequencer(Task):
                     self.torque_peak = max(self.torque_peak, abs(torque))
                 if math.isnan(self.t_drag) and 1.0 - s_f >= cfg.drag_slip:
                     self.t_drag = max(t_eng - self.tau_g, 0.0)
-                if math.isnan(self.t_contact) and -s_d >= cfg.contact_slip_rate_per_s:
-                    self.t_contact = max(t_eng - self.tau_g, 0.0)
+                if math.isnan(self.t_contact) and self.w_base - self._w_in_mean(self.n_avg) >= cfg.contact_w_in_dip_rpm:
+                    self.t_contact = max(t_eng - self.contact_delay_s, 0.0)
                 if k == self.k_switch + self.ic_est.lag_samples and self.t_switch_abs >= 0:  # s, ds/dt at t_switch
                     j = self.k_total % len(self.s_hist)  # the oldest sample of the ring
                     self.s_sw, self.sd_sw = self.ic_est.estimate(self.s_hist[j:] + self.s_hist[:j])
