@@ -10,16 +10,11 @@
 from rtctl.runtime.clock import release_time_s, ticks_for_period
 from rtctl.runtime.recorder import GroupSignals, RunData, load_run
 from rtctl.runtime.rt_os import RtOsWarning
-from rtctl.runtime.scheduler import (
-    GroupError,
-    RateGroup,
-    RunResult,
-    Scheduler,
-    SchedulerConfig,
-    SignalPlan,
-    SignalSelect,
-    build_signal_plan,
-)
+from rtctl.runtime.config import RateGroup, SchedulerConfig
+from rtctl.runtime.results import GroupError, RunResult
+from rtctl.runtime.scheduler import Scheduler
+from rtctl.runtime.selection import SignalSelect
+from rtctl.runtime.signal_plan import SignalPlan, build_signal_plan
 from rtctl.runtime.timing import GroupStats, ReleaseStats, TimingStats, format_table, load_stats
 
 __all__ = [
