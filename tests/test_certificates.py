@@ -18,7 +18,6 @@ from scipy.optimize import linprog
 
 from rtctl.certify.algorithm10 import certify_io_model, io_constrained_system
 from rtctl.certify.certificates import persistent_feasibility, subset_counterexample
-from rtctl.certify.polytope import Polytope
 from rtctl.certify.sets import ConstrainedSystem, FeasibilitySets, feasibility_set
 from rtctl.certify.tuning import algorithm3, algorithm4, algorithm5
 from rtctl.control.epsac import Constraints, EPSACConfig, Horizons, Penalty
@@ -28,6 +27,7 @@ from rtctl.control.qp import OSQPBackend, QPStatus
 from rtctl.control.realisation import realise, state_bounds
 from rtctl.control.ssmpc import StateConstraints, condense
 from rtctl.errors import ModelError
+from rtctl.geometry.polytope import Polytope
 
 MSD = IOModel(A=[1, -1.902, 0.9264], B=[0, 0.0545], delay=1, Ts_s=0.01)
 N_STATES, N_STEPS = 1000, 500

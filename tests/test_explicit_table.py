@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from rtctl.certify.polytope import Polytope
 from rtctl.control.epsac import Constraints, EPSACConfig, Horizons
 from rtctl.control.explicit_table import (
     ExplicitTable,
@@ -21,6 +20,7 @@ from rtctl.control.qp import OSQPBackend, QPStatus
 from rtctl.control.realisation import realise, state_bounds
 from rtctl.control.ssmpc import StateConstraints, condense
 from rtctl.errors import ModelError
+from rtctl.geometry.polytope import Polytope
 
 MSD = IOModel(A=[1, -1.902, 0.9264], B=[0, 0.0545], delay=1, Ts_s=0.01, u_unit="N", y_unit="mm")
 REAL = realise(MSD, disturbance=False)  # x = [y(t), y(t-1), u(t-1)] (3.26)

@@ -4,8 +4,6 @@ Every ``import``/``from ... import`` in every module of the package is read from
 (module level and inside functions alike: a deferred import is still a dependency) and
 resolved to the module it loads. Checked: ``rtctl.control`` never imports ``rtctl.certify``,
 ``rtctl.geometry`` imports neither (nor anything above it), and the graph has no cycle.
-The compatibility shims ``rtctl.certify.polytope`` / ``rtctl.certify.union`` must stay leaf
-re-exports of ``rtctl.geometry``.
 """
 
 from __future__ import annotations
@@ -18,7 +16,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PKG = ROOT / "rtctl"
-SHIMS = {"rtctl.certify.polytope", "rtctl.certify.union"}
 
 
 def _module_name(path: Path) -> str:
@@ -130,13 +127,6 @@ def test_geometry_is_the_bottom_layer():
     bad = {m: sorted(t for t in deps if t.startswith(above))
            for m, deps in GRAPH.items() if m.startswith("rtctl.geometry")}
     assert not {m: d for m, d in bad.items() if d}
-
-
-def test_shims_are_leaf_reexports_of_geometry():
-    for shim in SHIMS:
-        assert GRAPH[shim], shim
-        assert all(t.startswith("rtctl.geometry") for t in GRAPH[shim]), (shim, GRAPH[shim])
-        assert not any(shim in GRAPH[m] for m in GRAPH if m.startswith(("rtctl.control", "rtctl.geometry")))
 
 
 def test_no_import_cycles():

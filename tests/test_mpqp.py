@@ -11,8 +11,6 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from rtctl.certify.polytope import Polytope
-from rtctl.certify.union import regiondiff
 from rtctl.control.epsac import Constraints, EPSACConfig, Horizons
 from rtctl.control.iomodel import IOModel
 from rtctl.control.mpqp import (
@@ -27,6 +25,8 @@ from rtctl.control.qp import ActiveSetQP
 from rtctl.control.realisation import realise, state_bounds
 from rtctl.control.ssmpc import StateConstraints, condense
 from rtctl.errors import ModelError, SolverError
+from rtctl.geometry.polytope import Polytope
+from rtctl.geometry.union import regiondiff
 
 MSD = IOModel(A=[1, -1.902, 0.9264], B=[0, 0.0545], delay=1, Ts_s=0.01)
 

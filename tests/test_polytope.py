@@ -18,7 +18,7 @@ from hypothesis.extra.numpy import arrays
 from scipy.optimize import linprog
 from scipy.spatial import Delaunay
 
-from rtctl.certify.polytope import TOL, Polytope, convex_hull
+from rtctl.geometry.polytope import TOL, Polytope, convex_hull
 
 HYP = settings(max_examples=20, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -828,7 +828,7 @@ class TestPlot:
 
     def test_3d_projection_lower_dim_unbounded_union(self, tmp_path):
         from rtctl.certify.plot import plot_polytopes
-        from rtctl.certify.union import PolytopeUnion
+        from rtctl.geometry.union import PolytopeUnion
 
         rng = np.random.default_rng(0)
         P4 = random_hpoly(rng, 4, 20)
@@ -960,7 +960,7 @@ class TestDuplicateRowClustering:
     @HYP
     @given(seed=seeds, d=st.integers(1, 7), spread=st.sampled_from([0.0, 1e-6, 0.3, 0.7, 2.0]))
     def test_equals_single_linkage(self, seed, d, spread):
-        from rtctl.certify.polytope import _unique_rows
+        from rtctl.geometry.rows import unique_rows as _unique_rows
 
         rng = np.random.default_rng(seed)
         tol = 10.0 ** rng.uniform(-12, -1)
@@ -972,7 +972,7 @@ class TestDuplicateRowClustering:
         np.testing.assert_array_equal(_unique_rows(X, tol), single_linkage_oracle(X, tol))
 
     def test_chains_and_many_copies(self):
-        from rtctl.certify.polytope import _unique_rows
+        from rtctl.geometry.rows import unique_rows as _unique_rows
 
         # a chain with steps just under tol is one cluster, just over tol is singletons
         t = np.arange(30.0)[:, None] * np.array([[0.6, 0.8]])

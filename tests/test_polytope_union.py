@@ -15,8 +15,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial import ConvexHull, Delaunay
 
-from rtctl.certify.polytope import Polytope
-from rtctl.certify.union import PolytopeUnion, regiondiff
+from rtctl.geometry.polytope import Polytope
+from rtctl.geometry.union import PolytopeUnion, regiondiff
 
 HYP = settings(max_examples=15, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
 seeds = st.integers(min_value=0, max_value=2**31 - 1)

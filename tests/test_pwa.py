@@ -18,7 +18,6 @@ import pytest
 from scipy.optimize import linprog
 
 from plants.car_pwa import CarOnHill, CarParams, discretisation_check, slope_deg, thesis_pwa_system, zoh_pwa_system
-from rtctl.certify.polytope import Polytope
 from rtctl.certify.pwa import (
     PWAFeasibilitySets,
     PWAMode,
@@ -33,6 +32,7 @@ from rtctl.certify.pwa import (
 )
 from rtctl.control.qp import ActiveSetQP
 from rtctl.errors import ModelError
+from rtctl.geometry.polytope import Polytope
 from rtctl.reproduce.car_pwa import held_input_feasible, held_input_feasible_fixed
 
 

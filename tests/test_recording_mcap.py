@@ -391,10 +391,10 @@ class Ramp(Task):
 
 
 def test_table_certificate_and_certified_set_switches_are_recorded(tmp_path):
-    from rtctl.certify.polytope import Polytope
     from rtctl.control.epsac import Constraints, EPSACConfig, Horizons
     from rtctl.control.explicit_table import ExplicitTable, build_table
     from rtctl.control.iomodel import IOModel
+    from rtctl.geometry.polytope import Polytope
 
     model = IOModel(A=[1, -0.9], B=[0, 0.5], delay=0, Ts_s=0.001, u_unit="A", y_unit="bar")
     cfg = EPSACConfig(horizons=Horizons(1, 3, 1), penalty="u", lam=0.1, constraints=Constraints(u_min=0, u_max=0.8))

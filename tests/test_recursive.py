@@ -11,7 +11,6 @@
 import numpy as np
 import pytest
 
-from rtctl.certify.polytope import Polytope
 from rtctl.certify.recursive import (
     AffineMap,
     ClosedLoopPiece,
@@ -20,8 +19,9 @@ from rtctl.certify.recursive import (
     invariant_subset,
     simulate_closed_loop,
 )
-from rtctl.certify.union import PolytopeUnion
 from rtctl.errors import ModelError
+from rtctl.geometry.polytope import Polytope
+from rtctl.geometry.union import PolytopeUnion
 
 BOX = Polytope.box([-1.0, -1.0], [1.0, 1.0])
 

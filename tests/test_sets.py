@@ -16,7 +16,6 @@ import pytest
 from scipy.optimize import linprog
 
 from rtctl.certify.algorithm10 import io_constrained_system
-from rtctl.certify.polytope import Polytope
 from rtctl.certify.sets import (
     ConstrainedSystem,
     FeasibilitySets,
@@ -42,6 +41,7 @@ from rtctl.control.iomodel import IOModel
 from rtctl.control.realisation import realise, state_bounds
 from rtctl.control.ssmpc import StateConstraints, condense
 from rtctl.errors import ModelError
+from rtctl.geometry.polytope import Polytope
 
 MSD = IOModel(A=[1, -1.902, 0.9264], B=[0, 0.0545], delay=1, Ts_s=0.01)
 

@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from rtctl.certify.pipeline import certify
-from rtctl.certify.polytope import Polytope
 from rtctl.certify.spec import load_spec
 from rtctl.control.explicit_table import ExplicitTable
 from rtctl.control.mpqp import MPQPProblem, solve_mpqp
@@ -34,6 +33,7 @@ from rtctl.control.table_codegen import (
 from rtctl.control.table_eval import GenericEvaluator, PythonEvaluator, load_evaluator
 from rtctl.control.table_plan import plan_table
 from rtctl.errors import ModelError
+from rtctl.geometry.polytope import Polytope
 
 ROOT = Path(__file__).resolve().parent.parent
 N_RANDOM = 10_000

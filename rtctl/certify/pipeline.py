@@ -15,10 +15,10 @@ from typing import Callable
 
 import numpy as np
 
-from rtctl.certify.polytope import Polytope
 from rtctl.certify.spec import ControllerSpec
 from rtctl.control.realisation import realise, state_bounds
 from rtctl.errors import ModelError
+from rtctl.geometry.polytope import Polytope
 
 Progress = Callable[[str], None]
 

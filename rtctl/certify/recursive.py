@@ -44,9 +44,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import QhullError
 
-from rtctl.certify.polytope import Polytope, convex_hull
-from rtctl.certify.union import PolytopeUnion, regiondiff
 from rtctl.errors import ModelError, SolverError
+from rtctl.geometry.polytope import Polytope, convex_hull
+from rtctl.geometry.union import PolytopeUnion, regiondiff
 
 __all__ = [
     "AffineMap",
