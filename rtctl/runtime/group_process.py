@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import gc
 import signal
-import traceback
 from dataclasses import dataclass
 
 from rtctl.runtime.clock import AbsoluteSleeper, monotonic_ns
 from rtctl.runtime.config import RateGroup
 from rtctl.runtime.recorder import GroupLog
 from rtctl.runtime.release import GroupRunner
+from rtctl.runtime.results import group_failure
 from rtctl.runtime.rt_os import (
     FeatureResult,
     RtReport,
@@ -90,12 +90,7 @@ def group_process_main(spec: ChildSpec, conn) -> None:
         phase = "finish"
         conn.send(("done", runner.final_report()))
     except BaseException as exc:  # report everything, including SystemExit, to the supervisor
-        info = {
-            "phase": phase,
-            "error": f"{type(exc).__name__}: {exc}",
-            "traceback": traceback.format_exc(),
-            "tick": runner.current_tick if runner is not None else -1,
-        }
+        info = group_failure(phase, exc, runner.current_tick if runner is not None else -1)
         if runner is not None:
             info.update(runner.final_report())
         try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping
@@ -14,7 +15,7 @@ from rtctl.runtime.recorder import GroupLog, write_run_dir
 from rtctl.runtime.recording import RunRecording
 from rtctl.runtime.timing import TimingStats, compute_stats, stats_to_dict
 
-__all__ = ["RunResult", "GroupError", "finish_run"]
+__all__ = ["RunResult", "GroupError", "group_failure", "finish_run"]
 
 
 @dataclass
@@ -48,6 +49,16 @@ class GroupError(RuntimeFault):
         self.phase = phase
         self.detail = detail
         self.result = result
+
+
+def group_failure(phase: str, exc: BaseException, tick: int) -> dict:
+    """The ``errors`` entry of a group that raised ``exc`` (call it in the ``except`` block)."""
+    return {
+        "phase": phase,
+        "error": f"{type(exc).__name__}: {exc}",
+        "traceback": traceback.format_exc(),
+        "tick": tick,
+    }
 
 
 def finish_run(

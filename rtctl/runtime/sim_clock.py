@@ -9,14 +9,13 @@ simulated time.
 from __future__ import annotations
 
 import time
-import traceback
 from pathlib import Path
 
 from rtctl.runtime.layout import RunLayout
 from rtctl.runtime.recorder import GroupLog
 from rtctl.runtime.recording import RunRecording
 from rtctl.runtime.release import GroupRunner
-from rtctl.runtime.results import RunResult, finish_run
+from rtctl.runtime.results import RunResult, finish_run, group_failure
 from rtctl.runtime.rt_os import system_info
 from rtctl.runtime.shared_signals import SignalRing
 
@@ -76,12 +75,7 @@ def run_sim(layout: RunLayout, run_dir: Path, started: float, recording: RunReco
         status = "interrupted"
     except Exception as exc:
         name = current.name if current is not None else layout.groups[0].name
-        errors[name] = {
-            "phase": phase,
-            "error": f"{type(exc).__name__}: {exc}",
-            "traceback": traceback.format_exc(),
-            "tick": current.current_tick if current is not None else -1,
-        }
+        errors[name] = group_failure(phase, exc, current.current_tick if current is not None else -1)
         status = "failed"
     reports = {r.name: r.final_report() for r in runners}
     for r in runners:
