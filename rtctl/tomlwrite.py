@@ -13,7 +13,7 @@ import math
 import re
 from typing import Any, Mapping
 
-_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")  # used with fullmatch: "$" would accept a trailing newline
 
 
 def _string(s: str) -> str:
@@ -35,7 +35,7 @@ def _string(s: str) -> str:
 def _key(k: str) -> str:
     if not isinstance(k, str):
         raise TypeError(f"TOML keys must be strings, got {k!r}")
-    return k if _BARE_KEY.match(k) else _string(k)
+    return k if _BARE_KEY.fullmatch(k) else _string(k)
 
 
 def _value(v: Any) -> str:
