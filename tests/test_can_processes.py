@@ -192,6 +192,18 @@ def test_a_plant_process_killed_mid_run_is_detected_and_the_run_completes(tmp_pa
     assert "ECU msd:" in text and "exit code -9" in text and "stale_reads=" in text
 
 
+def _longest_nan_run_s(t, y):
+    """The longest stretch of consecutive NaN samples of y, in seconds of t."""
+    best, start = 0.0, None
+    for ti, yi in zip(t, y):
+        if not np.isfinite(yi):
+            start = ti if start is None else start
+            best = max(best, ti - start)
+        else:
+            start = None
+    return best
+
+
 def test_the_hub_stopped_and_restarted_mid_run_is_detected_and_recovered(tmp_path, no_leftovers):
     from drivers.busup import start_hub
 
@@ -226,7 +238,11 @@ def test_the_hub_stopped_and_restarted_mid_run_is_detected_and_recovered(tmp_pat
     assert c["disconnects"] >= 1 and c["reconnects"] >= 1 and c["stale_reads"] > 0
     t, y = d.signal("msd.y[mm]")
     assert np.isfinite(y[t > 5.0]).mean() > 0.5  # frames flow again after the restart (load may stale a few)
-    assert not np.all(np.isfinite(y[(t > 2.5) & (t < 3.0)]))  # and were missing during the outage
+    # and were missing during the outage: the hub is down >= 1 s (the timer starts ~2 s after "running",
+    # when exactly depends on the machine's load), so the longest gap after t = 1 s lasts >= 0.5 s
+    late = t > 1.0
+    gap = _longest_nan_run_s(t[late], y[late])
+    assert gap >= 0.5, f"longest gap in msd.y after t = 1 s: {gap:.3f} s"
     ecu = json.loads((tmp_path / "hub" / "can" / "can.json").read_text())["ecus"]["msd"]
     assert ecu["link"]["disconnects"] >= 1 and ecu["link"]["reconnects"] >= 1
 
