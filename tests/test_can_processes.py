@@ -238,11 +238,12 @@ def test_the_hub_stopped_and_restarted_mid_run_is_detected_and_recovered(tmp_pat
     assert c["disconnects"] >= 1 and c["reconnects"] >= 1 and c["stale_reads"] > 0
     t, y = d.signal("msd.y[mm]")
     assert np.isfinite(y[t > 5.0]).mean() > 0.5  # frames flow again after the restart (load may stale a few)
-    # and were missing during the outage: the hub is down >= 1 s (the timer starts ~2 s after "running",
-    # when exactly depends on the machine's load), so the longest gap after t = 1 s lasts >= 0.5 s
-    late = t > 1.0
-    gap = _longest_nan_run_s(t[late], y[late])
-    assert gap >= 0.5, f"longest gap in msd.y after t = 1 s: {gap:.3f} s"
+    # and were missing during the outage: the hub is down >= 1 s (the timer starts ~2 s after "running";
+    # under load the groups may start a second or more after that message), so after the first frame
+    # arrived there is a gap of >= 0.5 s
+    first = int(np.argmax(np.isfinite(y)))
+    gap = _longest_nan_run_s(t[first:], y[first:])
+    assert gap >= 0.5, f"longest gap in msd.y after its first sample (t = {t[first]:.3f} s): {gap:.3f} s"
     ecu = json.loads((tmp_path / "hub" / "can" / "can.json").read_text())["ecus"]["msd"]
     assert ecu["link"]["disconnects"] >= 1 and ecu["link"]["reconnects"] >= 1
 
