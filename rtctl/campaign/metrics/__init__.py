@@ -12,7 +12,8 @@ that reads a loaded run directory (:class:`rtctl.runtime.recorder.RunData`) and 
 against the campaign's base scenario before any case runs (``ValueError`` naming what is
 wrong). ``deterministic = False`` marks figures measured on the wall clock (timing), which
 differ between two runs of the same case; everything else is bit-for-bit repeatable.
-A branch that adds a plant adds its own kinds here (e.g. per-engagement clutch figures).
+A branch that adds a plant adds its own kinds here (``clutch_engagements``: per-engagement
+wet-clutch figures, :mod:`rtctl.campaign.metrics.clutch`).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ from rtctl.campaign.metrics.basic import (
     extract_signal,
     extract_tracking,
 )
+from rtctl.campaign.metrics.clutch import ClutchEngagementMetric, check_clutch, columns_clutch, extract_clutch
 from rtctl.campaign.metrics.info import ScenarioInfo, scenario_info
 from rtctl.campaign.metrics.timing import TimingMetric, check_timing, columns_timing, extract_timing
 
@@ -71,6 +73,8 @@ METRIC_KINDS: dict[str, MetricKind] = {
                           "task fault counters / driver health counters (sum over the ones named)"),
     "timing": MetricKind(TimingMetric, columns_timing, extract_timing, check_timing, False,
                          "execution/response time statistics and deadline figures of a task or group"),
+    "clutch_engagements": MetricKind(ClutchEngagementMetric, columns_clutch, extract_clutch, check_clutch, True,
+                                     "wet-clutch engagements: worst/last engagement time, jerk, torque; learned parameters; (5.34)/(5.36)"),
 }
 
 
