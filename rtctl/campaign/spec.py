@@ -206,9 +206,11 @@ def _canonical(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), allow_nan=True, default=str)
 
 
-def _referenced_files(data: Any, base_dir: Path) -> dict[str, str]:
-    """SHA-256 of every existing file a string value of the scenario names (tables, DBCs...)."""
+def _referenced_files(data: Any, base_dir: Path, cache: dict[Path, str] | None = None) -> dict[str, str]:
+    """SHA-256 of every existing file a string value of the scenario names (tables, DBCs...);
+    ``cache`` (path -> digest) spares re-reading the same file for every case of a campaign."""
     out: dict[str, str] = {}
+    cache = {} if cache is None else cache
 
     def walk(x: Any) -> None:
         if isinstance(x, dict):
@@ -221,7 +223,10 @@ def _referenced_files(data: Any, base_dir: Path) -> dict[str, str]:
             for p in (base_dir / x, Path(x)):
                 try:
                     if p.is_file():
-                        out[x] = hashlib.sha256(p.read_bytes()).hexdigest()
+                        key = p.resolve()
+                        if key not in cache:
+                            cache[key] = hashlib.sha256(p.read_bytes()).hexdigest()
+                        out[x] = cache[key]
                         return
                 except OSError:
                     return
@@ -230,8 +235,8 @@ def _referenced_files(data: Any, base_dir: Path) -> dict[str, str]:
     return out
 
 
-def case_address(scenario: dict, base_dir: Path, version: str) -> str:
-    blob = _canonical({"scenario": scenario, "files": _referenced_files(scenario, base_dir), "code": version})
+def case_address(scenario: dict, base_dir: Path, version: str, file_cache: dict[Path, str] | None = None) -> str:
+    blob = _canonical({"scenario": scenario, "files": _referenced_files(scenario, base_dir, file_cache), "code": version})
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -391,12 +396,13 @@ def load_campaign(path: str | Path, *, limit: int | None = None) -> Campaign:
     n = n_total if limit is None else min(limit, n_total)
     cases: list[Case] = []
     checked: set[str] = set()
+    file_cache: dict[Path, str] = {}  # the files the cases name are read once per load
     for index, (entry, g, d) in enumerate(itertools.product(listed, grid, drawn)):
         if index >= n:
             break
         pairs = list(entry.items()) + [(p, v) for (p, _, _), v in zip(grid_axes, g)] + [(p, v) for (p, _, _), v in zip(dists, d)]
         scen = with_values(base_raw, pairs)
-        cid = case_address(scen, scen_path.parent, version)
+        cid = case_address(scen, scen_path.parent, version, file_cache)
         if cid not in checked:
             try:
                 parse_scenario(scen, scen_file)
