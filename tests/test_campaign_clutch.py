@@ -31,12 +31,14 @@ CAMPAIGN = "clutch-robustness"
 PARAMS = ("p_wid[s]", "p_low[bar]", "s_init[1]", "s_dot_init[1/s]")
 
 
-def case_scenario(index: int, n_engagements: int):
+def case_scenario(index: int, n_engagements: int, sensor_faults: list | None = None):
     """Case ``index`` of the shipped campaign with ``n_engagements`` engagements."""
     c = load_campaign(CAMPAIGN, limit=index + 1)
     data = copy.deepcopy(c.cases[index].scenario)
     data["scenario"]["duration_s"] = 0.5 + 2.7 * n_engagements
     next(t for t in data["task"] if t["name"] == "seq")["n_engagements"] = n_engagements
+    if sensor_faults:
+        data["plant"][0]["sensor_faults"] = sensor_faults
     return parse_scenario(data, c.scenario_file)
 
 
@@ -110,18 +112,23 @@ def test_learned_parameters_at_the_end_are_the_next_engagements(runs):
     assert two["max_abs_jerk_last[1/s2]"] == three[1].max_abs_jerk
 
 
-def test_an_engagement_that_never_locks_up_ranks_worst():
-    class E:  # an aborted engagement as clutch_metrics reports it (no lock-up, no slip phase)
-        engagement_time_s = math.nan
-        slip_phase_s = math.nan
-        max_abs_jerk = 3.0
-        torque_peak_Nm = 10.0
-
-    from rtctl.campaign.metrics.clutch import _engagement_value
-
-    assert _engagement_value(E(), "engagement_time_s") == math.inf
-    assert _engagement_value(E(), "slip_phase_s") == math.inf
-    assert _engagement_value(E(), "max_abs_jerk") == 3.0
+def test_an_aborted_engagement_is_counted_and_ranks_worst(runs, tmp_path):
+    """NaN pressure 60 ms into engagement 0's fill: the sequencer aborts it (safe current), the
+    next one runs; engagement time inf (never locked up), NaN samples counted."""
+    t0 = engagements(runs[2])[0].t_start_s  # deterministic up to the fault
+    faults = [{"signal": cs.P, "t_s": t0 + 0.06, "duration_s": 0.02}]
+    run_scenario(case_scenario(2, 2, faults), clock="sim", run_dir=tmp_path / "fault")
+    run = load_run(tmp_path / "fault")
+    got = extract_clutch(run, ClutchEngagementMetric())
+    engs = engagements(run)
+    assert [e.faults for e in engs] == [["sensor_fault"], []]
+    assert got["aborted[1]"] == run.task_counters["seq"]["aborted_engagements"] == 1
+    assert got["engagement_time_worst[s]"] == math.inf and got["slip_phase_worst[s]"] == math.inf
+    assert got["engagement_time_last[s]"] == engs[1].engagement_time_s < 2.0
+    assert got["max_abs_jerk_worst[1/s2]"] == max(e.max_abs_jerk for e in engs)
+    nans = sum(int(np.sum(~np.isfinite(v))) for grp in run.signals.values() for v in grp.values.values())
+    assert got["nan_samples[1]"] == nans >= 20
+    assert extract_clutch(run, ClutchEngagementMetric(skip_first=1))["engagement_time_worst[s]"] == engs[1].engagement_time_s
 
 
 @pytest.mark.parametrize("metric, words", [
