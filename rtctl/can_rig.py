@@ -222,12 +222,17 @@ class CanRig:
             self._monitor.watch(proc.pid, f"ecu {ps.name}")
         deadline = time.monotonic() + can.startup_timeout_s
         for e in self._ecus:
-            line = _readline_until(e.proc, deadline)
-            if not line.startswith("ready"):
-                tail = e.log_path.read_text(errors="replace").strip().splitlines()[-3:]
-                raise RuntimeFault(f"plant ECU '{e.name}' did not start (exit {e.proc.poll()}): {' | '.join(tail)}")
-            self.progress(f"ECU {e.name}: {line.strip()} (pid {e.proc.pid})")
+            self._await_ready(e, "plant ECU", "ECU", deadline)
             e.proc.stdout.close()
+
+    def _await_ready(self, e: _EcuProcess, kind: str, label: str, deadline: float) -> None:
+        """Wait for process ``e``'s "ready" line (until ``deadline``, monotonic s); a process that
+        exits or says anything else stops the run with the tail of its log."""
+        line = _readline_until(e.proc, deadline)
+        if not line.startswith("ready"):
+            tail = e.log_path.read_text(errors="replace").strip().splitlines()[-3:]
+            raise RuntimeFault(f"{kind} '{e.name}' did not start (exit {e.proc.poll()}): {' | '.join(tail)}")
+        self.progress(f"{label} {e.name}: {line.strip()} (pid {e.proc.pid})")
 
     def run_finished(self, status: str) -> None:
         """The supervisor's run ended with ``status`` (nodes of an interrupted run are not waited for)."""
@@ -267,11 +272,7 @@ class CanRig:
             self._monitor.watch(proc.pid, f"node {n.name}")
         deadline = time.monotonic() + can.startup_timeout_s
         for e in self._nodes:
-            line = _readline_until(e.proc, deadline)
-            if not line.startswith("ready"):
-                tail = e.log_path.read_text(errors="replace").strip().splitlines()[-3:]
-                raise RuntimeFault(f"node '{e.name}' did not start (exit {e.proc.poll()}): {' | '.join(tail)}")
-            self.progress(f"node {e.name}: {line.strip()} (pid {e.proc.pid})")
+            self._await_ready(e, "node", "node", deadline)
             if mode != "free":
                 e.proc.stdout.close()
 

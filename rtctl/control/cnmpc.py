@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rtctl.control.config_checks import require_finite, require_int, require_lam_up
+from rtctl.control.config_checks import require_plantwide_nepsac
 from rtctl.control.epsac import Horizons
 from rtctl.control.mimo_model import MIMOModel
 from rtctl.control.plantwide import PlantwidePredictor, SampleContext, lm_step, references
@@ -42,15 +42,7 @@ class CNMPCConfig:
     fd_scale: float = 1.0
 
     def __post_init__(self):
-        if not isinstance(self.horizons, Horizons):
-            raise ModelError(f"horizons must be a Horizons(N1, N2, Nu), got {self.horizons!r}")
-        require_finite(self, ("lam", "tol_u", "fd_step", "fd_scale"), strict=True)
-        require_finite(self, ("cost_rtol",), strict=False)
-        require_lam_up(self.lam_up)
-        require_int(self, "lam_retries", 0)
-        require_int(self, "max_iter", 1)
-        if not 0.0 <= self.ref_alpha < 1.0:
-            raise ModelError(f"ref_alpha must be in [0, 1), got {self.ref_alpha}")
+        require_plantwide_nepsac(self, ("lam", "tol_u", "fd_step", "fd_scale"), (("max_iter", 1),))
 
 
 @dataclass

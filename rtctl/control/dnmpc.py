@@ -49,7 +49,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from rtctl.control.config_checks import require_finite, require_int, require_lam_up
+from rtctl.control.config_checks import require_plantwide_nepsac
 from rtctl.control.epsac import Horizons
 from rtctl.control.mimo_model import MIMOModel
 from rtctl.control.plantwide import PlantwidePredictor, SampleContext, lm_step, references
@@ -74,15 +74,7 @@ class DNMPCConfig:
     rebase_disturbance: bool = True  # n_j on the receiver's own copy: y_j − ŷ_j(own copy) (module doc)
 
     def __post_init__(self):
-        if not isinstance(self.horizons, Horizons):
-            raise ModelError(f"horizons must be a Horizons(N1, N2, Nu), got {self.horizons!r}")
-        require_finite(self, ("lam", "fd_step", "fd_scale", "sweep_tol"), strict=True)
-        require_finite(self, ("cost_rtol",), strict=False)
-        require_lam_up(self.lam_up)
-        require_int(self, "lam_retries", 0)
-        require_int(self, "sweeps", 1)
-        if not 0.0 <= self.ref_alpha < 1.0:
-            raise ModelError(f"ref_alpha must be in [0, 1), got {self.ref_alpha}")
+        require_plantwide_nepsac(self, ("lam", "fd_step", "fd_scale", "sweep_tol"), (("sweeps", 1),))
 
 
 @dataclass(frozen=True)
