@@ -192,18 +192,6 @@ def test_a_plant_process_killed_mid_run_is_detected_and_the_run_completes(tmp_pa
     assert "ECU msd:" in text and "exit code -9" in text and "stale_reads=" in text
 
 
-def _longest_nan_run_s(t, y):
-    """The longest stretch of consecutive NaN samples of y, in seconds of t."""
-    best, start = 0.0, None
-    for ti, yi in zip(t, y):
-        if not np.isfinite(yi):
-            start = ti if start is None else start
-            best = max(best, ti - start)
-        else:
-            start = None
-    return best
-
-
 def test_the_hub_stopped_and_restarted_mid_run_is_detected_and_recovered(tmp_path, no_leftovers):
     from drivers.busup import start_hub
 
@@ -215,18 +203,20 @@ def test_the_hub_stopped_and_restarted_mid_run_is_detected_and_recovered(tmp_pat
     events = {}
 
     def outage():
+        events["stop_ns"] = time.monotonic_ns()
         events["stop"] = hub.stop()
         time.sleep(1.0)
+        events["restart_ns"] = time.monotonic_ns()
         h2 = start_hub(port=port, log_path=tmp_path / "hub2.log", detached=True)
         no_leftovers.append(h2.pid)
         events["second"] = h2
 
     def progress(msg):
         if msg.startswith("running "):
-            threading.Timer(2.0, outage).start()
+            threading.Timer(3.5, outage).start()  # "running" comes before the groups start (seconds under load)
 
     try:
-        run = run_scenario(parse_scenario(_msd_can(6.0, "real", bus=spec), "hub.toml"), run_dir=tmp_path / "hub",
+        run = run_scenario(parse_scenario(_msd_can(10.0, "real", bus=spec), "hub.toml"), run_dir=tmp_path / "hub",
                            progress=progress)
     finally:
         if "second" in events:
@@ -237,13 +227,14 @@ def test_the_hub_stopped_and_restarted_mid_run_is_detected_and_recovered(tmp_pat
     c = d.driver_health["msd"]["counters"]
     assert c["disconnects"] >= 1 and c["reconnects"] >= 1 and c["stale_reads"] > 0
     t, y = d.signal("msd.y[mm]")
-    assert np.isfinite(y[t > 5.0]).mean() > 0.5  # frames flow again after the restart (load may stale a few)
-    # and were missing during the outage: the hub is down >= 1 s (the timer starts ~2 s after "running";
-    # under load the groups may start a second or more after that message), so after the first frame
-    # arrived there is a gap of >= 0.5 s
-    first = int(np.argmax(np.isfinite(y)))
-    gap = _longest_nan_run_s(t[first:], y[first:])
-    assert gap >= 0.5, f"longest gap in msd.y after its first sample (t = {t[first]:.3f} s): {gap:.3f} s"
+    # the outage in run time (the run's t0 is on the same monotonic clock): inside the run, values
+    # missing during it and flowing again after it
+    t0_ns = json.loads((Path(run.result.run_dir) / "run.json").read_text())["t0_monotonic_ns"]
+    t_stop, t_back = (events["stop_ns"] - t0_ns) * 1e-9, (events["restart_ns"] - t0_ns) * 1e-9
+    assert 0.0 < t_stop and t_back + 2.0 < t[-1], f"outage at {t_stop:.2f}..{t_back:.2f} s, run ends at {t[-1]:.2f} s"
+    during = (t > t_stop + 0.3) & (t < t_back)
+    assert not np.any(np.isfinite(y[during])), "msd.y had values while the hub was down"
+    assert np.isfinite(y[t > t_back + 1.5]).mean() > 0.5  # frames flow again after the restart (load may stale a few)
     ecu = json.loads((tmp_path / "hub" / "can" / "can.json").read_text())["ecus"]["msd"]
     assert ecu["link"]["disconnects"] >= 1 and ecu["link"]["reconnects"] >= 1
 
