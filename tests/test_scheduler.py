@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import time
 import warnings
@@ -388,12 +389,17 @@ def test_real_driver_exception_and_configure_error(tmp_path):
             return super().read(t)
 
     ctl = Fn("ctl", ("plant.x[m]",), ("plant.u[m]",), lambda k, i: {"plant.u[m]": 1.0})
-    with pytest.raises(GroupError, match=r"rate group 'loop' failed during run at tick 50: OSError: bus off") as ei:
+    with pytest.raises(GroupError, match=r"rate group 'loop' failed during run at tick \d+: OSError: bus off") as ei:
         real([RateGroup("loop", 1, [ctl], [Broken()])], 1.0, tmp_path, name="drv")
     assert "Traceback" in ei.value.detail
+    # the first release at t >= 50 ms raises: tick 50, or a later one when a host stall made the
+    # scheduler skip late releases; every release before it is recorded
+    fail_tick = int(re.search(r"at tick (\d+)", str(ei.value)).group(1))
+    assert fail_tick >= 50
     run = load_run(ei.value.result.run_dir)
-    np.testing.assert_array_equal(run.signals["loop"].tick, np.arange(50))
-    assert run.driver_health["plant"]["counters"]["writes"] == 50
+    ticks = run.signals["loop"].tick
+    assert ticks[0] == 0 and ticks[-1] < fail_tick and np.all(np.diff(ticks) > 0)
+    assert run.driver_health["plant"]["counters"]["writes"] == len(ticks)
 
     class BadSetup(Fn):
         def configure(self):
