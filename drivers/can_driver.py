@@ -24,7 +24,7 @@ Modes:
 - a :class:`~drivers.simbus.SimCanNetwork` as ``bus``: simulated time; the driver advances the
   network to each release time and ages are measured in simulated time.
 
-With tasks in several processes (:mod:`rtctl.can_nodes`) a driver may also carry frames that
+With tasks in several processes (:mod:`rtctl.rig.nodes`) a driver may also carry frames that
 other processes send (``ecu_owner=False`` for a node's drivers: they neither reset nor step the
 ECU) and, in lockstep, waits for each frame's transmission of step k - ``rx_lag[id]``: frames of
 a process that runs later in the step arrive one step later; received transmissions are
@@ -40,7 +40,7 @@ from typing import Literal, Mapping, Sequence
 
 import can
 
-from drivers.base import Driver, DriverHealth
+from rtctl.runtime.driver import Driver, DriverHealth
 from drivers.canlink import CanLink, SimLink, parse_bus_spec
 from drivers.e2e import COUNTER_MODULO
 from drivers.frames import LOCKSTEP_DBC, FrameSet, load_dbc

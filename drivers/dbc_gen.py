@@ -2,7 +2,8 @@
 
 One frame per signal: the value as an IEEE float32 (cantools ``SIG_VALTYPE_ 1``), then the E2E
 counter and CRC (6 bytes). Identifiers are 0x500 + 0x20 * (index of the model among the
-registered plants without a DBC, in name order) + the signal's index (inputs first), so they are
+registered plants without a DBC, in name order: the caller's
+``index``, see :func:`plants.registry.generated_frame_index`) + the signal's index (inputs first), so they are
 stable for a given registry. Cycle time = the plant period; time-out = 2.5 cycles.
 ``generated_dbc_text`` is the DBC file itself (``rtctl plant MODEL --dump-dbc`` prints it).
 """
@@ -12,6 +13,7 @@ from __future__ import annotations
 import re
 from typing import Sequence
 
+from drivers.frames import FrameSet, _frame_from_message
 from rtctl.errors import ConfigError
 from rtctl.signals import parse_signal
 
@@ -24,22 +26,13 @@ def _ident(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_]", "_", parse_signal(name).name)
 
 
-def _model_index(model: str) -> int:
-    from drivers.frames import PLANT_DBC
-    from plants.registry import PLANT_TYPES
-
-    models = sorted(m for m in PLANT_TYPES if m not in PLANT_DBC)
-    if model not in models:
-        models = sorted({*models, model})
-    return models.index(model)
-
-
-def generated_dbc_text(model: str, inputs: Sequence[str], outputs: Sequence[str], period_s: float) -> str:
+def generated_dbc_text(model: str, inputs: Sequence[str], outputs: Sequence[str], period_s: float, index: int) -> str:
+    """The DBC text of ``model``'s generated frames; ``index`` places its identifiers (module doc)."""
     signals = [*inputs, *outputs]
     if len(signals) > MODEL_STRIDE:
         raise ConfigError(f"plant model '{model}' has {len(signals)} signals; generated frames support {MODEL_STRIDE}")
     node = re.sub(r"[^A-Za-z0-9_]", "_", model).upper() + "_ECU"
-    base = BASE_ID + MODEL_STRIDE * _model_index(model)
+    base = BASE_ID + MODEL_STRIDE * index
     if base + len(signals) > 0x7DF:
         raise ConfigError(f"plant model '{model}': no free identifiers left for generated frames")
     cycle_ms = period_s * 1e3
@@ -80,12 +73,10 @@ def generated_dbc_text(model: str, inputs: Sequence[str], outputs: Sequence[str]
     return "\n".join(lines) + "\n"
 
 
-def generated_frames(model: str, inputs: Sequence[str], outputs: Sequence[str], period_s: float):
+def generated_frames(model: str, inputs: Sequence[str], outputs: Sequence[str], period_s: float, index: int):
     import cantools
 
-    from drivers.frames import FrameSet, _frame_from_message
-
-    text = generated_dbc_text(model, inputs, outputs, period_s)
+    text = generated_dbc_text(model, inputs, outputs, period_s, index)
     db = cantools.database.load_string(text, database_format="dbc", strict=True)
     source = f"<generated DBC of plant model {model}>"
     return FrameSet([_frame_from_message(m, source) for m in db.messages], source=source)

@@ -29,15 +29,8 @@ from rtctl.signals import parse_signal
 
 DBC_DIR = Path(__file__).resolve().parent / "dbc"
 
-# plant model (plants.registry) -> DBC file of its ECU. Plants not listed get generated frames
-# (one IEEE float32 per frame, see drivers.dbc_gen) so that any registered plant can be an ECU.
-PLANT_DBC: Mapping[str, str] = {
-    "wet_clutch": "clutch_ecu.dbc",
-    "hydrostat": "hydrostat_ecu.dbc",
-    "msd_discrete": "msd_ecu.dbc",
-    "msd_continuous": "msd_fast_ecu.dbc",
-    "two_mass_msd": "msd2_ecu.dbc",
-}
+# Which DBC file a plant's ECU speaks is the plant's own declaration (plants.registry); a plant
+# without one gets generated frames (one IEEE float32 per frame, drivers.dbc_gen).
 AGENTS_DBC = "dnmpc_agents.dbc"
 LOCKSTEP_DBC = "rtctl_lockstep.dbc"
 
@@ -269,18 +262,10 @@ def network_frame_ids(extra: Iterable[FrameSet] = ()) -> frozenset[int]:
     return frozenset(ids)
 
 
-def plant_frames(model: str, inputs: Sequence[str], outputs: Sequence[str], period_s: float) -> FrameSet:
-    """The frames of a plant ECU: its DBC file, or generated float32 frames (drivers.dbc_gen).
-
-    Every plant input must be carried (ConfigError otherwise); outputs that are not carried
-    (ground truth such as ``clutch.x_piston_true[mm]``) stay inside the ECU.
-    """
-    if model in PLANT_DBC:
-        fs = load_dbc(PLANT_DBC[model])
-    else:
-        from drivers.dbc_gen import generated_frames
-
-        fs = generated_frames(model, inputs, outputs, period_s)
+def check_plant_frames(model: str, fs: FrameSet, inputs: Sequence[str], outputs: Sequence[str]) -> FrameSet:
+    """``fs`` as the frames of a plant ECU: every plant input carried (ConfigError otherwise), each
+    frame carrying only inputs or only outputs. Outputs that are not carried (ground truth such
+    as ``clutch.x_piston_true[mm]``) stay inside the ECU."""
     missing = [s for s in inputs if s not in fs.by_signal]
     if missing:
         raise ConfigError(f"plant model '{model}': input(s) {missing} are not carried by any frame", file=fs.source)

@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rtctl: error: refusing to bind the CAN hub to non-loopback address {args.host} "
               f"without --allow-non-loopback", file=sys.stderr)
         return 2
-    from rtctl.runtime.rt_os import apply_affinity, apply_sched_fifo, set_process_name
+    from rtctl.platform.rt_os import apply_affinity, apply_sched_fifo, set_process_name
 
     set_process_name("rtctl-can-hub")
     notes = []

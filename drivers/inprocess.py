@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass
 from typing import Mapping
 
-from drivers.base import Driver, DriverHealth
+from rtctl.runtime.driver import Driver, DriverHealth
 from drivers.frames import FrameSet
 from plants.base import Plant
 

@@ -32,7 +32,7 @@ import math
 import numpy as np
 
 from plants.base import Plant
-from rtctl.control.nonlinear_model import ContinuousModel, NonlinearModel
+from rtctl.control.models.nonlinear_model import ContinuousModel, NonlinearModel
 from rtctl.errors import ModelError
 
 STATE_NAMES = ("xb_dot", "zb_dot", "theta", "theta_dot", "T_l", "x_e", "z_e")

@@ -274,7 +274,7 @@ class PlantEcu:
 def run_free(ecu: PlantEcu, link, stop: threading.Event, *, duration_s: float | None = None,
              spin_ns: int = 0) -> dict:
     """Free-running on the real clock until ``stop`` (or ``duration_s``). Returns timing data."""
-    from rtctl.runtime.clock import AbsoluteSleeper
+    from rtctl.platform.clock import AbsoluteSleeper
 
     sleeper = AbsoluteSleeper(spin_ns)
     period_ns = round(ecu.period_s * 1e9)

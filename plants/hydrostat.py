@@ -58,7 +58,7 @@ from typing import Mapping
 import numpy as np
 
 from plants.base import Plant
-from rtctl.control.mimo_model import ContinuousMIMOModel, MIMOModel
+from rtctl.control.models.mimo_model import ContinuousMIMOModel, MIMOModel
 from rtctl.errors import ModelError
 
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0

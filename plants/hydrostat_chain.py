@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from plants.hydrostat import RAD_S_TO_RPM, HydrostatParams
-from rtctl.control.mimo_model import ContinuousMIMOModel
+from rtctl.control.models.mimo_model import ContinuousMIMOModel
 from rtctl.errors import ModelError
 
 

@@ -117,14 +117,55 @@ def _hydrostat(params: dict, name: str) -> Plant:
 class PlantType:
     build: Callable[[dict, str], Plant]
     summary: str
+    dbc: str | None = None  # the DBC file (drivers/dbc) its ECU speaks; None: generated float32 frames
 
 
 PLANT_TYPES: dict[str, PlantType] = {
-    "msd_discrete": PlantType(_msd_discrete, "mass-spring-damper, identified discrete model (3.25), Ts = 10 ms"),
-    "msd_continuous": PlantType(_msd_continuous, "mass-spring-damper m ÿ + c ẏ + k y = F (3.24), exact ZOH"),
-    "two_mass_msd": PlantType(_two_mass, "2-mass non-collocated MSD with motor gain (4.8-4.14)"),
+    "msd_discrete": PlantType(_msd_discrete, "mass-spring-damper, identified discrete model (3.25), Ts = 10 ms", "msd_ecu.dbc"),
+    "msd_continuous": PlantType(_msd_continuous, "mass-spring-damper m ÿ + c ẏ + k y = F (3.24), exact ZOH", "msd_fast_ecu.dbc"),
+    "two_mass_msd": PlantType(_two_mass, "2-mass non-collocated MSD with motor gain (4.8-4.14)", "msd2_ecu.dbc"),
     "car_on_hill": PlantType(_car, "car on the PWA hill (5.14, 5.17), RK4 with the true slope"),
     "aircraft": PlantType(_aircraft, "longitudinal aircraft (3.31-3.36), RK4"),
-    "wet_clutch": PlantType(_wet_clutch, "wet clutch: servo valve, fill, drag, friction, lock-up, 40/70 C (5.7), 1 ms"),
-    "hydrostat": PlantType(_hydrostat, "pump-controlled two-motor hydrostatic drivetrain (6.24-6.27), RK4"),
+    "wet_clutch": PlantType(_wet_clutch, "wet clutch: servo valve, fill, drag, friction, lock-up, 40/70 C (5.7), 1 ms", "clutch_ecu.dbc"),
+    "hydrostat": PlantType(_hydrostat, "pump-controlled two-motor hydrostatic drivetrain (6.24-6.27), RK4", "hydrostat_ecu.dbc"),
 }
+
+
+def plant_dbc(model: str) -> str | None:
+    """The DBC file name of ``model``'s ECU (None: generated frames, or not a registered model)."""
+    pt = PLANT_TYPES.get(model)
+    return pt.dbc if pt else None
+
+
+def plant_dbc_files() -> frozenset[str]:
+    """Every DBC file that some plant's ECU speaks."""
+    return frozenset(pt.dbc for pt in PLANT_TYPES.values() if pt.dbc)
+
+
+def generated_frame_index(model: str) -> int:
+    """Where ``model``'s generated frames sit among the registered plants without a DBC file (name
+    order; a model not registered goes in its sorted place), so their identifiers are stable."""
+    models = sorted({*(m for m, pt in PLANT_TYPES.items() if not pt.dbc), model})
+    return models.index(model)
+
+
+def plant_frames(model: str, inputs, outputs, period_s: float):
+    """The frames of ``model``'s ECU: its DBC file, or generated float32 frames (drivers.dbc_gen),
+    checked to carry every input (:func:`drivers.frames.check_plant_frames`)."""
+    from drivers.frames import check_plant_frames, load_dbc
+
+    dbc = plant_dbc(model)
+    if dbc:
+        fs = load_dbc(dbc)
+    else:
+        from drivers.dbc_gen import generated_frames
+
+        fs = generated_frames(model, inputs, outputs, period_s, generated_frame_index(model))
+    return check_plant_frames(model, fs, inputs, outputs)
+
+
+def generated_dbc_text(model: str, inputs, outputs, period_s: float) -> str:
+    """The DBC text of ``model``'s generated frames (``rtctl plant MODEL --dump-dbc``)."""
+    from drivers.dbc_gen import generated_dbc_text as text
+
+    return text(model, inputs, outputs, period_s, generated_frame_index(model))

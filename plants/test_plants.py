@@ -23,7 +23,7 @@ from typing import Mapping
 import numpy as np
 
 from plants.base import Plant
-from rtctl.control.nonlinear_model import ContinuousModel
+from rtctl.control.models.nonlinear_model import ContinuousModel
 from rtctl.errors import ModelError
 
 M_TO_CM = 100.0

@@ -28,17 +28,17 @@ EXIT_USAGE = 2
 # Modules that add subcommands: each has ``add_commands(subparsers)``, which registers its
 # parsers with ``set_defaults(fn=...)``; ``fn(args) -> int`` is called like the ones below.
 # Keep the imports inside those modules' command functions light (``rtctl --help`` loads them).
+# Applications add theirs through their registry (rtctl/registry.py).
 COMMAND_MODULES: tuple[str, ...] = (
-    "rtctl.identify_cli",
-    "rtctl.can_cli",
-    "rtctl.emit_cli",
+    "rtctl.rig.bus_cli",
+    "rtctl.certify.emit_cli",
     "rtctl.campaign.cli",
     "rtctl.viz.cli",
 )
 
 
 def _cmd_validate(args) -> int:
-    from rtctl.scenario import load_scenario
+    from rtctl.rig.scenario import load_scenario
 
     scen = load_scenario(args.file)
     n_groups = len({scen.period_ticks(t.period_ms) for t in scen.tasks} | {scen.period_ticks(p.period_ms) for p in scen.plants})
@@ -48,8 +48,8 @@ def _cmd_validate(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from rtctl.run import run_scenario
-    from rtctl.scenario import default_run_path, load_scenario
+    from rtctl.rig.run import run_scenario
+    from rtctl.rig.scenario import default_run_path, load_scenario
 
     from rtctl.viz.cli import live_sinks
 
@@ -106,7 +106,7 @@ def _cmd_reproduce(args) -> int:
 def _cmd_compile(args) -> int:
     from rtctl.certify.cli import compile_spec
 
-    from rtctl.emit_cli import emit_options
+    from rtctl.certify.emit_cli import emit_options
 
     return compile_spec(Path(args.spec), Path(args.output), progress=_progress(args.quiet), emit=emit_options(args))
 
@@ -117,36 +117,14 @@ def _cmd_certify(args) -> int:
     return certify_spec(Path(args.spec), Path(args.output_dir), progress=_progress(args.quiet))
 
 
-BENCHES = {
-    "wakeup": "tools.bench_wakeup",
-    "preemption": "tools.bench_preemption",
-    "table": "tools.bench_table",
-    "pampc": "tools.bench_pampc",
-    "nepsac": "tools.bench_nepsac",
-    "polytope": "tools.bench_polytope",
-    "clutch": "tools.bench_clutch",
-    "recording": "tools.bench_recording",
-    "hydrostat": "tools.bench_hydrostat",
-    "can": "tools.measure_can",
-    "can-lockstep": "tools.compare_can_lockstep",
-    "qp": "tools.bench_qp",
-    "epsac": "tools.bench_epsac",
-    "campaign": "tools.bench_campaign",
-}
-
-
 def _cmd_bench(args) -> int:
-    import runpy
+    from rtctl.bench import BENCHES
 
     if args.name not in BENCHES:
-        raise ConfigError(f"unknown benchmark '{args.name}' (known: {', '.join(sorted(BENCHES))})")
-    tools_dir = Path(__file__).resolve().parent.parent / "tools"
-    script = tools_dir / (BENCHES[args.name].split(".")[-1] + ".py")
-    if not script.is_file():
-        raise ConfigError(f"benchmark script {script} not found (benchmarks run from a source checkout)")
-    sys.argv = [str(script), *args.bench_args]
-    runpy.run_path(str(script), run_name="__main__")
-    return 0
+        raise ConfigError(BENCHES.unknown(args.name))
+    module = BENCHES[args.name]
+    sys.argv = [f"rtctl bench {args.name}", *args.bench_args]  # a bench's own --help names it
+    return int(module.main(list(args.bench_args)) or 0)
 
 
 def _progress(quiet: bool):
@@ -215,7 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("spec")
     s.add_argument("-o", "--output", required=True)
     s.add_argument("-q", "--quiet", action="store_true")
-    from rtctl.emit_cli import add_emit_arguments
+    from rtctl.certify.emit_cli import add_emit_arguments
 
     add_emit_arguments(s, required=False)
     s.set_defaults(fn=_cmd_compile)
@@ -226,12 +204,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-q", "--quiet", action="store_true")
     s.set_defaults(fn=_cmd_certify)
 
+    from rtctl.bench import BENCHES
+
     s = sub.add_parser("bench", help="run a benchmark (" + ", ".join(sorted(BENCHES)) + ")")
     s.add_argument("name")
     s.add_argument("bench_args", nargs=argparse.REMAINDER)
     s.set_defaults(fn=_cmd_bench)
 
-    for module in COMMAND_MODULES:
+    from rtctl.registry import app_entries
+
+    for module in (*COMMAND_MODULES, *app_entries("COMMAND_MODULES")):
         importlib.import_module(module).add_commands(sub)
     return p
 

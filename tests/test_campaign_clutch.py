@@ -1,6 +1,6 @@
 """The closed-loop clutch-robustness campaign and its per-engagement metric kind
-(rtctl.campaign.metrics.clutch), each figure checked against a second computation: the
-engagement list of rtctl.clutch_metrics, the tasks' own counters, the raw signals and the
+(rtctl.apps.clutch.campaign_metrics), each figure checked against a second computation: the
+engagement list of rtctl.apps.clutch.metrics, the tasks' own counters, the raw signals and the
 plant's ground truth, and a run with one engagement more."""
 
 from __future__ import annotations
@@ -16,15 +16,15 @@ import numpy as np
 import pytest
 
 from rtctl.campaign.metrics import evaluate_metrics
-from rtctl.campaign.metrics.clutch import ClutchEngagementMetric, extract_clutch
+from rtctl.apps.clutch.campaign_metrics import ClutchEngagementMetric, extract_clutch
 from rtctl.campaign.spec import load_campaign
 from rtctl.campaign.store import read_table
-from rtctl.clutch_metrics import P_NOISE_BAND_BAR, SLIP_BAND, engagements
+from rtctl.apps.clutch.metrics import P_NOISE_BAND_BAR, SLIP_BAND, engagements
 from rtctl.errors import ConfigError
-from rtctl.run import run_scenario
+from rtctl.rig.run import run_scenario
 from rtctl.runtime.recorder import load_run
-from rtctl.scenario import parse_scenario
-from rtctl.tasklib import clutch_signals as cs
+from rtctl.rig.scenario import parse_scenario
+from rtctl.apps.clutch import signals as cs
 from tests.test_campaign_run import ENV, ROOT, signals_equal
 
 CAMPAIGN = "clutch-robustness"
@@ -217,8 +217,8 @@ def test_the_campaigns_initial_parameters_are_the_nominal_converged_ones():
     """The campaign's start = where the nominal learning settles (rtctl reproduce clutch-2l's
     nominal run, 25 engagements from the poor start): inside the band the parameters move in
     over its last five engagements, widened by the 2 % convergence criterion."""
-    from rtctl.clutch_scenarios import clutch_scenario
-    from rtctl.reproduce.clutch_2l import N_NOMINAL
+    from rtctl.apps.clutch.scenarios import clutch_scenario
+    from rtctl.apps.clutch.reproduce_2l import N_NOMINAL
 
     import tempfile
 

@@ -18,9 +18,9 @@ from rtctl.campaign.metrics.basic import (
 from rtctl.campaign.metrics.timing import TimingMetric, extract_timing
 from rtctl.campaign.spec import load_campaign
 from rtctl.campaign.version import code_version
-from rtctl.run import report_text, run_scenario
+from rtctl.rig.run import report_text, run_scenario
 from rtctl.runtime.recorder import load_run
-from rtctl.scenario import load_scenario
+from rtctl.rig.scenario import load_scenario
 from tests.test_campaign_spec import MSD
 
 

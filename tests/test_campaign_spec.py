@@ -16,7 +16,7 @@ from rtctl.campaign.paths import format_path, parse_path, resolve_path, set_valu
 from rtctl.campaign.sampling import DistSpec, DrawsSpec, RangeSpec, draw_values, range_values
 from rtctl.campaign.spec import embedded_campaigns, load_campaign
 from rtctl.errors import ConfigError
-from rtctl.scenario import parse_scenario
+from rtctl.rig.scenario import parse_scenario
 from rtctl.tomlwrite import dumps
 
 MSD = Path(__file__).resolve().parent.parent / "rtctl" / "scenarios" / "msd_epsac.toml"  # not the default: that may change

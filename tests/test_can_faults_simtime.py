@@ -9,9 +9,9 @@ Deterministic: the same run gives the same counts on every machine.
 import numpy as np
 import pytest
 
-from rtctl.run import report_text, run_scenario
+from rtctl.rig.run import report_text, run_scenario
 from rtctl.runtime.recorder import load_run
-from rtctl.scenario import default_scenario_path, parse_scenario
+from rtctl.rig.scenario import default_scenario_path, parse_scenario
 import tomllib
 
 T_FAULT = 1.0

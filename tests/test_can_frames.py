@@ -11,10 +11,10 @@ from hypothesis import strategies as st
 
 from drivers.dbc_gen import generated_frames
 from drivers.e2e import E2EReceiver, E2EStatus, crc8_sae_j1850, frame_crc
-from drivers.frames import DBC_DIR, PLANT_DBC, load_dbc, network_frame_ids, plant_frames
-from plants.registry import PLANT_TYPES
+from drivers.frames import DBC_DIR, load_dbc, network_frame_ids
+from plants.registry import PLANT_TYPES, generated_frame_index, plant_dbc, plant_frames
 from rtctl.errors import ConfigError
-from rtctl.scenario import PlantSection, build_plant
+from rtctl.rig.scenario import PlantSection, build_plant
 
 
 def test_crc8_matches_the_catalogue_check_value_and_crccheck():
@@ -129,7 +129,7 @@ def test_every_registered_plant_has_ecu_frames_carrying_all_its_inputs():
         plant = build_plant(PlantSection(name="p", model=model, period_ms=10.0))
         fs = plant_frames(model, plant.inputs, plant.outputs, 0.01)
         assert set(plant.inputs) <= set(fs.signals), model
-        if model not in PLANT_DBC:  # generated float32 frames: exact float32 round trip
+        if not plant_dbc(model):  # generated float32 frames: exact float32 round trip
             f = fs.by_signal[plant.outputs[0]]
             v = 0.123456789
             assert fs.quantise(f, {plant.outputs[0]: v})[plant.outputs[0]] == float(np.float32(v))
@@ -137,7 +137,7 @@ def test_every_registered_plant_has_ecu_frames_carrying_all_its_inputs():
 
 def test_generated_frames_need_a_whole_millisecond_period_and_dbc_units_must_match():
     with pytest.raises(ConfigError, match="whole-millisecond"):
-        generated_frames("car_on_hill", ("car.u[N]",), ("car.y[m]",), 0.0005)
+        generated_frames("car_on_hill", ("car.u[N]",), ("car.y[m]",), 0.0005, generated_frame_index("car_on_hill"))
     text = (DBC_DIR / "msd_ecu.dbc").read_text().replace('"msd.y[mm]"', '"msd.y[m]"')
     import cantools
 
@@ -156,8 +156,8 @@ def test_a_frame_cycle_must_be_a_whole_number_of_periods():
 
 
 def test_the_dnmpc_exchange_frames_carry_the_agent_messages():
-    """Contract with rtctl.tasklib.hydrostat_tasks: agents dnmpc1/dnmpc2 with Nu <= 2."""
-    from rtctl.tasklib.hydrostat_tasks import message_signals
+    """Contract with rtctl.apps.hydrostat.tasks: agents dnmpc1/dnmpc2 with Nu <= 2."""
+    from rtctl.apps.hydrostat.tasks import message_signals
 
     fs = load_dbc("dnmpc_agents.dbc")
     for agent in ("dnmpc1", "dnmpc2"):

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from rtctl.can_nodes import inprocess_reference
-from rtctl.run import run_scenario
+from rtctl.rig.nodes import inprocess_reference
+from rtctl.rig.run import run_scenario
 from rtctl.runtime.recorder import load_run
-from rtctl.scenario import parse_scenario
+from rtctl.rig.scenario import parse_scenario
 
 from test_can_processes import no_leftovers  # noqa: F401  (fixture: every started process is stopped)
 
@@ -95,7 +95,7 @@ def test_the_dnmpc_agents_as_processes_exchange_in_algorithm_9s_order_and_equal_
     assert np.array_equal(n1.signal("hydro.stroke1[%]")[1], r.signal("hydro.stroke1[%]")[1])
     assert np.array_equal(n2.signal("hydro.stroke2[%]")[1], r.signal("hydro.stroke2[%]")[1])
     # the messages: a node records its own float64 values, the reference what the frame carries
-    from rtctl.can_nodes import exchange_frames
+    from rtctl.rig.nodes import exchange_frames
 
     xf = exchange_frames()
     for node, agent in ((n1, "dnmpc1"), (n2, "dnmpc2")):
@@ -135,8 +135,8 @@ def rig_clutch_part(duration_s: float) -> dict:
 
 
 def test_the_rigs_two_level_clutch_loop_over_the_hub_equals_in_process_with_the_same_quantisation(tmp_path, no_leftovers):
-    from rtctl.clutch_metrics import engagements
-    from rtctl.tasklib import clutch_signals as cs
+    from rtctl.apps.clutch.metrics import engagements
+    from rtctl.apps.clutch import signals as cs
 
     scen = parse_scenario(rig_clutch_part(2.0), "rig-clutch.toml")
     dist = run_scenario(scen, run_dir=tmp_path / "lockstep")

@@ -21,9 +21,9 @@ import psutil
 import pytest
 import tomllib
 
-from rtctl.run import report_text, run_scenario
+from rtctl.rig.run import report_text, run_scenario
 from rtctl.runtime.recorder import load_run
-from rtctl.scenario import default_scenario_path, parse_scenario
+from rtctl.rig.scenario import default_scenario_path, parse_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 RIG = ROOT / "rtctl" / "scenarios" / "can_msd_rig.toml"
@@ -292,7 +292,7 @@ def _node_scenario(duration_s, clock, tasks=("setpoint", "disturbance", "epsac")
 
 
 def test_a_node_in_lockstep_equals_the_in_process_reference(tmp_path, no_leftovers):
-    from rtctl.can_nodes import inprocess_reference
+    from rtctl.rig.nodes import inprocess_reference
 
     scen = parse_scenario(_node_scenario(1.0, "sim"), "node.toml")
     run = run_scenario(scen, run_dir=tmp_path / "dist")

@@ -138,7 +138,7 @@ def test_the_socketcan_spec_opens_python_cans_socketcan_bus(soft_vcan):
 def test_the_can_driver_and_a_plant_ecu_run_in_lockstep_over_socketcan(soft_vcan):
     """Driver <-> ECU over python-can's SocketcanBus equals the in-process driver with DBC quantisation."""
     from drivers.can_driver import CanDriver
-    from drivers.frames import plant_frames
+    from plants.registry import plant_frames
     from drivers.inprocess import InProcessPlantDriver
     from plants.ecu import PlantEcu, run_lockstep
     from plants.msd import MSDDiscrete

@@ -2,7 +2,7 @@
 
 A certificate says that *any* feasible input selection keeps the MPC feasible. The closed
 loops below use the MPC constraints written independently of rtctl.certify (the condensed
-rows Ξ U <= f + Π x of rtctl.control.ssmpc, or a disturbance tube written with support
+rows Ξ U <= f + Π x of rtctl.control.linear.ssmpc, or a disturbance tube written with support
 functions), select inputs by the EPSAC QP (exact for Nu = 1: the clipped unconstrained
 minimiser), uniformly at random or bang-bang among the feasible ones, and run 1,000 states of
 the certified set for 500 steps (robust: disturbance at the vertices of its set). Rejected
@@ -20,12 +20,12 @@ from rtctl.certify.algorithm10 import certify_io_model, io_constrained_system
 from rtctl.certify.certificates import persistent_feasibility, subset_counterexample
 from rtctl.certify.sets import ConstrainedSystem, FeasibilitySets, feasibility_set
 from rtctl.certify.tuning import algorithm3, algorithm4, algorithm5
-from rtctl.control.epsac import Constraints, EPSACConfig, Horizons, Penalty
-from rtctl.control.identify import zoh_iomodel
-from rtctl.control.iomodel import IOModel
+from rtctl.control.linear.epsac import Constraints, EPSACConfig, Horizons, Penalty
+from rtctl.control.models.zoh import zoh_iomodel
+from rtctl.control.models.iomodel import IOModel
 from rtctl.control.qp import OSQPBackend, QPStatus
-from rtctl.control.realisation import realise, state_bounds
-from rtctl.control.ssmpc import StateConstraints, condense
+from rtctl.control.models.realisation import realise, state_bounds
+from rtctl.control.linear.ssmpc import StateConstraints, condense
 from rtctl.errors import ModelError
 from rtctl.geometry.polytope import Polytope
 

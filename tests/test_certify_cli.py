@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl.control.explicit_table import ExplicitTable
+from rtctl.control.explicit.table import ExplicitTable
 
 ROOT = Path(__file__).resolve().parent.parent
 MSD = (ROOT / "specs" / "msd.toml").read_text()

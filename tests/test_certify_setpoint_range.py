@@ -15,7 +15,7 @@ from scipy.optimize import linprog
 from rtctl.certify.pipeline import certify
 from rtctl.certify.recursive import closed_loop_dynamics
 from rtctl.certify.spec import load_spec
-from rtctl.control.realisation import realise
+from rtctl.control.models.realisation import realise
 from rtctl.errors import ModelError
 from rtctl.geometry import lp as glp
 from rtctl.geometry import Polytope
@@ -144,7 +144,7 @@ def test_per_region_certificate_answer_is_the_union_test_off_the_region_facets(c
     proves); the plain union of all pieces, computed here from the certificate, agrees on
     random parameters, and on region facets the own-piece answer is never certified where
     the union says no (conservative there)."""
-    from rtctl.control.table_check import boundary_points
+    from rtctl.control.explicit.check import boundary_points
 
     _, out = certified_msd
     table = out.table

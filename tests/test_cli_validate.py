@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from rtctl.scenario import scenario_path
+from rtctl.rig.scenario import scenario_path
 
 DEFAULT = scenario_path("msd_epsac.toml").read_text()
 

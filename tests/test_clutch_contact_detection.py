@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl.clutch_metrics import engagements
-from rtctl.clutch_scenarios import clutch_scenario
-from rtctl.run import run_scenario
+from rtctl.apps.clutch.metrics import engagements
+from rtctl.apps.clutch.scenarios import clutch_scenario
+from rtctl.rig.run import run_scenario
 from rtctl.runtime.recorder import load_run
 
 ROOT = Path(__file__).resolve().parent.parent

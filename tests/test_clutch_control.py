@@ -19,13 +19,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl.clutch_metrics import constraint_check, engagements
-from rtctl.clutch_scenarios import clutch_scenario
-from rtctl.control.explicit_table import ExplicitTable
-from rtctl.run import run_scenario
+from rtctl.apps.clutch.metrics import constraint_check, engagements
+from rtctl.apps.clutch.scenarios import clutch_scenario
+from rtctl.control.explicit.table import ExplicitTable
+from rtctl.rig.run import run_scenario
 from rtctl.runtime.recorder import load_run
-from rtctl.tasklib import clutch_signals as cs
-from rtctl.tasklib.clutch_fill import ClutchFillConfig, ClutchFillTask, epsac_from_table
+from rtctl.apps.clutch import signals as cs
+from rtctl.apps.clutch.fill import ClutchFillConfig, ClutchFillTask, epsac_from_table
 
 ROOT = Path(__file__).resolve().parent.parent
 TABLE = ROOT / "tables" / "clutch_fill_runtime.npz"
@@ -80,7 +80,7 @@ def _certified_samples(table, n, seed=0):
 def test_fill_table_equals_the_online_epsac_qp_on_the_certified_set():
     table = ExplicitTable.load(TABLE)
     model, cfg = epsac_from_table(table)
-    from rtctl.control.epsac import EPSAC
+    from rtctl.control.linear.epsac import EPSAC
 
     ctrl = EPSAC(model, cfg)
     a1, a2, a3 = model.A[1:]

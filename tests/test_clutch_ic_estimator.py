@@ -10,9 +10,9 @@ import pytest
 from scipy import signal as sps
 
 from plants.clutch import ClutchParams, WetClutch
-from rtctl.control.engagement import JerkFilterConfig, SlipDifferentiator, WindowPolyEstimator
+from rtctl.apps.clutch.engagement import JerkFilterConfig, SlipDifferentiator, WindowPolyEstimator
 from rtctl.errors import ModelError
-from rtctl.tasklib.clutch_sequencer import ClutchSequencerConfig
+from rtctl.apps.clutch.sequencer import ClutchSequencerConfig
 
 
 def test_window_estimator_is_the_least_squares_polynomial():
@@ -94,11 +94,11 @@ def test_learning_converges_on_a_short_run_and_the_capture_is_the_estimator(tmp_
     import dataclasses
     from pathlib import Path
 
-    from rtctl.clutch_metrics import engagements
-    from rtctl.clutch_scenarios import clutch_scenario
-    from rtctl.run import run_scenario
+    from rtctl.apps.clutch.metrics import engagements
+    from rtctl.apps.clutch.scenarios import clutch_scenario
+    from rtctl.rig.run import run_scenario
     from rtctl.runtime.recorder import load_run
-    from rtctl.tasklib import clutch_signals as cs
+    from rtctl.apps.clutch import signals as cs
 
     table = Path(__file__).resolve().parent.parent / "tables" / "clutch_fill_runtime.npz"
     scen = clutch_scenario(clock="sim", n_engagements=12, table=str(table), output_dir=str(tmp_path),

@@ -1,4 +1,4 @@
-"""Identification of the wet clutch (rtctl.clutch_id, ``rtctl identify``): calibration against
+"""Identification of the wet clutch (rtctl.apps.clutch.identification, ``rtctl identify``): calibration against
 the thesis's fill model (5.33), the slip model's held-out fit, the committed model files, and
 the slip model as a NEPSAC prediction model."""
 
@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from plants.clutch import ClutchParams
-from rtctl import clutch_id as cid
-from rtctl.control import sysid
-from rtctl.control.epsac import Constraints, Horizons
-from rtctl.control.nepsac import NEPSAC, NEPSACConfig
+from rtctl.apps.clutch import identification as cid
+from rtctl.control.ident import sysid
+from rtctl.control.linear.epsac import Constraints, Horizons
+from rtctl.control.nonlinear.nepsac import NEPSAC, NEPSACConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 FILL_FILE = ROOT / "specs" / "clutch_fill_model.toml"

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy import signal as sps
 
-from rtctl.control.clutch_reference import BangBangSlip
-from rtctl.control.engagement import JerkFilterConfig, SlipDifferentiator, jerk_offline
-from rtctl.control.learning import (
+from rtctl.apps.clutch.reference import BangBangSlip
+from rtctl.apps.clutch.engagement import JerkFilterConfig, SlipDifferentiator, jerk_offline
+from rtctl.apps.clutch.learning import (
     FAULT_CONTACT_TIMEOUT,
     FAULT_SENSOR,
     EngagementRecord,
@@ -18,7 +18,7 @@ from rtctl.control.learning import (
     TwoLevelConfig,
     TwoLevelLearner,
 )
-from rtctl.clutch_metrics import offline_jerk_filter
+from rtctl.apps.clutch.metrics import offline_jerk_filter
 from rtctl.errors import ModelError
 
 P0 = {"p_wid[s]": 0.10, "p_low[bar]": 5.0, "s_init[1]": 0.95, "s_dot_init[1/s]": -0.2}
@@ -114,8 +114,8 @@ def test_both_jerk_estimates_recover_the_bang_bang_jerk_from_noisy_encoder_slip(
 def test_let_delayed_slip_model_is_the_narx_with_the_input_one_sample_later():
     from pathlib import Path
 
-    from rtctl.control.poly_narx import PolyNARX
-    from rtctl.tasklib.clutch_slip import slip_prediction_model
+    from rtctl.control.ident.poly_narx import PolyNARX
+    from rtctl.apps.clutch.slip import slip_prediction_model
 
     narx = PolyNARX.from_json(Path(__file__).resolve().parent.parent / "specs" / "clutch_slip_model.json")
     model = slip_prediction_model(narx, let_delay=1)

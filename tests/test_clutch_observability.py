@@ -19,16 +19,16 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from rtctl.clutch_scenarios import clutch_scenario
-from rtctl.control.explicit_table import ExplicitTable
-from rtctl.control.table_check import agreement, boundary_points, interior_points
+from rtctl.apps.clutch.scenarios import clutch_scenario
+from rtctl.control.explicit.table import ExplicitTable
+from rtctl.control.explicit.check import agreement, boundary_points, interior_points
 from rtctl.errors import ModelError
-from rtctl.run import run_scenario
+from rtctl.rig.run import run_scenario
 from rtctl.runtime.recorder import load_run
-from rtctl.tasklib import clutch_signals as cs
-from rtctl.tasklib.clutch_fill import ClutchFillConfig, ClutchFillTask
-from rtctl.tasklib.clutch_sequencer import ClutchSequencer, ClutchSequencerConfig
-from rtctl.tasklib.clutch_slip import ClutchSlipConfig, ClutchSlipTask
+from rtctl.apps.clutch import signals as cs
+from rtctl.apps.clutch.fill import ClutchFillConfig, ClutchFillTask
+from rtctl.apps.clutch.sequencer import ClutchSequencer, ClutchSequencerConfig
+from rtctl.apps.clutch.slip import ClutchSlipConfig, ClutchSlipTask
 
 ROOT = Path(__file__).resolve().parent.parent
 TABLE = ROOT / "tables" / "clutch_fill_runtime.npz"

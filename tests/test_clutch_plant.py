@@ -13,7 +13,7 @@ from plants.clutch import (
     friction_coefficient, oil_viscosity_Pa_s,
 )
 from plants.registry import PLANT_TYPES
-from rtctl.clutch_id import fill_operating_current, fill_reference_bar
+from rtctl.apps.clutch.identification import fill_operating_current, fill_reference_bar
 from rtctl.errors import ModelError
 
 DT = 1e-3

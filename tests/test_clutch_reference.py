@@ -14,7 +14,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve, linprog
 
-from rtctl.control.clutch_reference import BangBangSlip, pressure_reference, t_switch
+from rtctl.apps.clutch.reference import BangBangSlip, pressure_reference, t_switch
 from rtctl.errors import ModelError
 
 CASES = [(1.0, -0.5), (1.0, 0.0), (0.95, -2.5), (0.8, 0.3), (0.9, -0.9), (0.6, -1.7), (1.0, -4.0)]

@@ -10,7 +10,7 @@ import json
 
 import pytest
 
-from rtctl.reproduce import clutch_2l
+from rtctl.apps.clutch import reproduce_2l as clutch_2l
 
 KEYS = {
     "engagements_to_converge", "first_max_abs_jerk", "final_max_abs_jerk", "final_engagement_time_s",

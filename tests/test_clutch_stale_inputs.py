@@ -15,13 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl.clutch_metrics import engagements
-from rtctl.clutch_scenarios import clutch_scenario
+from rtctl.apps.clutch.metrics import engagements
+from rtctl.apps.clutch.scenarios import clutch_scenario
 from rtctl.errors import ModelError
-from rtctl.run import run_scenario
+from rtctl.rig.run import run_scenario
 from rtctl.runtime.recorder import load_run
-from rtctl.tasklib import clutch_signals as cs
-from rtctl.tasklib.clutch_sequencer import PARAM_NAMES, ClutchSequencer, ClutchSequencerConfig
+from rtctl.apps.clutch import signals as cs
+from rtctl.apps.clutch.sequencer import PARAM_NAMES, ClutchSequencer, ClutchSequencerConfig
 
 ROOT = Path(__file__).resolve().parent.parent
 TABLE = ROOT / "tables" / "clutch_fill_runtime.npz"

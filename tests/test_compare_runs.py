@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl.run import run_scenario
-from rtctl.scenario import load_scenario
+from rtctl.rig.run import run_scenario
+from rtctl.rig.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("compare_runs", ROOT / "tools" / "compare_runs.py")

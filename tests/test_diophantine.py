@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy import signal as sps
 
-from rtctl.control.diophantine import (
+from rtctl.control.linear.diophantine import (
     PolynomialController,
     closed_loop,
     match_poles,
@@ -28,10 +28,10 @@ from rtctl.control.diophantine import (
     predictor,
     state_space_closed_loop,
 )
-from rtctl.control.epsac import EPSAC, EPSACConfig, Horizons, Penalty, g_matrix
-from rtctl.control.iomodel import IOModel, MIMOIOModel
-from rtctl.control.polynomial import DELTA, add, mul, roots_in_z, shift
-from rtctl.control.realisation import realise_mimo
+from rtctl.control.linear.epsac import EPSAC, EPSACConfig, Horizons, Penalty, g_matrix
+from rtctl.control.models.iomodel import IOModel, MIMOIOModel
+from rtctl.control.models.polynomial import DELTA, add, mul, roots_in_z, shift
+from rtctl.control.models.realisation import realise_mimo
 from rtctl.errors import ModelError
 
 MSD = IOModel(A=[1, -1.902, 0.9264], B=[0, 0.0545], delay=1, C=[1], D=[1, -1], Ts_s=0.01)

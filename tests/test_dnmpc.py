@@ -21,10 +21,10 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import lsq_linear, minimize
 
 from plants.hydrostat import RAD_S_TO_RPM, Hydrostat, HydrostatModel, HydrostatParams, reduced_rhs
-from rtctl.control.cnmpc import CentralNEPSAC, CNMPCConfig
-from rtctl.control.dnmpc import DNMPCAgent, DNMPCConfig, Message, SequentialDNMPC, coordinate_step
-from rtctl.control.epsac import Horizons
-from rtctl.control.plantwide import PlantwidePredictor, SampleContext, lm_step, references
+from rtctl.control.distributed.cnmpc import CentralNEPSAC, CNMPCConfig
+from rtctl.control.distributed.dnmpc import DNMPCAgent, DNMPCConfig, Message, SequentialDNMPC, coordinate_step
+from rtctl.control.linear.epsac import Horizons
+from rtctl.control.distributed.plantwide import PlantwidePredictor, SampleContext, lm_step, references
 from rtctl.errors import ModelError
 
 P = HydrostatParams()

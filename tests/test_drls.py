@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from plants.hydrostat import HydrostatModel, HydrostatParams
-from rtctl.control.drls import RLS, DistributedRLS, RLSConfig, one_step_regressor
+from rtctl.control.distributed.drls import RLS, DistributedRLS, RLSConfig, one_step_regressor
 from rtctl.errors import ModelError
 
 

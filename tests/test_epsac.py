@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from plants.msd import MSDDiscrete
-from rtctl.control.epsac import EPSAC, Constraints, EPSACConfig, Horizons, Penalty, build_qp, g_matrix
-from rtctl.control.iomodel import IOModel
+from rtctl.control.linear.epsac import EPSAC, Constraints, EPSACConfig, Horizons, Penalty, build_qp, g_matrix
+from rtctl.control.models.iomodel import IOModel
 from rtctl.control.qp import ActiveSetQP, OSQPBackend, solve_unconstrained
 from rtctl.errors import ModelError
 
@@ -172,7 +172,7 @@ def _closed_loop_traj(make, steps: int = 600):
 def test_closed_loop_msd_unchanged_within_1e9_whichever_backend():
     """Issue 11: DAQP (default), OSQP, the active set, and the filtering reference path
     (lfilter + one-off OSQP, as before the step map) give the same closed loop."""
-    from rtctl.control.epsac_reference import FilteringEPSAC
+    from rtctl.control.linear.epsac_reference import FilteringEPSAC
 
     cfg = lambda s: EPSACConfig(horizons=Horizons(1, 8, 1), constraints=MSD_CONS, solver=s)  # noqa: E731
     runs = {s: _closed_loop_traj(lambda s=s: EPSAC(MSD, cfg(s))) for s in ("daqp", "osqp", "active_set")}

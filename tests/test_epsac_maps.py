@@ -8,10 +8,10 @@ solver) against ``FilteringEPSAC`` (lfilter + build_qp + one-off solve) over ran
 import numpy as np
 import pytest
 
-from rtctl.control.epsac import EPSAC, Constraints, EPSACConfig, Horizons, build_qp, g_matrix, reference_trajectory
-from rtctl.control.epsac_maps import qp_vector_map, reference_map
-from rtctl.control.epsac_reference import FilteringEPSAC, filtered_base_response
-from rtctl.control.iomodel import IOModel
+from rtctl.control.linear.epsac import EPSAC, Constraints, EPSACConfig, Horizons, build_qp, g_matrix, reference_trajectory
+from rtctl.control.linear.epsac_maps import qp_vector_map, reference_map
+from rtctl.control.linear.epsac_reference import FilteringEPSAC, filtered_base_response
+from rtctl.control.models.iomodel import IOModel
 
 MODELS = [
     IOModel(A=[1, -1.902, 0.9264], B=[0, 0.0545], delay=1, D=[1, -1], Ts_s=0.01),  # default MSD controller

@@ -7,18 +7,18 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from rtctl.control.epsac import Constraints, EPSACConfig, Horizons
-from rtctl.control.explicit_table import (
+from rtctl.control.linear.epsac import Constraints, EPSACConfig, Horizons
+from rtctl.control.explicit.table import (
     ExplicitTable,
     TableFileError,
     TableHashMismatch,
     build_table,
 )
-from rtctl.control.iomodel import IOModel
-from rtctl.control.mpqp import MPQPOptions, RegionBudgetExceeded
+from rtctl.control.models.iomodel import IOModel
+from rtctl.control.explicit.mpqp import MPQPOptions, RegionBudgetExceeded
 from rtctl.control.qp import OSQPBackend, QPStatus
-from rtctl.control.realisation import realise, state_bounds
-from rtctl.control.ssmpc import StateConstraints, condense
+from rtctl.control.models.realisation import realise, state_bounds
+from rtctl.control.linear.ssmpc import StateConstraints, condense
 from rtctl.errors import ModelError
 from rtctl.geometry.polytope import Polytope
 
@@ -222,7 +222,7 @@ def test_bad_queries_and_budget(tables):
 def test_tree_agrees_on_a_table_with_hundreds_of_regions():
     """A random mp-QP with ~200 regions: the BSP tree must find the same regions as the
     exhaustive vectorised search, inside and outside X_F."""
-    from rtctl.control.mpqp import MPQPProblem, solve_mpqp
+    from rtctl.control.explicit.mpqp import MPQPProblem, solve_mpqp
 
     rng = np.random.default_rng(3)
     nu, p, m = 4, 3, 16

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 from scipy import signal as sps
 
-from rtctl.control.diophantine import closed_loop
-from rtctl.control.epsac import EPSACConfig, Horizons
-from rtctl.control.frequency import analyse, bandwidth, frequency_grid, frequency_response, stability_margins
-from rtctl.control.frequency_plots import plot_closed_loop
-from rtctl.control.iomodel import IOModel
-from rtctl.control.polynomial import mul
+from rtctl.control.linear.diophantine import closed_loop
+from rtctl.control.linear.epsac import EPSACConfig, Horizons
+from rtctl.control.linear.frequency import analyse, bandwidth, frequency_grid, frequency_response, stability_margins
+from rtctl.control.linear.frequency_plots import plot_closed_loop
+from rtctl.control.models.iomodel import IOModel
+from rtctl.control.models.polynomial import mul
 from rtctl.errors import ModelError
 
 MSD = IOModel(A=[1, -1.902, 0.9264], B=[0, 0.0545], delay=1, C=[1], D=[1, -1], Ts_s=0.01)

@@ -237,7 +237,7 @@ def test_chain_model_rests_at_its_symmetric_equilibrium():
 
 
 def test_registry_builds_and_rejects_bad_parameters():
-    from rtctl.scenario import parse_scenario
+    from rtctl.rig.scenario import parse_scenario
 
     def scen(params, held=None):
         return {"scenario": {"name": "h", "duration_s": 0.2, "clock": "sim", "tick_ms": 100.0},

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 from rtctl.errors import ConfigError
-from rtctl.run import run_scenario
+from rtctl.rig.run import run_scenario
 from rtctl.runtime.recorder import load_run
-from rtctl.scenario import default_scenario_path, load_scenario, parse_scenario
+from rtctl.rig.scenario import default_scenario_path, load_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = ROOT / "rtctl" / "scenarios" / "hydrostat_dnmpc.toml"

@@ -1,21 +1,45 @@
-"""The import graph of ``rtctl`` (DESIGN.md, "Layers and the direction of imports").
+"""The import graph of ``rtctl/``, ``drivers/`` and ``plants/`` (DESIGN.md, "Layers and the
+direction of imports").
 
-Every ``import``/``from ... import`` in every module of the package is read from the source
-(module level and inside functions alike: a deferred import is still a dependency) and
-resolved to the module it loads. Checked: ``rtctl.control`` never imports ``rtctl.certify``,
-``rtctl.geometry`` imports neither (nor anything above it), and the graph has no cycle.
+Every ``import``/``from ... import`` in every module of the three trees is read from the source
+(module level and inside functions alike: a deferred import is still a dependency) and resolved
+to the module it loads. Checked: imports point downward only through the layers of
+:data:`LAYERS`, the graph has no cycle, and nothing outside ``rtctl.apps`` imports an
+application (generic code finds application names through :mod:`rtctl.registry`).
 """
 
 from __future__ import annotations
 
 import ast
 import importlib
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PKG = ROOT / "rtctl"
+TREES = ("rtctl", "drivers", "plants")
+
+# Bottom first. A module belongs to the layer of its longest matching prefix; it may import its
+# own layer and the ones below. plants/ is physics (below the runtime), except the ECU process
+# and the plant registry, which sit on the bus side (drivers/).
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("rtctl", "rtctl.errors", "rtctl.signals", "rtctl.config", "rtctl.tomlwrite", "rtctl.tasks", "rtctl.registry"),
+    ("rtctl.platform",),
+    ("rtctl.geometry",),
+    ("rtctl.control",),
+    ("rtctl.certify",),
+    ("plants",),
+    ("rtctl.runtime",),
+    ("drivers",),
+    ("plants.ecu", "plants.registry"),
+    ("rtctl.tasklib",),
+    ("rtctl.viz", "rtctl.report", "rtctl.rig", "rtctl.campaign", "rtctl.reproduce"),
+    ("rtctl.bench",),
+    ("rtctl.apps",),
+    ("rtctl.cli", "rtctl.__main__"),
+)
 
 
 def _module_name(path: Path) -> str:
@@ -26,11 +50,11 @@ def _module_name(path: Path) -> str:
 
 
 def _modules() -> dict[str, Path]:
-    return {_module_name(p): p for p in sorted(PKG.rglob("*.py"))}
+    return {_module_name(p): p for tree in TREES for p in sorted((ROOT / tree).rglob("*.py"))}
 
 
 def _resolve(name: str, known: dict[str, Path]) -> str | None:
-    """The longest prefix of ``name`` that is a module of the package."""
+    """The longest prefix of ``name`` that is a module of the trees."""
     parts = name.split(".")
     for k in range(len(parts), 0, -1):
         cand = ".".join(parts[:k])
@@ -57,7 +81,7 @@ def _imports(mod: str, path: Path, known: dict[str, Path]) -> set[str]:
         else:
             continue
         for name in names:
-            target = _resolve(name, known) if name.startswith("rtctl") else None
+            target = _resolve(name, known) if name.split(".")[0] in TREES else None
             if target is not None and target != mod:
                 out.add(target)
     return out
@@ -66,6 +90,20 @@ def _imports(mod: str, path: Path, known: dict[str, Path]) -> set[str]:
 def _graph() -> dict[str, set[str]]:
     known = _modules()
     return {m: _imports(m, p, known) for m, p in known.items()}
+
+
+def layer_of(mod: str) -> int:
+    best_len, best = -1, -1
+    for i, prefixes in enumerate(LAYERS):
+        for p in prefixes:
+            if (mod == p or mod.startswith(p + ".")) and len(p) > best_len:
+                best_len, best = len(p), i
+    return best
+
+
+def upward_arrows(graph: dict[str, set[str]]) -> list[str]:
+    return [f"{m} (layer {layer_of(m)}) -> {t} (layer {layer_of(t)})"
+            for m, deps in sorted(graph.items()) for t in sorted(deps) if layer_of(t) > layer_of(m)]
 
 
 def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
@@ -109,30 +147,84 @@ GRAPH = _graph()
 
 
 def test_the_walk_sees_the_known_edges():
-    """The walker itself: edges that exist in the source are found (module level, deferred)."""
-    assert "rtctl.geometry.polytope" in GRAPH["rtctl.control.mpqp"]
-    assert "rtctl.control.mpqp" in GRAPH["rtctl.certify.pwa_mpc"]  # imported inside a function
+    """The walker itself: edges that exist in the source are found (module level, deferred, all three trees)."""
+    assert "rtctl.geometry.polytope" in GRAPH["rtctl.control.explicit.mpqp"]
+    assert "rtctl.control.explicit.mpqp" in GRAPH["rtctl.certify.pwa_mpc"]  # imported inside a function
     assert "rtctl.geometry.polytope" in GRAPH["rtctl.geometry"]  # package __init__ re-export
+    assert "drivers.frames" in GRAPH["drivers.dbc_gen"]
+    assert "plants.base" in GRAPH["drivers.inprocess"]
+    assert "drivers.frames" in GRAPH["plants.registry"]  # deferred
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
 
-def test_control_never_imports_certify():
-    bad = {m: sorted(t for t in deps if t.startswith("rtctl.certify"))
-           for m, deps in GRAPH.items() if m.startswith("rtctl.control")}
-    assert not {m: d for m, d in bad.items() if d}
+def test_every_module_has_a_layer():
+    assert [m for m in GRAPH if layer_of(m) < 0] == []
 
 
-def test_geometry_is_the_bottom_layer():
-    above = ("rtctl.control", "rtctl.certify", "rtctl.runtime", "rtctl.reproduce", "rtctl.tasklib", "rtctl.cli")
-    bad = {m: sorted(t for t in deps if t.startswith(above))
-           for m, deps in GRAPH.items() if m.startswith("rtctl.geometry")}
-    assert not {m: d for m, d in bad.items() if d}
+def test_the_layer_check_can_fail():
+    assert upward_arrows({"rtctl.control.x": {"rtctl.certify.y"}, "rtctl.certify.y": set()}) == [
+        "rtctl.control.x (layer 3) -> rtctl.certify.y (layer 4)"]
+    assert upward_arrows({"drivers.frames": {"plants.registry"}, "plants.registry": set()})
+
+
+def test_imports_point_downward_only():
+    assert upward_arrows(GRAPH) == []
 
 
 def test_no_import_cycles():
     assert _cycles(GRAPH) == []
 
 
-@pytest.mark.parametrize("mod", sorted(m for m in GRAPH if m.startswith(("rtctl.geometry", "rtctl.control", "rtctl.certify"))))
+def test_generic_code_never_imports_an_application():
+    bad = {m: sorted(t for t in deps if t.startswith("rtctl.apps"))
+           for m, deps in GRAPH.items() if not m.startswith("rtctl.apps")}
+    assert {m: d for m, d in bad.items() if d} == {}
+
+
+def test_an_application_registry_imports_nothing():
+    """``rtctl/apps/<app>/registry.py`` holds strings only: loading it (every CLI start) is free."""
+    for path in sorted((ROOT / "rtctl" / "apps").glob("*/registry.py")):
+        tree = ast.parse(path.read_text())
+        assert not [n for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom))], path
+
+
+def test_every_registered_name_resolves():
+    from rtctl.bench import BENCHES
+    from rtctl.campaign.metrics import METRIC_KINDS
+    from rtctl.campaign.metrics.kind import MetricKind
+    from rtctl.registry import app_entries, app_registries, load_ref
+    from rtctl.reproduce import CASES
+    from rtctl.tasklib import TASK_TYPES, TaskType
+
+    assert {name for name, _ in app_registries()} == {"clutch", "hydrostat"}
+    assert all(isinstance(TASK_TYPES[n], TaskType) for n in TASK_TYPES)
+    assert {"clutch_fill", "clutch_slip", "hydro_dnmpc_agent", "epsac"} <= set(TASK_TYPES)
+    assert all(isinstance(METRIC_KINDS[n], MetricKind) for n in METRIC_KINDS)
+    assert all(callable(CASES[n].run) for n in CASES)
+    assert all(callable(BENCHES[n].main) for n in BENCHES)
+    assert all(hasattr(load_ref(m), "add_commands") for m in app_entries("COMMAND_MODULES"))
+    for ref in app_entries("RUN_REVIEWS"):
+        review = load_ref(ref)
+        assert all(callable(getattr(review, f)) for f in ("applies", "summary_lines", "verdict", "records"))
+
+
+def test_an_unknown_name_lists_the_known_ones():
+    from rtctl.tasklib import TASK_TYPES
+
+    msg = TASK_TYPES.unknown("clutch_fil")
+    assert "unknown task type 'clutch_fil'" in msg and "clutch_fill" in msg and "epsac" in msg
+
+
+def test_the_cli_help_imports_no_numerics():
+    """``rtctl --help`` (and so the start of every ECU and node process, which parse the CLI)
+    imports none of numpy, scipy, matplotlib, cantools."""
+    code = ("import sys, rtctl.cli; rtctl.cli.build_parser(); "
+            "print(sorted(m for m in ('numpy', 'scipy', 'matplotlib', 'cantools', 'can') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True).stdout
+    assert out.strip() == "[]"
+
+
+@pytest.mark.parametrize("mod", sorted(m for m in GRAPH if m.startswith(("rtctl.geometry", "rtctl.control", "rtctl.certify",
+                                                                           "rtctl.apps", "drivers", "plants"))))
 def test_every_module_imports(mod):
     importlib.import_module(mod)

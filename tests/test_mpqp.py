@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from rtctl.control.epsac import Constraints, EPSACConfig, Horizons
-from rtctl.control.iomodel import IOModel
-from rtctl.control.mpqp import (
+from rtctl.control.linear.epsac import Constraints, EPSACConfig, Horizons
+from rtctl.control.models.iomodel import IOModel
+from rtctl.control.explicit.mpqp import (
     MPQPError,
     MPQPOptions,
     MPQPProblem,
@@ -22,8 +22,8 @@ from rtctl.control.mpqp import (
     solve_mpqp,
 )
 from rtctl.control.qp import ActiveSetQP
-from rtctl.control.realisation import realise, state_bounds
-from rtctl.control.ssmpc import StateConstraints, condense
+from rtctl.control.models.realisation import realise, state_bounds
+from rtctl.control.linear.ssmpc import StateConstraints, condense
 from rtctl.errors import ModelError, SolverError
 from rtctl.geometry.polytope import Polytope
 from rtctl.geometry.union import regiondiff

@@ -20,10 +20,10 @@ from plants.aircraft import (
     aircraft_prediction_model,
 )
 from plants.test_plants import Tank, TankParams, tank_prediction_model
-from rtctl.control.epsac import EPSAC, Constraints, EPSACConfig, Horizons, reference_trajectory
-from rtctl.control.iomodel import IOModel
-from rtctl.control.nepsac import NEPSAC, CountingClock, DisturbanceModel, NEPSACConfig
-from rtctl.control.nonlinear_model import ContinuousModel, DiscreteModel, from_iomodel, narx_model
+from rtctl.control.linear.epsac import EPSAC, Constraints, EPSACConfig, Horizons, reference_trajectory
+from rtctl.control.models.iomodel import IOModel
+from rtctl.control.nonlinear.nepsac import NEPSAC, CountingClock, DisturbanceModel, NEPSACConfig
+from rtctl.control.models.nonlinear_model import ContinuousModel, DiscreteModel, from_iomodel, narx_model
 from rtctl.errors import ModelError
 
 F_X = {"aircraft.F_x[N]": 3000.0}

@@ -13,8 +13,8 @@ import pytest
 
 from plants.aircraft import Aircraft, AircraftParams, aircraft_prediction_model
 from plants.test_plants import Tank, TankParams, tank_prediction_model
-from rtctl.control.epsac import Constraints, Horizons
-from rtctl.control.nepsac import NEPSAC, Damping, GUpdate, NEPSACConfig
+from rtctl.control.linear.epsac import Constraints, Horizons
+from rtctl.control.nonlinear.nepsac import NEPSAC, Damping, GUpdate, NEPSACConfig
 from rtctl.errors import ModelError
 
 HZ = Horizons(1, 10, 1)

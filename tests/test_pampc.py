@@ -12,17 +12,17 @@ import pytest
 from scipy import signal as sps
 
 from plants.msd import TwoMassMSD, TwoMassParams
-from rtctl.control.diophantine import PolynomialController, closed_loop
-from rtctl.control.epsac import EPSACConfig, Horizons
-from rtctl.control.identify import zoh_iomodel
-from rtctl.control.iomodel import IOModel
-from rtctl.control.pampc import (
+from rtctl.control.linear.diophantine import PolynomialController, closed_loop
+from rtctl.control.linear.epsac import EPSACConfig, Horizons
+from rtctl.control.models.zoh import zoh_iomodel
+from rtctl.control.models.iomodel import IOModel
+from rtctl.control.linear.pampc import (
     PAMPC, DisturbanceFilter, LimitRule, PAMPCConfig, PenaltyVariant, TunnelConfig, UnstableZeros,
     adapt_penalty, analyse_closed_loop, closed_loop_polynomial, controller_polynomials, deadbeat_horizons,
     input_disturbance_filter, offline_penalty, simulate_nominal, simulate_polynomial, step_matrix,
     with_disturbance_filter,
 )
-from rtctl.control.polynomial import DELTA, mul, roots_in_z
+from rtctl.control.models.polynomial import DELTA, mul, roots_in_z
 from rtctl.errors import ModelError
 
 TS = 0.01

@@ -12,9 +12,9 @@ from scipy import signal as sps
 
 from plants.base import LinearPlant
 from plants.msd import TwoMassParams
-from rtctl.control.identify import zoh_iomodel
-from rtctl.control.iomodel import IOModel
-from rtctl.control.pid import (
+from rtctl.control.models.zoh import zoh_iomodel
+from rtctl.control.models.iomodel import IOModel
+from rtctl.control.linear.pid import (
     DiscretePID, PIDConfig, PIDGains, RelayConfig, continuous_pid_closed_loop, gains_from_critical,
     pid_closed_loop, pid_polynomials, relay_experiment, relay_pid_gains,
 )

@@ -1,4 +1,4 @@
-"""Polynomial NARX (rtctl.control.poly_narx): monomials, LM fit recovering a known system,
+"""Polynomial NARX (rtctl.control.ident.poly_narx): monomials, LM fit recovering a known system,
 analytic sensitivities against finite differences, NEPSAC model, files."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from rtctl.control import poly_narx as pn
-from rtctl.control.nonlinear_model import NonlinearModel
+from rtctl.control.ident import poly_narx as pn
+from rtctl.control.models.nonlinear_model import NonlinearModel
 from rtctl.errors import ModelError
 
 

@@ -989,10 +989,10 @@ class TestDuplicateRowClustering:
     def test_clutch_fill_projection_methods_agree(self):
         """The set that took 42 s by the vertex method (EPSAC clutch fill, θ = 3 outputs,
         u(t-1), disturbance, set-point: a 7-D lifted set projected onto 6-D)."""
-        from rtctl.control.epsac import Constraints, EPSACConfig, Horizons
-        from rtctl.control.iomodel import IOModel
-        from rtctl.control.realisation import realise, state_bounds
-        from rtctl.control.ssmpc import condense
+        from rtctl.control.linear.epsac import Constraints, EPSACConfig, Horizons
+        from rtctl.control.models.iomodel import IOModel
+        from rtctl.control.models.realisation import realise, state_bounds
+        from rtctl.control.linear.ssmpc import condense
 
         model = IOModel(A=[1, -2.736, 2.515, -0.7764], B=[0, 0.234], delay=1, Ts_s=0.001)
         cfg = EPSACConfig(horizons=Horizons(2, 10, 1), penalty="increment", lam=1e-3,

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl.control.epsac import Constraints, EPSACConfig, Horizons, build_qp, g_matrix
-from rtctl.control.iomodel import IOModel
+from rtctl.control.linear.epsac import Constraints, EPSACConfig, Horizons, build_qp, g_matrix
+from rtctl.control.models.iomodel import IOModel
 from rtctl.control.qp import BACKENDS, QPStatus, import_daqp, make_backend
 from rtctl.errors import ModelError
 

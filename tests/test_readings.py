@@ -22,7 +22,7 @@ from rtctl.certify.held_input import free_moves, lti_feasible, pwa_feasible, pwa
 from rtctl.certify.pwa import PWAFeasibilitySets
 from rtctl.certify.sets import FeasibilitySets
 from rtctl.certify.violation import SLIVER_RELATIVE_VOLUME, assess_violation
-from rtctl.control.iomodel import IOModel
+from rtctl.control.models.iomodel import IOModel
 from rtctl.errors import ModelError
 from rtctl.geometry import Polytope
 from rtctl.reproduce.flight_certify import pitch_model

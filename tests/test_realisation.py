@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from rtctl.control.iomodel import IOModel, MIMOIOModel
-from rtctl.control.realisation import realise, realise_mimo, state_bounds
+from rtctl.control.models.iomodel import IOModel, MIMOIOModel
+from rtctl.control.models.realisation import realise, realise_mimo, state_bounds
 from rtctl.errors import ModelError
 
 

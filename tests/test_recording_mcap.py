@@ -21,17 +21,17 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from rtctl.run import run_scenario
+from rtctl.rig.run import run_scenario
 from rtctl.runtime.mcap_reader import load_recording
 from rtctl.runtime.recorder import load_run
 from rtctl.runtime.scheduler import GroupError, RateGroup, Scheduler, SchedulerConfig
 from rtctl.runtime.timing import ReleaseStatus
-from rtctl.scenario import default_scenario_path, parse_scenario
+from rtctl.rig.scenario import default_scenario_path, parse_scenario
 from rtctl.signals import parse_signal
 from rtctl.tasks import FaultAction, FaultCode, OverrunPolicy, Task, decode_fault
 
 ROOT = Path(__file__).resolve().parent.parent
-real_clock = pytest.mark.filterwarnings("ignore::rtctl.runtime.rt_os.RtOsWarning")
+real_clock = pytest.mark.filterwarnings("ignore::rtctl.platform.rt_os.RtOsWarning")
 
 
 def _faulty_scenario(duration_s: float = 10.0):
@@ -119,7 +119,7 @@ def test_mcap_holds_exactly_the_logged_values_timing_faults_and_units(tmp_path):
     for name in sig.values:
         assert ch.metadata[name] == parse_signal(name).unit
         assert schema["properties"][name]["description"].startswith(f"unit: {parse_signal(name).unit};")
-    assert set(meta) >= {"rtctl.run", "rtctl.signals", "rtctl.metadata", "rtctl.epoch", "rtctl.final"}
+    assert set(meta) >= {"rtctl.rig.run", "rtctl.signals", "rtctl.metadata", "rtctl.epoch", "rtctl.final"}
     assert json.loads(meta["rtctl.final"]["status"]) == "completed"
     assert json.loads(meta["rtctl.metadata"]["scenario"])["name"] == "msd-epsac"
     scen_meta = json.loads(meta["rtctl.metadata"]["scenario"])
@@ -367,13 +367,13 @@ class TableTask(Task):
         self.table = None
 
     def recording_metadata(self):
-        from rtctl.control.explicit_table import ExplicitTable
+        from rtctl.control.explicit.table import ExplicitTable
         from rtctl.runtime.mcap_writer import table_metadata
 
         return {"tables": {"fill": table_metadata(ExplicitTable.load(self.path), str(self.path))}}
 
     def configure(self):
-        from rtctl.control.explicit_table import ExplicitTable
+        from rtctl.control.explicit.table import ExplicitTable
 
         self.table = ExplicitTable.load(self.path)
 
@@ -391,9 +391,9 @@ class Ramp(Task):
 
 
 def test_table_certificate_and_certified_set_switches_are_recorded(tmp_path):
-    from rtctl.control.epsac import Constraints, EPSACConfig, Horizons
-    from rtctl.control.explicit_table import ExplicitTable, build_table
-    from rtctl.control.iomodel import IOModel
+    from rtctl.control.linear.epsac import Constraints, EPSACConfig, Horizons
+    from rtctl.control.explicit.table import ExplicitTable, build_table
+    from rtctl.control.models.iomodel import IOModel
     from rtctl.geometry.polytope import Polytope
 
     model = IOModel(A=[1, -0.9], B=[0, 0.5], delay=0, Ts_s=0.001, u_unit="A", y_unit="bar")
@@ -416,7 +416,7 @@ def test_table_certificate_and_certified_set_switches_are_recorded(tmp_path):
 
 
 def test_driver_mode_outputs_are_recorded_and_validated(tmp_path):
-    from drivers.base import Driver
+    from rtctl.runtime.driver import Driver
 
     class Bus(Driver):
         mode_outputs = ("bus.ok[1]",)

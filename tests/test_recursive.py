@@ -128,9 +128,9 @@ def test_bad_input():
 
 @pytest.fixture(scope="module")
 def clutch():
-    from rtctl.control.realisation import realise
-    from rtctl.control.iomodel import IOModel
-    from rtctl.reproduce.clutch_fill_certify import MODEL, certify_at
+    from rtctl.control.models.realisation import realise
+    from rtctl.control.models.iomodel import IOModel
+    from rtctl.apps.clutch.reproduce_fill_certify import MODEL, certify_at
 
     model = IOModel(**MODEL)
     table, inv, _, _ = certify_at(model, 5.0, lambda m: None)

@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from drivers.base import Driver
+from rtctl.runtime.driver import Driver
 from rtctl.cli import main
 from rtctl.report.plots import engagements
-from rtctl.run import run_scenario
+from rtctl.rig.run import run_scenario
 from rtctl.runtime.recorder import load_run
 from rtctl.runtime.scheduler import RateGroup, Scheduler, SchedulerConfig
-from rtctl.scenario import default_scenario_path, parse_scenario
+from rtctl.rig.scenario import default_scenario_path, parse_scenario
 from rtctl.tasks import Task
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -213,7 +213,7 @@ def test_cyclictest_baseline_plan_and_sample_parser():
 
 
 @pytest.mark.slow
-@pytest.mark.filterwarnings("ignore::rtctl.runtime.rt_os.RtOsWarning")
+@pytest.mark.filterwarnings("ignore::rtctl.platform.rt_os.RtOsWarning")
 def test_cyclictest_baseline_on_a_real_clock_run(tmp_path, capsys):
     """Needs Debian rt-tests (cyclictest); opt-in (pytest -m slow)."""
     res = Scheduler(SchedulerConfig(duration_s=3.0, clock="real"), [RateGroup("g1ms", 1, [Learn()], [Bench()])]).run(tmp_path / "r")

@@ -16,15 +16,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl.run import run_scenario  # noqa: E402
+from rtctl.rig.run import run_scenario  # noqa: E402
 from rtctl.runtime.mcap_reader import load_recording  # noqa: E402
 from rtctl.runtime.recorder import load_run  # noqa: E402
 from rtctl.runtime.scheduler import RateGroup, Scheduler, SchedulerConfig  # noqa: E402
-from rtctl.scenario import default_scenario_path, load_scenario  # noqa: E402
+from rtctl.rig.scenario import default_scenario_path, load_scenario  # noqa: E402
 from rtctl.tasks import Task  # noqa: E402
 from rtctl.viz.layout import signal_views  # noqa: E402
 from rtctl.viz.rerun_view import RerunSink, replay, signal_entity, timing_entity  # noqa: E402
-from drivers.base import Driver  # noqa: E402
+from rtctl.runtime.driver import Driver  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -4,9 +4,9 @@ import math
 
 import numpy as np
 
-from rtctl.run import report_text, run_scenario
+from rtctl.rig.run import report_text, run_scenario
 from rtctl.runtime.recorder import load_run
-from rtctl.scenario import load_scenario, parse_scenario, scenario_path
+from rtctl.rig.scenario import load_scenario, parse_scenario, scenario_path
 import tomllib
 
 
@@ -51,7 +51,7 @@ def test_sensor_faults_are_detected_counted_handled_and_the_run_stays_readable(t
 def test_every_registered_plant_runs_in_a_scenario(tmp_path):
     """Each plant of the registry can be named in a scenario, stepped and recorded."""
     from plants.registry import PLANT_TYPES
-    from rtctl.scenario import build_plant, PlantSection
+    from rtctl.rig.scenario import build_plant, PlantSection
 
     for model in sorted(PLANT_TYPES):
         plant = build_plant(PlantSection(name="p", model=model, period_ms=10.0))

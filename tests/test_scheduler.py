@@ -17,10 +17,10 @@ from typing import Callable, Mapping
 import numpy as np
 import pytest
 
-from drivers.base import Driver, DriverHealth
-from rtctl.runtime.clock import ticks_for_period
+from rtctl.runtime.driver import Driver, DriverHealth
+from rtctl.platform.clock import ticks_for_period
 from rtctl.runtime.recorder import load_run
-from rtctl.runtime.rt_os import (
+from rtctl.platform.rt_os import (
     FeatureResult,
     RtOsWarning,
     RtReport,
@@ -32,7 +32,7 @@ from rtctl.runtime.scheduler import GroupError, RateGroup, Scheduler, SchedulerC
 from rtctl.runtime.timing import ReleaseStatus
 from rtctl.tasks import OverrunPolicy, Task
 
-real_clock = pytest.mark.filterwarnings("ignore::rtctl.runtime.rt_os.RtOsWarning")
+real_clock = pytest.mark.filterwarnings("ignore::rtctl.platform.rt_os.RtOsWarning")
 TICK = 1_000_000
 
 

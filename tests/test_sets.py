@@ -3,7 +3,7 @@
 Second computations: LP feasibility of sampled points (pre sets, robust pre sets with every
 disturbance vertex as a separate constraint), support functions by independent HiGHS LPs over
 the stacked (x, u_0..u_{i-1}) constraints (controllable sets), the MPC constraint polytope
-{(x, U) : Ξ U <= f + Π x} of rtctl.control.ssmpc (feasibility sets, definition 2.38), the
+{(x, U) : Ξ U <= f + Π x} of rtctl.control.linear.ssmpc (feasibility sets, definition 2.38), the
 closed form (A.6) of the stacked constant-input constraints (tunnel sets, nominal and with the
 disturbance tube written by support functions), LP redundancy of the stacked rows for the
 determinedness index, and vertex LPs for control invariance.
@@ -36,10 +36,10 @@ from rtctl.certify.sets import (
     tunnel_sets_free_input,
     with_input_memory,
 )
-from rtctl.control.epsac import Constraints, EPSACConfig, Horizons, Penalty
-from rtctl.control.iomodel import IOModel
-from rtctl.control.realisation import realise, state_bounds
-from rtctl.control.ssmpc import StateConstraints, condense
+from rtctl.control.linear.epsac import Constraints, EPSACConfig, Horizons, Penalty
+from rtctl.control.models.iomodel import IOModel
+from rtctl.control.models.realisation import realise, state_bounds
+from rtctl.control.linear.ssmpc import StateConstraints, condense
 from rtctl.errors import ModelError
 from rtctl.geometry.polytope import Polytope
 
@@ -338,7 +338,7 @@ def test_robust_tunnel_set_closed_form_tube():
 
 
 def _mpc_polytope(model, Nu, N2, y=(-2, 2), u=(-1, 1)):
-    """{(x, U) : Ξ U <= f + Π x} from rtctl.control.ssmpc (constraints on x(t..t+N2))."""
+    """{(x, U) : Ξ U <= f + Π x} from rtctl.control.linear.ssmpc (constraints on x(t..t+N2))."""
     real = realise(model, disturbance=False)
     lo, hi = state_bounds(real, y=y, u=u if "u" in real.blocks else None)
     cfg = EPSACConfig(horizons=Horizons(1, N2, Nu), penalty=Penalty.U, lam=1e-2,

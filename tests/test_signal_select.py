@@ -10,12 +10,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivers.base import Driver, DriverHealth
+from rtctl.runtime.driver import Driver, DriverHealth
 from rtctl.runtime.recorder import load_run
 from rtctl.runtime.scheduler import RateGroup, Scheduler, SchedulerConfig, SignalSelect, build_signal_plan
 from rtctl.tasks import OverrunPolicy, Task
 
-real_clock = pytest.mark.filterwarnings("ignore::rtctl.runtime.rt_os.RtOsWarning")
+real_clock = pytest.mark.filterwarnings("ignore::rtctl.platform.rt_os.RtOsWarning")
 SIG = "valve.i[A]"
 MODE = "seq.mode[1]"
 
@@ -196,8 +196,8 @@ producers = [{ mode = 1, task = "push" }, { mode = 2, task = "pull" }]
 
 
 def test_scenario_select_runs_and_records_every_switch(tmp_path):
-    from rtctl.run import run_scenario
-    from rtctl.scenario import parse_scenario
+    from rtctl.rig.run import run_scenario
+    from rtctl.rig.scenario import parse_scenario
     import tomllib
 
     scen = parse_scenario(tomllib.loads(SCENARIO), "select.toml")
@@ -213,7 +213,7 @@ def test_scenario_select_runs_and_records_every_switch(tmp_path):
 
 def test_scenario_errors_name_the_file_and_key():
     from rtctl.errors import ConfigError
-    from rtctl.scenario import parse_scenario
+    from rtctl.rig.scenario import parse_scenario
     import tomllib
 
     no_select = SCENARIO[: SCENARIO.index("[[select]]")]

@@ -1,6 +1,6 @@
 """Theorem 2.4.2: the condensed state-space QP (2.37) has exactly the EPSAC solution.
 
-EPSAC (rtctl.control.epsac) optimises δU = U − U_base over impulse/step responses and a
+EPSAC (rtctl.control.linear.epsac) optimises δU = U − U_base over impulse/step responses and a
 filtered disturbance prediction; ssmpc optimises U over the non-minimal realisation. On
 random histories with C/D ≠ 1 both must give the same U (to 1e-9), the same QP data after the
 change of variable, and the same predictions.
@@ -11,11 +11,11 @@ import zlib
 import numpy as np
 import pytest
 
-from rtctl.control.epsac import EPSAC, Constraints, EPSACConfig, Horizons, build_qp, reference_trajectory
-from rtctl.control.iomodel import IOModel
+from rtctl.control.linear.epsac import EPSAC, Constraints, EPSACConfig, Horizons, build_qp, reference_trajectory
+from rtctl.control.models.iomodel import IOModel
 from rtctl.control.qp import ActiveSetQP, QPStatus, solve_unconstrained
-from rtctl.control.realisation import realise, state_bounds
-from rtctl.control.ssmpc import StateConstraints, condense, prediction_matrices
+from rtctl.control.models.realisation import realise, state_bounds
+from rtctl.control.linear.ssmpc import StateConstraints, condense, prediction_matrices
 from rtctl.errors import ModelError
 
 MODELS = {

@@ -1,4 +1,4 @@
-"""Linear identification numerics (rtctl.control.sysid): each estimator against a known
+"""Linear identification numerics (rtctl.control.ident.sysid): each estimator against a known
 system and against the others."""
 
 from __future__ import annotations
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy import signal as sps
 
-from rtctl.control import sysid
-from rtctl.control.iomodel import IOModel
+from rtctl.control.ident import sysid
+from rtctl.control.models.iomodel import IOModel
 from rtctl.errors import ModelError
 
 TRUE = IOModel(A=[1.0, -2.736, 2.515, -0.7764], B=[0.0, 0.234], delay=1, Ts_s=1e-3)  # (5.33)

@@ -18,11 +18,11 @@ import pytest
 
 from rtctl.certify.pipeline import certify
 from rtctl.certify.spec import load_spec
-from rtctl.control.explicit_table import ExplicitTable
-from rtctl.control.mpqp import MPQPProblem, solve_mpqp
-from rtctl.control.table_cbuild import CTable, build_shared
-from rtctl.control.table_check import boundary_points, interior_points
-from rtctl.control.table_codegen import (
+from rtctl.control.explicit.table import ExplicitTable
+from rtctl.control.explicit.mpqp import MPQPProblem, solve_mpqp
+from rtctl.control.explicit.cbuild import CTable, build_shared
+from rtctl.control.explicit.check import boundary_points, interior_points
+from rtctl.control.explicit.codegen import (
     CodeBudgetExceeded,
     StaleGeneratedCode,
     check_generated,
@@ -30,8 +30,8 @@ from rtctl.control.table_codegen import (
     write_c,
     write_python,
 )
-from rtctl.control.table_eval import GenericEvaluator, PythonEvaluator, load_evaluator
-from rtctl.control.table_plan import plan_table
+from rtctl.control.explicit.evaluate import GenericEvaluator, PythonEvaluator, load_evaluator
+from rtctl.control.explicit.plan import plan_table
 from rtctl.errors import ModelError
 from rtctl.geometry.polytope import Polytope
 
@@ -125,7 +125,7 @@ def test_size_limited_python_carries_the_best_pieces_and_asks_the_table_for_the_
     full = python_source(table, plan=plan)
     src = python_source(table, plan=plan, budget_kb=0.6 * len(full.encode()) / 1024)
     assert len(src.encode()) <= 0.6 * len(full.encode())
-    from rtctl.control.table_eval import _module_from_source
+    from rtctl.control.explicit.evaluate import _module_from_source
 
     ev = PythonEvaluator(table, _module_from_source(src, "limited"), src)
     assert ev.module.USES_REST and 0 < ev.code_pieces < ev.cert_pieces == len(table.certificate["sets"])
@@ -144,7 +144,7 @@ def test_size_limited_python_carries_the_best_pieces_and_asks_the_table_for_the_
     answered_by_code = sum(1 for r in res if r[2]) - sum(1 for _ in calls)  # lower bound
     assert calls and answered_by_code > 0  # both paths ran
     # the unbound module (loaded without the table) cannot answer for the rest
-    from rtctl.control.table_eval import _module_from_source as load
+    from rtctl.control.explicit.evaluate import _module_from_source as load
 
     raw = load(src, "raw")
     assert raw._REST is None
@@ -245,7 +245,7 @@ def test_stale_or_edited_generated_files_are_refused(msd, clutch, tmp_path):
         with pytest.raises(StaleGeneratedCode, match="stale"):
             load_evaluator(other, generated_path=f)
     old = py.read_text()
-    from rtctl.control.table_codegen import CODE_VERSION
+    from rtctl.control.explicit.codegen import CODE_VERSION
 
     py.write_text(old.replace(f"CODE_VERSION = {CODE_VERSION}\n", "CODE_VERSION = 0\n"))  # an older generator's file
     with pytest.raises(StaleGeneratedCode, match="generator version 0"):

@@ -5,7 +5,7 @@ import math
 import numpy as np
 
 from plants.msd import MSDDiscrete
-from rtctl.scenario import build_task, load_scenario, scenario_path
+from rtctl.rig.scenario import build_task, load_scenario, scenario_path
 from rtctl.tasks import FaultPolicy, Task
 
 
@@ -155,7 +155,7 @@ def test_epsac_task_declares_status_as_mode_and_context():
 def test_configure_warms_up_without_changing_the_loop_or_the_counters():
     """configure() runs every solver (the relaxed one too) and buffer once; afterwards the
     task behaves exactly like a controller that was never warmed up, and counts nothing."""
-    from rtctl.control.epsac import EPSAC
+    from rtctl.control.linear.epsac import EPSAC
 
     task, cfg = _epsac_task()
     assert task.counters.as_dict() == type(task.counters)().as_dict()

@@ -10,7 +10,7 @@ writer of the results directory and a worker needs no shared file system. A run 
 report the case lost (``KilledWorker``), which the campaign retries once.
 
 The case runs exactly as ``rtctl run <case scenario.toml>`` does (same parser, same
-:func:`rtctl.run.run_scenario`, simulated clock), so a case re-run alone gives the same
+:func:`rtctl.rig.run.run_scenario`, simulated clock), so a case re-run alone gives the same
 signals bit for bit.
 """
 
@@ -63,8 +63,8 @@ def run_case(req: CaseRequest) -> CaseResult:
     """Run one case in a temporary directory and return everything it produced."""
     from rtctl.runtime.recorder import load_run
     from rtctl.runtime.scheduler import GroupError
-    from rtctl.run import run_scenario
-    from rtctl.scenario import parse_scenario
+    from rtctl.rig.run import run_scenario
+    from rtctl.rig.scenario import parse_scenario
 
     t0 = time.perf_counter()
     res = CaseResult(req.case_id, "failed", worker=f"{socket.gethostname()}:{os.getpid()}", code_version=code_version())

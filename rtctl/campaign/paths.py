@@ -30,7 +30,7 @@ import typing
 from dataclasses import dataclass
 from typing import Any
 
-from rtctl.scenario import PlantSection, ScenarioSection
+from rtctl.rig.scenario import PlantSection, ScenarioSection
 from rtctl.tasklib import TASK_TYPES
 
 __all__ = ["ParamPath", "parse_path", "resolve_path", "set_value", "with_values", "get_value", "format_path"]

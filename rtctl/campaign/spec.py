@@ -40,7 +40,7 @@ from rtctl.campaign.sampling import DistSpec, DrawsSpec, RangeSpec, draw_values,
 from rtctl.campaign.version import code_version
 from rtctl.config import parse_section, read_toml
 from rtctl.errors import ConfigError
-from rtctl.scenario import Scenario, parse_scenario
+from rtctl.rig.scenario import Scenario, parse_scenario
 
 __all__ = ["Campaign", "Case", "VariedParam", "load_campaign", "find_campaign", "find_scenario", "embedded_campaigns"]
 

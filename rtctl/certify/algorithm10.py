@@ -28,8 +28,8 @@ from rtctl.certify.certificates import Certificate, persistent_feasibility
 from rtctl.certify.feasibility import Reading
 from rtctl.geometry.polytope import Polytope
 from rtctl.certify.sets import MAX_ITER, ConstrainedSystem, FeasibilitySets, Progress, output_admissible_set, with_input_memory
-from rtctl.control.iomodel import IOModel
-from rtctl.control.realisation import Realisation, realise, state_bounds
+from rtctl.control.models.iomodel import IOModel
+from rtctl.control.models.realisation import Realisation, realise, state_bounds
 from rtctl.errors import ModelError
 
 __all__ = ["Algorithm10Result", "certify_io_model", "io_constrained_system"]

@@ -77,7 +77,7 @@ def certify_spec(spec_path: Path, out_dir: Path, *, progress: Callable[[str], No
 
 
 def compile_spec(spec_path: Path, table_path: Path, *, progress: Callable[[str], None], emit=None) -> int:
-    """Compile the table; with ``emit`` (rtctl.emit_cli.EmitOptions) also write generated code
+    """Compile the table; with ``emit`` (rtctl.certify.emit_cli.EmitOptions) also write generated code
     next to it. The table is written first: a code-size error does not lose it."""
     spec = load_spec(spec_path)
     out = certify(spec, want_table=True, progress=progress)
@@ -85,7 +85,7 @@ def compile_spec(spec_path: Path, table_path: Path, *, progress: Callable[[str],
     out.table.save(table_path)
     print(f"  wrote table {table_path} ({out.table.n_regions} regions, sha256 {out.table.content_sha256[:16]}…)")
     if emit is not None and emit.languages:
-        from rtctl.emit_cli import emit_code
+        from rtctl.certify.emit_cli import emit_code
 
         emit_code(out.table, table_path, emit, progress)
     return 0

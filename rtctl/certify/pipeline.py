@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from rtctl.certify.spec import ControllerSpec
-from rtctl.control.realisation import realise, state_bounds
+from rtctl.control.models.realisation import realise, state_bounds
 from rtctl.errors import ModelError
 from rtctl.geometry.polytope import Polytope
 
@@ -73,7 +73,7 @@ def persistent_certificate(spec: ControllerSpec, progress: Progress):
 
 def parameter_set(spec: ControllerSpec) -> Polytope:
     """The box the mp-QP explores: state bounds from the constraints (+ u(t-1), set-point)."""
-    from rtctl.control.ssmpc import condense
+    from rtctl.control.linear.ssmpc import condense
 
     c = spec.constraints
     if None in (c.u_min, c.u_max, c.y_min, c.y_max):
@@ -104,8 +104,8 @@ def parameter_set(spec: ControllerSpec) -> Polytope:
 
 
 def explicit_table(spec: ControllerSpec, progress: Progress):
-    from rtctl.control.explicit_table import build_table
-    from rtctl.control.mpqp import MPQPOptions
+    from rtctl.control.explicit.table import build_table
+    from rtctl.control.explicit.mpqp import MPQPOptions
 
     ex = spec.explicit
 

@@ -5,7 +5,7 @@ enumeration*, not the dynamic programming recursion of [86] (Borrelli, Baotić, 
    (x, U) with every predicted state-input pair [x(t+k); u(t+k)] ∈ χ_{σ_k}, the mode
    constraints, x(t+k) ∈ X (k = 0..N2) and u ∈ U is full-dimensional (prefixes that are
    already infeasible are pruned with one LP each);
-2. for each sequence solve one mp-QP (theorem 2.4.3, :func:`rtctl.control.mpqp.solve_mpqp`)
+2. for each sequence solve one mp-QP (theorem 2.4.3, :func:`rtctl.control.explicit.mpqp.solve_mpqp`)
    in θ = x(t) for the cost of (5.10) along that sequence, with the region constraints;
 3. merge: where critical regions of different sequences overlap, the optimum is the one of
    least cost. The cost difference of two candidates is a quadratic function of x, so the
@@ -200,11 +200,11 @@ def _prediction_of(sys: PWASystem, cfg: PWAMPCConfig, seq: Sequence[int]) -> _Pr
 
 
 def sequence_qp(sys: PWASystem, cfg: PWAMPCConfig, seq: Sequence[int]):
-    """The mp-QP of one mode sequence, as ``rtctl.control.mpqp.MPQPProblem`` (θ = x(t)).
+    """The mp-QP of one mode sequence, as ``rtctl.control.explicit.mpqp.MPQPProblem`` (θ = x(t)).
 
     ½U'ΦU + U'(Ωx + ω) + x'Ψx + ψ'x + c  s.t.  ΞU <= f + Πx, x ∈ X (the θ set).
     """
-    from rtctl.control.mpqp import MPQPProblem
+    from rtctl.control.explicit.mpqp import MPQPProblem
 
     if len(seq) != cfg.N2:
         raise ModelError(f"mode sequence must have length N2 = {cfg.N2}, got {len(seq)}")
@@ -557,7 +557,7 @@ def explicit_pwa_mpc(
 
     See the module docstring for what is computed and how overlaps are resolved.
     """
-    from rtctl.control.mpqp import MPQPOptions, ParameterSetError, solve_mpqp
+    from rtctl.control.explicit.mpqp import MPQPOptions, ParameterSetError, solve_mpqp
 
     progress = progress or _quiet
     t0 = time.perf_counter()

@@ -29,9 +29,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from rtctl.config import parse_section, read_toml
-from rtctl.control.epsac import Constraints, EPSACConfig, Horizons, Penalty, Solver
+from rtctl.control.linear.epsac import Constraints, EPSACConfig, Horizons, Penalty, Solver
 from rtctl.errors import ConfigError
-from rtctl.tasklib.epsac_task import IOModelConfig
+from rtctl.control.models.iomodel import IOModelConfig
 
 
 @dataclass(frozen=True)

@@ -79,7 +79,7 @@ def _baseline_rows(data: ReportData, base: dict) -> dict:
 
 def _text(data: ReportData, faults: dict, events: dict, base: dict | None, plots: list[Path], html_path: Path | None) -> str:
     if data.source == "run directory":
-        from rtctl.run import report_text
+        from rtctl.rig.run import report_text
 
         lines = [report_text(data.run_dir)]
     else:

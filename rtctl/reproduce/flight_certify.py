@@ -6,7 +6,7 @@ i.e. the double integrator θ'' = M / I_yy, discretised with a zero-order hold a
     θ(t) = b (q^-1 + q^-2) / (1 - 2 q^-1 + q^-2) M(t),   b = Ts² / (2 I_yy) = 1.25e-6 rad/(N m)
 
 (IOModel(A = [1, -2, 1], B = [0, b, b], delay = 0, Ts = 0.05 s), from
-:func:`rtctl.control.identify.zoh_iomodel` and checked against the closed form), realised as
+:func:`rtctl.control.models.zoh.zoh_iomodel` and checked against the closed form), realised as
 x = [θ(t) rad, θ(t-1) rad, M(t-1) N m]; constraints |M| <= 5 N m, |θ| <= 0.1867 rad (on every
 θ entry of the state), nominal (no disturbance), regulation to θ = 0; Nu = 2, N2 = 12;
 X_F(X, 2, 12) = K_2(X, L_10(X)) (3.37) and the test (3.38)
@@ -35,7 +35,7 @@ import numpy as np
 from rtctl.certify.algorithm10 import certify_io_model
 from rtctl.certify.certificates import persistent_feasibility
 from rtctl.certify.feasibility import Reading
-from rtctl.control.identify import zoh_iomodel
+from rtctl.control.models.zoh import zoh_iomodel
 
 IYY_KG_M2 = 1000.0
 TS_S = 0.05

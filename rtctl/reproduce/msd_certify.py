@@ -39,7 +39,7 @@ from rtctl.certify.certificates import persistent_feasibility
 from rtctl.certify.feasibility import Reading
 from rtctl.certify.sets import NotFinitelyDetermined, max_control_invariant_set, reach_set, tunnel_sets_free_input
 from rtctl.certify.tuning import algorithm3, algorithm4, algorithm5
-from rtctl.control.iomodel import IOModel
+from rtctl.control.models.iomodel import IOModel
 
 MODEL = dict(A=[1.0, -1.902, 0.9264], B=[0.0, 0.0545], delay=1, Ts_s=0.01, u_unit="N", y_unit="mm")
 U_BOUNDS = (-1.0, 1.0)  # N

@@ -66,8 +66,8 @@ from typing import Callable
 import numpy as np
 
 from plants.aircraft import Aircraft, AircraftParams, aircraft_prediction_model
-from rtctl.control.epsac import Constraints, Horizons, reference_trajectory
-from rtctl.control.nepsac import NEPSAC, Damping, GUpdate, NEPSACConfig
+from rtctl.control.linear.epsac import Constraints, Horizons, reference_trajectory
+from rtctl.control.nonlinear.nepsac import NEPSAC, Damping, GUpdate, NEPSACConfig
 
 Z_REF_M = 60.0
 TS_S = 0.05

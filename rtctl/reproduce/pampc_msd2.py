@@ -5,7 +5,7 @@ Plant and model
     stepped with its exact ZOH at 1 ms, 10 internal steps per control period Ts = 10 ms
     ("the sampling time is same as before i.e. 10 ms"); output y2 (non-collocated). The
     controller model is the exact ZOH of the same state space at 10 ms
-    (``rtctl.control.identify.zoh_iomodel``): n_A = 4, B = b1 q^-1 + .. + b4 q^-4 (3 zeros,
+    (``rtctl.control.models.zoh.zoh_iomodel``): n_A = 4, B = b1 q^-1 + .. + b4 q^-4 (3 zeros,
     d = 0), as in the thesis. Two of its zeros are sampling zeros: -9.64 (outside the unit
     circle) and -0.985. All closed loops below run against the continuous plant.
 
@@ -68,10 +68,10 @@ from typing import Callable
 import numpy as np
 
 from plants.msd import TwoMassMSD, TwoMassParams
-from rtctl.control.epsac import EPSAC, Constraints, EPSACConfig, Horizons, Solver
-from rtctl.control.identify import zoh_iomodel
-from rtctl.control.iomodel import IOModel
-from rtctl.control.pampc import (
+from rtctl.control.linear.epsac import EPSAC, Constraints, EPSACConfig, Horizons, Solver
+from rtctl.control.models.zoh import zoh_iomodel
+from rtctl.control.models.iomodel import IOModel
+from rtctl.control.linear.pampc import (
     PAMPC, DisturbanceFilter, LimitRule, PAMPCConfig, PenaltyVariant, TunnelConfig, UnstableZeros,
     analyse_closed_loop, offline_penalty, simulate_nominal, with_disturbance_filter,
 )
@@ -276,7 +276,7 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
     details["margins"] = an.margins.as_dict()
     details["phi_c_max_root_modulus"] = float(np.max(np.abs(an.poles)))
     try:  # second computation of φ_c: the Diophantine module with the same Λ
-        from rtctl.control.diophantine import closed_loop as dio_closed_loop
+        from rtctl.control.linear.diophantine import closed_loop as dio_closed_loop
 
         cl = dio_closed_loop(m_int, EPSACConfig(horizons=HORIZONS, ref_alpha=cfg.alpha), Lambda=np.diag(lam))
         details["diophantine_phi_c_max_root_modulus"] = float(np.max(np.abs(cl.poles)))
@@ -480,8 +480,8 @@ def _plots(out_dir, t, w, nominal, qp, off, timing, timed, an, detuned, rob, wit
     ax[0].set_ylabel("compute time per step [µs]")
     ax[0].legend()
     ax[0].set_title("(a) computational cost")
-    from rtctl.control.frequency import frequency_response
-    from rtctl.control.polynomial import mul
+    from rtctl.control.linear.frequency import frequency_response
+    from rtctl.control.models.polynomial import mul
 
     wgrid = np.linspace(0.5, np.pi / TS_S, 4000)
     m = nominal.ctl.model

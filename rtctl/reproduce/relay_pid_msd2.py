@@ -26,8 +26,8 @@ from typing import Callable
 import numpy as np
 
 from plants.msd import TwoMassMSD, TwoMassParams
-from rtctl.control.identify import zoh_iomodel
-from rtctl.control.pid import (
+from rtctl.control.models.zoh import zoh_iomodel
+from rtctl.control.linear.pid import (
     DiscretePID, PIDConfig, PIDGains, RelayConfig, continuous_pid_closed_loop, gains_from_critical,
     pid_closed_loop, relay_experiment, relay_pid_gains,
 )
@@ -147,9 +147,9 @@ def _plots(out_dir, rel, ours, theirs, gains, num_c, den_c, model) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from rtctl.control.frequency import frequency_response
-    from rtctl.control.pid import pid_polynomials
-    from rtctl.control.polynomial import mul
+    from rtctl.control.linear.frequency import frequency_response
+    from rtctl.control.linear.pid import pid_polynomials
+    from rtctl.control.models.polynomial import mul
 
     fig, ax = plt.subplots(1, 3, figsize=(16, 4.5))
     # (a) root locus of the ideal PID * plant over a gain factor (fig. 4.4(a))

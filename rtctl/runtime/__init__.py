@@ -7,9 +7,9 @@
     print(format_table(result.stats))
 """
 
-from rtctl.runtime.clock import release_time_s, ticks_for_period
+from rtctl.platform.clock import release_time_s, ticks_for_period
 from rtctl.runtime.recorder import GroupSignals, RunData, load_run
-from rtctl.runtime.rt_os import RtOsWarning
+from rtctl.platform.rt_os import RtOsWarning
 from rtctl.runtime.config import RateGroup, SchedulerConfig
 from rtctl.runtime.results import GroupError, RunResult
 from rtctl.runtime.scheduler import Scheduler

@@ -6,8 +6,8 @@ import re
 from dataclasses import asdict, dataclass, field
 from typing import Literal, Mapping, Sequence
 
-from drivers.base import Driver
-from rtctl.runtime.clock import ticks_for_duration
+from rtctl.runtime.driver import Driver
+from rtctl.platform.clock import ticks_for_duration
 from rtctl.tasks import Task
 
 __all__ = ["RateGroup", "SchedulerConfig", "ClockKind", "is_int"]
@@ -42,7 +42,7 @@ class RateGroup:
         if not is_int(self.period_ticks) or self.period_ticks < 1:
             raise ValueError(
                 f"rate group '{self.name}': period_ticks must be an integer >= 1 (a whole number of base "
-                f"ticks), got {self.period_ticks!r}; convert a period with rtctl.runtime.clock.ticks_for_period"
+                f"ticks), got {self.period_ticks!r}; convert a period with rtctl.platform.clock.ticks_for_period"
             )
         self.tasks = tuple(self.tasks)
         self.drivers = tuple(self.drivers)
@@ -51,7 +51,7 @@ class RateGroup:
                 raise ValueError(f"rate group '{self.name}': {t!r} is not a rtctl.tasks.Task")
         for d in self.drivers:
             if not isinstance(d, Driver):
-                raise ValueError(f"rate group '{self.name}': {d!r} is not a drivers.base.Driver")
+                raise ValueError(f"rate group '{self.name}': {d!r} is not a rtctl.runtime.driver.Driver")
         if self.deadline_ns is not None and (not is_int(self.deadline_ns) or self.deadline_ns <= 0):
             raise ValueError(f"rate group '{self.name}': deadline_ns must be a positive integer, got {self.deadline_ns!r}")
 

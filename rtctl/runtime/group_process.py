@@ -14,12 +14,12 @@ import gc
 import signal
 from dataclasses import dataclass
 
-from rtctl.runtime.clock import AbsoluteSleeper, monotonic_ns
+from rtctl.platform.clock import AbsoluteSleeper, monotonic_ns
 from rtctl.runtime.config import RateGroup
 from rtctl.runtime.recorder import GroupLog
 from rtctl.runtime.release import GroupRunner
 from rtctl.runtime.results import group_failure
-from rtctl.runtime.rt_os import (
+from rtctl.platform.rt_os import (
     FeatureResult,
     RtReport,
     apply_affinity,

@@ -8,7 +8,7 @@ from typing import Mapping, Sequence
 
 from rtctl.runtime.config import RateGroup, SchedulerConfig
 from rtctl.runtime.events import GroupInfo, SignalInfo, build_group_infos
-from rtctl.runtime.rt_os import available_cpus, default_affinity, rate_monotonic_priorities
+from rtctl.platform.rt_os import available_cpus, default_affinity, rate_monotonic_priorities
 from rtctl.runtime.selection import SignalSelect
 from rtctl.runtime.signal_plan import SignalPlan, build_signal_plan
 

@@ -23,7 +23,7 @@ Topics (one channel each, message encoding ``json``, schema encoding ``jsonschem
 ``/events/overrun``   every overrun / deadline miss with the task's ``context_outputs``.
 ``/events/policy``    overrun-policy actions (late, safe, skipped, group_skipped).
 
-Metadata records: ``rtctl.run`` (run.json at the start), ``rtctl.signals`` (unit, group,
+Metadata records: ``rtctl.rig.run`` (run.json at the start), ``rtctl.signals`` (unit, group,
 producer, role of every signal), ``rtctl.metadata`` (scenario, each task's
 ``recording_metadata()`` such as table certificates), ``rtctl.epoch`` (wall-clock time of
 t0) and, when the run ends normally, ``rtctl.final`` (status, errors, timing statistics,
@@ -207,7 +207,7 @@ class McapSink:
         def meta(name: str, d: Mapping[str, Any]) -> None:
             w.add_metadata(name, {str(k): json.dumps(_finite(v), default=_json_default, allow_nan=False) for k, v in d.items()})
 
-        meta("rtctl.run", plan.run_meta)
+        meta("rtctl.rig.run", plan.run_meta)
         meta("rtctl.signals", {s: vars(i) for s, i in plan.signals.items()})
         meta("rtctl.metadata", plan.metadata)
         units = {s: i.unit for s, i in plan.signals.items()}

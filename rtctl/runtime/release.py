@@ -18,7 +18,7 @@ from dataclasses import asdict
 from typing import Callable, Mapping
 
 from rtctl.errors import RuntimeFault
-from rtctl.runtime.clock import release_time_s
+from rtctl.platform.clock import release_time_s
 from rtctl.runtime.config import RateGroup
 from rtctl.runtime.overrun import LATE, RAN, SAFE, OverrunModes
 from rtctl.runtime.recorder import GroupLog

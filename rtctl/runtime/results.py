@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Mapping
 
 from rtctl.errors import RuntimeFault
-from rtctl.runtime.clock import release_time_s
+from rtctl.platform.clock import release_time_s
 from rtctl.runtime.layout import RunLayout
 from rtctl.runtime.mcap_writer import MCAP_FILE
 from rtctl.runtime.recorder import GroupLog, write_run_dir

@@ -16,7 +16,7 @@ from rtctl.runtime.recorder import GroupLog
 from rtctl.runtime.recording import RunRecording
 from rtctl.runtime.release import GroupRunner
 from rtctl.runtime.results import RunResult, finish_run, group_failure
-from rtctl.runtime.rt_os import system_info
+from rtctl.platform.rt_os import system_info
 from rtctl.runtime.shared_signals import SignalRing
 
 __all__ = ["run_sim"]

@@ -20,13 +20,13 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from rtctl.runtime.clock import monotonic_ns
+from rtctl.platform.clock import monotonic_ns
 from rtctl.runtime.group_process import ChildSpec, group_process_main
 from rtctl.runtime.layout import RunLayout
 from rtctl.runtime.recorder import GroupLog
 from rtctl.runtime.recording import RunRecording
 from rtctl.runtime.results import RunResult, finish_run
-from rtctl.runtime.rt_os import CpuDmaLatency, FeatureResult, RtReport, apply_affinity, system_info, warn_failed_features
+from rtctl.platform.rt_os import CpuDmaLatency, FeatureResult, RtReport, apply_affinity, system_info, warn_failed_features
 from rtctl.runtime.shared_signals import ArraySpec, SharedArrays, SignalRing
 
 __all__ = ["run_real"]

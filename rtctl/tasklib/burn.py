@@ -10,7 +10,7 @@ import time
 from dataclasses import dataclass
 from typing import Mapping
 
-from rtctl.tasklib.common import TaskCommon
+from rtctl.tasklib.common import TaskCommon, TaskType
 from rtctl.tasks import Task
 
 
@@ -55,3 +55,6 @@ class BurnTask(Task):
 
 def build_burn(cfg: BurnConfig) -> BurnTask:
     return BurnTask(cfg)
+
+
+TASK_TYPE = TaskType(BurnConfig, build_burn, "CPU load of a fixed duration per release (preemption tests)")

@@ -1,8 +1,9 @@
-"""Config fields every task type shares."""
+"""Config fields every task type shares, and what a task type is (its config class, factory, summary)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 from rtctl.tasks import FaultPolicy, OverrunPolicy
 
@@ -19,3 +20,13 @@ class TaskCommon:
     @property
     def period_s(self) -> float:
         return self.period_ms * 1e-3
+
+
+@dataclass(frozen=True)
+class TaskType:
+    """A ``[[task]] type``: the typed config dataclass its TOML table parses into, and the
+    ``build(config) -> Task`` factory (called in the process that runs the task's rate group)."""
+
+    config_cls: type
+    build: Callable
+    summary: str

@@ -14,27 +14,12 @@ from typing import Mapping
 
 import numpy as np
 
-from rtctl.control.epsac import EPSAC, Constraints, EPSACConfig, Horizons, InfeasiblePolicy, Penalty, Solver
-from rtctl.control.iomodel import IOModel
+from rtctl.control.linear.epsac import EPSAC, Constraints, EPSACConfig, Horizons, InfeasiblePolicy, Penalty, Solver
+from rtctl.control.models.iomodel import IOModel, IOModelConfig
 from rtctl.control.qp import import_daqp
 from rtctl.signals import parse_signal
-from rtctl.tasklib.common import TaskCommon
+from rtctl.tasklib.common import TaskCommon, TaskType
 from rtctl.tasks import FaultCode, InputRange, Task
-
-
-@dataclass(frozen=True)
-class IOModelConfig:
-    """[task.model]: y = q^-delay B/A u + C/D e (eq. 2.1), coefficients in q^-1."""
-
-    A: list[float]
-    B: list[float]
-    C: list[float] = field(default_factory=lambda: [1.0])
-    D: list[float] = field(default_factory=lambda: [1.0])
-    delay: int = 0
-    Ts_s: float = 0.01
-
-    def build(self, u_unit: str, y_unit: str) -> IOModel:
-        return IOModel(A=self.A, B=self.B, C=self.C, D=self.D, delay=self.delay, Ts_s=self.Ts_s, u_unit=u_unit, y_unit=y_unit)
 
 
 @dataclass(frozen=True)
@@ -136,3 +121,6 @@ class EPSACTask(Task):
 
 def build_epsac(cfg: EPSACTaskConfig) -> EPSACTask:
     return EPSACTask(cfg)
+
+
+TASK_TYPE = TaskType(EPSACTaskConfig, build_epsac, "constrained EPSAC controller (thesis section 2.2)")

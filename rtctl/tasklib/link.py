@@ -14,7 +14,7 @@ from typing import Mapping
 
 from rtctl.errors import ModelError
 from rtctl.signals import parse_signal
-from rtctl.tasklib.common import TaskCommon
+from rtctl.tasklib.common import TaskCommon, TaskType
 from rtctl.tasks import Task
 
 
@@ -58,3 +58,6 @@ class LinkTask(Task):
 
 def build_link(cfg: LinkConfig) -> LinkTask:
     return LinkTask(cfg)
+
+
+TASK_TYPE = TaskType(LinkConfig, build_link, "signal link (transport stand-in) with optional drop windows")

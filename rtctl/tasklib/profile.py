@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Mapping
 
 from rtctl.errors import ModelError
-from rtctl.tasklib.common import TaskCommon
+from rtctl.tasklib.common import TaskCommon, TaskType
 from rtctl.tasks import Task
 
 
@@ -46,3 +46,6 @@ class ProfileTask(Task):
 
 def build_profile(cfg: ProfileConfig) -> ProfileTask:
     return ProfileTask(cfg)
+
+
+TASK_TYPE = TaskType(ProfileConfig, build_profile, "piecewise-constant signal generator (set-points, disturbances)")

@@ -250,7 +250,7 @@ def _final_text(final: Mapping[str, Any]) -> str:
 
 def recording_plan(rec) -> tuple[RecordingPlan, list[ReleaseBatch], list[dict]]:
     """A recording (:func:`rtctl.runtime.mcap_reader.load_recording`) as a plan, batches and events."""
-    meta = rec.metadata.get("rtctl.run", {})
+    meta = rec.metadata.get("rtctl.rig.run", {})
     sig_meta = rec.metadata.get("rtctl.signals", {})
     tick_ns = int(meta.get("tick_ns", 1_000_000))
     signals = {

@@ -13,7 +13,7 @@ against the campaign's base scenario before any case runs (``ValueError`` naming
 wrong). ``deterministic = False`` marks figures measured on the wall clock (timing), which
 differ between two runs of the same case; everything else is bit-for-bit repeatable.
 A branch that adds a plant adds its own kinds here (``clutch_engagements``: per-engagement
-wet-clutch figures, :mod:`rtctl.campaign.metrics.clutch`).
+wet-clutch figures, :mod:`rtctl.apps.clutch.campaign_metrics`).
 """
 
 from __future__ import annotations
@@ -43,24 +43,15 @@ from rtctl.campaign.metrics.basic import (
     extract_signal,
     extract_tracking,
 )
-from rtctl.campaign.metrics.clutch import ClutchEngagementMetric, check_clutch, columns_clutch, extract_clutch
 from rtctl.campaign.metrics.info import ScenarioInfo, scenario_info
+from rtctl.campaign.metrics.kind import MetricKind
 from rtctl.campaign.metrics.timing import TimingMetric, check_timing, columns_timing, extract_timing
+from rtctl.registry import NameTable
 
 __all__ = ["MetricKind", "METRIC_KINDS", "MetricSpec", "ScenarioInfo", "scenario_info", "evaluate_metrics"]
 
 
-@dataclass(frozen=True)
-class MetricKind:
-    config_cls: type
-    columns: Callable[[Any, ScenarioInfo], list[str]]
-    extract: Callable[[Any, Any], dict[str, float]]
-    check: Callable[[Any, ScenarioInfo], None]
-    deterministic: bool
-    summary: str
-
-
-METRIC_KINDS: dict[str, MetricKind] = {
+METRIC_KINDS: NameTable = NameTable("metric kind", {
     "signal": MetricKind(SignalMetric, columns_signal, extract_signal, check_signal, True,
                          "statistics of one signal over a time window (min, max, rms, final, ...)"),
     "tracking": MetricKind(TrackingMetric, columns_tracking, extract_tracking, check_tracking, True,
@@ -73,9 +64,7 @@ METRIC_KINDS: dict[str, MetricKind] = {
                           "task fault counters / driver health counters (sum over the ones named)"),
     "timing": MetricKind(TimingMetric, columns_timing, extract_timing, check_timing, False,
                          "execution/response time statistics and deadline figures of a task or group"),
-    "clutch_engagements": MetricKind(ClutchEngagementMetric, columns_clutch, extract_clutch, check_clutch, True,
-                                     "wet-clutch engagements: worst/last engagement time, jerk, torque; learned parameters; (5.34)/(5.36)"),
-}
+}, "METRIC_KINDS")
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from rtctl.scenario import Scenario
+from rtctl.rig.scenario import Scenario
 
 
 @dataclass(frozen=True)
@@ -24,7 +24,7 @@ class ScenarioInfo:
 
 def scenario_info(scen: Scenario) -> ScenarioInfo:
     """Build the scenario's drivers and tasks (cheap declarations) and list what they produce."""
-    from rtctl.run import build_groups
+    from rtctl.rig.run import build_groups
 
     signals: dict[str, str] = {}
     tasks: dict[str, str] = {}

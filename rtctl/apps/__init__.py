@@ -1,0 +1,1 @@
+"""The applications: each one a package that registers its own task types, metric kinds, reproduction cases and benchmarks (``registry.py``, found through the ``rtctl.apps`` entry point group). Nothing generic imports this package."""

@@ -1,0 +1,204 @@
+"""High-level learning for repetitive engagements (thesis section 5.6, algorithm 8).
+
+A :class:`Learner` turns the record of one engagement into the parameters of the next one:
+``update(record) -> LearnerStep``. The public method does the common work — it checks the
+record, asks the learning law for a proposal (``_propose``, the hook a learning method
+implements), clamps every parameter to its physical range and reports what it clamped — so
+that any learning method plugs into the same supervisor task: the two-level learning laws
+of the thesis (:class:`TwoLevelLearner`, eq. 5.21, 5.23, 5.24 and the slip initial-condition
+update) here, the baselines of appendix B (2L-ILC, iterative optimisation, GA, PGPE on
+parameterised current signals) later, each with its own parameter list.
+
+Parameters are named like signals without the owner prefix, with units: ``p_wid[s]``.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Mapping
+
+from rtctl.apps.clutch.reference import t_contact_ideal, t_drag_ideal
+from rtctl.errors import ModelError
+from rtctl.signals import parse_signal
+
+# Fault flags of an engagement (a bit mask, so that a record travels as signals)
+FAULT_CONTACT_TIMEOUT = 1  # contact not detected within the time-out
+FAULT_LOCK_TIMEOUT = 2  # lock-up not reached within the slip-phase time-out
+FAULT_SENSOR = 4  # pressure or speed sensor NaN/frozen: engagement aborted
+FAULT_NO_DRAG = 8  # drag threshold never detected before contact / time-out
+FAULT_NAMES = {FAULT_CONTACT_TIMEOUT: "contact_timeout", FAULT_LOCK_TIMEOUT: "lock_timeout",
+               FAULT_SENSOR: "sensor_fault", FAULT_NO_DRAG: "no_drag"}
+
+
+def fault_names(mask: int) -> list[str]:
+    return [n for bit, n in FAULT_NAMES.items() if int(mask) & bit]
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One learned parameter: name with unit, physical range, initial value."""
+
+    name: str
+    low: float
+    high: float
+    initial: float
+
+    def __post_init__(self):
+        parse_signal(self.name)
+        if not (math.isfinite(self.low) and math.isfinite(self.high) and self.low < self.high):
+            raise ModelError(f"parameter {self.name}: need finite low < high, got [{self.low}, {self.high}]")
+        if not self.low <= self.initial <= self.high:
+            raise ModelError(f"parameter {self.name}: initial value {self.initial} outside [{self.low}, {self.high}]")
+
+
+@dataclass(frozen=True)
+class EngagementRecord:
+    """What one engagement measured (times from the engagement start, s; NaN = not observed).
+
+    ``params``: the parameters it ran with. ``s_switch``/``s_dot_switch``: slip and its
+    derivative measured at t_switch. ``max_abs_jerk``: max |d²s/dt²| (1/s²).
+    """
+
+    index: int
+    params: Mapping[str, float]
+    t_drag_s: float = math.nan
+    t_contact_s: float = math.nan
+    t_switch_s: float = math.nan
+    t_lock_s: float = math.nan
+    s_switch: float = math.nan
+    s_dot_switch: float = math.nan
+    max_abs_jerk: float = math.nan
+    engagement_time_s: float = math.nan
+    torque_peak_Nm: float = math.nan
+    t_observed_s: float = math.nan  # how long the engagement was observed (end of the window)
+    faults: int = 0
+
+    @property
+    def fault_list(self) -> list[str]:
+        return fault_names(self.faults)
+
+
+@dataclass
+class LearnerStep:
+    """The next parameters, the unclamped proposal and which parameters were clamped."""
+
+    params: dict[str, float]
+    proposal: dict[str, float]
+    clamped: list[str] = field(default_factory=list)
+    note: str = ""
+
+
+class Learner(ABC):
+    """Engagement record in, next parameters out (algorithm 8's "update parameters")."""
+
+    def __init__(self, specs: tuple[ParamSpec, ...]):
+        names = [s.name for s in specs]
+        if len(set(names)) != len(names):
+            raise ModelError(f"learner parameters must have unique names, got {names}")
+        self.specs = tuple(specs)
+        self._spec = {s.name: s for s in specs}
+        self.clamp_count = 0
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.specs)
+
+    def initial(self) -> dict[str, float]:
+        return {s.name: float(s.initial) for s in self.specs}
+
+    def update(self, record: EngagementRecord) -> LearnerStep:
+        """The parameters for the next engagement (each clamped to its physical range)."""
+        missing = [n for n in self.names if n not in record.params or not math.isfinite(record.params[n])]
+        if missing:
+            raise ModelError(f"engagement {record.index}: record lacks finite parameter(s) {missing}")
+        proposal, note = self._propose(record)
+        out: dict[str, float] = {}
+        clamped = []
+        for s in self.specs:
+            v = float(proposal.get(s.name, record.params[s.name]))
+            if not math.isfinite(v):
+                v = float(record.params[s.name])  # a law that produced NaN keeps the old value
+                clamped.append(s.name)
+            elif v < s.low or v > s.high:
+                v = min(max(v, s.low), s.high)
+                clamped.append(s.name)
+            out[s.name] = v
+        self.clamp_count += len(clamped)
+        return LearnerStep(out, {k: float(v) for k, v in proposal.items()}, clamped, note)
+
+    @abstractmethod
+    def _propose(self, record: EngagementRecord) -> tuple[dict[str, float], str]:
+        """The learning law: the unclamped next parameters (missing keys: unchanged) and a note."""
+
+
+@dataclass(frozen=True)
+class TwoLevelConfig:
+    """Gains and ranges of the two-level learning laws (thesis section 5.7.2).
+
+    ``eta1`` (5.23, dimensionless, < 0) and ``eta2`` (5.24, bar/s, < 0). ``eta_slip``: the slip
+    initial conditions move that fraction of the way to the values measured at t_switch
+    (1 = the thesis: "set equal to the measured values during the last trial"). A detection
+    that did not happen (drag, contact) is censored at the end of the observation window, so
+    the law still steps in the right direction, bounded by the ranges. An engagement with a
+    sensor fault leaves every parameter unchanged.
+    """
+
+    eta1: float = -0.12
+    eta2: float = -30.0
+    eta_slip: float = 1.0
+    p_wid_s: tuple[float, float, float] = (0.02, 0.60, 0.20)  # low, high, initial
+    p_low_bar: tuple[float, float, float] = (3.0, 12.0, 6.0)  # >= the plates' contact pressure
+    s_init: tuple[float, float, float] = (0.5, 1.0, 1.0)
+    s_dot_init_per_s: tuple[float, float, float] = (-5.0, 0.5, 0.0)
+
+    def __post_init__(self):
+        if not self.eta1 < 0 or not self.eta2 < 0:
+            raise ModelError(f"eta1 and eta2 must be negative (thesis 5.7.2.1), got {self.eta1}, {self.eta2}")
+        if not 0 < self.eta_slip <= 1:
+            raise ModelError(f"eta_slip must be in (0, 1], got {self.eta_slip}")
+
+    def specs(self) -> tuple[ParamSpec, ...]:
+        return (
+            ParamSpec("p_wid[s]", *self.p_wid_s),
+            ParamSpec("p_low[bar]", *self.p_low_bar),
+            ParamSpec("s_init[1]", *self.s_init),
+            ParamSpec("s_dot_init[1/s]", *self.s_dot_init_per_s),
+        )
+
+
+class TwoLevelLearner(Learner):
+    """Learning laws of the 2L-NMPC (5.23), (5.24) and the slip initial-condition update."""
+
+    def __init__(self, config: TwoLevelConfig | None = None):
+        self.config = config or TwoLevelConfig()
+        super().__init__(self.config.specs())
+
+    def _propose(self, record: EngagementRecord) -> tuple[dict[str, float], str]:
+        cfg = self.config
+        p = record.params
+        if record.faults & FAULT_SENSOR:
+            return {}, "sensor fault: parameters kept"
+        p_wid, p_low = p["p_wid[s]"], p["p_low[bar]"]
+        end = record.t_observed_s
+        notes = []
+        t_drag = record.t_drag_s
+        if not math.isfinite(t_drag):
+            t_drag = end if math.isfinite(end) else t_drag_ideal(p_wid)
+            notes.append(f"drag not detected: t_drag censored at {t_drag:.3f} s")
+        t_contact = record.t_contact_s
+        if not math.isfinite(t_contact):
+            t_contact = end if math.isfinite(end) else t_contact_ideal(p_wid)
+            notes.append(f"contact not detected: t_contact censored at {t_contact:.3f} s")
+        out = {
+            "p_wid[s]": p_wid + cfg.eta1 * (t_drag_ideal(p_wid) - t_drag),  # (5.23)
+            "p_low[bar]": p_low + cfg.eta2 * (t_contact_ideal(p_wid) - t_contact),  # (5.24)
+        }
+        if math.isfinite(record.s_switch) and math.isfinite(record.s_dot_switch):
+            g = cfg.eta_slip
+            out["s_init[1]"] = p["s_init[1]"] + g * (record.s_switch - p["s_init[1]"])
+            out["s_dot_init[1/s]"] = p["s_dot_init[1/s]"] + g * (record.s_dot_switch - p["s_dot_init[1/s]"])
+        else:
+            notes.append("slip at t_switch not measured: slip initial conditions kept")
+        return out, "; ".join(notes)

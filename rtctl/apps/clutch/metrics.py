@@ -1,0 +1,163 @@
+"""Per-engagement metrics and constraint checks of a wet-clutch run, from its run directory.
+
+The engagements are found from the sequencer's record (``clutch.rec.*``, published when an
+engagement ends). For each: engagement time (command to lock-up) and slip-phase time
+(t_switch to lock-up), max |jerk| (d²s/dt² of the recorded 1 ms slip, zero-phase Butterworth
+low-pass + central differences, :func:`rtctl.apps.clutch.engagement.jerk_offline`, over the
+command .. lock-up + 0.1 s window, the same -3 dB bandwidth as the sequencer's causal
+estimate, which is listed beside it),
+torque peak, the parameters it ran with and its faults. Constraint checks: (5.34) on every
+1 ms sample of every engagement (valve current exactly, measured pressure up to the sensor's
+noise band), (5.36) in the slip phase (current exactly, slip up to one encoder count).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rtctl.apps.clutch.engagement import JerkFilterConfig, jerk_offline
+from rtctl.apps.clutch.learning import fault_names
+from rtctl.runtime.recorder import RunData
+from rtctl.apps.clutch import signals as cs
+
+JERK_WINDOW_AFTER_LOCK_S = 0.1
+P_NOISE_BAND_BAR = 0.06  # 3 sigma of the pressure sensor noise (SIGNALS.md plant: 0.02 bar)
+SLIP_BAND = 0.004  # ~ four encoder counts of slip at 800 rpm (0.75 rpm steps): a locked clutch reads +-3
+
+
+def offline_jerk_filter(Ts_s: float, online: JerkFilterConfig | None = None) -> JerkFilterConfig:
+    """The zero-phase filter with the same -3 dB bandwidth as the sequencer's causal one.
+
+    filtfilt applies |H|² of a Butterworth of order n; |H'(f)|² = 1/√2 at the causal filter's
+    cut-off fc needs fc' = fc (√2 − 1)^(−1/(2n)) (1.25 fc for n = 2).
+    """
+    on = online or JerkFilterConfig(Ts_s=Ts_s)
+    fc = on.cutoff_Hz * (math.sqrt(2.0) - 1.0) ** (-1.0 / (2 * on.order))
+    return JerkFilterConfig(cutoff_Hz=fc, order=on.order, Ts_s=Ts_s)
+
+
+@dataclass
+class Engagement:
+    index: int
+    t_start_s: float
+    params: dict
+    engagement_time_s: float
+    slip_phase_s: float
+    max_abs_jerk: float  # offline, 1/s²
+    max_abs_jerk_online: float
+    torque_peak_Nm: float
+    t_drag_s: float
+    t_contact_s: float
+    faults: list
+    uncertified_fill_steps: int
+    fill_steps: int
+
+    def as_dict(self) -> dict:
+        out = {}
+        for k, v in self.__dict__.items():
+            out[k] = None if isinstance(v, float) and not math.isfinite(v) else v
+        return out
+
+
+def _nan(v: float) -> float:
+    return math.nan if v == cs.NOT_OBSERVED else float(v)
+
+
+def is_clutch_run(run: RunData) -> bool:
+    return any(cs.rec("count") in g.values for g in run.signals.values())
+
+
+def engagements(run: RunData, jerk: JerkFilterConfig | None = None) -> list[Engagement]:
+    """One entry per completed engagement of the run."""
+    g = next(g for g in run.signals.values() if cs.rec("count") in g.values)
+    t = g.t_s
+    count = g[cs.rec("count")]
+    ends = np.flatnonzero(np.diff(count) > 0) + 1
+    jf = jerk or offline_jerk_filter(float(np.median(np.diff(t))) if len(t) > 1 else 1e-3)
+    _, _, jerk_off = jerk_offline(t, g[cs.SLIP], jf)
+    cert = g["fill.certified[1]"] if "fill.certified[1]" in g.values else None
+    phase = g[cs.PHASE]
+    out = []
+    for i in ends:
+        t0 = float(g[cs.rec("t_start")][i])
+        t_lock = _nan(g[cs.rec("t_lock")][i])
+        t_obs = float(g[cs.rec("t_observed")][i])
+        t_end = t0 + (t_lock + JERK_WINDOW_AFTER_LOCK_S if math.isfinite(t_lock) else t_obs)
+        m = (t >= t0) & (t <= t_end)
+        params = {s.split(".", 1)[1]: float(g[s][i - 1]) for s in cs.ACTIVE_PARAMS}
+        fill = m & (phase == cs.PH_FILL)
+        out.append(Engagement(
+            index=int(count[i]) - 1, t_start_s=t0, params=params, engagement_time_s=t_lock,
+            slip_phase_s=_nan(g[cs.rec("slip_time")][i]),
+            max_abs_jerk=float(np.max(np.abs(jerk_off[m]))) if m.any() else math.nan,
+            max_abs_jerk_online=float(g[cs.rec("max_jerk")][i]), torque_peak_Nm=float(g[cs.rec("torque_peak")][i]),
+            t_drag_s=_nan(g[cs.rec("t_drag")][i]), t_contact_s=_nan(g[cs.rec("t_contact")][i]),
+            faults=fault_names(int(g[cs.rec("faults")][i])),
+            uncertified_fill_steps=int(np.sum(fill & (cert < 0.5))) if cert is not None else -1,
+            fill_steps=int(np.sum(fill)),
+        ))
+    return out
+
+
+def constraint_check(run: RunData) -> dict:
+    """Violations of (5.34) and (5.36) in the engagements of the run, and NaN counts."""
+    g = next(g for g in run.signals.values() if cs.rec("count") in g.values)
+    ph = g[cs.PHASE]
+    eng = (ph == cs.PH_FILL) | (ph == cs.PH_SLIP)
+    slip_ph = ph == cs.PH_SLIP
+    i = g[cs.I_CMD]
+    p = g[cs.P]
+    s = g[cs.SLIP]
+    out = {
+        "samples_in_engagements": int(np.sum(eng)),
+        "i_5_34": int(np.sum(eng & ((i < 0.0) | (i > 0.8)))),
+        "p_5_34": int(np.sum(eng & ((p < -P_NOISE_BAND_BAR) | (p > 14.0 + P_NOISE_BAND_BAR)))),
+        "p_5_34_strict": int(np.sum(eng & ((p < 0.0) | (p > 14.0)))),
+        "i_5_36": int(np.sum(slip_ph & ((i < 0.15 - 1e-12) | (i > 0.25 + 1e-12)))),
+        "slip_5_36": int(np.sum(slip_ph & ((s < -SLIP_BAND) | (s > 1.0 + SLIP_BAND)))),
+        "p_max_bar": float(np.nanmax(np.where(eng, p, -np.inf))) if eng.any() else math.nan,
+        "i_range_slip_A": [float(np.min(i[slip_ph])), float(np.max(i[slip_ph]))] if slip_ph.any() else None,
+    }
+    nans = 0
+    for grp in run.signals.values():
+        for name, v in grp.values.items():
+            if ".latency_" in name:  # CAN transport latency: NaN by definition when no new frame came
+                continue
+            nans += int(np.sum(~np.isfinite(v)))
+    out["nan_samples"] = nans
+    out["violations"] = out["i_5_34"] + out["p_5_34"] + out["i_5_36"] + out["slip_5_36"]
+    return out
+
+
+def engagement_lines(run: RunData) -> list[str]:
+    """The engagement table printed by ``rtctl run`` / ``rtctl report`` for a clutch run."""
+    if not is_clutch_run(run):
+        return []
+    engs = engagements(run)
+    if not engs:
+        return ["engagements: none completed"]
+    lines = [
+        "engagements (times from the command; jerk = max |d2 slip/dt2|, zero-phase low-pass, 10 Hz -3 dB; online causal beside it):",
+        "   #  p_wid[s]  p_low[bar]  s_init  ds_init[1/s]  eng_time[s]  slip_phase[s]  max|jerk|[1/s2] (online)  torque_pk[Nm]  uncert_fill  faults",
+    ]
+    for e in engs:
+        p = e.params
+
+        def f(x, fmt):
+            return format(x, fmt) if math.isfinite(x) else "-"
+
+        lines.append(
+            f"  {e.index:2d}  {p['p_wid[s]']:8.3f}  {p['p_low[bar]']:10.2f}  {p['s_init[1]']:6.3f}  {p['s_dot_init[1/s]']:+12.3f}"
+            f"  {f(e.engagement_time_s, '11.3f')}  {f(e.slip_phase_s, '13.3f')}  {f(e.max_abs_jerk, '10.1f')} ({f(e.max_abs_jerk_online, '6.1f')})"
+            f"  {e.torque_peak_Nm:13.0f}  {e.uncertified_fill_steps:5d}/{e.fill_steps:<5d}  {','.join(e.faults) or '-'}"
+        )
+    c = constraint_check(run)
+    lines.append(
+        f"constraints in engagements ({c['samples_in_engagements']} samples): (5.34) current {c['i_5_34']}, pressure "
+        f"{c['p_5_34']} beyond the {P_NOISE_BAND_BAR} bar noise band ({c['p_5_34_strict']} strictly outside [0, 14], "
+        f"max {c['p_max_bar']:.2f} bar); (5.36) current {c['i_5_36']}, slip {c['slip_5_36']}; NaN samples {c['nan_samples']}"
+    )
+    return lines

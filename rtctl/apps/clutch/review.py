@@ -1,0 +1,33 @@
+"""What a wet-clutch run adds to the run summary, the verdict and the lockstep comparison
+(a :class:`rtctl.registry.RunReview`, registered in :mod:`rtctl.apps.clutch.registry`)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rtctl.apps.clutch.metrics import constraint_check, engagement_lines, engagements, is_clutch_run
+
+
+class ClutchReview:
+    name = "clutch"
+
+    def applies(self, run) -> bool:
+        return is_clutch_run(run)
+
+    def summary_lines(self, run) -> list[str]:
+        return engagement_lines(run)
+
+    def verdict(self, run) -> dict[str, Any]:
+        """Engagements completed/aborted, the sequencer's stale-input counts, (5.34)/(5.36) violations."""
+        engs = engagements(run)
+        seq = next((c for c in run.task_counters.values() if "stale_reads" in c), {})
+        return {"completed": sum(not e.faults for e in engs), "aborted": sum(bool(e.faults) for e in engs),
+                "faults": [e.faults for e in engs], "stale_reads": seq.get("stale_reads", 0),
+                "stale_releases": seq.get("stale_releases", 0), "stale_max_ms": seq.get("stale_max_ms", 0.0),
+                "stale_aborts": seq.get("stale_aborts", 0), "violations": constraint_check(run)["violations"]}
+
+    def records(self, run) -> list[dict[str, Any]]:
+        return [vars(e) for e in engagements(run)]
+
+
+REVIEW = ClutchReview()

@@ -1,0 +1,429 @@
+"""Distributed nonlinear MPC: sequential cooperative NEPSAC agents (thesis section 6.2.1).
+
+Agent i owns input u_i and measures output y_i of a square plant (n_u = n_y = M agents) and
+holds a copy of the plant-wide model (remark 6.2.1). Once per sample, in a fixed order
+(algorithm 9), each agent
+
+(a) minimises the *global* cost V of eq. 6.8 over its own increments U_i, the other inputs
+    fixed at their latest communicated trajectories (eq. 6.9): one NEPSAC / Levenberg–Marquardt
+    step δU_i = (G_·iᵀ G_·i + Λ_i)⁻¹ G_·iᵀ (R − Ȳ) (eq. 6.10, all outputs stacked), clipped to
+    the input bounds (Nu = 1, remark 5.2.2) or the box-constrained QP (Nu > 1);
+(b) checks the candidate on the nonlinear model: if the global cost would rise, the penalty is
+    raised (λ ← lam_up·λ, ``lam_retries`` times, remark 5.2.1) and finally made infinite —
+    the input is frozen at its base (theorem 6.2.1, section 6.3.3), so V never increases
+    across an agent update;
+(c) updates U_i,base and communicates it with its disturbance estimate n_i(t) (a
+    :class:`Message`); (d) applies u_i(t), the first move.
+
+Agents earlier in the order have already updated when a later agent runs (it gets U_j(t));
+later ones are known by their previous trajectory U_j(t−1) shifted by one sample, the last
+move repeated (eq. 6.9's U_2base^{*−1}). A message carries its sample index (``seq`` = t + 1),
+so an agent knows which case it has — whatever transport delivered it (in-process signals,
+CAN frames).
+
+Communication loss: a neighbour whose message is not the expected one is *lost*. The agent
+then estimates the neighbour's input by running the neighbour's update itself (same global
+cost, on its own model copy), at the neighbour's place in the order, and holds the
+neighbour's last disturbance estimate (the prediction of an integrated disturbance,
+C/D = 1/(1 − q⁻¹)), until messages come again (section 6.2.1, after algorithm 9).
+
+Model copies are independent (parallel) models driven by the applied inputs: an agent knows
+its own and receives the others' (the first move of their U_base); in nominal operation all
+copies are identical, so every agent evaluates the same V. During a communication loss the
+copies drift apart (each uses its estimate of the other inputs). A message therefore also
+carries the sender's ŷ_j(t), and with ``rebase_disturbance`` (default) the receiver uses
+n_j = (ŷ_j + n_j)_sender − ŷ_j(own copy) = y_j(t) − ŷ_j(own copy): identical to the sent n_j
+while the copies agree, and consistent with the receiver's copy after they drifted (without
+it the drift decays only with the plant's slow mode; both are measured in the tests).
+
+:class:`SequentialDNMPC` runs M agents in one place, passing messages in order, and with
+``sweeps > 1`` iterates the exchange within the sample until no agent moves (coordinate
+descent, lemma 6.2.1), which converges to the centralised NMPC's local optimum.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from rtctl.control.distributed.config_checks import require_plantwide_nepsac
+from rtctl.control.linear.epsac import Horizons
+from rtctl.control.models.mimo_model import MIMOModel
+from rtctl.control.distributed.plantwide import PlantwidePredictor, SampleContext, lm_step, references
+from rtctl.errors import ModelError
+
+
+@dataclass(frozen=True)
+class DNMPCConfig:
+    """Tuning shared by all agents (section 6.3.4: N1 = 1, N2 = 5, Nu = 1, Λ = 10)."""
+
+    horizons: Horizons = field(default_factory=lambda: Horizons(N1=1, N2=5, Nu=1))
+    lam: float = 10.0  # Λ_i = λ I: LM damping = penalty on the increment U_i (6.8, 6.10)
+    lam_up: float = 10.0  # λ ← lam_up·λ after a cost rise (remark 5.2.1)
+    lam_retries: int = 0  # raises of λ before the infinite penalty (0: freeze at once, 6.3.3)
+    ref_alpha: float = 0.0  # reference trajectory pole (0: step to the set-point)
+    integrating_disturbance: bool = True  # C/D = 1/(1 − q⁻¹) (offset free); False: C/D = 1
+    cost_rtol: float = 1e-9  # a candidate with V ≤ V_base (1 + cost_rtol) counts as no rise
+    fd_step: float = 1e-4  # finite-difference step for G, relative to max(fd_scale, |u|)
+    fd_scale: float = 1.0
+    sweeps: int = 1  # exchanges per sample (coordinator only); > 1: lemma 6.2.1
+    sweep_tol: float = 1e-6  # stop sweeping when no agent moved more than this
+    rebase_disturbance: bool = True  # n_j on the receiver's own copy: y_j − ŷ_j(own copy) (module doc)
+
+    def __post_init__(self):
+        require_plantwide_nepsac(self, ("lam", "fd_step", "fd_scale", "sweep_tol"), (("sweeps", 1),))
+
+
+@dataclass(frozen=True)
+class Message:
+    """What agent i sends after its update (algorithm 9, step (c))."""
+
+    seq: int  # sample index t + 1 of the sender's update (0: nothing sent yet)
+    U: np.ndarray  # U_i,base after the update, u_i(t..t+Nu−1); U[0] is what it applies
+    n: float  # its disturbance estimate n_i(t)
+    theta: np.ndarray  # the model parameters it owns (learned by its RLS), may be empty
+    yhat: float = math.nan  # its copy's model output ŷ_i(t), so that ŷ_i + n_i = y_i(t)
+
+    @classmethod
+    def empty(cls, Nu: int, n_theta: int = 0) -> "Message":
+        return cls(0, np.zeros(Nu), 0.0, np.zeros(n_theta))
+
+
+@dataclass
+class CoordinateStep:
+    """One coordinate update of input j on the global cost (steps (a)–(b))."""
+
+    input: int
+    V_before: float
+    V_after: float
+    delta: np.ndarray  # accepted increment of the moves (0 when frozen)
+    lam: float  # penalty of the accepted step (inf when frozen)
+    trials: int  # candidates simulated
+    frozen: bool  # the infinite penalty was imposed (a cost rise refused)
+    qp_ok: bool = True
+
+
+def coordinate_step(pred: PlantwidePredictor, ctx: SampleContext, moves: np.ndarray, j: int, cfg: DNMPCConfig) -> CoordinateStep:
+    """Update ``moves[j]`` in place: the LM step of eq. 6.10 with the freeze of theorem 6.2.1."""
+    base, V0, G = pred.base_and_jacobian(ctx, moves, [j])
+    e = (ctx.R - base).ravel()
+    lo = pred.u_min[j] - moves[j]
+    hi = pred.u_max[j] - moves[j]
+    lam = cfg.lam
+    trials = 0
+    qp_ok = True
+    if not math.isfinite(V0) or not np.all(np.isfinite(G)):
+        return CoordinateStep(j, V0, V0, np.zeros_like(moves[j]), math.inf, 0, True, False)
+    for _ in range(cfg.lam_retries + 1):
+        delta, ok = lm_step(G, e, lam, lo, hi)
+        qp_ok = qp_ok and ok
+        if float(np.max(np.abs(delta))) <= 1e-12:
+            return CoordinateStep(j, V0, V0, np.zeros_like(delta), lam, trials, False, qp_ok)
+        cand = moves.copy()
+        cand[j] += delta
+        trials += 1
+        Vc = float(pred.cost(ctx, pred.predict(ctx, cand[None]))[0])
+        if Vc <= V0 + cfg.cost_rtol * abs(V0):
+            moves[j] = cand[j]
+            return CoordinateStep(j, V0, Vc, delta, lam, trials, False, qp_ok)
+        lam *= cfg.lam_up
+    return CoordinateStep(j, V0, V0, np.zeros_like(moves[j]), math.inf, trials, True, qp_ok)
+
+
+@dataclass
+class AgentStep:
+    """What an agent did at one sample."""
+
+    k: int
+    u: float  # applied u_i(t)
+    U: np.ndarray  # its U_i,base after the update
+    own: CoordinateStep  # its update (V_before → V_after of the global cost)
+    estimates: list = field(default_factory=list)  # CoordinateSteps run for lost neighbours
+    lost: tuple = ()  # neighbours whose message was missing/stale this sample
+    n: float = 0.0  # own disturbance estimate n_i(t)
+    yhat: np.ndarray | None = None  # model outputs ŷ(t) of its copy
+
+
+@dataclass(frozen=True)
+class PreviousSample:
+    """Sample t−1 as an agent knows it once the messages of t arrived (for its learner)."""
+
+    u: np.ndarray  # all inputs applied at t−1 (own, received or estimated)
+    y: np.ndarray  # outputs at t−1: ŷ of its copy + the disturbance estimates of t−1
+    d: np.ndarray
+    theta: np.ndarray
+
+
+class DNMPCAgent:
+    """Agent ``index`` of algorithm 9. ``order`` is the sequence of agent indices.
+
+    Per sample: :meth:`receive` (messages in, model copy advanced to t), :meth:`observe`
+    (own measurement, set-points, measured disturbances, optionally its newly learned
+    parameters), :meth:`optimise` (steps (a)–(b), plus the estimates of lost neighbours),
+    :meth:`commit` (step (c): the message to send; step (d): ``u``). Real-time safe after
+    construction: bounded work (1 + lam_retries candidates per coordinate step).
+    """
+
+    def __init__(self, index: int, order: Sequence[int], model: MIMOModel, config: DNMPCConfig, *,
+                 u_min, u_max, u0, x0=None, theta0=None, param_owner: Sequence[int] | None = None):
+        if not isinstance(config, DNMPCConfig):
+            raise ModelError(f"config must be a DNMPCConfig, got {type(config).__name__}")
+        M = model.n_inputs
+        if model.n_outputs != M:
+            raise ModelError(f"DNMPC needs a square plant (one input and one output per agent), got "
+                             f"{model.n_inputs} inputs and {model.n_outputs} outputs")
+        order = [int(a) for a in order]
+        if sorted(order) != list(range(M)):
+            raise ModelError(f"order must be a permutation of the agents 0..{M - 1}, got {order}")
+        if not 0 <= index < M:
+            raise ModelError(f"agent index must be in 0..{M - 1}, got {index}")
+        self.i = int(index)
+        self.order = order
+        self.pos = {a: p for p, a in enumerate(order)}
+        self.model = model
+        self.cfg = config
+        self.pred = PlantwidePredictor(model, config.horizons, u_min=u_min, u_max=u_max, fd_step=config.fd_step,
+                                       fd_scale=config.fd_scale)
+        u0 = np.broadcast_to(np.asarray(u0, dtype=float), (M,)).copy()
+        if not np.all((u0 >= self.pred.u_min) & (u0 <= self.pred.u_max)):
+            raise ModelError(f"u0 = {u0} is outside the input bounds {self.pred.u_min} .. {self.pred.u_max}")
+        self.u0 = u0
+        self.x0 = np.array(model.x0 if x0 is None else x0, dtype=float).reshape(model.n_states)
+        self.theta0 = np.array(model.theta0 if theta0 is None else theta0, dtype=float).reshape(model.n_params)
+        owner = [-1] * model.n_params if param_owner is None else [int(o) for o in param_owner]
+        if len(owner) != model.n_params or any(not -1 <= o < M for o in owner):
+            raise ModelError(f"param_owner must give an agent index (or -1) for each of the {model.n_params} parameters")
+        self.param_owner = owner
+        self.own_params = [p for p, o in enumerate(owner) if o == self.i]
+        self.neighbours = [a for a in order if a != self.i]
+        self.reset()
+
+    # -- state -----------------------------------------------------------------------------
+    def reset(self) -> None:
+        M, Nu = self.model.n_inputs, self.cfg.horizons.Nu
+        self.k = -1
+        self.x = self.x0.copy()
+        self.u_cur = self.u0.copy()  # inputs of sample self.k (u(−1) = u0 at start)
+        self.d_cur = np.asarray(self.model.d0, dtype=float).copy()
+        self.theta_cur = self.theta0.copy()  # parameters in force at sample self.k
+        self.theta = self.theta0.copy()  # latest known values (own learned + received)
+        self.noise = np.zeros(M)  # latest n_j(t) known for every output
+        self.noise_prev = np.zeros(M)
+        self.traj = np.repeat(self.u0[:, None], Nu, axis=1)  # U_j trajectories known at self.k
+        self.moves = self.traj.copy()
+        self.status: dict[int, str] = {}
+        self.ctx: SampleContext | None = None
+        self.yhat = self.model.output(self.x)
+        self.lost_samples = 0  # samples with at least one neighbour lost
+        self.msgs_prev: dict[int, Message] = {}
+
+    # -- helpers ---------------------------------------------------------------------------
+    @staticmethod
+    def _shift(U: np.ndarray) -> np.ndarray:
+        return np.concatenate([U[1:], U[-1:]])
+
+    def _expected_seq(self, j: int, k: int) -> int:
+        return k + 1 if self.pos[j] < self.pos[self.i] else k
+
+    # -- per sample ------------------------------------------------------------------------
+    def receive(self, k: int, inbox: Mapping[int, Message]) -> PreviousSample:
+        """Classify the neighbours' messages, complete the inputs of t−1, advance the copy to t."""
+        if int(k) != k or k < 0 or k <= self.k:
+            raise ModelError(f"agent {self.i}: sample index must increase (got {k} after {self.k})")
+        k = int(k)
+        status = {}
+        for j in self.neighbours:
+            msg = inbox.get(j)
+            exp = self._expected_seq(j, k)
+            if exp == 0:
+                status[j] = "startup"  # a later agent has not run yet at t = 0
+            elif msg is not None and int(msg.seq) == exp:
+                status[j] = "fresh"
+            else:
+                status[j] = "lost"
+        prev_noise = self.noise.copy()
+        # inputs and parameters of sample k−1 (= self.k), as far as the messages tell
+        for j in self.neighbours:
+            if self.pos[j] > self.pos[self.i] and status[j] == "fresh":
+                msg = inbox[j]
+                self.u_cur[j] = float(msg.U[0])
+                self.traj[j] = np.asarray(msg.U, dtype=float)
+                nj = self._rebased(msg, self.yhat[j])
+                prev_noise[j] = nj
+                self.noise[j] = nj
+                self._store_theta(j, msg, self.theta_cur)
+                self._store_theta(j, msg, self.theta)
+        prev = PreviousSample(self.u_cur.copy(), self.yhat + prev_noise, self.d_cur.copy(), self.theta_cur.copy())
+        if self.k >= 0:
+            for _ in range(k - self.k):
+                with np.errstate(all="ignore"):
+                    xn = self.model.advance(self.x, self.u_cur, self.d_cur, self.theta_cur)
+                if np.all(np.isfinite(xn)):
+                    self.x = xn
+        else:
+            for _ in range(k):  # first sample later than t = 0: the plant held u0 until now
+                self.x = self.model.advance(self.x, self.u_cur, self.d_cur, self.theta_cur)
+        self.k = k
+        yhat_k = self.model.output(self.x)
+        # what sample k brings: earlier agents' fresh trajectories, everyone else shifted
+        moves = np.empty_like(self.traj)
+        for j in range(self.model.n_inputs):
+            st = "own" if j == self.i else status[j]
+            if st == "fresh" and self.pos[j] < self.pos[self.i]:
+                msg = inbox[j]
+                moves[j] = np.asarray(msg.U, dtype=float)
+                self.u_cur[j] = float(msg.U[0])
+                self.noise[j] = self._rebased(msg, yhat_k[j])
+                self._store_theta(j, msg, self.theta)
+            elif st == "startup":
+                moves[j] = self.traj[j]
+            else:
+                moves[j] = self._shift(self.traj[j])
+        self.moves = self.pred.clip_moves(moves)
+        self.status = status
+        self.msgs_prev = dict(inbox)
+        return prev
+
+    def _rebased(self, msg: Message, own_yhat: float) -> float:
+        """The sender's disturbance estimate, re-based on this agent's copy if configured."""
+        if self.cfg.rebase_disturbance and math.isfinite(msg.yhat) and math.isfinite(own_yhat):
+            return float(msg.yhat + msg.n - own_yhat)
+        return float(msg.n)
+
+    def _store_theta(self, j: int, msg: Message, target: np.ndarray) -> None:
+        owned = [p for p, o in enumerate(self.param_owner) if o == j]
+        th = np.asarray(msg.theta, dtype=float).reshape(-1)
+        if owned and th.size == len(owned) and np.all(np.isfinite(th)):
+            target[owned] = th
+
+    def observe(self, y_own: float, w, d, theta_own=None) -> SampleContext:
+        """Own measurement y_i(t), all set-points, measured disturbances, own learned θ."""
+        M = self.model.n_inputs
+        w = np.asarray(w, dtype=float).reshape(M)
+        d = np.asarray(d, dtype=float).reshape(self.model.n_disturbances)
+        if theta_own is not None:
+            th = np.asarray(theta_own, dtype=float).reshape(len(self.own_params))
+            self.theta[self.own_params] = th
+        self.d_cur = d.copy()
+        self.theta_cur = self.theta.copy()
+        self.yhat = self.model.output(self.x)
+        if math.isfinite(y_own) and math.isfinite(self.yhat[self.i]):
+            self.noise[self.i] = float(y_own) - float(self.yhat[self.i])
+        self.ctx = self._context(w)
+        return self.ctx
+
+    def _context(self, w: np.ndarray) -> SampleContext:
+        hz = self.cfg.horizons
+        n = self.noise if self.cfg.integrating_disturbance else np.zeros_like(self.noise)
+        y_now = self.yhat + self.noise
+        self._w = w
+        return SampleContext(self.x.copy(), self.d_cur.copy(), self.theta.copy(),
+                             np.repeat(n[:, None], hz.N2, axis=1), references(y_now, w, hz, self.cfg.ref_alpha))
+
+    def optimise(self) -> AgentStep:
+        """Estimates of lost earlier neighbours, own update, estimates of lost later ones."""
+        if self.ctx is None:
+            raise ModelError("observe() must be called before optimise()")
+        est = []
+        me = self.pos[self.i]
+        lost = tuple(j for j in self.order if j != self.i and self.status.get(j) == "lost")
+        for j in lost:
+            if self.pos[j] < me:
+                est.append(coordinate_step(self.pred, self.ctx, self.moves, j, self.cfg))
+                self.u_cur[j] = float(self.moves[j, 0])
+        own = coordinate_step(self.pred, self.ctx, self.moves, self.i, self.cfg)
+        for j in lost:
+            if self.pos[j] > me:
+                est.append(coordinate_step(self.pred, self.ctx, self.moves, j, self.cfg))
+        if lost:
+            self.lost_samples += 1
+        return AgentStep(self.k, float(self.moves[self.i, 0]), self.moves[self.i].copy(), own, est, lost,
+                         float(self.noise[self.i]), self.yhat.copy())
+
+    def refine(self, inbox: Mapping[int, Message]) -> CoordinateStep:
+        """Another update of the same sample with everyone's newest trajectories (lemma 6.2.1)."""
+        for j in self.neighbours:
+            msg = inbox.get(j)
+            if msg is not None and int(msg.seq) == self.k + 1:
+                self.moves[j] = np.asarray(msg.U, dtype=float)
+                self.noise[j] = self._rebased(msg, self.yhat[j])
+        self.ctx = self._context(self._w)
+        return coordinate_step(self.pred, self.ctx, self.moves, self.i, self.cfg)
+
+    def commit(self) -> Message:
+        """Step (c)/(d): store U_i,base, apply its first move, return the message to send."""
+        self.traj = self.moves.copy()
+        # inputs of this sample as known now: own, received or estimated; later agents' entries
+        # are placeholders until their messages arrive at the next receive()
+        self.u_cur = self.moves[:, 0].copy()
+        return Message(self.k + 1, self.moves[self.i].copy(), float(self.noise[self.i]), self.theta[self.own_params].copy(),
+                       float(self.yhat[self.i]))
+
+    def hold(self, k: int, u_applied: float) -> None:
+        """The runtime applied ``u_applied`` at sample k without this agent's update (a fault
+        policy held or replaced its output): keep the copy's input memory consistent."""
+        if self.k == k:
+            self.u_cur[self.i] = float(u_applied)
+            self.traj[self.i] = np.full(self.cfg.horizons.Nu, float(u_applied))
+
+
+@dataclass
+class CoordinatedStep:
+    u: np.ndarray  # applied inputs
+    steps: list  # AgentStep per agent (index = agent)
+    sweeps: int  # exchanges done
+    refinements: list = field(default_factory=list)  # CoordinateSteps of sweeps 2.. (order of execution)
+
+
+class SequentialDNMPC:
+    """M agents run in one place with in-memory messages (algorithm 9; lemma 6.2.1 if sweeps > 1)."""
+
+    def __init__(self, model: MIMOModel, config: DNMPCConfig, *, u_min, u_max, u0, order: Sequence[int] | None = None,
+                 x0=None, theta0=None, param_owner: Sequence[int] | None = None):
+        M = model.n_inputs
+        self.order = list(range(M)) if order is None else [int(a) for a in order]
+        self.cfg = config
+        self.agents = [DNMPCAgent(a, self.order, model, config, u_min=u_min, u_max=u_max, u0=u0, x0=x0,
+                                  theta0=theta0, param_owner=param_owner) for a in range(M)]
+        n_th = [len(a.own_params) for a in self.agents]
+        self.messages = {a: Message.empty(config.horizons.Nu, n_th[a]) for a in range(M)}
+
+    def reset(self) -> None:
+        for a in self.agents:
+            a.reset()
+        self.messages = {a: Message.empty(self.cfg.horizons.Nu, len(self.agents[a].own_params)) for a in self.messages}
+
+    def step(self, k: int, y, w, d, *, drop: Sequence[int] = ()) -> CoordinatedStep:
+        """One sample. Messages of the agents listed in ``drop`` are not delivered (a test of
+        the communication-loss mode without a transport)."""
+        y = np.asarray(y, dtype=float)
+        steps: list = [None] * len(self.agents)
+        for a in self.order:
+            ag = self.agents[a]
+            ag.receive(k, {j: m for j, m in self.messages.items() if j != a})
+            ag.observe(y[a], w, d)
+            steps[a] = ag.optimise()
+            msg = ag.commit()
+            if a not in drop:
+                self.messages[a] = msg
+        refinements = []
+        sweeps = 1
+        while sweeps < self.cfg.sweeps:
+            sweeps += 1
+            moved = 0.0
+            for a in self.order:
+                ag = self.agents[a]
+                cs = ag.refine({j: m for j, m in self.messages.items() if j != a})
+                refinements.append(cs)
+                moved = max(moved, float(np.max(np.abs(cs.delta))))
+                self.messages[a] = ag.commit()
+            if moved <= self.cfg.sweep_tol:
+                break
+        for a in self.order:
+            steps[a].u = float(self.agents[a].moves[a, 0])
+            steps[a].U = self.agents[a].moves[a].copy()
+        u = np.array([self.agents[a].u_cur[a] for a in range(len(self.agents))])
+        return CoordinatedStep(u, steps, sweeps, refinements)

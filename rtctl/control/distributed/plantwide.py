@@ -1,0 +1,164 @@
+"""Plant-wide prediction and the cooperative global cost (thesis eq. 6.6–6.8, 6.11).
+
+Every controller of chapter 6 — each DNMPC agent and the centralised NEPSAC — holds a copy of
+the plant-wide model (remark 6.2.1) and evaluates the same global cost
+
+    V = Σ_i (R_i − Y_i)ᵀ (R_i − Y_i)                                         (6.11)
+
+over the prediction window N1..N2 of every output i, where Y_i = Ȳ_i + Σ_j G_ij U_j (6.7):
+the base response Ȳ (model response to the base inputs U_base, plus the predicted
+disturbance n_i(t+k|t)) and the optimising part, the convolution of the input increments
+with the impulse/step responses G_ij. In the nonlinear case G is the Jacobian of the
+prediction with respect to the input moves, obtained here by finite differences around the
+base trajectory in the same batched simulation (NEPSAC's trick, eq. 5.2–5.3).
+
+An input trajectory is given by its Nu moves per input, ``moves[j, m]`` = u_j(t+m|t); after
+the control horizon the last move is held (Δu = 0, eq. 2.5). A pulse perturbs moves
+m < Nu − 1, a step the held last one.
+
+:class:`SampleContext` is what a controller knows at sample t (model state, measured
+disturbances, parameters, disturbance predictions, references); :class:`PlantwidePredictor`
+turns moves into predictions, costs and G columns. Pure numerics, no clock.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rtctl.control.linear.epsac import Horizons, reference_trajectory
+from rtctl.control.models.mimo_model import MIMOModel
+from rtctl.errors import ModelError
+
+
+@dataclass
+class SampleContext:
+    """What the controller knows at sample t (all arrays owned by the caller)."""
+
+    x: np.ndarray  # model state x(t)
+    d: np.ndarray  # measured disturbances, held over the horizon
+    theta: np.ndarray  # model parameters
+    noise: np.ndarray  # (n_y, N2): predicted disturbance n_i(t+k|t), k = 1..N2
+    R: np.ndarray  # (n_y, n_pred): references r_i(t+k|t), k = N1..N2
+
+
+def references(y_now: np.ndarray, w: np.ndarray, horizons: Horizons, alpha: float) -> np.ndarray:
+    """(n_y, n_pred): r_i(t+k|t) = α r_i(t+k−1|t) + (1 − α) w_i, r_i(t|t) = y_i(t) (eq. 2.5)."""
+    return np.vstack([reference_trajectory(float(y_now[i]), float(w[i]), horizons, alpha) for i in range(len(w))])
+
+
+class PlantwidePredictor:
+    """Predictions, the global cost and G columns of a plant-wide :class:`MIMOModel`."""
+
+    def __init__(self, model: MIMOModel, horizons: Horizons, *, u_min, u_max, fd_step: float = 1e-4,
+                 fd_scale: float = 1.0):
+        if not isinstance(model, MIMOModel):
+            raise ModelError(f"model must be a MIMOModel, got {type(model).__name__}")
+        if not isinstance(horizons, Horizons):
+            raise ModelError(f"horizons must be a Horizons(N1, N2, Nu), got {horizons!r}")
+        nu = model.n_inputs
+        lo = np.broadcast_to(np.asarray(u_min, dtype=float), (nu,)).copy()
+        hi = np.broadcast_to(np.asarray(u_max, dtype=float), (nu,)).copy()
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+            raise ModelError(f"input bounds must be finite with u_min < u_max, got {lo} .. {hi}")
+        for k, v in (("fd_step", fd_step), ("fd_scale", fd_scale)):
+            if not (math.isfinite(v) and v > 0):
+                raise ModelError(f"{k} must be a finite number > 0, got {v}")
+        self.model = model
+        self.hz = horizons
+        self.u_min, self.u_max = lo, hi
+        self.fd_step = float(fd_step)
+        self.fd_scale = float(fd_scale)
+
+    @property
+    def n_inputs(self) -> int:
+        return self.model.n_inputs
+
+    @property
+    def n_outputs(self) -> int:
+        return self.model.n_outputs
+
+    def expand(self, moves: np.ndarray) -> np.ndarray:
+        """(B, n_u, Nu) moves -> (B, N2, n_u) input trajectories, last move held."""
+        hz = self.hz
+        B = moves.shape[0]
+        U = np.empty((B, hz.N2, moves.shape[1]))
+        U[:, : hz.Nu, :] = moves.transpose(0, 2, 1)
+        U[:, hz.Nu :, :] = moves[:, None, :, -1]
+        return U
+
+    def predict(self, ctx: SampleContext, moves: np.ndarray) -> np.ndarray:
+        """Ȳ (B, n_y, n_pred) of a batch of moves (B, n_u, Nu): model + disturbance."""
+        hz = self.hz
+        with np.errstate(all="ignore"):
+            Y = self.model.simulate(ctx.x, self.expand(moves), ctx.d, ctx.theta)  # (B, N2, n_y)
+        Y = Y.transpose(0, 2, 1) + ctx.noise[None, :, :]
+        return Y[:, :, hz.N1 - 1 : hz.N2]
+
+    def cost(self, ctx: SampleContext, Ybar: np.ndarray) -> np.ndarray:
+        """Global tracking cost (6.11) of each member of Ȳ (B, n_y, n_pred); inf if not finite."""
+        E = ctx.R[None, :, :] - Ybar
+        V = np.einsum("bij,bij->b", E, E)
+        return np.where(np.isfinite(V), V, np.inf)
+
+    def fd_steps(self, moves: np.ndarray, inputs) -> np.ndarray:
+        """Finite-difference step per (input, move), into the admissible side of the bounds."""
+        sub = moves[list(inputs)]
+        eps = self.fd_step * np.maximum(self.fd_scale, np.abs(sub))
+        hi = self.u_max[list(inputs)][:, None]
+        return np.where(sub + eps > hi, -eps, eps)
+
+    def base_and_jacobian(self, ctx: SampleContext, moves: np.ndarray, inputs) -> tuple[np.ndarray, float, np.ndarray]:
+        """(Ȳ (n_y, n_pred), V, G) at the base ``moves`` (n_u, Nu).
+
+        G has one column per (input in ``inputs``, move m), in that order, and rows ordered
+        output by output (Ȳ.ravel() order): the G_ij blocks of eq. 6.7 for the listed inputs.
+        One batched simulation of 1 + len(inputs)·Nu trajectories.
+        """
+        Nu = self.hz.Nu
+        inputs = list(inputs)
+        eps = self.fd_steps(moves, inputs)
+        n_col = len(inputs) * Nu
+        batch = np.repeat(moves[None, :, :], 1 + n_col, axis=0)
+        col = 0
+        for a, j in enumerate(inputs):
+            for m in range(Nu):
+                col += 1
+                if m < Nu - 1:
+                    batch[col, j, m] += eps[a, m]  # pulse: δu_j(t+m) only
+                else:
+                    batch[col, j, m:] += eps[a, m]  # step: the last move is held
+        Y = self.predict(ctx, batch)
+        base = Y[0]
+        G = (Y[1:] - base[None]).reshape(n_col, -1).T / eps.reshape(-1)[None, :]
+        V = float(self.cost(ctx, base[None])[0])
+        return base, V, G
+
+    def clip_moves(self, moves: np.ndarray) -> np.ndarray:
+        return np.clip(moves, self.u_min[:, None], self.u_max[:, None])
+
+
+def lm_step(G: np.ndarray, e: np.ndarray, lam: float, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
+    """δ = argmin ‖e − G δ‖² + λ ‖δ‖² subject to lo ≤ δ ≤ hi (eq. 5.8 / 6.10 with bounds).
+
+    One variable: the unconstrained optimum clipped, which is exact (remark 5.2.2). More: the
+    unconstrained optimum if it is inside the box, otherwise the box-constrained QP by DAQP
+    (dual active set). Returns (δ, ok); ok is False only if DAQP fails (then δ = 0).
+    """
+    n = G.shape[1]
+    H = G.T @ G + lam * np.eye(n)
+    f = G.T @ e
+    if n == 1:
+        return np.array([min(max(f[0] / H[0, 0], lo[0]), hi[0])]), True
+    x = np.linalg.solve(H, f)
+    if np.all(x >= lo) and np.all(x <= hi):
+        return x, True
+    import daqp
+
+    xs, _, flag, _ = daqp.solve(2.0 * H, -2.0 * f, np.zeros((0, n)), np.asarray(hi, dtype=float),
+                                np.asarray(lo, dtype=float), np.zeros(n, dtype=np.int32))
+    if flag != 1 or not np.all(np.isfinite(xs)):
+        return np.zeros(n), False
+    return np.clip(np.asarray(xs, dtype=float), lo, hi), True

@@ -1,0 +1,1 @@
+"""Identification: ARX/OE least squares (sysid) and polynomial NARX models."""

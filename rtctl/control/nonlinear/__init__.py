@@ -1,0 +1,1 @@
+"""NEPSAC (ch. 5): nonlinear EPSAC with Levenberg-Marquardt damped iterations."""
