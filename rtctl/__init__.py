@@ -1,3 +1,7 @@
 """rtctl: a hardware-in-the-loop style real-time control runtime (see README.md)."""
 
-__version__ = "0.1.0"
+from rtctl import _moved
+
+__version__ = "0.2.0"
+
+_moved.install()  # old import paths of the 0.2 layout change, for one release

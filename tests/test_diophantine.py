@@ -16,18 +16,13 @@ from rtctl.control.linear.diophantine import (
     PolynomialController,
     closed_loop,
     match_poles,
-    mimo_closed_loop,
-    mimo_diophantine,
-    MIMOPolynomialController,
     model_diophantine,
     noise_diophantine,
-    pm_add,
-    pm_det,
-    pm_mul,
-    pm_shift,
     predictor,
     state_space_closed_loop,
 )
+from rtctl.control.linear.diophantine_mimo import MIMOPolynomialController, mimo_closed_loop, mimo_diophantine
+from rtctl.control.models.polynomial_matrix import pm_add, pm_det, pm_mul, pm_shift
 from rtctl.control.linear.epsac import EPSAC, EPSACConfig, Horizons, Penalty, g_matrix
 from rtctl.control.models.iomodel import IOModel, MIMOIOModel
 from rtctl.control.models.polynomial import DELTA, add, mul, roots_in_z, shift

@@ -8,12 +8,8 @@ import pytest
 from scipy.optimize import linprog
 
 from rtctl.control.linear.epsac import Constraints, EPSACConfig, Horizons
-from rtctl.control.explicit.table import (
-    ExplicitTable,
-    TableFileError,
-    TableHashMismatch,
-    build_table,
-)
+from rtctl.control.explicit.build import build_table, table_from_solution
+from rtctl.control.explicit.table import ExplicitTable, TableFileError, TableHashMismatch
 from rtctl.control.models.iomodel import IOModel
 from rtctl.control.explicit.mpqp import MPQPOptions, RegionBudgetExceeded
 from rtctl.control.qp import OSQPBackend, QPStatus
@@ -234,7 +230,7 @@ def test_tree_agrees_on_a_table_with_hundreds_of_regions():
     )
     sol = solve_mpqp(prob)
     assert sol.n_regions > 100
-    table = ExplicitTable.from_solution(sol, {"note": "random mp-QP"}, n_inputs=nu)
+    table = table_from_solution(sol, {"note": "random mp-QP"}, n_inputs=nu)
     pts = rng.uniform(-1.1, 1.1, size=(5000, p))
     u_v, r_v, _ = table.evaluate_batch(pts, "vector")
     u_t, r_t, _ = table.evaluate_batch(pts, "tree")

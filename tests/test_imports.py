@@ -228,3 +228,27 @@ def test_the_cli_help_imports_no_numerics():
                                                                            "rtctl.apps", "drivers", "plants"))))
 def test_every_module_imports(mod):
     importlib.import_module(mod)
+
+
+def test_an_old_import_path_still_works_with_a_warning():
+    """The alias table of the layout change (rtctl/_moved.py): one release, one table, no shims."""
+    import warnings
+
+    from rtctl._moved import MOVED
+
+    code = ("import warnings; warnings.simplefilter('error', DeprecationWarning)\n"
+            "try:\n    import rtctl.control.epsac\nexcept DeprecationWarning as w:\n    print(w)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True).stdout
+    assert "rtctl.control.epsac moved to rtctl.control.linear.epsac" in out
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        from rtctl.control.epsac import EPSAC as old
+        from rtctl.control.explicit_table import build_table as split_part  # a split module: both parts
+        from rtctl.control.linear.epsac import EPSAC as new
+        from rtctl.control.explicit.build import build_table
+    assert old is new and split_part is build_table
+    known = _modules()
+    for old_name, new_name in MOVED.items():
+        assert old_name not in known, f"{old_name} exists again beside its alias"
+        for part in (new_name,) if isinstance(new_name, str) else new_name:
+            assert part in known, f"alias {old_name} -> {part}: no such module"

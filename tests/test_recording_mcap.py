@@ -392,7 +392,8 @@ class Ramp(Task):
 
 def test_table_certificate_and_certified_set_switches_are_recorded(tmp_path):
     from rtctl.control.linear.epsac import Constraints, EPSACConfig, Horizons
-    from rtctl.control.explicit.table import ExplicitTable, build_table
+    from rtctl.control.explicit.build import build_table
+    from rtctl.control.explicit.table import ExplicitTable
     from rtctl.control.models.iomodel import IOModel
     from rtctl.geometry.polytope import Polytope
 

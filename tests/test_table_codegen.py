@@ -18,6 +18,7 @@ import pytest
 
 from rtctl.certify.pipeline import certify
 from rtctl.certify.spec import load_spec
+from rtctl.control.explicit.build import table_from_solution
 from rtctl.control.explicit.table import ExplicitTable
 from rtctl.control.explicit.mpqp import MPQPProblem, solve_mpqp
 from rtctl.control.explicit.cbuild import CTable, build_shared
@@ -72,7 +73,7 @@ def tree_table():
     prob = MPQPProblem(L @ L.T + 0.5 * np.eye(nu), rng.normal(size=(nu, p)), 0.3 * rng.normal(size=nu),
                        rng.normal(size=(m, nu)), rng.uniform(0.5, 2, m), 0.8 * rng.normal(size=(m, p)),
                        Polytope.box(-np.ones(p), np.ones(p)))
-    table = ExplicitTable.from_solution(solve_mpqp(prob), {"note": "random mp-QP"}, n_inputs=nu)
+    table = table_from_solution(solve_mpqp(prob), {"note": "random mp-QP"}, n_inputs=nu)
     assert table.n_regions > 40
     return table
 

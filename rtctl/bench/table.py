@@ -30,7 +30,8 @@ import numpy as np
 
 from rtctl.geometry.polytope import Polytope
 from rtctl.control.linear.epsac import Constraints, EPSACConfig, Horizons
-from rtctl.control.explicit.table import ExplicitTable, build_table
+from rtctl.control.explicit.build import build_table
+from rtctl.control.explicit.table import ExplicitTable
 from rtctl.control.models.iomodel import IOModel
 from rtctl.control.qp import ActiveSetQP, OSQPBackend
 from rtctl.control.models.realisation import realise, state_bounds

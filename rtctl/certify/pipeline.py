@@ -104,7 +104,7 @@ def parameter_set(spec: ControllerSpec) -> Polytope:
 
 
 def explicit_table(spec: ControllerSpec, progress: Progress):
-    from rtctl.control.explicit.table import build_table
+    from rtctl.control.explicit.build import build_table
     from rtctl.control.explicit.mpqp import MPQPOptions
 
     ex = spec.explicit

@@ -15,7 +15,7 @@ from typing import Mapping
 import numpy as np
 
 from rtctl.control.linear.epsac import EPSAC, Constraints, EPSACConfig, Horizons, InfeasiblePolicy, Penalty, Solver
-from rtctl.control.models.iomodel import IOModel, IOModelConfig
+from rtctl.control.models.iomodel import IOModelConfig
 from rtctl.control.qp import import_daqp
 from rtctl.signals import parse_signal
 from rtctl.tasklib.common import TaskCommon, TaskType

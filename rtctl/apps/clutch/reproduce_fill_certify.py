@@ -23,7 +23,7 @@ Choices (the thesis does not state them):
   ``details.disturbance_model_check`` verifies this numerically (the 1/Δ QP at n = 0, solved
   by OSQP, against the nominal table).
 * Explicit law: the EPSAC QP itself (input bounds, output bounds on y(t+2..t+10)) over the
-  parameter box θ ∈ X, by theorem 2.4.3 (``rtctl.control.explicit.table.build_table``).
+  parameter box θ ∈ X, by theorem 2.4.3 (``rtctl.control.explicit.build.build_table``).
 
 Keys: ``persistent`` (corollary 3.3.2 by algorithm 10), ``recursive`` (algorithm 6 on the
 closed loop (3.21) of the explicit law at w = 12 bar: certified or not), ``explicit_regions``
@@ -48,7 +48,7 @@ from rtctl.certify.feasibility import Reading
 from rtctl.geometry.polytope import Polytope
 from rtctl.certify.recursive import closed_loop_dynamics, invariant_subset
 from rtctl.control.linear.epsac import Constraints, EPSACConfig, Horizons, Penalty
-from rtctl.control.explicit.table import build_table
+from rtctl.control.explicit.build import build_table
 from rtctl.control.models.iomodel import IOModel
 from rtctl.control.models.realisation import realise, state_bounds
 from rtctl.control.linear.ssmpc import condense

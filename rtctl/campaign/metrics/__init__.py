@@ -19,7 +19,7 @@ wet-clutch figures, :mod:`rtctl.apps.clutch.campaign_metrics`).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from rtctl.campaign.metrics.basic import (
     ConstraintMetric,

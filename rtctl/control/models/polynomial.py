@@ -90,3 +90,10 @@ def poly_div_long(num: np.ndarray, den: np.ndarray, k: int) -> tuple[np.ndarray,
         rem[i : i + len(den)] -= E[i] * den
     F = rem[k:]
     return E, trim(F, 1e-300) if F.size else np.zeros(1)
+
+
+def clean_trailing(p: np.ndarray, rel: float = 1e-13) -> np.ndarray:
+    """Drop trailing coefficients below rel * max|p| (round-off of exact cancellations)."""
+    p = np.asarray(p, dtype=float)
+    scale = np.abs(p).max() if p.size else 0.0
+    return trim(p, rel * scale) if scale > 0 else p[:1] * 0.0
