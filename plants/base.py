@@ -11,7 +11,6 @@ from abc import ABC, abstractmethod
 from typing import Mapping
 
 import numpy as np
-import scipy.linalg as sla
 
 from rtctl.errors import ModelError
 
@@ -62,6 +61,8 @@ class LinearPlant(Plant):
         big = np.zeros((n + m, n + m))
         big[:n, :n] = Ac * dt_s
         big[:n, n:] = Bc * dt_s
+        import scipy.linalg as sla  # only for continuous-time linear plants
+
         Phi = sla.expm(big)
         self.Ad, self.Bd = Phi[:n, :n], Phi[:n, n:]
         self.Cc = Cc

@@ -9,11 +9,9 @@ imports; this table goes with the next release.
 from __future__ import annotations
 
 import importlib
-import importlib.abc
-import importlib.util
 import sys
 import types
-import warnings
+from importlib.machinery import ModuleSpec
 
 MOVED: dict[str, str | tuple[str, ...]] = {
     "rtctl.runtime.clock": "rtctl.platform.clock",
@@ -97,7 +95,9 @@ class _SplitModule(types.ModuleType):
         raise AttributeError(f"module {self.__name__!r} (moved to {', '.join(self.__rtctl_parts__)}) has no attribute {attr!r}")
 
 
-class _MovedLoader(importlib.abc.Loader):
+class _MovedLoader:
+    """Loads an old name as the module at its new path (a loader of the import protocol)."""
+
     def __init__(self, new: str | tuple[str, ...]):
         self.new = new
 
@@ -110,7 +110,7 @@ class _MovedLoader(importlib.abc.Loader):
         pass
 
 
-class MovedFinder(importlib.abc.MetaPathFinder):
+class MovedFinder:
     """Maps the old names of :data:`MOVED` to their new modules."""
 
     def find_spec(self, fullname, path=None, target=None):
@@ -118,9 +118,11 @@ class MovedFinder(importlib.abc.MetaPathFinder):
         if new is None:
             return None
         where = new if isinstance(new, str) else " + ".join(new)
+        import warnings
+
         warnings.warn(f"{fullname} moved to {where}; the old name goes with the next release",
                       DeprecationWarning, stacklevel=3)
-        return importlib.util.spec_from_loader(fullname, _MovedLoader(new))
+        return ModuleSpec(fullname, _MovedLoader(new))
 
 
 def install() -> None:

@@ -2,10 +2,11 @@
 
 Generic code never imports an application. Each lookup table below maps a name to an object
 that is imported on first use, python-can's ``BACKENDS`` style: a generic table holds its own
-entries, and an application adds its names through one module, ``rtctl/apps/<app>/registry.py``,
-announced in the ``rtctl.apps`` entry-point group of pyproject.toml (the way python-can finds
-``can.interface`` plug-ins). An application's registry module holds only strings, so loading it
-imports nothing heavy; it may define these tables:
+entries, and an application adds its names through one module, ``rtctl/apps/<app>/registry.py``:
+an application is a subpackage of :mod:`rtctl.apps` that has one. The registry modules are found
+by listing that package's directory (no import of the applications' code, and no scan of the
+installed distributions' metadata, which would cost every CLI start ~100 ms). A registry
+module holds only strings, so loading it imports nothing heavy; it may define these tables:
 
 - ``TASK_TYPES``: ``[[task]] type`` -> ``"module:attr"`` of a :class:`rtctl.tasklib.common.TaskType`
 - ``METRIC_KINDS``: campaign ``[[metric]] kind`` -> ``"module:attr"`` of a ``MetricKind``
@@ -20,17 +21,18 @@ from __future__ import annotations
 
 import functools
 import importlib
+import importlib.util
+import pkgutil
 from collections.abc import Iterator, Mapping
-from importlib import metadata
 from types import ModuleType
 from typing import Any, Protocol
 
-ENTRY_POINT_GROUP = "rtctl.apps"
+APPS_PACKAGE = "rtctl.apps"
 APP_TABLES = ("TASK_TYPES", "METRIC_KINDS", "REPRODUCE_CASES", "BENCHES", "COMMAND_MODULES", "RUN_REVIEWS")
 
 
 class RegistryError(LookupError):
-    """An application registry that cannot be loaded or that repeats a name."""
+    """An application registry that repeats a name."""
 
 
 def load_ref(ref: str) -> Any:
@@ -42,13 +44,13 @@ def load_ref(ref: str) -> Any:
 
 @functools.cache
 def app_registries() -> tuple[tuple[str, ModuleType], ...]:
-    """``(app name, registry module)`` of every installed application, in name order."""
-    seen: dict[str, str] = {}
-    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
-        if seen.setdefault(ep.name, ep.value) != ep.value:
-            raise RegistryError(f"entry point group {ENTRY_POINT_GROUP}: application '{ep.name}' is "
-                                f"registered twice ({seen[ep.name]} and {ep.value})")
-    return tuple((name, importlib.import_module(value)) for name, value in sorted(seen.items()))
+    """``(app name, registry module)`` of every application, in name order."""
+    apps = importlib.import_module(APPS_PACKAGE)  # the package itself: a docstring
+    out = []
+    for info in sorted(pkgutil.iter_modules(apps.__path__), key=lambda i: i.name):
+        if info.ispkg and importlib.util.find_spec(f"{APPS_PACKAGE}.{info.name}.registry") is not None:
+            out.append((info.name, importlib.import_module(f"{APPS_PACKAGE}.{info.name}.registry")))
+    return tuple(out)
 
 
 def app_entries(table: str) -> dict[str, str]:
@@ -104,9 +106,7 @@ class NameTable(Mapping):
 
     def unknown(self, name: str) -> str:
         """The message for a name that is not in the table (lists the known ones)."""
-        hint = "" if app_registries() else (" — no application is registered: install rtctl "
-                                             "(pip install .) so its rtctl.apps entry points exist")
-        return f"unknown {self.what} {name!r} (known: {', '.join(sorted(self))}){hint}"
+        return f"unknown {self.what} {name!r} (known: {', '.join(sorted(self))})"
 
 
 class RunReview(Protocol):

@@ -1,1 +1,3 @@
-"""The applications: each one a package that registers its own task types, metric kinds, reproduction cases and benchmarks (``registry.py``, found through the ``rtctl.apps`` entry point group). Nothing generic imports this package."""
+"""The applications: each one a subpackage with a ``registry.py`` that names its task types,
+metric kinds, reproduction cases, benchmarks, CLI commands and run reviews (:mod:`rtctl.registry`
+lists this directory to find them). Nothing generic imports an application's code."""

@@ -7,34 +7,26 @@
     print(format_table(result.stats))
 """
 
-from rtctl.platform.clock import release_time_s, ticks_for_period
-from rtctl.runtime.recorder import GroupSignals, RunData, load_run
-from rtctl.platform.rt_os import RtOsWarning
-from rtctl.runtime.config import RateGroup, SchedulerConfig
-from rtctl.runtime.results import GroupError, RunResult
-from rtctl.runtime.scheduler import Scheduler
-from rtctl.runtime.selection import SignalSelect
-from rtctl.runtime.signal_plan import SignalPlan, build_signal_plan
-from rtctl.runtime.timing import GroupStats, ReleaseStats, TimingStats, format_table, load_stats
+import importlib
 
-__all__ = [
-    "RateGroup",
-    "SchedulerConfig",
-    "Scheduler",
-    "RunResult",
-    "GroupError",
-    "SignalPlan",
-    "SignalSelect",
-    "build_signal_plan",
-    "ticks_for_period",
-    "release_time_s",
-    "load_run",
-    "RunData",
-    "GroupSignals",
-    "TimingStats",
-    "GroupStats",
-    "ReleaseStats",
-    "format_table",
-    "load_stats",
-    "RtOsWarning",
-]
+# name -> module: imported on first use (PEP 562), so that importing one runtime module (a
+# plant ECU process loads rtctl.runtime.driver) does not load the whole scheduler and recorder.
+_EXPORTS = {
+    "release_time_s": "rtctl.platform.clock", "ticks_for_period": "rtctl.platform.clock",
+    "RtOsWarning": "rtctl.platform.rt_os",
+    "GroupSignals": "rtctl.runtime.recorder", "RunData": "rtctl.runtime.recorder", "load_run": "rtctl.runtime.recorder",
+    "RateGroup": "rtctl.runtime.config", "SchedulerConfig": "rtctl.runtime.config",
+    "GroupError": "rtctl.runtime.results", "RunResult": "rtctl.runtime.results",
+    "Scheduler": "rtctl.runtime.scheduler",
+    "SignalSelect": "rtctl.runtime.selection",
+    "SignalPlan": "rtctl.runtime.signal_plan", "build_signal_plan": "rtctl.runtime.signal_plan",
+    "GroupStats": "rtctl.runtime.timing", "ReleaseStats": "rtctl.runtime.timing", "TimingStats": "rtctl.runtime.timing",
+    "format_table": "rtctl.runtime.timing", "load_stats": "rtctl.runtime.timing",
+}
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'rtctl.runtime' has no attribute {name!r}")
