@@ -65,6 +65,21 @@ def test_one_changed_sample_is_reported(two_runs, tmp_path):
     assert compare_runs.main([str(a), str(c)]) == 1
 
 
+def test_a_measured_latency_signal_is_not_compared_but_every_other_signal_is(two_runs, tmp_path):
+    """A CAN frame's measured one-way latency (wall clock, even in lockstep) differs between any two
+    runs; adding such a column changes nothing, the same column under another name is reported."""
+    a, b = two_runs
+    c = _copy(b, tmp_path / "c")
+    npz = next(iter(sorted(c.glob("signals_*.npz"))))
+    with np.load(npz, allow_pickle=False) as z:
+        arrays = {k: z[k].copy() for k in z.files}
+    n = len(arrays["time[s]"]) if "time[s]" in arrays else len(next(iter(arrays.values())))
+    np.savez(npz, **arrays, **{"clutch.latency_0x101[us]": np.random.default_rng(0).random(n)})
+    assert compare_runs.compare(a, c) == []
+    np.savez(npz, **arrays, **{"clutch.latency_101[us]": np.zeros(n)})
+    assert compare_runs.compare(a, c) == [f"{npz.name}: clutch.latency_101[us] only in B"]
+
+
 def test_nan_payload_and_dtype_changes_are_reported(two_runs, tmp_path):
     a, b = two_runs
     c = _copy(b, tmp_path / "c")

@@ -7,7 +7,9 @@ every ``signals_<group>.npz``; every signal of ``run.mcap`` (both or neither mus
 the timing records that do not measure time (``tick``, ``task_status``, ``task_fault`` and the
 skip/late/safe counts of ``timing_raw.npz``); the selected signals' switches in ``run.json``;
 ``task_counters.json``. Not compared: measured times (start/end/execution ns, wall time), which
-differ between any two runs. Two simulated-clock runs of one scenario agree on everything
+differ between any two runs, and the signals that carry a measured wall-clock time (names matching
+``MEASURED_SIGNAL``: a CAN frame's one-way latency ``<prefix>.latency_0x101[us]``, measured by the
+receiver even in a lockstep run). Two simulated-clock runs of one scenario agree on everything
 compared, so a change that keeps behaviour keeps them identical.
 
 Exit status 0: identical; 1: differences (one line each); 2: not a run directory.
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 from typing import Mapping
@@ -29,6 +32,7 @@ from rtctl.runtime.mcap_reader import load_recording  # noqa: E402
 from rtctl.runtime.mcap_writer import MCAP_FILE  # noqa: E402
 
 TIMING_KEYS = ("tick", "task_status", "task_fault", "skipped", "late", "safe")
+MEASURED_SIGNAL = re.compile(r"(^|[./])latency_0x[0-9a-fA-F]+\[us\]$")  # wall-clock measurements, not compared
 
 
 def _arrays_differ(a: np.ndarray, b: np.ndarray) -> str | None:
@@ -47,6 +51,8 @@ def _arrays_differ(a: np.ndarray, b: np.ndarray) -> str | None:
 
 
 def _compare_maps(where: str, a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray]) -> list[str]:
+    a = {k: v for k, v in a.items() if not MEASURED_SIGNAL.search(k)}
+    b = {k: v for k, v in b.items() if not MEASURED_SIGNAL.search(k)}
     out = [f"{where}: {k} only in A" for k in sorted(set(a) - set(b))]
     out += [f"{where}: {k} only in B" for k in sorted(set(b) - set(a))]
     for k in sorted(set(a) & set(b)):
