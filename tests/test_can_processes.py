@@ -349,11 +349,8 @@ def test_an_ecu_that_cannot_connect_fails_the_run_cleanly(tmp_path, no_leftovers
 
 
 def test_the_lockstep_comparison_tool_reports_zero_difference(tmp_path, no_leftovers):
-    import importlib.util
+    from rtctl.bench import can_lockstep as tool
 
-    spec = importlib.util.spec_from_file_location("compare_can_lockstep", ROOT / "tools" / "compare_can_lockstep.py")
-    tool = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tool)
     f = tmp_path / "s.toml"
     text = default_scenario_path().read_text().replace('driver = "inprocess"', 'driver = "can"')
     f.write_text(text + "\n[can]\ncreate_vcan = false\n")

@@ -1,7 +1,7 @@
 """Scheduler: validation, deterministic data flow (sim), real clock, overrun policies, failures.
 
 Real-clock tests assert counts and recorded values, never latency numbers (shared, noisy
-machines); measurements live in tools/bench_*.py.
+machines); measurements live in rtctl/bench/.
 """
 
 from __future__ import annotations
