@@ -197,7 +197,8 @@ class DNMPCAgent:
         if len(owner) != model.n_params or any(not -1 <= o < M for o in owner):
             raise ModelError(f"param_owner must give an agent index (or -1) for each of the {model.n_params} parameters")
         self.param_owner = owner
-        self.own_params = [p for p, o in enumerate(owner) if o == self.i]
+        self._owned = {a: [p for p, o in enumerate(owner) if o == a] for a in range(M)}
+        self.own_params = self._owned[self.i]
         self.neighbours = [a for a in order if a != self.i]
         self.reset()
 
@@ -294,7 +295,7 @@ class DNMPCAgent:
         return float(msg.n)
 
     def _store_theta(self, j: int, msg: Message, target: np.ndarray) -> None:
-        owned = [p for p, o in enumerate(self.param_owner) if o == j]
+        owned = self._owned[j]  # precomputed: a scan of param_owner here made M agents cost O(M³)
         th = np.asarray(msg.theta, dtype=float).reshape(-1)
         if owned and th.size == len(owned) and np.all(np.isfinite(th)):
             target[owned] = th
@@ -396,19 +397,28 @@ class SequentialDNMPC:
             a.reset()
         self.messages = {a: Message.empty(self.cfg.horizons.Nu, len(self.agents[a].own_params)) for a in self.messages}
 
+    def run_agent(self, a: int, k: int, y_a: float, w, d, *, deliver: bool = True) -> AgentStep:
+        """Agent ``a``'s part of sample k (receive, observe, optimise, commit), messages in memory.
+
+        :meth:`step` calls it for every agent in order; a caller that wants each agent's own
+        cost (the scaling study times every agent separately) calls it itself, in ``order``.
+        """
+        ag = self.agents[a]
+        ag.receive(k, {j: m for j, m in self.messages.items() if j != a})
+        ag.observe(y_a, w, d)
+        res = ag.optimise()
+        msg = ag.commit()
+        if deliver:
+            self.messages[a] = msg
+        return res
+
     def step(self, k: int, y, w, d, *, drop: Sequence[int] = ()) -> CoordinatedStep:
         """One sample. Messages of the agents listed in ``drop`` are not delivered (a test of
         the communication-loss mode without a transport)."""
         y = np.asarray(y, dtype=float)
         steps: list = [None] * len(self.agents)
         for a in self.order:
-            ag = self.agents[a]
-            ag.receive(k, {j: m for j, m in self.messages.items() if j != a})
-            ag.observe(y[a], w, d)
-            steps[a] = ag.optimise()
-            msg = ag.commit()
-            if a not in drop:
-                self.messages[a] = msg
+            steps[a] = self.run_agent(a, k, float(y[a]), w, d, deliver=a not in drop)
         refinements = []
         sweeps = 1
         while sweeps < self.cfg.sweeps:
@@ -427,3 +437,147 @@ class SequentialDNMPC:
             steps[a].U = self.agents[a].moves[a].copy()
         u = np.array([self.agents[a].u_cur[a] for a in range(len(self.agents))])
         return CoordinatedStep(u, steps, sweeps, refinements)
+
+
+# ---------------------------------------------------------------------------------------
+# theorem 6.2.1 checked in a context shared by all agents
+# ---------------------------------------------------------------------------------------
+
+
+@dataclass
+class SharedCostCheck:
+    """The global cost (6.8) of one sample before and after all agents' updates, in one context.
+
+    ``tracking_*`` is Σ_i ‖R_i − Y_i‖² (6.11); ``penalty`` is Σ_i U_iᵀ Λ_i U_i of the sample's
+    increments U_i = (trajectory after) − (trajectory at the sample's start); ``V_before`` =
+    tracking_before (the increments are zero there) and ``V_after`` = tracking_after + penalty.
+    ``tol`` is the integration error the evaluation cannot resolve (``resolution``); the cost
+    counts as increased only beyond it.
+    """
+
+    k: int
+    tracking_before: float
+    tracking_after: float
+    penalty: float
+    tol: float
+    frozen: int  # agent updates of this sample that the freeze refused
+
+    @property
+    def V_before(self) -> float:
+        return self.tracking_before
+
+    @property
+    def V_after(self) -> float:
+        return self.tracking_after + self.penalty
+
+    @property
+    def increased(self) -> bool:
+        """(6.8) rose by more than the evaluation resolves."""
+        return self.V_after > self.V_before + self.tol
+
+    @property
+    def tracking_increased(self) -> bool:
+        """(6.11), the cost the agents' freeze guards, rose by more than the evaluation resolves."""
+        return self.tracking_after > self.tracking_before + self.tol
+
+
+class SharedCostMonitor:
+    """Theorem 6.2.1's claim, V(U_1*, .., U_M*) ≤ V(U_1base, .., U_Mbase), checked per sample in
+    one context shared by all agents, on an independent evaluation of (6.8).
+
+    Each agent checks its own update in its own context: agent i predicts with the disturbance
+    estimates it has, n_j(t) of the agents before it and n_j(t−1) of those after it (algorithm
+    9), so the agents' V_before / V_after are not one cost, and V_after ≤ V_before holds for
+    each by construction (the freeze). This monitor instead takes what every agent
+    communicated for sample t — trajectories U_j, n_j(t), ŷ_j(t), θ_j — and evaluates, with
+    everyone's n(t) and the set-points the agents used, the cost of the trajectories the sample
+    started from (each U_j(t−1) shifted, the last move repeated: U_base of eq. 6.9) and of the
+    trajectories after all updates.
+
+    The evaluation is independent of the agents' predictor: ``evaluator`` is a different
+    implementation of the model (for the hydrostat the generic numpy integrator with finer
+    steps instead of the agents' scalar RK4). Its difference to the agents' model, measured on
+    the same two trajectory sets at every sample, is the resolution: with δ the largest
+    |Y_eval − Y_agents| and n the number of predicted values, √V of the two implementations
+    differ by at most √n·δ (triangle inequality), so a rise is counted only when it exceeds
+    (√V_b + √V_a + √n·δ)·2√n·δ, the largest change integration error alone could produce.
+
+    The monitor holds its own copy of the model, driven by the first moves the agents sent
+    (as every agent's copy is). Pure numerics; real-time safe after construction (four
+    trajectories per sample).
+    """
+
+    def __init__(self, model: MIMOModel, evaluator: MIMOModel, config: DNMPCConfig, *, u_min, u_max, u0,
+                 x0=None, theta0=None):
+        if evaluator.n_inputs != model.n_inputs or evaluator.n_outputs != model.n_outputs:
+            raise ModelError("the evaluator must have the agents' model's inputs and outputs")
+        self.cfg = config
+        self.pred = PlantwidePredictor(model, config.horizons, u_min=u_min, u_max=u_max)
+        self.eval = PlantwidePredictor(evaluator, config.horizons, u_min=u_min, u_max=u_max)
+        M = model.n_inputs
+        self.u0 = np.broadcast_to(np.asarray(u0, dtype=float), (M,)).copy()
+        self.x0 = np.array(model.x0 if x0 is None else x0, dtype=float).reshape(model.n_states)
+        self.theta0 = np.array(model.theta0 if theta0 is None else theta0, dtype=float).reshape(model.n_params)
+        self.reset()
+
+    def reset(self) -> None:
+        M, Nu = self.pred.n_inputs, self.cfg.horizons.Nu
+        self.k = -1
+        self.x = self.x0.copy()
+        self.u_prev = self.u0.copy()
+        self.d_prev = None
+        self.th_prev = self.theta0.copy()
+        self.traj = np.repeat(self.u0[:, None], Nu, axis=1)
+        self.checks: list[SharedCostCheck] = []
+
+    def check(self, k: int, messages: Mapping[int, Message], w_used, d, theta=None, frozen: int = 0) -> SharedCostCheck:
+        """Sample k: ``messages[j]`` is agent j's message of this sample (seq = k + 1)."""
+        M = self.pred.n_inputs
+        hz = self.cfg.horizons
+        if k <= self.k:
+            raise ModelError(f"shared-cost monitor: sample index must increase (got {k} after {self.k})")
+        d = np.asarray(d, dtype=float)
+        n_adv = k - self.k if self.k >= 0 else k
+        for _ in range(n_adv):
+            with np.errstate(all="ignore"):
+                xn = self.pred.model.advance(self.x, self.u_prev, self.d_prev if self.d_prev is not None else d,
+                                             self.th_prev)
+            if np.all(np.isfinite(xn)):
+                self.x = xn
+        self.k = int(k)
+        th = self.theta0.copy() if theta is None else np.asarray(theta, dtype=float).reshape(-1)
+        yhat = self.pred.model.output(self.x)
+        before = np.array([np.concatenate([self.traj[j, 1:], self.traj[j, -1:]]) for j in range(M)])
+        before = self.pred.clip_moves(before)
+        after = np.array([np.asarray(messages[j].U, dtype=float) for j in range(M)])
+        n = np.array([messages[j].yhat + messages[j].n - yhat[j] if math.isfinite(messages[j].yhat) else messages[j].n
+                      for j in range(M)])
+        if not self.cfg.integrating_disturbance:
+            n_pred = np.zeros(M)
+        else:
+            n_pred = n
+        ctx = SampleContext(self.x.copy(), d.copy(), th, np.repeat(n_pred[:, None], hz.N2, axis=1),
+                            references(yhat + n, np.asarray(w_used, dtype=float), hz, self.cfg.ref_alpha))
+        batch = np.stack([before, after])
+        Ye = self.eval.predict(ctx, batch)
+        Ya = self.pred.predict(ctx, batch)
+        Ve = self.eval.cost(ctx, Ye)
+        delta = float(np.max(np.abs(Ye - Ya))) if np.all(np.isfinite(Ye)) and np.all(np.isfinite(Ya)) else math.inf
+        nvals = Ye[0].size
+        sb, sa = math.sqrt(float(Ve[0])), math.sqrt(float(Ve[1]))
+        res = math.sqrt(nvals) * delta
+        tol = (sb + sa + res) * 2.0 * res
+        pen = float(self.cfg.lam * np.sum((after - before) ** 2))
+        chk = SharedCostCheck(int(k), float(Ve[0]), float(Ve[1]), pen, tol, int(frozen))
+        self.checks.append(chk)
+        self.traj = after
+        self.u_prev = after[:, 0].copy()
+        self.d_prev = d.copy()
+        self.th_prev = th.copy()
+        return chk
+
+    def summary(self) -> dict:
+        c = self.checks
+        return {"samples": len(c), "increases": sum(x.increased for x in c),
+                "tracking_increases": sum(x.tracking_increased for x in c), "freezes": sum(x.frozen for x in c),
+                "largest_rise": max((x.V_after - x.V_before for x in c), default=0.0)}

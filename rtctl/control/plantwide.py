@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rtctl.control.epsac import Horizons, reference_trajectory
+from rtctl.control.epsac import Horizons
 from rtctl.control.mimo_model import MIMOModel
 from rtctl.errors import ModelError
 
@@ -45,8 +45,22 @@ class SampleContext:
 
 
 def references(y_now: np.ndarray, w: np.ndarray, horizons: Horizons, alpha: float) -> np.ndarray:
-    """(n_y, n_pred): r_i(t+k|t) = α r_i(t+k−1|t) + (1 − α) w_i, r_i(t|t) = y_i(t) (eq. 2.5)."""
-    return np.vstack([reference_trajectory(float(y_now[i]), float(w[i]), horizons, alpha) for i in range(len(w))])
+    """(n_y, n_pred): r_i(t+k|t) = α r_i(t+k−1|t) + (1 − α) w_i, r_i(t|t) = y_i(t) (eq. 2.5).
+
+    The recursion of :func:`rtctl.control.epsac.reference_trajectory` run on all outputs at
+    once (same operations in the same order, so bit-identical to it): O(n_y) numpy work per
+    call instead of n_y Python calls, which made M agents' contexts cost O(M²).
+    """
+    y = np.asarray(y_now, dtype=float).reshape(-1)
+    w = np.asarray(w, dtype=float).reshape(-1)
+    if y.shape != w.shape:
+        raise ModelError(f"references: {y.size} outputs but {w.size} set-points")
+    r = np.empty((w.size, horizons.N2))
+    prev = y
+    for k in range(horizons.N2):
+        prev = alpha * prev + (1.0 - alpha) * w
+        r[:, k] = prev
+    return r[:, horizons.N1 - 1 : horizons.N2]
 
 
 class PlantwidePredictor:

@@ -12,33 +12,59 @@ settings, same noise seed), so all controllers see the same set-points, loads an
 * ``hydrol`` — DNMPC with the distributed RLS, both models started at B_m = 1.9 N·m·s/rad;
 * ``hydrox`` — DNMPC whose messages travel through two ``link`` tasks that drop everything
   for 2 s (``COMM_LOSS_S``), across the set-point change at 50 s;
-* ``hydros`` — DNMPC with ``SWEEPS`` = 3 exchanges per sample (``hydro_dnmpc``, lemma 6.2.1),
-  in details only.
+* ``hydros`` — DNMPC with ``SWEEPS`` = 3 exchanges per sample (``hydro_dnmpc``, lemma 6.2.1);
+* ``hydroc1`` / ``hydroc3`` — CNMPC with 1 / 3 Levenberg–Marquardt iterations per sample: the
+  like-for-like comparators of one sweep (algorithm 9 takes one NEPSAC step per agent,
+  section 6.3.4) and of ``SWEEPS`` sweeps;
+* ``hydrom`` — DNMPC with the distributed RLS in its coupled form (``rls_regressor =
+  "model"``: the plant-wide model's one-sample prediction, the neighbour's damping inside,
+  φ_{i−} ≠ 0), beside ``hydrol``'s decoupled torque regression (φ_{i−} = 0).
+
+Beside the two agents of ``hydro`` runs ``dnmpc_check`` (``hydro_dnmpc_monitor``): theorem
+6.2.1 checked in one context shared by both agents, on an independent integrator
+(:class:`rtctl.control.dnmpc.SharedCostMonitor`).
 
 Profile (section 6.3.4: set-point changes, then load steps within ±10 N·m "after 50 s"):
 set-points (ω1, ω2) = (105, 105) → (130, 130) at 10 s → (130, 110) at 30 s → (100, 120) at
 50 s → (110, 110) at 100 s [rpm]; load 1: 20 → 30 N·m at 70 s; load 2: 20 → 10 N·m at 85 s.
 
 Result keys (the issue's names) and how they are measured (true speeds ``w*_true``; the
-sensors add 0.1 rpm noise):
+sensors add 0.1 rpm noise). Settling and rise are :mod:`rtctl.reproduce.hydrostat_metrics`,
+the code the campaign kind ``hydrostat_events`` uses:
 
 * ``dnmpc_settling_s`` / ``pid_settling_s``: per event (set-point change or load step), the time
   after which both speeds stay within ±2 % of their set-points until the next event — held
   for at least ``HOLD_S`` before it, else the event counts as not settled; the worst event.
   ``null`` if some event never settles (the PID's "settling → ∞").
+* ``dnmpc_settling_s_5pct``: the same in a ±5 % band (one sweep, the thesis's tuning);
+  ``dnmpc_sweeps3_settling_s``: ±2 %, ``SWEEPS`` = 3; ``cnmpc_one_iteration_settling_s``: ±2 %,
+  CNMPC with one LM iteration (its 5 % figure and every event are in details).
 * ``dnmpc_rise_s``: 10–90 % rise time of every speed whose set-point changed; the worst.
 * ``pid_steady_state_error``: |mean(ω − r)| over the last 5 s before each event after the first
   load step, largest over both motors and events [rpm].
 * ``dnmpc_vs_cnmpc_rms_speed_diff``: RMS over time and both motors of ω_DNMPC − ω_CNMPC,
-  divided by the set-point range (max − min of all set-points, 30 rpm).
+  divided by the set-point range (max − min of all set-points, 30 rpm); the like-for-like
+  pairs (1 sweep vs 1 iteration, 3 sweeps vs 3 iterations) are in details ``rms_speed_diff``.
 * ``dnmpc_step_ms_mean/max``: per release, the execution times of the two agent tasks summed
   (they run one after the other); ``cnmpc_step_ms_*``: the CNMPC task's. Same run, the runtime's
-  own per-release records. The machine is shared and noisy: maxima carry its hiccups.
-* ``global_cost_increases``: samples at which an agent's update raised the global cost
-  (V_after > V_before (1 + 1e-9)), in the DNMPC loop (the other DNMPC loops in details).
+  own per-release records (wall clock). The machine is shared and noisy: maxima carry its hiccups.
+* ``m2_cnmpc_over_dnmpc_mean`` / ``_max``: CNMPC over DNMPC per-sample CPU time (thread CPU,
+  :func:`rtctl.reproduce.hydrostat_scaling.measure_drivetrain`: both controllers on their own
+  drivetrain, alternating sample by sample in one run), ratio of the means / of the maxima.
+* ``freeze_count``: agent updates of the ``hydro`` loop that the freeze refused (the penalty
+  made infinite because the agent's own evaluation of the global cost would rise).
+* ``shared_cost_increases``: samples of the ``hydro`` loop at which the shared-context global
+  cost (6.8) — tracking (6.11) plus the penalty of the sample's increments — was higher after
+  both agents' updates than before them, beyond the resolution of the independent evaluation.
+  ``global_cost_increases`` counts the same for the tracking part (6.11) alone, the cost the
+  freeze guards (before this issue it compared each agent's V_after with its own V_before,
+  which the freeze makes true by construction).
 * ``drls_damping_final``: the two learned dampings at the end; ``drls_seconds_to_5pct``: the
   time after which both stay within 5 % of the plant's true damping.
-* ``scaling``: :mod:`rtctl.reproduce.hydrostat_scaling` for M = 2, 4, 8, 16, 32.
+* ``scaling``: :mod:`rtctl.reproduce.hydrostat_scaling` for M = 2, 4, 8, 16, 32, CPU time:
+  ``dnmpc_ms`` = ``dnmpc_work_ms`` (Σ_i t_i), ``dnmpc_slowest_agent_ms`` (max_i t_i),
+  ``dnmpc_latency_ms`` (sequential schedule as run, in one process), ``dnmpc_latency_can_ms``
+  (with a CAN frame per hop), ``cnmpc_ms``, simulated trajectory samples × states.
 
 Everything else (per-event tables, oscillation amplitudes, the communication-loss figures, the
 PID gains, timing percentiles, linear fits of the scaling) is in ``details.json``. Plots:
@@ -58,6 +84,7 @@ from plants.hydrostat import Hydrostat, HydrostatParams
 from rtctl.control.pid import PIDGains, RelayConfig, relay_experiment, relay_pid_gains
 from rtctl.control.pid import DiscretePID, PIDConfig
 from rtctl.control.sum_ratio_pid import SumRatioPID, SumRatioPIDConfig
+from rtctl.reproduce.hydrostat_metrics import event_metrics, shared_cost_increases, time_to_band
 from rtctl.reproduce.hydrostat_openloop import write_details
 
 T_END_S = 120.0
@@ -73,7 +100,10 @@ COMM_LOSS_S = (50.0, 52.0)
 DRLS_INIT = 1.9
 NOISE_SEED = 1
 SWEEPS = 3
-LOOPS = ("hydro", "hydroc", "hydrop", "hydrol", "hydrox", "hydros")
+BANDS = (0.02, 0.05)
+SCALING_KEYS = ("M", "dnmpc_ms", "cnmpc_ms", "dnmpc_work_ms", "dnmpc_slowest_agent_ms", "dnmpc_latency_ms",
+                "dnmpc_latency_can_ms", "dnmpc_traj_states", "cnmpc_traj_states")
+LOOPS = ("hydro", "hydroc", "hydroc1", "hydroc3", "hydrop", "hydrol", "hydrom", "hydrox", "hydros")
 
 
 # ---------------------------------------------------------------------------------------
@@ -144,7 +174,12 @@ def scenario_dict(gains: dict) -> dict:
     tasks += [
         _agent("dnmpc1", "hydro", 1, "dnmpc2"),
         _agent("dnmpc2", "hydro", 2, "dnmpc1"),
+        {"name": "dnmpc_check", "type": "hydro_dnmpc_monitor", "period_ms": 100.0, "plant": "hydro",
+         "agents": ["dnmpc1", "dnmpc2"]},
         {"name": "cnmpc", "type": "hydro_cnmpc", "period_ms": 100.0, "plant": "hydroc", "setpoints": sp},
+        {"name": "cnmpc1", "type": "hydro_cnmpc", "period_ms": 100.0, "plant": "hydroc1", "setpoints": sp, "max_iter": 1},
+        {"name": "cnmpc3", "type": "hydro_cnmpc", "period_ms": 100.0, "plant": "hydroc3", "setpoints": sp,
+         "max_iter": SWEEPS},
         {"name": "pid", "type": "hydro_pid", "period_ms": 100.0, "plant": "hydrop", "setpoints": sp,
          "sum_gains": {"Kp": gains["sum"].Kp, "Ti_s": gains["sum"].Ti_s, "Td_s": gains["sum"].Td_s},
          "ratio_gains": {"Kp": gains["ratio"].Kp, "Ti_s": gains["ratio"].Ti_s, "Td_s": gains["ratio"].Td_s}},
@@ -152,6 +187,8 @@ def scenario_dict(gains: dict) -> dict:
          "sweeps": SWEEPS},
         _agent("learn1", "hydrol", 1, "learn2", learn_damping=True, damping_init=DRLS_INIT),
         _agent("learn2", "hydrol", 2, "learn1", learn_damping=True, damping_init=DRLS_INIT),
+        _agent("learnm1", "hydrom", 1, "learnm2", learn_damping=True, damping_init=DRLS_INIT, rls_regressor="model"),
+        _agent("learnm2", "hydrom", 2, "learnm1", learn_damping=True, damping_init=DRLS_INIT, rls_regressor="model"),
     ]
     msg = lambda a: [f"{a}.U0[%]", f"{a}.n[rpm]", f"{a}.yhat[rpm]", f"{a}.theta[Nm*s/rad]", f"{a}.seq[1]"]  # noqa: E731
     ren = lambda link, a: [s.replace(f"{a}.", f"{link}.", 1) for s in msg(a)]  # noqa: E731
@@ -172,56 +209,42 @@ def scenario_dict(gains: dict) -> dict:
 # ---------------------------------------------------------------------------------------
 
 
-def settling_time(t, y, r, t0: float, t1: float, band: float = BAND, hold_s: float = HOLD_S) -> float:
-    """Seconds after t0 from which |y_i − r_i| ≤ band·|r_i| for all i until t1 (inf if not
-    settled at least ``hold_s`` before t1)."""
-    sel = (t >= t0 - 1e-9) & (t < t1 - 1e-9)
-    ts, out = t[sel], np.any(np.abs(y[sel] - r[sel]) > band * np.abs(r[sel]), axis=1)
-    if not out.any():
-        return 0.0
-    last = int(np.flatnonzero(out)[-1])
-    if last + 1 >= ts.size or ts[last + 1] > t1 - hold_s:
-        return math.inf
-    return float(ts[last + 1] - t0)
-
-
-def rise_time(t, y, r, t0: float, t1: float, i: int) -> float | None:
-    """10–90 % rise time of output i after a set-point change at t0 (None if it did not change)."""
-    k0 = int(np.searchsorted(t, t0 - 1e-9))
-    r0, r1 = r[k0 - 1, i], r[k0, i]
-    if abs(r1 - r0) < 1.0:
-        return None
-    sel = (t >= t0 - 1e-9) & (t < t1 - 1e-9)
-    f = (y[sel, i] - r0) / (r1 - r0)
-    ts = t[sel]
-    a = np.flatnonzero(f >= 0.1)
-    b = np.flatnonzero(f >= 0.9)
-    if a.size == 0 or b.size == 0:
-        return math.inf
-    return float(ts[b[0]] - ts[a[0]])
-
-
-def window_stats(t, y, r, t0: float, t1: float, last_s: float = 5.0) -> dict:
-    sel = (t >= t1 - last_s - 1e-9) & (t < t1 - 1e-9)
-    e = y[sel] - r[sel]
-    return {"mean_error_rpm": np.mean(e, axis=0).tolist(), "peak_to_peak_error_rpm": np.ptp(e, axis=0).tolist()}
-
-
 def loop_metrics(t, y, r) -> dict:
-    ends = (*EVENTS_S[1:], T_END_S)
-    events = []
-    for t0, t1 in zip(EVENTS_S, ends):
-        ev = {"t_s": t0, "settling_s": settling_time(t, y, r, t0, t1),
-              "rise_s": [rise_time(t, y, r, t0, t1, i) for i in range(2)], **window_stats(t, y, r, t0, t1)}
-        events.append(ev)
-    settle = [e["settling_s"] for e in events]
-    rises = [x for e in events for x in e["rise_s"] if x is not None]
-    after_load = [e for e in events if e["t_s"] >= EVENTS_S[3]]
-    sse = max(abs(v) for e in after_load for v in e["mean_error_rpm"])
-    osc = max(v for e in events for v in e["peak_to_peak_error_rpm"])
-    return {"events": events, "settling_worst_s": max(settle), "rise_worst_s": max(rises) if rises else None,
-            "steady_state_error_rpm": sse, "oscillation_peak_to_peak_worst_rpm": osc,
-            "events_not_settled": [e["t_s"] for e in events if math.isinf(e["settling_s"])]}
+    """Per-event settling (both bands), rise and error figures of one loop, and the worst."""
+    m = event_metrics(t, y, r, EVENTS_S, T_END_S, BANDS, HOLD_S)
+    after_load = [e for e in m["events"] if e["t_s"] >= EVENTS_S[3]]
+    m["steady_state_error_rpm"] = max(abs(v) for e in after_load for v in e["mean_error_rpm"])
+    m["oscillation_peak_to_peak_worst_rpm"] = max(v for e in m["events"] for v in e["peak_to_peak_error_rpm"])
+    return m
+
+
+def neighbour_regressor_share(params: HydrostatParams) -> dict:
+    """|φ_{i−}| / |φ_i| of the coupled (model) regression at the profile's set-points.
+
+    φ = ∂ŷ_i(t+1)/∂(B_1, B_2), the one-sample prediction of the controllers' model from its
+    equilibrium at each set-point pair (loads 20 N·m, charge pressure). The torque regression
+    (the default) has φ_{i−} = 0 exactly: with the line pressures measured, motor i's torque
+    balance (6.26) contains no parameter of motor j.
+    """
+    from plants.hydrostat import BAR_TO_PA, HydrostatModel, setpoint_strokes
+    from rtctl.control.drls import one_step_regressor
+
+    model = HydrostatModel(params)
+    th = model.theta0
+    d = np.array([20.0, 20.0, params.charge_pressure_bar * BAR_TO_PA])
+    rows = []
+    for w1, w2 in sorted(set(zip(SP1, SP2))):
+        chk = setpoint_strokes(params, w1, w2, 20.0, 20.0, d[2], (float(th[0]), float(th[1])))
+        if not chk.feasible:
+            continue
+        u = np.array([chk.stroke1_pct, chk.stroke2_pct])
+        x = model.equilibrium(u, d, th)
+        share = []
+        for i in range(2):
+            _, phi = one_step_regressor(model, x, u, d, th, i, [0, 1])
+            share.append(float(abs(phi[1 - i]) / abs(phi[i])))
+        rows.append({"setpoints_rpm": [w1, w2], "phi_neighbour_over_own": share})
+    return {"rows": rows, "max": max(v for r_ in rows for v in r_["phi_neighbour_over_own"])}
 
 
 def _signals(run, loop: str, names=("w1_true[rpm]", "w2_true[rpm]")) -> np.ndarray:
@@ -237,24 +260,6 @@ def _task_exec_ms(run, group: str, names: list[str]) -> np.ndarray:
     idx = [raw.tasks.index(n) for n in names]
     ex = (raw.task_end_ns - raw.task_start_ns)[:, idx].astype(float) / 1e6
     return ex.sum(axis=1)
-
-
-def cost_increases(run, agents: list[str], rtol: float = 1e-9) -> int:
-    inc = np.zeros(len(run.signal(f"{agents[0]}.V_before[rpm^2]")[1]), dtype=bool)
-    for a in agents:
-        vb = run.signal(f"{a}.V_before[rpm^2]")[1]
-        va = run.signal(f"{a}.V_after[rpm^2]")[1]
-        inc |= va > vb + rtol * np.abs(vb)
-    return int(inc.sum())
-
-
-def time_to_band(t, est: np.ndarray, true: np.ndarray, band: float = 0.05) -> float | None:
-    """First time after which every estimate stays within ±band of the true value."""
-    out = np.any(np.abs(est - true[:, None]) > band * np.abs(true[:, None]), axis=1)
-    if not out.any():
-        return 0.0
-    last = int(np.flatnonzero(out)[-1])
-    return None if last + 1 >= t.size else float(t[last + 1])
 
 
 # ---------------------------------------------------------------------------------------
@@ -278,11 +283,20 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
     r = np.column_stack([r1, data.signal("sp.w2_ref[rpm]")[1]])
     w = {loop: _signals(data, loop) for loop in LOOPS}
     s = {loop: _signals(data, loop, ("stroke1[%]", "stroke2[%]")) for loop in LOOPS}
-    m = {loop: loop_metrics(t, w[loop], r) for loop in ("hydro", "hydroc", "hydrop", "hydrol", "hydros")}
+    m = {loop: loop_metrics(t, w[loop], r) for loop in LOOPS if loop != "hydrox"}
 
     sp_range = float(r.max() - r.min())
-    rms = float(np.sqrt(np.mean((w["hydro"] - w["hydroc"]) ** 2)) / sp_range)
-    rms_sweeps = float(np.sqrt(np.mean((w["hydros"] - w["hydroc"]) ** 2)) / sp_range)
+
+    def rms_of(a_: str, b_: str) -> float:
+        return float(np.sqrt(np.mean((w[a_] - w[b_]) ** 2)) / sp_range)
+
+    rms = rms_of("hydro", "hydroc")
+    rms_sweeps = rms_of("hydros", "hydroc")
+    rms_pairs = {"dnmpc_1sweep_vs_cnmpc_1iter": rms_of("hydro", "hydroc1"),
+                 f"dnmpc_{SWEEPS}sweeps_vs_cnmpc_{SWEEPS}iter": rms_of("hydros", "hydroc3"),
+                 "dnmpc_1sweep_vs_cnmpc_10iter": rms, f"dnmpc_{SWEEPS}sweeps_vs_cnmpc_10iter": rms_sweeps,
+                 "cnmpc_1iter_vs_cnmpc_10iter": rms_of("hydroc1", "hydroc"),
+                 "note": "RMS over time and both motors of the speed difference / set-point range"}
     group = next(iter(data.raw))
     t_dn = _task_exec_ms(data, group, ["dnmpc1", "dnmpc2"])
     t_cn = _task_exec_ms(data, group, ["cnmpc"])
@@ -290,11 +304,37 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
     t_lrn = _task_exec_ms(data, group, ["learn1", "learn2"])
     t_sw = _task_exec_ms(data, group, ["dnmpc_it"])
 
+    # theorem 6.2.1 in the shared context (dnmpc_check) and the freeze
+    chk = {k_: data.signal(f"dnmpc_check.{k_}")[1] for k_ in ("V_before[rpm^2]", "V_after[rpm^2]",
+                                                              "tracking_after[rpm^2]", "penalty[rpm^2]", "tol[rpm^2]",
+                                                              "fresh[1]")}
+    shared_inc = shared_cost_increases(chk["V_before[rpm^2]"], chk["V_after[rpm^2]"], chk["tol[rpm^2]"])
+    tracking_inc = shared_cost_increases(chk["V_before[rpm^2]"], chk["tracking_after[rpm^2]"], chk["tol[rpm^2]"])
+    rise = chk["V_after[rpm^2]"] - chk["V_before[rpm^2]"]
+    inc_at = t[~(chk["V_after[rpm^2]"] <= chk["V_before[rpm^2]"] + chk["tol[rpm^2]"])]
+    freezes = {a_: int(np.sum(data.signal(f"{a_}.frozen[1]")[1]))
+               for a_ in ("dnmpc1", "dnmpc2", "learn1", "learn2", "learnm1", "learnm2", "lossy1", "lossy2")}
+    freeze_count = freezes["dnmpc1"] + freezes["dnmpc2"]
+    shared = {"increases_6_8": shared_inc, "increases_6_11_tracking": tracking_inc, "samples": int(rise.size),
+              "samples_with_fresh_messages": int(np.sum(chk["fresh[1]"])),
+              "increase_times_s": [float(v) for v in inc_at], "largest_rise_rpm2": float(np.max(rise)),
+              "largest_relative_rise": float(np.max(rise / np.maximum(chk["V_before[rpm^2]"], 1e-12))),
+              "median_tol_rpm2": float(np.median(chk["tol[rpm^2]"])),
+              "median_V_before_rpm2": float(np.median(chk["V_before[rpm^2]"])),
+              "freezes": freezes,
+              "note": ("dnmpc_check evaluates (6.8) with both agents' n(t) and an independent integrator; agent 1 "
+                       "optimised with n2(t-1) (algorithm 9), so its update can raise the shared cost although "
+                       "its own check (the freeze) passed")}
+
     true_B = data.signal("hydrol.damping_true[Nm*s/rad]")[1]
     theta = np.column_stack([data.signal("learn1.theta[Nm*s/rad]")[1], data.signal("learn2.theta[Nm*s/rad]")[1]])
     t_5 = time_to_band(t, theta, true_B)
     inside = np.all(np.abs(theta - true_B[:, None]) <= 0.05 * true_B[:, None], axis=1)
     t_5_first = float(t[np.argmax(inside)]) if inside.any() else None
+    theta_m = np.column_stack([data.signal("learnm1.theta[Nm*s/rad]")[1], data.signal("learnm2.theta[Nm*s/rad]")[1]])
+    drls_coupled = {"final": theta_m[-1].tolist(), "seconds_to_5pct": time_to_band(t, theta_m, true_B),
+                    "max_abs_error_last_20s": float(np.max(np.abs(theta_m[t >= T_END_S - 20] - true_B[-1]))),
+                    "settling_worst_s": m["hydrom"]["settling_worst_s"]}
 
     # communication loss: lossy loop against the loss-free DNMPC loop
     lost = data.signal("lossy1.comm_lost[1]")[1] + data.signal("lossy2.comm_lost[1]")[1]
@@ -315,14 +355,7 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
     cmds = {loop: np.column_stack([data.signal(f"{loop}.stroke1[%]")[1], data.signal(f"{loop}.stroke2[%]")[1]])
             for loop in LOOPS}
     violations = {loop: int(np.sum((cmds[loop] < 12.0 - 1e-9) | (cmds[loop] > 100.0 + 1e-9))) for loop in LOOPS}
-    # agent 2's V before its update vs agent 1's V after: equal up to the newer n2(t) agent 2
-    # has (agent 1 predicts with n2(t−1), algorithm 9), and the copies' drift after a loss
-    cons = {}
-    for a in ("dnmpc", "learn", "lossy"):
-        diff = np.abs(data.signal(f"{a}2.V_before[rpm^2]")[1] - data.signal(f"{a}1.V_after[rpm^2]")[1])
-        cons[a] = {"max_rpm2": float(diff.max()), "median_rpm2": float(np.median(diff)),
-                   "median_V_rpm2": float(np.median(data.signal(f"{a}1.V_after[rpm^2]")[1]))}
-
+    drls_neighbour = neighbour_regressor_share(params)
     progress(f"scaling: chains of M = {', '.join(map(str, DEFAULT_M))} subsystems")
     rows = scaling(DEFAULT_M, 20, progress)
     progress("drivetrain: DNMPC vs CNMPC per-sample compute, wall and CPU time, side by side")
@@ -343,21 +376,23 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
                       "note": "simulated clock, perf_counter_ns per task release, on a shared machine (noisy)"},
         "cnmpc_iterations": {"mean": float(np.mean(data.signal("cnmpc.iterations[1]")[1])),
                              "max": float(np.max(data.signal("cnmpc.iterations[1]")[1]))},
-        "global_cost_increases": {"dnmpc": cost_increases(data, ["dnmpc1", "dnmpc2"]),
-                                  "dnmpc_drls": cost_increases(data, ["learn1", "learn2"]),
-                                  "dnmpc_comm_loss": cost_increases(data, ["lossy1", "lossy2"]),
-                                  "freezes": {a: float(np.sum(data.signal(f"{a}.frozen[1]")[1]))
-                                              for a in ("dnmpc1", "dnmpc2", "learn1", "learn2", "lossy1", "lossy2")},
-                                  "agent2_before_vs_agent1_after": cons},
+        "shared_cost": shared, "rms_speed_diff": rms_pairs,
+        "cnmpc_iterations_by_loop": {lp: {"mean": float(np.mean(data.signal(f"{n}.iterations[1]")[1])),
+                                          "max": float(np.max(data.signal(f"{n}.iterations[1]")[1]))}
+                                     for lp, n in (("hydroc", "cnmpc"), ("hydroc1", "cnmpc1"), ("hydroc3", "cnmpc3"))},
         "dnmpc_sweeps": {"sweeps": SWEEPS, "rms_speed_diff_vs_cnmpc": rms_sweeps,
                          "sweeps_used_mean": float(np.mean(data.signal("dnmpc_it.sweeps[1]")[1]))},
         "drls": {"true_damping": float(true_B[-1]), "final": theta[-1].tolist(), "seconds_to_5pct": t_5,
                  "seconds_to_first_enter_5pct": t_5_first,
-                 "max_abs_error_last_20s": float(np.max(np.abs(theta[t >= T_END_S - 20] - true_B[-1])))},
+                 "max_abs_error_last_20s": float(np.max(np.abs(theta[t >= T_END_S - 20] - true_B[-1]))),
+                 "regressor": "torque (eq. 6.26 with the measured pressures): phi_i- = 0", "coupled_model_regressor": drls_coupled,
+                 "neighbour_regressor": drls_neighbour},
         "comm_loss": comm, "stroke_range_pct": strokes, "stroke_command_violations": violations,
         "timing_side_by_side_ms": side,
         "scaling": rows, "scaling_fit": {"dnmpc": fit_dn, "cnmpc": fit_cn,
-                                         "dnmpc_cpu": linear_fit(rows, "dnmpc_cpu_ms"), "cnmpc_cpu": linear_fit(rows, "cnmpc_cpu_ms")},
+                                         "dnmpc_slowest_agent": linear_fit(rows, "dnmpc_slowest_agent_ms")},
+        "timing_note": ("scaling and timing_side_by_side_ms are thread CPU time; timing_ms is the runtime's wall-clock "
+                        "record per release"),
     }
     write_details(out_dir, details)
 
@@ -365,6 +400,10 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
     plot_tracking(out_dir / "fig6_5_dnmpc_vs_cnmpc.png",
                   f"Fig. 6.5: DNMPC (solid) vs CNMPC (dashed), relative RMS speed difference {rms:.3f}",
                   [("DNMPC", loop("hydro"), "-"), ("CNMPC", loop("hydroc"), "--")])
+    plot_tracking(out_dir / "fig6_5_like_for_like.png",
+                  f"DNMPC one sweep (solid) vs CNMPC one LM iteration (dashed): RMS "
+                  f"{rms_pairs['dnmpc_1sweep_vs_cnmpc_1iter']:.3f}",
+                  [("DNMPC 1 sweep", loop("hydro"), "-"), ("CNMPC 1 iteration", loop("hydroc1"), "--")])
     plot_pair(out_dir / "fig6_6_dnmpc_pid.png", ("Fig. 6.6(a): DNMPC", "Fig. 6.6(b): PID (sum/ratio, relay-tuned)"),
               (loop("hydro"), loop("hydrop")))
     plot_drls(out_dir / "fig6_7_drls.png", t, theta, float(true_B[-1]), 0.05, loop("hydrol"))
@@ -374,17 +413,24 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
     plot_scaling(out_dir / "scaling.png", rows)
 
     return {
-        "dnmpc_settling_s": _finite_or_none(m["hydro"]["settling_worst_s"]),
+        "dnmpc_settling_s": _finite_or_none(m["hydro"]["settling_worst_s"]["0.02"]),
+        "dnmpc_settling_s_5pct": _finite_or_none(m["hydro"]["settling_worst_s"]["0.05"]),
+        "dnmpc_sweeps3_settling_s": _finite_or_none(m["hydros"]["settling_worst_s"]["0.02"]),
+        "cnmpc_one_iteration_settling_s": _finite_or_none(m["hydroc1"]["settling_worst_s"]["0.02"]),
         "dnmpc_rise_s": _finite_or_none(m["hydro"]["rise_worst_s"]),
-        "pid_settling_s": _finite_or_none(m["hydrop"]["settling_worst_s"]),
+        "pid_settling_s": _finite_or_none(m["hydrop"]["settling_worst_s"]["0.02"]),
         "pid_steady_state_error": float(m["hydrop"]["steady_state_error_rpm"]),
         "dnmpc_vs_cnmpc_rms_speed_diff": rms,
         "dnmpc_step_ms_mean": float(np.mean(t_dn)),
         "dnmpc_step_ms_max": float(np.max(t_dn)),
         "cnmpc_step_ms_mean": float(np.mean(t_cn)),
         "cnmpc_step_ms_max": float(np.max(t_cn)),
-        "global_cost_increases": details["global_cost_increases"]["dnmpc"],
+        "m2_cnmpc_over_dnmpc_mean": float(side["cnmpc_over_dnmpc_mean"]),
+        "m2_cnmpc_over_dnmpc_max": float(side["cnmpc_over_dnmpc_max"]),
+        "freeze_count": int(freeze_count),
+        "shared_cost_increases": int(shared_inc),
+        "global_cost_increases": int(tracking_inc),
         "drls_damping_final": [float(v) for v in theta[-1]],
         "drls_seconds_to_5pct": t_5,
-        "scaling": [{"M": r_["M"], "dnmpc_ms": r_["dnmpc_ms"], "cnmpc_ms": r_["cnmpc_ms"]} for r_ in rows],
+        "scaling": [{k_: r_[k_] for k_ in SCALING_KEYS} for r_ in rows],
     }

@@ -30,6 +30,7 @@ from plants.hydrostat import RAD_S_TO_RPM, Hydrostat, HydrostatModel, HydrostatP
 TS_S = 0.1
 STAIR_TS_S = 0.01  # finer sampling for the 63 % times of (b)
 LOADS_NM = (20.0, 20.0)
+SMALL_STEP_PCT = 0.2  # stroke step of the small-signal check of the linearised coupling formula
 
 
 def _run(plant: Hydrostat, strokes: Callable[[float], tuple[float, float]], t_end_s: float,
@@ -63,11 +64,55 @@ def coupling_test(params: HydrostatParams) -> dict:
     wb = model.output(model.equilibrium((50.0, 40.0), d, np.array([B, B])))
     omega = wa[0] / RAD_S_TO_RPM
     return {
+        "cause": coupling_cause(params, x0[3]),
         "t": t, "w": w, "delta_w_rpm": dw.tolist(), "coupling_ratio": float(dw[1] / dw[0]),
         "coupling_ratio_model_steady_state": float((wb[1] - wa[1]) / (wb[0] - wa[0])),
         "coupling_ratio_linearised_formula": float(-(1.0 + 2.0 * B * omega / LOADS_NM[0])),
         "speed_rpm_before": w[0].tolist(),
     }
+
+
+def _model_ratio(params: HydrostatParams, P2_Pa: float, step_pct: float = 10.0) -> tuple[float, float]:
+    """(Δω2/Δω1, ω1 before [rad/s]) of the reduced model's equilibria, stroke 1 40 → 40 + step %."""
+    model = HydrostatModel(params)
+    B = params.damping_Nms_per_rad
+    d = np.array([LOADS_NM[0], LOADS_NM[1], P2_Pa])
+    wa = model.output(model.equilibrium((40.0, 40.0), d, np.array([B, B])))
+    wb = model.output(model.equilibrium((40.0 + step_pct, 40.0), d, np.array([B, B])))
+    return float((wb[1] - wa[1]) / (wb[0] - wa[0])), float(wa[0] / RAD_S_TO_RPM)
+
+
+def coupling_cause(params: HydrostatParams, P2_Pa: float) -> dict:
+    """Why Δω2/Δω1 is what it is: the ratio with the plant's losses taken out one at a time.
+
+    At a symmetric point with no leakage and no friction the linearised steady state of
+    (6.24)/(6.26) gives Δω2/Δω1 = −(1 + 2 B ω / T_l): the two speeds move equally and
+    oppositely only when the damping torque B ω is small against the load T_l. The thesis's
+    B = 0.55 N·m·s/rad and T_l = 20 N·m give −1 at standstill and −2 at ω = T_l/(2B) = 18 rad/s
+    (174 rpm). The rows isolate the pressure-dependent friction (6.21) and the leakage (6.19,
+    6.20), and the step size (10 % against a small ``SMALL_STEP_PCT`` step: the formula is a
+    linearisation, the 10 % step reaches further), and ``speed_for_ratio_minus_1p1_rpm`` is the speed at which the formula gives −1.1.
+    """
+    B = params.damping_Nms_per_rad
+    no_fric = replace(params, friction_coeff=0.0)
+    no_leak = replace(params, C_ip_m3_per_s_Pa=0.0, C_ep_m3_per_s_Pa=0.0, C_im_m3_per_s_Pa=0.0, C_em_m3_per_s_Pa=0.0)
+    neither = replace(no_leak, friction_coeff=0.0)
+    rows = {}
+    for name, p in (("plant_model", params), ("no_friction", no_fric), ("no_leakage", no_leak),
+                    ("no_friction_no_leakage", neither)):
+        ratio, w = _model_ratio(p, P2_Pa)
+        small, _ = _model_ratio(p, P2_Pa, SMALL_STEP_PCT)
+        rows[name] = {"ratio": ratio, f"ratio_{SMALL_STEP_PCT:g}pct_step": small, "speed_rpm": w * RAD_S_TO_RPM,
+                      "formula": float(-(1.0 + 2.0 * B * w / LOADS_NM[0]))}
+    thesis = {"damping_Nms_per_rad": (B, 0.55), "J_motor_kgm2": (params.J_motor_kgm2, 6.5),
+              "J_pump_kgm2": (params.J_pump_kgm2, 0.7), "beta_over_V0": (params.beta_over_V0_Pa_per_m3, 1.2e11),
+              "load_Nm": (LOADS_NM[0], 20.0), "pump_stroke_pct": (params.pump_stroke_pct, 40.0),
+              "engine_rpm": (params.engine_rpm, 1200.0)}
+    return {"rows": rows, "damping_torque_over_load": float(B * rows["plant_model"]["speed_rpm"] / RAD_S_TO_RPM / LOADS_NM[0]),
+            "speed_for_ratio_minus_1p1_rpm": float(0.1 * LOADS_NM[0] / (2.0 * B) * RAD_S_TO_RPM),
+            "parameters_vs_thesis": {k: {"plant": v[0], "thesis": v[1], "equal": v[0] == v[1]} for k, v in thesis.items()},
+            "not_given_by_the_thesis": ["pump/motor displacements (set the operating speed)", "leakage coefficients",
+                                        "friction coefficient", "charge circuit"]}
 
 
 def staircase_test(params: HydrostatParams) -> dict:
@@ -104,7 +149,8 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
     plot_openloop(out_dir / "fig6_4_openloop.png", a, b)
     details = {
         "coupling": {k: a[k] for k in ("coupling_ratio", "delta_w_rpm", "speed_rpm_before",
-                                       "coupling_ratio_model_steady_state", "coupling_ratio_linearised_formula")},
+                                       "coupling_ratio_model_steady_state", "coupling_ratio_linearised_formula",
+                                       "cause")},
         "operating_points": b["steps"],
     }
     write_details(out_dir, details)

@@ -20,10 +20,12 @@ from rtctl.tasklib.hydrostat_tasks import (
     HydroCNMPCConfig,
     HydroDNMPCAgentConfig,
     HydroDNMPCConfig,
+    HydroDNMPCMonitorConfig,
     HydroPIDConfig,
     build_cnmpc,
     build_dnmpc,
     build_dnmpc_agent,
+    build_dnmpc_monitor,
     build_pid,
 )
 from rtctl.tasklib.link import LinkConfig, build_link
@@ -49,6 +51,8 @@ TASK_TYPES: dict[str, TaskType] = {
     "hydro_dnmpc_agent": TaskType(HydroDNMPCAgentConfig, build_dnmpc_agent,
                                   "one hydrostat DNMPC agent of algorithm 9 (+ its distributed RLS)"),
     "hydro_dnmpc": TaskType(HydroDNMPCConfig, build_dnmpc, "both hydrostat DNMPC agents in one task (sweeps: lemma 6.2.1)"),
+    "hydro_dnmpc_monitor": TaskType(HydroDNMPCMonitorConfig, build_dnmpc_monitor,
+                                    "theorem 6.2.1 checked in a context shared by two hydrostat agents (eq. 6.8)"),
     "hydro_cnmpc": TaskType(HydroCNMPCConfig, build_cnmpc, "centralised multivariable NEPSAC baseline (hydrostat)"),
     "hydro_pid": TaskType(HydroPIDConfig, build_pid, "sum/ratio decoupled PID pair (6.28-6.31, hydrostat)"),
 }

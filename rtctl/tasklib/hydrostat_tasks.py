@@ -15,6 +15,10 @@
   the exchange within the sample (lemma 6.2.1).
 * ``hydro_cnmpc`` — the centralised baseline (multivariable NEPSAC, joint QP).
 * ``hydro_pid`` — the sum/ratio PID pair (eq. 6.28–6.31).
+* ``hydro_dnmpc_monitor`` — theorem 6.2.1 checked in one context shared by both agents
+  (:class:`rtctl.control.dnmpc.SharedCostMonitor`): listed after the two agent tasks, it reads
+  their messages and evaluates the global cost (6.8) before and after the sample's updates
+  with an independent integrator; not part of the controller (its time is not the agents').
 
 Each model-based controller checks the set-points against what the pump flow and the stroke
 range allow (:func:`plants.hydrostat.setpoint_strokes` on its own model): an unreachable pair
@@ -31,9 +35,10 @@ from typing import Mapping
 
 import numpy as np
 
-from plants.hydrostat import BAR_TO_PA, RPM_TO_RAD_S, HydrostatModel, HydrostatParams, setpoint_strokes
+from plants.hydrostat import (BAR_TO_PA, RPM_TO_RAD_S, HydrostatModel, HydrostatParams, hydrostat_generic_model,
+                              setpoint_strokes)
 from rtctl.control.cnmpc import CentralNEPSAC, CNMPCConfig
-from rtctl.control.dnmpc import DNMPCAgent, DNMPCConfig, Message
+from rtctl.control.dnmpc import DNMPCAgent, DNMPCConfig, Message, SharedCostMonitor
 from rtctl.control.drls import RLS, RLSConfig, one_step_regressor
 from rtctl.control.epsac import Horizons
 from rtctl.control.pid import PIDGains
@@ -444,6 +449,69 @@ class HydroDNMPCTask(Task):
 
 
 # ---------------------------------------------------------------------------------------
+# theorem 6.2.1 in a shared context (a monitor beside two agent tasks)
+# ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class HydroDNMPCMonitorConfig(HydroModelCommon):
+    agents: list[str]  # the two agent tasks' names (their message prefixes), agent 1 first
+    eval_substeps_factor: int = 4  # the evaluator integrates with this many times finer RK4 steps
+
+    def __post_init__(self):
+        super().__post_init__()
+        if len(self.agents) != 2:
+            raise ModelError(f"task '{self.name}': agents must name the two agent tasks, got {self.agents}")
+        if int(self.eval_substeps_factor) != self.eval_substeps_factor or self.eval_substeps_factor < 1:
+            raise ModelError(f"task '{self.name}': eval_substeps_factor must be a positive integer")
+
+    def evaluator(self) -> HydrostatModel:
+        return HydrostatModel(HydrostatParams(), Ts_s=self.period_s, n_substeps=self.n_substeps * self.eval_substeps_factor,
+                              stroke_init_pct=tuple(self.stroke_init_pct), load_init_Nm=tuple(self.load_init_Nm),
+                              damping=(self.damping_init, self.damping_init))
+
+
+class HydroDNMPCMonitorTask(Task):
+    def __init__(self, cfg: HydroDNMPCMonitorConfig):
+        self.cfg = cfg
+        Nu = cfg.horizons.Nu
+        self.rx = [message_signals(a, Nu) for a in cfg.agents]
+        self.w_sigs = (f"{cfg.agents[0]}.w1_used[rpm]", f"{cfg.agents[0]}.w2_used[rpm]")
+        self.frozen_sigs = tuple(f"{a}.frozen[1]" for a in cfg.agents)
+        n = cfg.name
+        self.diag = {k: f"{n}.{k}" for k in ("V_before[rpm^2]", "V_after[rpm^2]", "tracking_after[rpm^2]",
+                                             "penalty[rpm^2]", "tol[rpm^2]", "increased[1]", "frozen[1]", "fresh[1]")}
+        ins = [s for rx in self.rx for s in (*rx["U"], rx["n"], rx["yhat"], rx["theta"], rx["seq"])]
+        ins += [*self.w_sigs, *self.frozen_sigs, cfg.signal("load1_meas[Nm]"), cfg.signal("load2_meas[Nm]"),
+                cfg.signal("p_lp[bar]")]
+        super().__init__(n, tuple(ins), tuple(self.diag.values()), fault_policy=cfg.fault_policy,
+                         overrun_policy=cfg.overrun_policy)
+        self.mon: SharedCostMonitor | None = None
+
+    def configure(self) -> None:
+        cfg = self.cfg
+        self.mon = SharedCostMonitor(cfg.model(), hydrostat_generic_model(cfg.evaluator()),
+                                     DNMPCConfig(horizons=cfg.horizons, lam=cfg.lam, ref_alpha=cfg.ref_alpha),
+                                     u_min=cfg.stroke_min_pct, u_max=cfg.stroke_max_pct, u0=cfg.stroke_init_pct)
+
+    def step(self, t_s: float, inputs: Mapping[str, float]) -> dict[str, float]:
+        k = _sample_index(t_s, self.cfg.period_s)
+        msgs = {j: Message(int(round(inputs[rx["seq"]])), np.array([inputs[s] for s in rx["U"]]), float(inputs[rx["n"]]),
+                           np.array([inputs[rx["theta"]]]), float(inputs[rx["yhat"]])) for j, rx in enumerate(self.rx)}
+        fresh = all(m.seq == k + 1 for m in msgs.values())
+        theta = np.array([float(msgs[0].theta[0]), float(msgs[1].theta[0])])
+        frozen = int(sum(inputs[s] for s in self.frozen_sigs))
+        c = self.mon.check(k, msgs, [inputs[s] for s in self.w_sigs], _measured_d(self.cfg, inputs), theta, frozen)
+        dg = self.diag
+        return {dg["V_before[rpm^2]"]: c.V_before, dg["V_after[rpm^2]"]: c.V_after,
+                dg["tracking_after[rpm^2]"]: c.tracking_after, dg["penalty[rpm^2]"]: c.penalty, dg["tol[rpm^2]"]: c.tol,
+                dg["increased[1]"]: float(c.increased), dg["frozen[1]"]: float(frozen), dg["fresh[1]"]: float(fresh)}
+
+    def safe_outputs(self) -> dict[str, float]:
+        return {s: math.nan for s in self.outputs}
+
+
+# ---------------------------------------------------------------------------------------
 # centralised NMPC baseline
 # ---------------------------------------------------------------------------------------
 
@@ -572,6 +640,10 @@ def build_dnmpc_agent(cfg: HydroDNMPCAgentConfig) -> HydroDNMPCAgentTask:
 
 def build_dnmpc(cfg: HydroDNMPCConfig) -> HydroDNMPCTask:
     return HydroDNMPCTask(cfg)
+
+
+def build_dnmpc_monitor(cfg: HydroDNMPCMonitorConfig) -> HydroDNMPCMonitorTask:
+    return HydroDNMPCMonitorTask(cfg)
 
 
 def build_cnmpc(cfg: HydroCNMPCConfig) -> HydroCNMPCTask:

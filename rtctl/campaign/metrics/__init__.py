@@ -44,6 +44,7 @@ from rtctl.campaign.metrics.basic import (
     extract_tracking,
 )
 from rtctl.campaign.metrics.clutch import ClutchEngagementMetric, check_clutch, columns_clutch, extract_clutch
+from rtctl.campaign.metrics.hydrostat import HydrostatEventsMetric, check_hydrostat, columns_hydrostat, extract_hydrostat
 from rtctl.campaign.metrics.info import ScenarioInfo, scenario_info
 from rtctl.campaign.metrics.timing import TimingMetric, check_timing, columns_timing, extract_timing
 
@@ -75,6 +76,8 @@ METRIC_KINDS: dict[str, MetricKind] = {
                          "execution/response time statistics and deadline figures of a task or group"),
     "clutch_engagements": MetricKind(ClutchEngagementMetric, columns_clutch, extract_clutch, check_clutch, True,
                                      "wet-clutch engagements: worst/last engagement time, jerk, torque; learned parameters; (5.34)/(5.36)"),
+    "hydrostat_events": MetricKind(HydrostatEventsMetric, columns_hydrostat, extract_hydrostat, check_hydrostat, True,
+                                   "hydrostat per-event settling (2 %/5 % bands), rise, shared-cost increases"),
 }
 
 
