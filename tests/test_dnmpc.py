@@ -365,3 +365,20 @@ def test_rebasing_the_disturbance_changes_nothing_nominally_and_shortens_the_rec
     d_off, _ = _loss_run(False)
     last = lambda dev: int(np.flatnonzero(dev > 1.0)[-1])  # noqa: E731  last sample > 1 rpm off
     assert last(d_on) < last(d_off) - 30 and d_on.max() < d_off.max()
+
+
+def test_vectorised_references_equal_the_scalar_recursion_bit_for_bit():
+    """plantwide.references (all outputs at once) is a fast path of epsac.reference_trajectory
+    per output: the same operations in the same order, so equal to the last bit."""
+    from rtctl.control.epsac import reference_trajectory
+
+    rng = np.random.default_rng(3)
+    for hz in (Horizons(1, 5, 1), Horizons(3, 10, 2)):
+        for alpha in (0.0, 0.3, 0.9):
+            y = rng.uniform(50, 200, 7)
+            w = rng.uniform(50, 200, 7)
+            fast = references(y, w, hz, alpha)
+            slow = np.vstack([reference_trajectory(float(y[i]), float(w[i]), hz, alpha) for i in range(7)])
+            assert fast.shape == slow.shape and np.array_equal(fast, slow)
+    with pytest.raises(ModelError):
+        references(np.zeros(2), np.zeros(3), Horizons(1, 5, 1), 0.0)

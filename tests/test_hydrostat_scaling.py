@@ -1,0 +1,46 @@
+"""The scaling study's figures (rtctl.reproduce.hydrostat_scaling): what is counted and timed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from plants.hydrostat_chain import ChainParams, chain_model
+from rtctl.control.dnmpc import DNMPCConfig, SequentialDNMPC
+from rtctl.reproduce.hydrostat_scaling import CAN_HOP_MS, SimulationCounter, measure
+
+
+def test_simulation_counter_counts_trajectory_samples_times_states_and_passes_results_through():
+    m = chain_model(ChainParams(3))
+    ref = chain_model(ChainParams(3))
+    cnt = SimulationCounter(m)
+    U = np.full((4, 5, 3), 40.0)
+    assert np.array_equal(m.simulate(m.x0, U), ref.simulate(ref.x0, U))
+    m.advance(m.x0, np.full(3, 40.0))
+    assert cnt.take() == (4 * 5 * 6 + 6, 2)
+    assert cnt.take() == (0, 0)
+
+
+def test_one_sweep_simulates_what_algorithm_9_needs_per_agent():
+    """Per agent and sample: its copy advanced one sample, one batch of base + its own G
+    column (2 trajectories × N2), one candidate (1 × N2) — unless the step is zero."""
+    M = 4
+    model = chain_model(ChainParams(M))
+    cnt = SimulationCounter(model)
+    dn = SequentialDNMPC(model, DNMPCConfig(), u_min=12.0, u_max=100.0, u0=40.0)
+    y0 = model.output(model.x0)
+    dn.step(0, y0, y0 + 5.0, model.d0)
+    dn.step(1, y0, y0 + 5.0, model.d0)
+    n_x = 2 * M
+    per_agent = n_x * (1 + 2 * 5 + 5)
+    assert cnt.take()[0] == 2 * M * per_agent - M * n_x  # no advance at the first sample
+
+
+def test_scaling_row_separates_total_work_slowest_agent_and_sequential_latency():
+    row = measure(3, samples=4, hop_ms=0.5)
+    assert row["dnmpc_work_ms"] >= row["dnmpc_slowest_agent_ms"] > 0
+    assert row["dnmpc_slowest_agent_ms"] >= row["dnmpc_work_ms"] / 3 - 1e-12  # max ≥ mean of the agents
+    assert row["dnmpc_latency_ms"] == pytest.approx(row["dnmpc_work_ms"] + 2 * 0.5)
+    assert row["dnmpc_latency_can_ms"] == pytest.approx(row["dnmpc_work_ms"] + 2 * CAN_HOP_MS)
+    assert row["dnmpc_traj_states"] > 0 and row["cnmpc_traj_states"] > 0
+    assert "dnmpc_agent_ms" not in row
