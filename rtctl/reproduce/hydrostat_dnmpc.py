@@ -18,7 +18,10 @@ settings, same noise seed), so all controllers see the same set-points, loads an
   section 6.3.4) and of ``SWEEPS`` sweeps;
 * ``hydrom`` — DNMPC with the distributed RLS in its coupled form (``rls_regressor =
   "model"``: the plant-wide model's one-sample prediction, the neighbour's damping inside,
-  φ_{i−} ≠ 0), beside ``hydrol``'s decoupled torque regression (φ_{i−} = 0).
+  φ_{i−} ≠ 0), beside ``hydrol``'s decoupled torque regression (φ_{i−} = 0);
+* ``hydrot`` / ``hydroct`` — one sweep and CNMPC with one iteration, both with Λ = ``TUNED_LAM``
+  (a tuning inside algorithm 9, details only; ``one_sweep_analysis`` in details says why the
+  thesis's Λ = 10 settles slowly in a 2 % band).
 
 Beside the two agents of ``hydro`` runs ``dnmpc_check`` (``hydro_dnmpc_monitor``): theorem
 6.2.1 checked in one context shared by both agents, on an independent integrator
@@ -103,7 +106,9 @@ SWEEPS = 3
 BANDS = (0.02, 0.05)
 SCALING_KEYS = ("M", "dnmpc_ms", "cnmpc_ms", "dnmpc_work_ms", "dnmpc_slowest_agent_ms", "dnmpc_latency_ms",
                 "dnmpc_latency_can_ms", "dnmpc_traj_states", "cnmpc_traj_states")
-LOOPS = ("hydro", "hydroc", "hydroc1", "hydroc3", "hydrop", "hydrol", "hydrom", "hydrox", "hydros")
+TUNED_LAM = 1.0  # Λ of the tuned one-sweep loop (details only; the headline keeps the thesis's Λ = 10)
+LOOPS = ("hydro", "hydroc", "hydroc1", "hydroc3", "hydrop", "hydrol", "hydrom", "hydrox", "hydros", "hydrot",
+         "hydroct")
 
 
 # ---------------------------------------------------------------------------------------
@@ -187,6 +192,10 @@ def scenario_dict(gains: dict) -> dict:
          "sweeps": SWEEPS},
         _agent("learn1", "hydrol", 1, "learn2", learn_damping=True, damping_init=DRLS_INIT),
         _agent("learn2", "hydrol", 2, "learn1", learn_damping=True, damping_init=DRLS_INIT),
+        _agent("tuned1", "hydrot", 1, "tuned2", lam=TUNED_LAM),
+        _agent("tuned2", "hydrot", 2, "tuned1", lam=TUNED_LAM),
+        {"name": "cnmpct", "type": "hydro_cnmpc", "period_ms": 100.0, "plant": "hydroct", "setpoints": sp, "max_iter": 1,
+         "lam": TUNED_LAM},
         _agent("learnm1", "hydrom", 1, "learnm2", learn_damping=True, damping_init=DRLS_INIT, rls_regressor="model"),
         _agent("learnm2", "hydrom", 2, "learnm1", learn_damping=True, damping_init=DRLS_INIT, rls_regressor="model"),
     ]
@@ -245,6 +254,68 @@ def neighbour_regressor_share(params: HydrostatParams) -> dict:
             share.append(float(abs(phi[1 - i]) / abs(phi[i])))
         rows.append({"setpoints_rpm": [w1, w2], "phi_neighbour_over_own": share})
     return {"rows": rows, "max": max(v for r_ in rows for v in r_["phi_neighbour_over_own"])}
+
+
+def one_sweep_analysis(params: HydrostatParams, lams=(10.0, TUNED_LAM)) -> dict:
+    """Why one Gauss–Seidel sweep settles slowly: the step it takes on the two modes of GᵀG.
+
+    At each set-point change of the profile, from the equilibrium of the previous pair: the
+    plant-wide Jacobian G (both outputs over N1..N2, both inputs, Nu = 1) of the controllers'
+    model, the eigen-decomposition of GᵀG (a large common mode — both strokes together change
+    the total flow demand — and a small differential mode, the nearly collinear columns), and
+    the share of the Newton step (GᵀG)⁻¹Gᵀe each scheme applies along each mode in one sample:
+    one sweep of the two coordinate LM steps (algorithm 9), ``SWEEPS`` sweeps, and the joint
+    LM step (CNMPC with one iteration), for each Λ = λ I in ``lams``. The quadratic model only:
+    what the linearisation predicts, not the nonlinear closed loop.
+    """
+    from plants.hydrostat import BAR_TO_PA, HydrostatModel, setpoint_strokes
+    from rtctl.control.epsac import Horizons
+    from rtctl.control.plantwide import PlantwidePredictor, SampleContext, references
+
+    model = HydrostatModel(params)
+    hz = Horizons(1, 5, 1)
+    pred = PlantwidePredictor(model, hz, u_min=12.0, u_max=100.0)
+    d = np.array([20.0, 20.0, params.charge_pressure_bar * BAR_TO_PA])
+    th = model.theta0
+    rows = []
+    for k in range(1, len(SP_TIMES)):
+        chk = setpoint_strokes(params, SP1[k - 1], SP2[k - 1], 20.0, 20.0, d[2], (float(th[0]), float(th[1])))
+        u = np.array([chk.stroke1_pct, chk.stroke2_pct])
+        x = model.equilibrium(u, d, th)
+        ctx = SampleContext(x, d, th, np.zeros((2, hz.N2)), references(model.output(x), np.array([SP1[k], SP2[k]]), hz, 0.0))
+        base, _, G = pred.base_and_jacobian(ctx, u[:, None].copy(), [0, 1])
+        e = (ctx.R - base).ravel()
+        H = G.T @ G
+        ev, vec = np.linalg.eigh(H)  # ascending: [differential, common]
+        newton = vec.T @ np.linalg.solve(H, G.T @ e)
+
+        big = np.abs(newton) >= 0.05 * float(np.linalg.norm(newton))  # a mode the set-point change asks for
+
+        def share(step):
+            comp = vec.T @ step
+            return {"components_pct": [float(v) for v in comp],
+                    "share_of_newton": [float(c / n) if b else None for c, n, b in zip(comp, newton, big)]}
+
+        def sweeps(n, lam):
+            dl, r_ = np.zeros(2), e.copy()
+            for _ in range(n):
+                for j in range(2):
+                    g = G[:, j]
+                    a = float(g @ r_) / (float(g @ g) + lam)
+                    dl[j] += a
+                    r_ -= g * a
+            return dl
+
+        row = {"t_s": SP_TIMES[k], "from_rpm": [SP1[k - 1], SP2[k - 1]], "to_rpm": [SP1[k], SP2[k]],
+               "eig_GtG": [float(v) for v in ev], "eigvec_differential": [float(v) for v in vec[:, 0]],
+               "newton_components_pct": [float(v) for v in newton]}
+        for lam in lams:
+            row[f"lam_{lam:g}"] = {"one_sweep": share(sweeps(1, lam)), f"{SWEEPS}_sweeps": share(sweeps(SWEEPS, lam)),
+                                   "joint_lm": share(np.linalg.solve(H + lam * np.eye(2), G.T @ e)),
+                                   "modes": ["differential", "common"]}
+        rows.append(row)
+    return {"rows": rows, "note": ("stroke steps [%] along the eigenvectors of GtG and their share of the Newton "
+                                   "step (None: the change does not ask for that mode), one sample, quadratic model")}
 
 
 def _signals(run, loop: str, names=("w1_true[rpm]", "w2_true[rpm]")) -> np.ndarray:
@@ -356,6 +427,7 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
             for loop in LOOPS}
     violations = {loop: int(np.sum((cmds[loop] < 12.0 - 1e-9) | (cmds[loop] > 100.0 + 1e-9))) for loop in LOOPS}
     drls_neighbour = neighbour_regressor_share(params)
+    sweep_analysis = one_sweep_analysis(params)
     progress(f"scaling: chains of M = {', '.join(map(str, DEFAULT_M))} subsystems")
     rows = scaling(DEFAULT_M, 20, progress)
     progress("drivetrain: DNMPC vs CNMPC per-sample compute, wall and CPU time, side by side")
@@ -376,7 +448,14 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
                       "note": "simulated clock, perf_counter_ns per task release, on a shared machine (noisy)"},
         "cnmpc_iterations": {"mean": float(np.mean(data.signal("cnmpc.iterations[1]")[1])),
                              "max": float(np.max(data.signal("cnmpc.iterations[1]")[1]))},
-        "shared_cost": shared, "rms_speed_diff": rms_pairs,
+        "shared_cost": shared, "rms_speed_diff": rms_pairs, "one_sweep_analysis": sweep_analysis,
+        "tuned_one_sweep": {"lam": TUNED_LAM, "dnmpc": {b: m["hydrot"]["settling_worst_s"][b] for b in ("0.02", "0.05")},
+                            "cnmpc_one_iteration": {b: m["hydroct"]["settling_worst_s"][b] for b in ("0.02", "0.05")},
+                            "rms_vs_cnmpc_one_iteration": rms_of("hydrot", "hydroct"),
+                            "freezes": int(np.sum(data.signal("tuned1.frozen[1]")[1])
+                                           + np.sum(data.signal("tuned2.frozen[1]")[1])),
+                            "note": ("Lambda = lam I in rpm^2 per %^2: the thesis's Lambda = 10 does not say in which "
+                                     "units; one sweep per sample as algorithm 9, only the penalty changed")},
         "cnmpc_iterations_by_loop": {lp: {"mean": float(np.mean(data.signal(f"{n}.iterations[1]")[1])),
                                           "max": float(np.max(data.signal(f"{n}.iterations[1]")[1]))}
                                      for lp, n in (("hydroc", "cnmpc"), ("hydroc1", "cnmpc1"), ("hydroc3", "cnmpc3"))},
