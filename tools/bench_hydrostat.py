@@ -4,11 +4,11 @@
 
 1. The two-motor drivetrain: DNMPC (both agents of algorithm 9, one exchange) and CNMPC
    (multivariable NEPSAC, joint QP) in closed loop on two instances of the plant, alternating
-   sample by sample; wall time (perf_counter_ns) and CPU time of the thread (thread_time_ns)
-   per sample: mean, p50, p99, max.
-2. The chain of M coupled subsystems (plants/hydrostat_chain.py) for each M: mean and max per
-   sample, DNMPC with all M agents in sequence and per agent, CNMPC, and linear fits t = a + b·M
-   with the log-log slope (1 = linear growth).
+   sample by sample; CPU time of the thread (thread_time_ns) per sample: mean, p50, p99, max,
+   DNMPC as the total work Σ t_i and the slowest agent max t_i.
+2. The chain of M coupled subsystems (plants/hydrostat_chain.py) for each M, CPU time: DNMPC
+   total work Σ t_i, slowest agent max t_i, sequential latency with a CAN hop per message,
+   CNMPC; simulated trajectory samples × states; linear fits t = a + b·M with the log-log slope.
 
 Run both controllers side by side in one process; the machine is shared, so maxima and means
 carry other processes' load — compare ratios from one run, and CPU times.
@@ -32,21 +32,24 @@ def main() -> None:
     side = measure_drivetrain(a.drivetrain_samples)
     rows = scaling(a.M, a.samples)
     out = {"drivetrain": side, "scaling": rows, "fit": {k: linear_fit(rows, k) for k in
-                                                       ("dnmpc_ms", "cnmpc_ms", "dnmpc_cpu_ms", "cnmpc_cpu_ms")}}
+                                                       ("dnmpc_work_ms", "dnmpc_slowest_agent_ms", "cnmpc_ms")}}
     if a.json:
         print(json.dumps(out, indent=2))
         return
-    print(f"drivetrain, {side['samples']} samples, per sample [ms]:      mean     p50     p99     max")
-    for k in ("dnmpc_wall", "dnmpc_cpu", "cnmpc_wall", "cnmpc_cpu"):
+    print(f"drivetrain, {side['samples']} samples, CPU per sample [ms]:  mean     p50     p99     max")
+    for k in ("dnmpc_work", "dnmpc_slowest_agent", "cnmpc"):
         s = side[k]
-        print(f"  {k:12s}                             {s['mean_ms']:7.2f} {s['p50_ms']:7.2f} {s['p99_ms']:7.2f} {s['max_ms']:7.2f}")
-    print("chain of M subsystems, per sample [ms] (mean; CPU in brackets):")
-    print("   M   DNMPC all agents      per agent     CNMPC                CNMPC/DNMPC")
+        print(f"  {k:20s}                     {s['mean_ms']:7.2f} {s['p50_ms']:7.2f} {s['p99_ms']:7.2f} {s['max_ms']:7.2f}")
+    print(f"  CNMPC/DNMPC: mean {side['cnmpc_over_dnmpc_mean']:.2f}, max {side['cnmpc_over_dnmpc_max']:.2f}, "
+          f"simulated trajectory samples x states {side['cnmpc_over_dnmpc_traj_states']:.2f}")
+    print("chain of M subsystems, CPU per sample [ms] (mean):")
+    print("   M   DNMPC work   slowest agent   latency (CAN hops)   CNMPC   CNMPC/work   traj x states DNMPC / CNMPC")
     for r in rows:
-        print(f"  {r['M']:2d}   {r['dnmpc_ms']:8.2f} ({r['dnmpc_cpu_ms']:7.2f})  {r['dnmpc_agent_ms']:7.2f}     "
-              f"{r['cnmpc_ms']:8.2f} ({r['cnmpc_cpu_ms']:7.2f})   {r['cnmpc_ms'] / r['dnmpc_ms']:6.2f}")
+        print(f"  {r['M']:2d}   {r['dnmpc_work_ms']:9.2f}   {r['dnmpc_slowest_agent_ms']:13.2f}   "
+              f"{r['dnmpc_latency_can_ms']:18.2f}   {r['cnmpc_ms']:6.2f}   {r['cnmpc_over_dnmpc_work']:10.2f}   "
+              f"{r['dnmpc_traj_states']:10.0f} / {r['cnmpc_traj_states']:.0f}")
     for k, f in out["fit"].items():
-        print(f"  fit {k:13s}: {f['intercept_ms']:8.2f} + {f['ms_per_subsystem']:6.2f}·M ms, R² {f['r2_linear']:.3f}, "
+        print(f"  fit {k:22s}: {f['intercept_ms']:8.2f} + {f['ms_per_subsystem']:6.2f}·M ms, R² {f['r2_linear']:.3f}, "
               f"log-log slope {f['loglog_slope']:.2f}")
 
 
