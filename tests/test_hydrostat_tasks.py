@@ -262,3 +262,22 @@ def test_hydrostat_scenario_on_the_real_clock_beside_10ms_and_1ms_loops(tmp_path
     data = load_run(res.result.run_dir)
     assert len(data.signal("hydro.stroke1[%]")[1]) == 20 and len(data.signal("clutch.p[bar]")[1]) > 0
     assert data.task_counters["dnmpc1"]["exceptions"] == 0
+
+
+def test_freeze_count_moves_when_an_agent_step_would_raise_the_cost(tmp_path, monkeypatch):
+    """``freeze_count`` of the reproduction sums the agents' ``frozen[1]``. On this plant a single
+    coordinate's damped step practically never raises the cost (zero freezes, also with Λ → 0),
+    so the count is shown not to be stuck at zero with a step deliberately 4× too long: the
+    agents' own checks refuse it, and every refusal is published and counted."""
+    import rtctl.control.dnmpc as dnmpc_mod
+
+    pa, la = _loop("ha")
+    tasks = _setpoints() + la + [_agent("a1", "ha", 1, "a2"), _agent("a2", "ha", 2, "a1")]
+    data = _run(_scen(10.0, [pa], tasks), tmp_path, name="good")
+    assert sum(int(data.signal(f"{a}.frozen[1]")[1].sum()) for a in ("a1", "a2")) == 0
+    real = dnmpc_mod.lm_step
+    monkeypatch.setattr(dnmpc_mod, "lm_step", lambda G, e, lam, lo, hi: (4.0 * real(G, e, lam, lo, hi)[0], True))
+    data = _run(_scen(10.0, [pa], tasks), tmp_path, name="long")
+    frozen = sum(int(data.signal(f"{a}.frozen[1]")[1].sum()) for a in ("a1", "a2"))
+    assert frozen > 0
+    assert "frozen" in (data.task_counters["a1"]["last_fault"] + data.task_counters["a2"]["last_fault"])
