@@ -39,6 +39,11 @@ it the drift decays only with the plant's slow mode; both are measured in the te
 :class:`SequentialDNMPC` runs M agents in one place, passing messages in order, and with
 ``sweeps > 1`` iterates the exchange within the sample until no agent moves (coordinate
 descent, lemma 6.2.1), which converges to the centralised NMPC's local optimum.
+
+Each agent's freeze makes its own V_after ≤ V_before true by construction, in its own
+context. :class:`SharedCostMonitor` checks theorem 6.2.1 where it can fail: the global cost
+(6.8) of a whole sample, before and after all agents' updates, in one context shared by all of
+them (everyone's n(t)), on an independent implementation of the model.
 """
 
 from __future__ import annotations
