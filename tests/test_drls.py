@@ -8,7 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from plants.hydrostat import HydrostatModel, HydrostatParams
+from plants.hydrostat import HydrostatParams
+
+from rtctl.apps.hydrostat.reduced_model import HydrostatModel
 from rtctl.control.distributed.drls import RLS, DistributedRLS, RLSConfig, one_step_regressor
 from rtctl.errors import ModelError
 

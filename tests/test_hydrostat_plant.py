@@ -11,21 +11,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from plants.hydrostat import (
-    IP1,
-    IP2,
-    N_STATES,
-    RAD_S_TO_RPM,
-    Hydrostat,
-    HydrostatModel,
-    HydrostatParams,
-    _Coeffs,
-    flows,
-    hydrostat_generic_model,
-    hydrostat_rhs,
-    setpoint_strokes,
-    steady_state,
-)
+from plants.hydrostat import IP1, IP2, N_STATES, RAD_S_TO_RPM, Hydrostat, HydrostatParams, _Coeffs, flows, hydrostat_rhs, steady_state
+
+from rtctl.apps.hydrostat.reduced_model import HydrostatModel, hydrostat_generic_model, setpoint_strokes
 from plants.hydrostat_chain import ChainParams, chain_model
 from rtctl.errors import ConfigError, ModelError
 

@@ -56,18 +56,28 @@ def _scen(duration, plants, tasks) -> dict:
     return {"scenario": {"name": "t", "duration_s": duration, "clock": "sim", "tick_ms": 100.0}, "plant": plants, "task": tasks}
 
 
-def test_shipped_scenario_tracks_holds_the_stroke_range_and_never_raises_the_cost(tmp_path):
+def test_shipped_scenario_tracks_holds_the_stroke_range_and_the_shared_cost_check_agrees(tmp_path):
     scen = load_scenario(SCENARIO)
     assert scen.scenario.clock == "real" and scen.scenario.duration_s == 120.0
     assert [t.name for t in scen.tasks][-2:] == ["dnmpc1", "dnmpc2"]  # algorithm 9's order
-    res = run_scenario(scen, clock="sim", duration_s=30.0, run_dir=tmp_path / "run")
-    data = load_run(res.result.run_dir)
+    # the shipped scenario with the shared-cost monitor listed after the agents (theorem 6.2.1)
+    data_dict = _base()
+    data_dict["task"].append({"name": "check", "type": "hydro_dnmpc_monitor", "period_ms": 100.0, "plant": "hydro",
+                              "agents": ["dnmpc1", "dnmpc2"]})
+    data = _run(data_dict, tmp_path, duration=30.0)
     for i in (1, 2):
         _, s = data.signal(f"hydro.stroke{i}[%]")
         assert np.all((s >= 12.0) & (s <= 100.0))
-        vb = data.signal(f"dnmpc{i}.V_before[rpm^2]")[1]
-        va = data.signal(f"dnmpc{i}.V_after[rpm^2]")[1]
-        assert np.all(va <= vb * (1 + 1e-9))
+    # agent 2 holds every n_j(t), so its own evaluation after its update is the shared cost after
+    # the sample: the monitor's independent integrator (RK4, 4x finer steps) must agree with it
+    # to within the integrators' difference (< 1e-3 rpm per predicted value, 10 values)
+    va2 = data.signal("dnmpc2.V_after[rpm^2]")[1]
+    ta = data.signal("check.tracking_after[rpm^2]")[1]
+    assert np.max(np.abs(np.sqrt(ta) - np.sqrt(va2))) < 10 ** 0.5 * 1e-3
+    # agent 1's update is checked in its own context only (it predicts with n2(t−1)): the shared
+    # cost may rise, but rarely, and every rise is counted
+    inc = data.signal("check.increased[1]")[1]
+    assert inc.sum() <= 0.05 * inc.size and np.all(data.signal("check.fresh[1]")[1] == 1)
     t, w1 = data.signal("hydro.w1_true[rpm]")
     w2 = data.signal("hydro.w2_true[rpm]")[1]
     sel = (t > 25.0) & (t < 30.0)
@@ -252,3 +262,22 @@ def test_hydrostat_scenario_on_the_real_clock_beside_10ms_and_1ms_loops(tmp_path
     data = load_run(res.result.run_dir)
     assert len(data.signal("hydro.stroke1[%]")[1]) == 20 and len(data.signal("clutch.p[bar]")[1]) > 0
     assert data.task_counters["dnmpc1"]["exceptions"] == 0
+
+
+def test_freeze_count_moves_when_an_agent_step_would_raise_the_cost(tmp_path, monkeypatch):
+    """``freeze_count`` of the reproduction sums the agents' ``frozen[1]``. On this plant a single
+    coordinate's damped step practically never raises the cost (zero freezes, also with Λ → 0),
+    so the count is shown not to be stuck at zero with a step deliberately 4× too long: the
+    agents' own checks refuse it, and every refusal is published and counted."""
+    import rtctl.control.distributed.dnmpc as dnmpc_mod
+
+    pa, la = _loop("ha")
+    tasks = _setpoints() + la + [_agent("a1", "ha", 1, "a2"), _agent("a2", "ha", 2, "a1")]
+    data = _run(_scen(10.0, [pa], tasks), tmp_path, name="good")
+    assert sum(int(data.signal(f"{a}.frozen[1]")[1].sum()) for a in ("a1", "a2")) == 0
+    real = dnmpc_mod.lm_step
+    monkeypatch.setattr(dnmpc_mod, "lm_step", lambda G, e, lam, lo, hi: (4.0 * real(G, e, lam, lo, hi)[0], True))
+    data = _run(_scen(10.0, [pa], tasks), tmp_path, name="long")
+    frozen = sum(int(data.signal(f"{a}.frozen[1]")[1].sum()) for a in ("a1", "a2"))
+    assert frozen > 0
+    assert "frozen" in (data.task_counters["a1"]["last_fault"] + data.task_counters["a2"]["last_fault"])
