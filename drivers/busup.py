@@ -1,10 +1,15 @@
-"""Bring a CAN bus up (and down): SocketCAN ``vcan0`` when the kernel has it, else a local hub.
+"""Bring a CAN bus up (and down): SocketCAN ``vcan0`` when the kernel has it, else the local unix bus.
 
-:func:`bus_up` picks, in order:
+:func:`bus_up` picks, in order (``transport="auto"``):
 1. ``vcan0`` if it exists and is up (python-can's ``find_available_interfaces``);
 2. ``vcan0`` created with ``ip link add dev vcan0 type vcan`` where the kernel and the user
    allow it (``create_vcan``), remembered so that :func:`bus_down` deletes it again;
-3. a python-can-remote hub (:mod:`drivers.hub`) on 127.0.0.1 and a free port.
+3. the hub-less unix-datagram bus (:mod:`drivers.unixcan`): a private directory, no process.
+``transport="hub"`` starts a python-can-remote hub (:mod:`drivers.hub`) on 127.0.0.1 and a
+free port instead (a bus that spans hosts); ``"unix"`` skips vcan.
+
+:func:`require_bus_up` checks that the transport a spec names is up (one-line
+:class:`BusNotUpError` otherwise): a node must not wait for a bus that nobody brought up.
 
 :class:`BusHandle` is what was brought up (its ``spec`` is the bus spec to use) and knows how
 to stop it. ``rtctl bus up`` keeps the handle in a state file so that ``rtctl bus down`` (a
@@ -32,6 +37,41 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 
 class BusUpError(RtctlError):
     pass
+
+
+class BusNotUpError(BusUpError):
+    """The bus a spec names is not up (no vcan interface, no unix bus directory, no hub)."""
+
+
+TRANSPORTS = ("auto", "unix", "hub")
+
+
+def require_bus_up(spec_text: str) -> None:
+    """Raise :class:`BusNotUpError` (one line naming the spec) unless the transport of ``spec_text`` is up."""
+    from drivers.canlink import parse_bus_spec
+
+    spec = parse_bus_spec(spec_text)
+    if spec.kind == "socketcan":
+        if sys.platform == "linux" and not Path(f"/sys/class/net/{spec.channel}").exists():
+            raise BusNotUpError(f"bus {spec.text} is not up: no network interface {spec.channel} "
+                                f"(`rtctl bus up` uses vcan0 where the kernel has CAN, else the unix bus)")
+        return
+    if spec.kind == "unix":
+        from drivers.unixcan import bus_is_up
+
+        ok, why = bus_is_up(spec.channel)
+        if not ok:
+            raise BusNotUpError(f"bus {spec.text} is not up: {why} (bring it up with `rtctl bus up --name {spec.channel}`)")
+        return
+    if spec.kind == "remote":
+        import socket
+        from urllib.parse import urlparse
+
+        u = urlparse(spec.channel)
+        try:
+            socket.create_connection((u.hostname, u.port), timeout=1.0).close()
+        except OSError as exc:
+            raise BusNotUpError(f"bus {spec.text} is not up: no hub at {u.hostname}:{u.port} ({exc.strerror or exc})") from None
 
 
 def socketcan_interfaces() -> list[str]:
@@ -80,18 +120,29 @@ class BusHandle:
     """A bus that was brought up: ``spec`` to connect to; ``kind`` hub | socketcan."""
 
     spec: str
-    kind: str
+    kind: str  # hub | socketcan | unix
     pid: int | None = None  # hub process
+    channel: str | None = None  # unix bus name
     created_vcan: str | None = None
     note: str = ""
 
     def alive(self) -> bool:
+        if self.kind == "unix":
+            from drivers.unixcan import bus_is_up
+
+            return bool(self.channel) and bus_is_up(self.channel)[0]
         if self.kind != "hub" or self.pid is None:
             return self.kind == "socketcan" and VCAN in socketcan_interfaces()
         return _is_our_hub(self.pid)
 
     def stop(self, timeout_s: float = 3.0) -> str:
-        """Stop what was started (hub process, created vcan); safe to call twice."""
+        """Stop what was started (hub process, created vcan, unix bus directory); safe to call twice."""
+        if self.kind == "unix" and self.channel:
+            from drivers.unixcan import bus_dir, remove_bus_dir
+
+            ch, self.channel = self.channel, None
+            remove_bus_dir(ch)
+            return f"unix bus {bus_dir(ch)} removed"
         if self.kind == "hub" and self.pid is not None:
             pid, self.pid = self.pid, None
             if not _is_our_hub(pid):
@@ -178,12 +229,23 @@ def start_hub(*, host: str = "127.0.0.1", port: int = 0, allow_non_loopback: boo
             os.unlink(port_file)
 
 
+def start_unix_bus(name: str) -> BusHandle:
+    from drivers.unixcan import create_bus_dir
+
+    d = create_bus_dir(name, owner=f"rtctl pid {os.getpid()}")
+    return BusHandle(spec=f"unix:{name}", kind="unix", channel=name,
+                     note=f"hub-less unix-datagram bus in {d} (python-can interface rtctl_unix, channel {name})")
+
+
 def bus_up(*, prefer_vcan: bool = True, create_vcan: bool = True, host: str = "127.0.0.1", port: int = 0,
            allow_non_loopback: bool = False, detached: bool = False, rt_priority: int = 0,
-           cpus: list[int] | None = None, log_path: str | Path | None = None) -> BusHandle:
-    """Bring a bus up (see the module docstring)."""
+           cpus: list[int] | None = None, log_path: str | Path | None = None, transport: str = "auto",
+           name: str | None = None) -> BusHandle:
+    """Bring a bus up (see the module docstring). ``name``: the unix bus's name (default: one per process)."""
+    if transport not in TRANSPORTS:
+        raise BusUpError(f"transport must be one of {', '.join(TRANSPORTS)}, got {transport!r}")
     notes = []
-    if prefer_vcan:
+    if prefer_vcan and transport == "auto":
         if VCAN in socketcan_interfaces():
             return BusHandle(spec=f"socketcan:{VCAN}", kind="socketcan", note=f"existing {VCAN}")
         if create_vcan:
@@ -191,6 +253,11 @@ def bus_up(*, prefer_vcan: bool = True, create_vcan: bool = True, host: str = "1
             if ok:
                 return BusHandle(spec=f"socketcan:{VCAN}", kind="socketcan", created_vcan=VCAN, note=msg)
             notes.append(f"no {VCAN} ({msg})")
+    if transport in ("auto", "unix"):
+        h = start_unix_bus(name or f"run-{os.getpid()}-{time.time_ns() % 10**9}")
+        if notes:
+            h.note = "; ".join([*notes, h.note])
+        return h
     h = start_hub(host=host, port=port, allow_non_loopback=allow_non_loopback, detached=detached,
                   rt_priority=rt_priority, cpus=cpus, log_path=log_path)
     if notes:

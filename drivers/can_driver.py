@@ -234,7 +234,7 @@ class CanDriver(Driver):
 
     def _process(self, t_rx: float, msg: can.Message, now: float) -> None:
         if self.mode != "lockstep":
-            self.rx.process(t_rx, msg, t_rx)
+            self.rx.process(t_rx, msg, t_rx, t_read=max(now, t_rx))
             return
         # lockstep: queue each accepted transmission; a read applies the one of its step
         rf = self.rx.process(t_rx, msg, now, apply=False)

@@ -4,7 +4,9 @@ A bus is chosen by one spec string (python-can's interface registry style: the b
 named, imported only when chosen):
 
     socketcan:vcan0            SocketCAN (Linux, kernel CAN: vcan or a real can0)
-    remote:ws://127.0.0.1:PORT/ a python-can-remote hub (``rtctl bus up`` starts one)
+    unix:NAME                  the hub-less local bus (:mod:`drivers.unixcan`, python-can
+                               interface ``rtctl_unix``; ``rtctl bus up`` creates it)
+    remote:ws://127.0.0.1:PORT/ a python-can-remote hub (``rtctl bus up --transport hub``)
     virtual:NAME               python-can's in-process virtual bus (tests)
 
 :class:`CanLink` owns one bus object: an I/O thread receives frames as they arrive and stamps
@@ -16,7 +18,12 @@ thread takes the same policy at p - 1, so frames are taken in at arrival under l
 ever preempting the control loop.
 :class:`SimLink` is the same interface over a simulated-time node (no thread, no clock).
 
-Sender stamps: remote and virtual buses carry the sender's ``Message.timestamp`` (rtctl nodes
+I/O: ``io="poll"`` (the default for the ``unix`` bus, whose kernel queue is the receive FIFO
+and which stamps each frame on queueing) has no thread: ``poll()`` takes the frames in from
+the socket in the owner's thread, at its release, so no I/O thread wakes per frame and none
+waits for the owner's GIL. ``io="thread"`` (every other backend) keeps the I/O thread.
+
+Sender stamps: unix, remote and virtual buses carry the sender's ``Message.timestamp`` (rtctl nodes
 set it to ``time.monotonic()`` when sending; the hub preserves it), so ``arrival - timestamp``
 is the one-way transport latency. SocketCAN replaces it by the kernel's receive stamp
 (CLOCK_REALTIME): there the latency is kernel-to-application only (``LinkInfo.latency_kind``).
@@ -44,7 +51,7 @@ class BusOpenError(RtctlError):
 
 @dataclass(frozen=True)
 class BusSpec:
-    kind: Literal["socketcan", "remote", "virtual"]
+    kind: Literal["socketcan", "remote", "virtual", "unix"]
     channel: str
     text: str
 
@@ -60,7 +67,7 @@ class BusSpec:
 def parse_bus_spec(text: str) -> BusSpec:
     """Parse ``socketcan:IFACE`` | ``remote:ws://HOST:PORT/`` | ``virtual:NAME`` (ValueError naming the text)."""
     if not isinstance(text, str) or ":" not in text:
-        raise ConfigError(f"bus spec {text!r} must be socketcan:IFACE, remote:ws://HOST:PORT/ or virtual:NAME")
+        raise ConfigError(f"bus spec {text!r} must be socketcan:IFACE, unix:NAME, remote:ws://HOST:PORT/ or virtual:NAME")
     kind, _, rest = text.partition(":")
     if kind == "socketcan":
         if not rest or "/" in rest or len(rest) > 15:
@@ -75,7 +82,15 @@ def parse_bus_spec(text: str) -> BusSpec:
         if not rest:
             raise ConfigError(f"bus spec {text!r}: virtual needs a channel name")
         return BusSpec("virtual", rest, text)
-    raise ConfigError(f"bus spec {text!r}: unknown bus kind '{kind}' (known: socketcan, remote, virtual)")
+    if kind == "unix":
+        from drivers.unixcan import bus_dir
+
+        try:
+            bus_dir(rest)
+        except ValueError as exc:
+            raise ConfigError(f"bus spec {text!r}: {exc}") from None
+        return BusSpec("unix", rest, text)
+    raise ConfigError(f"bus spec {text!r}: unknown bus kind '{kind}' (known: socketcan, unix, remote, virtual)")
 
 
 def is_loopback_host(host: str) -> bool:
@@ -113,6 +128,10 @@ def open_bus(spec: BusSpec | str, can_filters: list[dict] | None = None) -> can.
             return can.Bus(interface="socketcan", channel=spec.channel, receive_own_messages=False, can_filters=can_filters)
         if spec.kind == "virtual":
             return can.Bus(interface="virtual", channel=spec.channel, preserve_timestamps=True, can_filters=can_filters)
+        if spec.kind == "unix":
+            from drivers.unixcan import UnixDgramBus
+
+            return UnixDgramBus(channel=spec.channel, can_filters=can_filters)
         return _remote_bus(spec.channel, can_filters)
     except Exception as exc:  # each backend raises its own types (OSError, CanError, RemoteError, ...)
         raise BusOpenError(f"cannot open bus {spec.text}: {type(exc).__name__}: {exc}") from exc
@@ -172,10 +191,15 @@ class CanLink:
     """A node's connection to a real bus (see the module docstring). Not picklable once open."""
 
     def __init__(self, spec: BusSpec | str, *, reconnect_interval_s: float = 0.1, rx_ids=None,
-                 opener: Callable[..., can.BusABC] = open_bus):
+                 opener: Callable[..., can.BusABC] = open_bus, io: str = "auto"):
         """``rx_ids``: the identifiers this node receives (acceptance filtering, see
-        :func:`acceptance_filters`); None receives everything."""
+        :func:`acceptance_filters`); None receives everything. ``io``: "thread", "poll" or
+        "auto" (poll on the unix bus, a thread otherwise; see the module docstring)."""
         self.spec = parse_bus_spec(spec) if isinstance(spec, str) else spec
+        if io not in ("auto", "thread", "poll"):
+            raise ValueError(f"io must be 'auto', 'thread' or 'poll', got {io!r}")
+        self.io = ("poll" if self.spec.kind == "unix" else "thread") if io == "auto" else io
+        self._next_reopen = 0.0
         self._filters = acceptance_filters(rx_ids)
         self._opener = opener
         self.reconnect_interval_s = reconnect_interval_s
@@ -208,8 +232,16 @@ class CanLink:
                 time.sleep(self.reconnect_interval_s)
         self._up.set()
         self._owner_tid = threading.get_native_id()
+        if self.io == "poll":
+            return
         self._thread = threading.Thread(target=self._io_loop, name=f"can-io-{self.spec.text}", daemon=True)
         self._thread.start()
+
+    def transport_stats(self) -> dict:
+        """The backend's own counters (the unix bus: drops at full queues, refused senders, ...)."""
+        bus = self._bus
+        st = getattr(bus, "stats", None)
+        return dict(st) if isinstance(st, dict) else {}
 
     # -- owner thread ----------------------------------------------------------------------
     def now(self) -> float:
@@ -241,16 +273,54 @@ class CanLink:
 
     def poll(self) -> tuple[float, can.Message] | None:
         """Next received ``(arrival, message)`` or None. Real-time safe."""
+        if self.io == "poll":
+            return self._take(0.0)
         try:
             return self._rx.get_nowait()
         except queue.Empty:
             return None
 
     def wait(self, timeout_s: float) -> tuple[float, can.Message] | None:
+        if self.io == "poll":
+            return self._take(max(timeout_s, 0.0))
         try:
             return self._rx.get(timeout=max(timeout_s, 0.0))
         except queue.Empty:
             return None
+
+    def _take(self, timeout_s: float) -> tuple[float, can.Message] | None:
+        """Poll mode: one frame straight from the bus in the owner's thread (reopens a lost bus)."""
+        c = self.counters
+        bus = self._bus
+        if bus is None or not self._up.is_set():
+            now = time.monotonic()
+            if self._stop.is_set() or now < self._next_reopen:
+                return None
+            self._next_reopen = now + self.reconnect_interval_s
+            self._close_bus()
+            try:
+                self._bus = self._opener(self.spec, self._filters)
+                self._up.set()
+                c.reconnects += 1
+            except BusOpenError as exc:
+                c.last_error = str(exc)
+            return None
+        while True:
+            try:
+                msg = bus.recv(timeout_s)
+            except Exception as exc:
+                c.rx_errors += 1
+                c.disconnects += 1
+                c.last_error = f"receive: {type(exc).__name__}: {exc}"
+                self._up.clear()
+                return None
+            if msg is None:
+                return None
+            if msg.is_error_frame:
+                c.error_frames += 1
+                continue
+            c.rx_frames += 1
+            return self.clock(), msg
 
     def close(self) -> None:
         """Stop the I/O thread and shut the bus down; safe to call twice."""

@@ -35,6 +35,7 @@ class RxFrame:
     last_latency_s: float = math.nan  # of the last accepted frame
     last_values: dict = field(default_factory=dict)  # of the last accepted frame (applied or not)
     hist: LatencyHistogram = field(default_factory=LatencyHistogram)
+    hops: "HopStats" = field(default_factory=lambda: HopStats())
     n: dict = field(default_factory=lambda: dict.fromkeys(RX_COUNTERS, 0))
 
     def reset(self) -> None:
@@ -42,6 +43,66 @@ class RxFrame:
         self.values = {}
         self.last_rx = -math.inf
         self.counter = -1
+
+
+HOPS = ("transport", "io", "read")
+HOP_TEXT = {
+    "transport": "sender call -> receiver's queue (kernel stamp; hub: -> I/O thread)",
+    "io": "queue -> taken in by the receiver's I/O (thread wake-up, or the consumer's poll)",
+    "read": "I/O -> the consumer's read",
+}
+
+
+class HopStats:
+    """Per-hop latency of one frame id at one receiver (see :data:`HOP_TEXT`).
+
+    ``age``: sender call -> consumer read (how old the data is when it is used). ``age_by_hop``:
+    the same, one histogram per dominant hop (the hop that took longest for that frame), so a
+    percentile of the age can be attributed: :meth:`tail_attribution`."""
+
+    __slots__ = ("hop", "age", "age_by_hop")
+
+    def __init__(self) -> None:
+        self.hop = {h: LatencyHistogram(64) for h in HOPS}
+        self.age = LatencyHistogram(64)
+        self.age_by_hop = {h: LatencyHistogram(64) for h in HOPS}
+
+    def add(self, t_send: float, t_queue: float | None, t_io: float, t_read: float | None) -> None:
+        """Real-time safe (bounded, no allocation beyond floats)."""
+        if t_queue is not None:
+            tr = t_queue - t_send
+            io = t_io - t_queue
+            self.hop["io"].add(io)
+        else:
+            tr = t_io - t_send
+            io = 0.0
+        self.hop["transport"].add(tr)
+        if t_read is None:
+            return
+        rd = t_read - t_io
+        self.hop["read"].add(rd)
+        age = t_read - t_send
+        self.age.add(age)
+        dom = "transport" if tr >= io and tr >= rd else ("io" if io >= rd else "read")
+        self.age_by_hop[dom].add(age)
+
+    def tail_attribution(self, q: float = 99.0) -> dict:
+        """Of the frames whose age is at or above its ``q`` percentile: the share dominated by each hop."""
+        thr = self.age.percentile_s(q)
+        if thr is None:
+            return {}
+        counts = {h: self.age_by_hop[h].count_at_least_s(thr) for h in HOPS}
+        tot = sum(counts.values()) or 1
+        return {h: round(c / tot, 3) for h, c in counts.items()}
+
+    def summary(self) -> dict:
+        out = {h: self.hop[h].summary() for h in HOPS if self.hop[h].n}
+        if self.age.n:
+            out["age"] = self.age.summary()
+            att = self.tail_attribution(99.0)
+            out["p99_age_by_hop"] = att
+            out["p99_age_from"] = max(att, key=att.get) if att else None
+        return out
 
 
 class Receiver:
@@ -76,12 +137,19 @@ class Receiver:
         for rf in self.all:
             rf.n = dict.fromkeys(RX_COUNTERS, 0)
             rf.hist = LatencyHistogram()
+            rf.hops = HopStats()
         self.stale = dict.fromkeys(self.stale, 0)
         self.unknown = {}
         self.foreign = 0
 
-    def process(self, t_rx: float, msg: can.Message, stale_clock: float, apply: bool = True) -> RxFrame | None:
+    def process(self, t_rx: float, msg: can.Message, stale_clock: float, apply: bool = True,
+                t_read: float | None = None) -> RxFrame | None:
         """Check one frame; returns its :class:`RxFrame` if it was accepted.
+
+        Stamps (one clock): ``msg.timestamp`` the sender's call, ``msg.t_transport`` (if the
+        backend has it) the frame queued at this receiver, ``t_rx`` taken in by the I/O,
+        ``t_read`` the consumer's read. The one-way latency (``hist``, and the ``late`` check)
+        is sender call -> queued at the receiver (-> I/O where the backend has no queue stamp).
 
         ``apply``: make its values the current ones (``values``, ``last_rx``); without, the
         caller applies ``last_values`` itself (lockstep: a frame may arrive a step early)."""
@@ -95,8 +163,10 @@ class Receiver:
             return None
         n = rf.n
         n["rx"] += 1
-        latency = t_rx - msg.timestamp
+        t_q = getattr(msg, "t_transport", None)
+        latency = (t_rx if t_q is None else t_q) - msg.timestamp
         rf.hist.add(latency)
+        rf.hops.add(msg.timestamp, t_q, t_rx, t_read)
         values, counter, crc_ok = self.frames.decode(rf.spec, msg.data)
         if counter < 0:
             n["bad_length"] += 1
@@ -140,7 +210,8 @@ class Receiver:
 
     def details(self) -> dict:
         return {
-            "rx_frames": {f"0x{fid:03X}": {"name": rf.spec.name, **rf.n, "latency": rf.hist.summary()} for fid, rf in self.by_id.items()},
+            "rx_frames": {f"0x{fid:03X}": {"name": rf.spec.name, **rf.n, "latency": rf.hist.summary(),
+                                       "hops": rf.hops.summary()} for fid, rf in self.by_id.items()},
             "stale_reads": dict(self.stale),
             "unknown_ids": {f"0x{k:03X}": v for k, v in sorted(self.unknown.items())},
             "foreign_frames": self.foreign,

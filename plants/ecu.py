@@ -169,10 +169,10 @@ class PlantEcu:
                 return False
         return True
 
-    def receive(self, t_rx: float, msg: can.Message, stale_clock: float) -> None:
+    def receive(self, t_rx: float, msg: can.Message, stale_clock: float, t_read: float | None = None) -> None:
         if msg.arbitration_id == self.lock.frame_id:
             return
-        self.receiver.process(t_rx, msg, stale_clock)
+        self.receiver.process(t_rx, msg, stale_clock, t_read=t_read)
 
     def sample_commands(self, now: float, hold: bool = False) -> dict[str, float]:
         """Newest command values; stale ones fall back to their start value (or, ``hold``, the last)."""
@@ -297,7 +297,7 @@ def run_free(ecu: PlantEcu, link, stop: threading.Event, *, duration_s: float | 
             item = link.poll()
             if item is None:
                 break
-            ecu.receive(item[0], item[1], item[0])
+            ecu.receive(item[0], item[1], item[0], t_read=max(now, item[0]))
             if t_first_cmd is None and ecu.receiver.totals()["accepted"]:
                 t_first_cmd = item[0]
         cmds = ecu.sample_commands(now)

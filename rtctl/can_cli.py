@@ -1,7 +1,8 @@
 """CLI: ``rtctl bus up|down|status`` and ``rtctl plant MODEL --bus SPEC`` (a plant-ECU process).
 
-    rtctl bus up [--name N] [--no-vcan] [--host 127.0.0.1] [--port 0] [--allow-non-loopback]
-        vcan0 if present or creatable, else a local hub; the spec to use is the last line
+    rtctl bus up [--name N] [--no-vcan] [--transport auto|unix|hub] [--host 127.0.0.1] [--port 0] [--allow-non-loopback]
+        vcan0 if present or creatable, else the hub-less unix bus (--transport hub: a local
+        python-can-remote hub); the spec to use is the last line
     rtctl bus down [--name N]       stop what `bus up` started
     rtctl bus status [--name N]
     rtctl plant MODEL --bus SPEC [--mode free|lockstep] [--period-ms P] [--param K=V ...]
@@ -30,7 +31,7 @@ def _cmd_bus_up(args) -> int:
         print(old.spec)
         return 0
     h = bus_up(prefer_vcan=not args.no_vcan, create_vcan=not args.no_vcan, host=args.host, port=args.port,
-               allow_non_loopback=args.allow_non_loopback, detached=True)
+               allow_non_loopback=args.allow_non_loopback, detached=True, transport=args.transport, name=args.name)
     f = save_handle(args.name, h)
     print(f"bus '{args.name}' up: {h.note} (state {f}); stop it with `rtctl bus down"
           f"{'' if args.name == 'default' else ' --name ' + args.name}`", file=sys.stderr)
@@ -133,6 +134,9 @@ def _cmd_plant(args) -> int:
         faults = [parse_fault(f) for f in args.fault]
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+    from drivers.busup import require_bus_up
+
+    require_bus_up(args.bus)
     name = args.name or model
     late_check = args.mode == "free" and parse_bus_spec(args.bus).stamp_clock == "monotonic"
     ecu = build_ecu(model, name=name, params=params, period_ms=args.period_ms, ecu_index=args.ecu_index,
@@ -188,6 +192,9 @@ def _cmd_node(args) -> int:
         raise ConfigError(f"scenario has no node '{args.name}' (nodes: {', '.join(n.name for n in scen.nodes) or 'none'})",
                           file=scen.file, key="node")
     can = scen.can or CanSection()
+    from drivers.busup import require_bus_up
+
+    require_bus_up(args.bus)
     binding = CanBinding(bus=args.bus, mode=args.mode, startup_timeout_s=can.startup_timeout_s,
                          lockstep_timeout_s=can.lockstep_timeout_s)
     groups = build_groups(scen, binding, process=node.name)
@@ -245,7 +252,9 @@ def add_commands(sub) -> None:
     bsub = b.add_subparsers(dest="bus_cmd", required=True, parser_class=type(b))
     s = bsub.add_parser("up", help="vcan0 if present or creatable, else a hub on 127.0.0.1; prints the spec last")
     s.add_argument("--name", default="default")
-    s.add_argument("--no-vcan", action="store_true", help="always start a hub")
+    s.add_argument("--no-vcan", action="store_true", help="do not use or create vcan0")
+    s.add_argument("--transport", choices=("auto", "unix", "hub"), default="auto",
+                   help="without vcan0: the hub-less unix bus (auto, unix) or a python-can-remote hub (hub, for a bus across hosts)")
     s.add_argument("--host", default="127.0.0.1", help="hub address (loopback unless --allow-non-loopback)")
     s.add_argument("--port", type=int, default=0, help="hub port (0: a free one)")
     s.add_argument("--allow-non-loopback", action="store_true")

@@ -183,14 +183,15 @@ class CanRig:
         self.progress(self.bus_note)
 
     def _bring_up_bus(self, can: CanSection) -> str:
+        from drivers.busup import bus_up, require_bus_up
+
         if can.bus != "auto":
+            require_bus_up(can.bus)  # one line naming the spec, before any process is started
             self.bus_note = f"bus {can.bus} (given by the scenario)"
             return can.bus
-        from drivers.busup import bus_up
-
         hub_prio, _ = can.emulator_priorities()
         self._handle = bus_up(detached=False, host="127.0.0.1", rt_priority=hub_prio, cpus=can.emulator_cpu_list(),
-                              log_path=self.can_dir / "hub.log", create_vcan=can.create_vcan)
+                              log_path=self.can_dir / "hub.log", create_vcan=can.create_vcan, transport=can.transport)
         if self._handle.pid:
             self._monitor.watch(self._handle.pid, "hub")
         self.bus_note = f"{self._handle.spec}: {self._handle.note} (brought up for this run)"

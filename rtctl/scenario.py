@@ -132,6 +132,7 @@ class CanSection:
     """
 
     bus: str = "auto"
+    transport: str = "auto"  # bus = "auto" without vcan0: "auto"/"unix" the hub-less unix bus, "hub" a python-can-remote hub
     mode: str = ""
     create_vcan: bool = True  # "auto": try `ip link add dev vcan0 type vcan` when vcan0 is missing
     bitrate: int = 500_000
@@ -146,6 +147,8 @@ class CanSection:
     def __post_init__(self):
         if self.mode not in ("", "free", "lockstep"):
             raise ValueError(f"mode must be 'free' or 'lockstep', got {self.mode!r}")
+        if self.transport not in ("auto", "unix", "hub"):
+            raise ValueError(f"transport must be 'auto', 'unix' or 'hub', got {self.transport!r}")
         if self.stuffing not in ("worst", "exact", "none"):
             raise ValueError(f"stuffing must be 'worst', 'exact' or 'none', got {self.stuffing!r}")
         if self.bus not in ("auto", "simtime"):
