@@ -140,7 +140,11 @@ class CanDriver(Driver):
 
             self.known_ids = network_frame_ids([self.frames])
         if isinstance(self.bus, str):
-            self._link = CanLink(self.bus, rx_ids=[f.frame_id for f in self._rx_specs])
+            from drivers.canlink import link_io_for
+
+            per_release = sum(1.0 / max(f.cycle_steps(self.period_s), 1) for f in self._rx_specs)
+            io = "thread" if self.mode == "lockstep" else link_io_for(self.bus, per_release)
+            self._link = CanLink(self.bus, rx_ids=[f.frame_id for f in self._rx_specs], io=io)
             late_check = self.mode == "free" and self._link.spec.stamp_clock == "monotonic"
             self._latency_kind = self._link.spec.latency_kind
         else:
@@ -372,6 +376,10 @@ class CanDriver(Driver):
             "disconnects": lc.disconnects,
             "reconnects": lc.reconnects,
         }
+        ts = self._link.transport_stats() if hasattr(self._link, "transport_stats") else {}
+        if ts:
+            counters["tx_dropped_at_peers"] = ts.get("tx_dropped_full", 0)  # a receiver's queue was full
+            counters["rx_refused"] = ts.get("rx_refused", 0)  # a sender outside the bus
         traffic = ("frames_rx", "frames_accepted", "frames_tx", "resyncs")
         faults = {k: v for k, v in counters.items() if k not in traffic and v}
         details = {
@@ -381,5 +389,8 @@ class CanDriver(Driver):
             **self.rx.details(),
             "tx_frames": self.tx.details(),
             "link_last_error": lc.last_error,
+            "link_io": getattr(self._link, "io", "sim"),
+            "io_policy": getattr(self._link, "io_policy", ""),
+            "transport": ts,
         }
         return DriverHealth(ok=not faults, counters=counters, message=", ".join(f"{k}={v}" for k, v in faults.items()), details=details)

@@ -14,8 +14,11 @@ them on arrival, detects errors and disconnects (any exception from the backend,
 frame) and reconnects; ``send`` is called from the owner's real-time thread and never raises.
 The I/O thread follows its owner's real-time scheduling: when the thread that opened the link
 runs SCHED_FIFO/RR at priority p (set after ``open``, as a rate-group process does), the I/O
-thread takes the same policy at p - 1, so frames are taken in at arrival under load without
-ever preempting the control loop.
+thread takes the same policy at p + 1, so a frame is taken in when it arrives, not when the
+owner's computation ends (the rig's CPU plan leaves a gap between the bands of different
+periods, so p + 1 is still below the next faster process). To keep the I/O thread from
+waiting for its own process's GIL, ``open`` lowers the interpreter's switch interval to
+:data:`IO_SWITCH_INTERVAL_S`. The receiver's "io" hop measures what is left of that wait.
 :class:`SimLink` is the same interface over a simulated-time node (no thread, no clock).
 
 I/O: ``io="poll"`` (the default for the ``unix`` bus, whose kernel queue is the receive FIFO
@@ -43,6 +46,29 @@ from urllib.parse import urlparse
 import can
 
 from rtctl.errors import ConfigError, RtctlError
+
+
+IO_SWITCH_INTERVAL_S = 2e-4  # a thread-mode link's process hands the GIL over at least this often
+POLL_MAX_FRAMES_PER_PERIOD = 4.0  # poll mode only where a release takes in at most this many frames
+
+
+def unix_dgram_queue_len() -> int:
+    """The kernel's datagram queue limit of a unix socket (``net.unix.max_dgram_qlen``; +1 in practice)."""
+    try:
+        with open("/proc/sys/net/unix/max_dgram_qlen") as f:
+            return int(f.read().strip()) + 1
+    except (OSError, ValueError):
+        return 11
+
+
+def link_io_for(spec: "BusSpec | str", frames_per_period: float) -> str:
+    """I/O mode for a consumer that takes in ``frames_per_period`` frames per release: "poll" on
+    the unix bus when they fit in the socket's queue with margin, else "thread"."""
+    spec = parse_bus_spec(spec) if isinstance(spec, str) else spec
+    if spec.kind != "unix":
+        return "thread"
+    limit = min(POLL_MAX_FRAMES_PER_PERIOD, unix_dgram_queue_len() / 2.0)
+    return "poll" if frames_per_period <= limit else "thread"
 
 
 class BusOpenError(RtctlError):
@@ -234,6 +260,10 @@ class CanLink:
         self._owner_tid = threading.get_native_id()
         if self.io == "poll":
             return
+        import sys
+
+        if sys.getswitchinterval() > IO_SWITCH_INTERVAL_S:
+            sys.setswitchinterval(IO_SWITCH_INTERVAL_S)
         self._thread = threading.Thread(target=self._io_loop, name=f"can-io-{self.spec.text}", daemon=True)
         self._thread.start()
 
@@ -348,7 +378,7 @@ class CanLink:
             policy = os.sched_getscheduler(self._owner_tid)
             if policy not in (os.SCHED_FIFO, os.SCHED_RR):
                 return
-            prio = max(1, os.sched_getparam(self._owner_tid).sched_priority - 1)
+            prio = min(99, os.sched_getparam(self._owner_tid).sched_priority + 1)
             if os.sched_getscheduler(0) != policy or os.sched_getparam(0).sched_priority != prio:
                 os.sched_setscheduler(0, policy, os.sched_param(prio))
                 self.io_policy = f"{'SCHED_FIFO' if policy == os.SCHED_FIFO else 'SCHED_RR'} {prio}"

@@ -68,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
         tmp.replace(f)
     print(spec, flush=True)
 
+    depth = _QueueDepth(f"rtctl-hub-{os.getpid()}")
+    depth.start()
+
     def stop(*_):
         threading.Thread(target=server.shutdown, daemon=True).start()
 
@@ -77,7 +80,43 @@ def main(argv: list[str] | None = None) -> int:
         server.serve_forever(poll_interval=0.2)
     finally:
         server.server_close()
+        depth.stop()
+        print("hub: " + depth.summary(), file=sys.stderr, flush=True)
     return 0
+
+
+class _QueueDepth(threading.Thread):
+    """Samples the depth of every client's queue in the hub (python-can's virtual bus keeps one
+    unbounded queue per client: frames wait there until the client's sender thread forwards
+    them). A queue that only grows is a client the hub cannot feed as fast as the bus fills it."""
+
+    def __init__(self, channel: str, interval_s: float = 0.05):
+        super().__init__(name="hub-queue-depth", daemon=True)
+        self.channel = channel
+        self.interval_s = interval_s
+        self.max_depth: dict[int, int] = {}
+        self.samples = 0
+        self.nonzero = 0
+        self._stop_ev = threading.Event()
+
+    def run(self) -> None:
+        from can.interfaces import virtual
+
+        while not self._stop_ev.wait(self.interval_s):
+            queues = list(virtual.channels.get(self.channel, ()))
+            self.samples += 1
+            for i, q in enumerate(queues):
+                d = q.qsize()
+                if d:
+                    self.nonzero += 1
+                self.max_depth[i] = max(self.max_depth.get(i, 0), d)
+
+    def stop(self) -> None:
+        self._stop_ev.set()
+
+    def summary(self) -> str:
+        return (f"client queue depth (sampled every {self.interval_s * 1e3:.0f} ms, {self.samples} samples): max per client "
+                f"{dict(sorted(self.max_depth.items()))}, {self.nonzero} non-empty samples")
 
 
 if __name__ == "__main__":

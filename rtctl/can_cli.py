@@ -141,7 +141,11 @@ def _cmd_plant(args) -> int:
     late_check = args.mode == "free" and parse_bus_spec(args.bus).stamp_clock == "monotonic"
     ecu = build_ecu(model, name=name, params=params, period_ms=args.period_ms, ecu_index=args.ecu_index,
                     faults=faults, late_check=late_check)
-    link = CanLink(args.bus, rx_ids=[*ecu.receiver.by_id, ecu.lock.frame_id])
+    from drivers.canlink import link_io_for
+
+    per_tick = sum(1.0 / max(rf.cycle_steps, 1) for rf in ecu.receiver.all)
+    link = CanLink(args.bus, rx_ids=[*ecu.receiver.by_id, ecu.lock.frame_id],
+                   io="thread" if args.mode == "lockstep" else link_io_for(args.bus, per_tick))
     set_process_name(f"ecu-{name}")
     stop = threading.Event()
     install_stop_signals(stop)
@@ -159,6 +163,7 @@ def _cmd_plant(args) -> int:
         link.close()
     report = ecu.report()
     report.update({"model": model, "mode": args.mode, "bus": args.bus, "latency_kind": link.spec.latency_kind,
+                   "link_io": link.io, "io_policy": link.io_policy, "transport": link.transport_stats(),
                    "timing": timing, "cpu_s": process_cpu_s() - cpu0, "rt_os": rt, "link": link.counters.__dict__})
     if args.stats:
         out = Path(args.stats)
@@ -220,9 +225,14 @@ def _cmd_node(args) -> int:
         mine = {g.name: g.period_ticks for g in groups}
         rm = rate_monotonic_priorities({**periods, **mine}, 80)
         cpus = can.emulator_cpu_list()
+        if args.rt_priority is not None:  # the rig's CPU plan (rtctl.can_cpuplan)
+            rm = {g: args.rt_priority for g in mine}
+            cpus = args.cpus
         cfg = SchedulerConfig(
             duration_s=duration, tick_ns=sc.tick_ns, clock="real", spin_ns=round(sc.spin_us * 1e3),
-            priorities={g: rm[g] for g in mine}, cpu_affinity={g: tuple(cpus) for g in mine} if cpus else None,
+            priorities={g: rm[g] for g in mine} if all(rm[g] for g in mine) else None,
+            cpu_affinity={g: tuple(cpus) for g in mine} if cpus else None,
+            sched_fifo=bool(all(rm[g] for g in mine)),
         )
     print(f"ready node {node.name} ({', '.join(node.tasks)}) {args.mode} on {args.bus}", flush=True)
     on_ready = None
@@ -295,4 +305,6 @@ def add_commands(sub) -> None:
     n.add_argument("--t0-ns", type=int, help="free: CLOCK_MONOTONIC start time shared with the supervisor")
     n.add_argument("--t0-from-stdin", action="store_true", help="free: read 'start T0' from stdin (rtctl run does this)")
     n.add_argument("--duration", type=float)
+    n.add_argument("--rt-priority", type=int, help="free: SCHED_FIFO priority of the node's groups (0: SCHED_OTHER; the rig's CPU plan)")
+    n.add_argument("--cpus", type=lambda s: [int(c) for c in s.split(",")], help="free: CPU set of the node's groups")
     n.set_defaults(fn=_cmd_node)

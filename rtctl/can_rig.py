@@ -134,6 +134,10 @@ class CanRig:
     _nodes: list = field(default_factory=list)
     t0_ns: int | None = None  # common start time of the supervisor's and the nodes' schedulers (free-running nodes)
     _status: str = "completed"
+    plan: object = None  # CpuPlan (real clock, free-running ECUs; rtctl.can_cpuplan)
+    _deaths: list = field(default_factory=list)  # processes of the rig that ended during the run
+    _watch_stop: object = None
+    _run_t0: float | None = None  # monotonic s when the groups were started (run_starts)
 
     @property
     def can(self) -> CanSection:
@@ -151,6 +155,9 @@ class CanRig:
         self.can_dir.mkdir(parents=True, exist_ok=True)
         try:
             self._monitor = CpuMonitor().start()
+            if self.clock == "real" and mode == "free" and can.bus != "simtime" and can.cpu_plan == "auto":
+                self.plan = self._make_plan(can)
+                self.progress(self.plan.summary_line())
             if can.bus == "simtime":
                 self._bring_up_simtime(can)
             else:
@@ -164,6 +171,43 @@ class CanRig:
             self.__exit__(*sys.exc_info())
             raise
         return self
+
+    def _make_plan(self, can: CanSection):
+        from rtctl.can_cpuplan import plan_rig
+        from rtctl.runtime.rt_os import available_cpus
+
+        node_tasks = {t for n in self.scenario.nodes for t in n.tasks}
+        periods = {t.period_ms for t in self.scenario.tasks if t.name not in node_tasks}
+        periods |= {p.period_ms for p in self.scenario.plants if p.driver != "can"}
+        periods |= {p.period_ms for p in self.scenario.can_plants}
+        groups = [(f"g{ms:g}ms".replace(".", "p"), ms) for ms in sorted(periods)]
+        task_period = {t.name: t.period_ms for t in self.scenario.tasks}
+        nodes = [(n.name, task_period[n.tasks[0]]) for n in self.scenario.nodes]
+        ecus = [(p.name, p.period_ms) for p in self.scenario.can_plants]
+        uses_hub = can.bus.startswith("remote:") or (can.bus == "auto" and can.transport == "hub")
+        return plan_rig(groups, ecus, nodes, hub=uses_hub, cpus=available_cpus())
+
+    def group_schedule(self) -> tuple[dict | None, dict | None]:
+        """(priorities, cpu_affinity) for the supervisor's rate groups from the plan (None, None without one)."""
+        if self.plan is None:
+            return None, None
+        prios, cpus = {}, {}
+        for p in self.plan.processes:
+            if p.kind == "group":
+                if p.priority is not None:
+                    prios[p.name] = p.priority
+                if p.cpus is not None:
+                    cpus[p.name] = p.cpus
+        return prios, (cpus or None)
+
+    def _placement(self, name: str, can: CanSection, kind: str) -> tuple[int, list[int] | None]:
+        """(SCHED_FIFO priority or 0, CPUs or None) of an ECU / the hub: the plan's, else the [can] keys."""
+        if self.plan is not None:
+            pl = self.plan.get(name)
+            if pl is not None:
+                return pl.priority or 0, list(pl.cpus) if pl.cpus else None
+        hub_prio, ecu_prio = can.emulator_priorities()
+        return (hub_prio if kind == "hub" else ecu_prio), can.emulator_cpu_list()
 
     def _bring_up_simtime(self, can: CanSection) -> None:
         from drivers.simbus import SimCanNetwork
@@ -189,8 +233,8 @@ class CanRig:
             require_bus_up(can.bus)  # one line naming the spec, before any process is started
             self.bus_note = f"bus {can.bus} (given by the scenario)"
             return can.bus
-        hub_prio, _ = can.emulator_priorities()
-        self._handle = bus_up(detached=False, host="127.0.0.1", rt_priority=hub_prio, cpus=can.emulator_cpu_list(),
+        hub_prio, hub_cpus = self._placement("hub", can, "hub")
+        self._handle = bus_up(detached=False, host="127.0.0.1", rt_priority=hub_prio, cpus=hub_cpus,
                               log_path=self.can_dir / "hub.log", create_vcan=can.create_vcan, transport=can.transport)
         if self._handle.pid:
             self._monitor.watch(self._handle.pid, "hub")
@@ -210,10 +254,9 @@ class CanRig:
                    "--connect-timeout", repr(can.startup_timeout_s)]
             for f in ps.can_faults:
                 cmd += ["--fault", f.cli()]
-            _, ecu_prio = can.emulator_priorities()
+            ecu_prio, cpus = self._placement(f"ecu {ps.name}", can, "ecu")
             if ecu_prio:
                 cmd += ["--rt-priority", str(ecu_prio)]
-            cpus = can.emulator_cpu_list()
             if cpus:
                 cmd += ["--cpus", ",".join(str(c) for c in cpus)]
             with open(log, "ab") as lf:
@@ -240,9 +283,26 @@ class CanRig:
         self._status = status
 
     def run_starts(self) -> None:
-        """Called right before the scheduler runs: CPU is accounted from here."""
+        """Called right before the scheduler runs: CPU is accounted from here, and the ECU and
+        node processes are watched (one that ends during the run is counted and reported)."""
         if self._monitor is not None:
             self._monitor.rebase()
+        self._run_t0 = time.monotonic()
+        if self._ecus or self._nodes:
+            self._watch_stop = threading.Event()
+            threading.Thread(target=self._watch, name="rtctl-rig-watch", daemon=True).start()
+
+    def _watch(self) -> None:
+        seen = set()
+        while not self._watch_stop.wait(0.05):
+            for kind, procs in (("ECU", self._ecus), ("node", self._nodes)):
+                for e in procs:
+                    code = e.proc.poll()
+                    if code is not None and e.name not in seen:
+                        seen.add(e.name)
+                        t0 = self.t0_ns / 1e9 if self.t0_ns else self._run_t0
+                        self._deaths.append({"kind": kind, "name": e.name, "pid": e.proc.pid, "exit_code": code,
+                                             "t_run_s": round(time.monotonic() - t0, 3)})
 
     def _start_nodes(self, spec: str, mode: str, can: CanSection) -> None:
         """One `rtctl node` process per [[node]] (the scenario goes to them pickled)."""
@@ -263,6 +323,11 @@ class CanRig:
                 cmd += ["--t0-from-stdin"]
             if self.duration_s is not None:
                 cmd += ["--duration", repr(float(self.duration_s))]
+            pl = self.plan.get(f"node {n.name}") if self.plan is not None else None
+            if pl is not None:
+                cmd += ["--rt-priority", str(pl.priority or 0)]
+                if pl.cpus:
+                    cmd += ["--cpus", ",".join(map(str, pl.cpus))]
             with open(log, "ab") as lf:
                 # unbuffered: the lines are read one at a time with select (a buffered reader would
                 # swallow a second line and leave select waiting)
@@ -307,6 +372,8 @@ class CanRig:
         if self._exited:
             return
         self._exited = True
+        if self._watch_stop is not None:
+            self._watch_stop.set()
         # nodes end with the run; after an interrupted or failed one they are stopped at once
         node_deadline = time.monotonic() + (15.0 if exc[0] is None and self._status == "completed" else 0.0)
         for e in self._nodes:
@@ -365,6 +432,9 @@ class CanRig:
             "ecus": ecus,
             "nodes": nodes,
             "cpu": cpu,
+            "ended_during_run": list(self._deaths),
+            "cpu_plan": self.plan.as_dict() if self.plan is not None else None,
+            "cpu_plan_line": self.plan.summary_line() if self.plan is not None else None,
         }
         if self._network is not None:
             report["simtime"] = {
@@ -377,6 +447,15 @@ class CanRig:
         tmp = self.can_dir / "can.json.tmp"
         tmp.write_text(json.dumps(report, indent=2, default=str))
         tmp.replace(self.can_dir / "can.json")
+        rt = Path(self.run_dir) / "rt_os.json"
+        if self.plan is not None and rt.is_file():  # the plan beside what each process was granted
+            try:
+                d = json.loads(rt.read_text())
+                d["cpu_plan"] = self.plan.as_dict()
+                d["cpu_plan_line"] = self.plan.summary_line()
+                rt.write_text(json.dumps(d, indent=2, default=str))
+            except (OSError, ValueError):
+                pass
 
 
 def _readline_until(proc: subprocess.Popen, deadline: float) -> str:

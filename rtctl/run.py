@@ -128,6 +128,11 @@ def run_scenario(
 
         with CanRig(scen, clock=clock, run_dir=run_dir, progress=progress, duration_s=duration) as rig:
             groups = build_groups(scen, rig.binding)
+            prios, cpus = rig.group_schedule()
+            if prios is not None:
+                import dataclasses
+
+                config = dataclasses.replace(config, priorities=prios, cpu_affinity=cpus or "auto")
             rig.run_starts()
             result = _run_groups(scen, config, groups, run_dir, progress, clock, duration, sinks, on_ready=rig.on_ready)
             rig.run_finished(result.status)

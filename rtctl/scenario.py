@@ -142,11 +142,14 @@ class CanSection:
     ecu_rt_priority: int = 85
     hub_rt_priority: int = 86
     emulator_cpus: str = "auto"
+    cpu_plan: str = "auto"  # "auto": rtctl.can_cpuplan places and prioritises every process; "manual": the keys above
     node_start_margin_s: float = 0.3  # free-running nodes: the common start time is this long after every group is ready
 
     def __post_init__(self):
         if self.mode not in ("", "free", "lockstep"):
             raise ValueError(f"mode must be 'free' or 'lockstep', got {self.mode!r}")
+        if self.cpu_plan not in ("auto", "manual"):
+            raise ValueError(f"cpu_plan must be 'auto' or 'manual', got {self.cpu_plan!r}")
         if self.transport not in ("auto", "unix", "hub"):
             raise ValueError(f"transport must be 'auto', 'unix' or 'hub', got {self.transport!r}")
         if self.stuffing not in ("worst", "exact", "none"):
