@@ -49,19 +49,30 @@ def can_report_lines(run) -> list[str]:
     out = [f"CAN: {can.get('bus', '') if can else ''}"]
     if rows:
         kinds = sorted({r["kind"] for r in rows if r["kind"]})
-        out.append(f"  latency per frame id ({'; '.join(kinds)}), at the receiver:")
-        out.append(f"  {'receiver':22s} {'id':6s} {'frame':18s} {'frames':>7s} {'p50 us':>7s} {'p99 us':>7s} {'max us':>7s}  faults")
+        out.append(f"  latency per frame id ({'; '.join(kinds)}), at the receiver; hops p99 [us]: transport = sender call -> "
+                   f"receiver's queue, io = queue -> taken in, read = -> consumer's read; age = sender call -> read, "
+                   f"'p99 from' = the hop that dominates the frames at or above the age's p99:")
+        out.append(f"  {'receiver':22s} {'id':6s} {'frame':18s} {'frames':>7s} {'p50 us':>7s} {'p99 us':>7s} {'max us':>7s}"
+                   f" {'transp':>7s} {'io':>7s} {'read':>7s} {'age99':>7s} {'p99 from':9s} faults")
         for r in rows:
             lat = r.get("latency") or {}
+            hops = r.get("hops") or {}
             faults = ", ".join(f"{k}={r[k]}" for k in _FAULT_KEYS if r.get(k))
+            hp = [_fmt((hops.get(h) or {}).get("p99_us")) for h in ("transport", "io", "read", "age")]
             out.append(f"  {r['receiver'][:22]:22s} {r['id']:6s} {r.get('name', '')[:18]:18s} {r.get('rx', 0):7d} "
-                       f"{_fmt(lat.get('p50_us')):>7s} {_fmt(lat.get('p99_us')):>7s} {_fmt(lat.get('max_us')):>7s}  {faults or '-'}")
+                       f"{_fmt(lat.get('p50_us')):>7s} {_fmt(lat.get('p99_us')):>7s} {_fmt(lat.get('max_us')):>7s}"
+                       f" {hp[0]:>7s} {hp[1]:>7s} {hp[2]:>7s} {hp[3]:>7s} {str(hops.get('p99_age_from') or '-'):9s} {faults or '-'}")
     for drv, h in sorted(run.driver_health.items()):
         det = (h or {}).get("details") or {}
         unk = det.get("unknown_ids")
         if unk:
             out.append(f"  driver {drv}: unknown ids {unk}")
     if can:
+        if can.get("cpu_plan_line"):
+            out.append("  " + can["cpu_plan_line"])
+        for e in can.get("ended_during_run") or []:
+            out.append(f"  {e['kind']} {e['name']} (pid {e['pid']}) ENDED DURING THE RUN at t = {e['t_run_s']:.2f} s, "
+                       f"exit code {e['exit_code']}: the other processes went on")
         for ecu, rep in sorted((can.get("ecus") or {}).items()):
             st = rep.get("stats") or {}
             inj = {k: v for k, v in (st.get("faults_injected") or {}).items() if v}

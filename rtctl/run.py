@@ -200,7 +200,11 @@ def _constraint_lines(run) -> list[str]:
 
 def report_text(run_dir: Path) -> str:
     run = load_run(run_dir)
-    out = [f"run {run.run_dir}  status: {run.status}", format_table(run.stats)]
+    out = [f"run {run.run_dir}  status: {run.status}"]
+    from rtctl.run_verdict import verdict_lines
+
+    out.extend(verdict_lines(run))  # the verdict first: each item against its budget
+    out.append(format_table(run.stats))
     from rtctl.can_report import can_report_lines
 
     out.extend(can_report_lines(run))  # the bus's timing next to the groups'; the engagement metrics last

@@ -113,6 +113,31 @@ def _pct_cells(p: Percentiles, keys=("p50", "p99", "max")) -> str:
     return "/".join("-" if not math.isfinite(getattr(p, k)) else f"{getattr(p, k) / 1e3:.1f}" for k in keys)
 
 
+def _verdict_dict(data: ReportData) -> dict | None:
+    if data.source != "run directory":
+        return None
+    try:
+        from rtctl.run_verdict import verdict_dict
+        from rtctl.runtime.recorder import load_run
+
+        return verdict_dict(load_run(data.run_dir))
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def _verdict_section(data: ReportData) -> str:
+    """The run's verdict (rtctl.run_verdict) at the top of the page, a broken budget in red."""
+    if data.source != "run directory":
+        return ""
+    try:
+        from rtctl.run_verdict import verdict_html
+        from rtctl.runtime.recorder import load_run
+
+        return verdict_html(load_run(data.run_dir))
+    except (OSError, ValueError, KeyError) as exc:
+        return f"<p>verdict not available: {html.escape(str(exc))}</p>"
+
+
 def _html(data: ReportData, faults: dict, events: dict, base: dict | None, plots: list[Path], text: str) -> str:
     esc = html.escape
     rows = []
@@ -179,6 +204,7 @@ pre {{ background: #f6f6f6; padding: 0.6em; font-size: 0.75em; overflow-x: auto;
 .meta td {{ text-align: left; }}
 </style></head><body>
 <h1>rtctl run report: {esc(data.run_dir.name)}</h1>
+{_verdict_section(data)}
 <table class="meta"><tr><td>status</td><td>{esc(data.status)}</td></tr><tr><td>clock</td><td>{esc(data.clock)}</td></tr>
 <tr><td>duration</td><td>{data.duration_s:g} s recorded</td></tr><tr><td>source</td><td>{esc(data.source)}</td></tr>
 <tr><td>machine</td><td>{esc(str(sysinfo.get('platform', sysinfo.get('machine', ''))))} {esc(str(sysinfo.get('cpu_count', '')))} CPU(s)</td></tr></table>
@@ -187,7 +213,7 @@ pre {{ background: #f6f6f6; padding: 0.6em; font-size: 0.75em; overflow-x: auto;
 <p>jitter = start - ideal release; exec = end - start; response = end - ideal release; times in microseconds;
 percentiles over every release (numpy, linear). Red rows had deadline misses or overruns.</p>
 {base_html}
-<h2>Faults</h2>{'<table><tr><th>task</th><th>fault / action</th><th>releases</th></tr>' + fault_rows + '</table>' if fault_rows else '<p>no faulty release</p>'}
+<h2>Faults</h2>{'<table><tr><th>task</th><th>fault / action</th><th>releases</th></tr>' + fault_rows + '</table>' if fault_rows else '<p>no release carried a fault code (see the verdict and the task counters below for aborted engagements and stale reads)</p>'}
 {'<table><tr><th>task</th><th>counters</th><th>last fault</th></tr>' + counters + '</table>' if counters else ''}
 <h2>Overruns and deadline misses (first 20, with the task's context)</h2>
 {'<table><tr><th>t [s]</th><th>task</th><th>response [us]</th><th>deadline [us]</th><th>context</th></tr>' + over_rows + '</table>' if over_rows else '<p>none</p>'}
@@ -227,7 +253,7 @@ def make_report(run_dir: str | Path, *, html_out: bool = False, baseline: str | 
         summary = {
             "run_dir": str(data.run_dir), "source": data.source, "status": data.status, "clock": data.clock,
             "duration_s": data.duration_s, "timing": stats_to_dict(data.stats), "faults": faults, "events": events,
-            "task_counters": data.task_counters, "notes": data.notes,
+            "task_counters": data.task_counters, "notes": data.notes, "verdict": _verdict_dict(data),
             "baseline": None if base is None else {k: v for k, v in base.items() if k != "samples_ns"},
             "plots": [str(final / p.name) for p in plots], "html": str(html_path) if html_path else None,
         }

@@ -1,0 +1,157 @@
+"""The verdict of a run: what a control engineer checks first, each item against its budget.
+
+:func:`run_verdict` reads a run directory and returns :class:`VerdictItem` rows:
+
+- **engagements** (clutch runs): completed out of started, stale aborts;
+- **constraints** (clutch runs): samples outside (5.34)/(5.36) beyond the sensor noise band, NaN samples;
+- **deadlines**: per rate group; the fastest group may miss as many releases as cyclictest beside
+  the same run woke up more than one period late, plus :data:`FAST_GROUP_SLACK`
+  (``cyclictest.json`` in the run directory, written by ``rtctl bench rig``; without it the
+  allowance is the slack alone); every slower group: no miss and no skipped release;
+- **CAN latency** (rig runs): one-way latency per frame id at every receiver, ECUs included:
+  frames of a 1 ms cycle p99 <= 1 ms and max <= 5 ms (a real 500 kbit/s bus takes about
+  0.25 ms per frame), every other frame p99 <= 2 ms; and every frame delivered (no frame
+  lost, none late);
+- **processes**: no ECU or node process ended during the run.
+
+``verdict_lines`` is the first block of ``rtctl run``'s summary and ``rtctl report``'s text;
+``verdict_html`` the first section of ``report.html`` (a broken budget in red).
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+FAST_GROUP_SLACK = 5
+FAST_FRAME_RATE_HZ = 500.0  # a frame id received at least this often is a 1 ms frame
+FAST_P99_US, FAST_MAX_US, SLOW_P99_US = 1000.0, 5000.0, 2000.0
+
+
+@dataclass
+class VerdictItem:
+    name: str
+    ok: bool
+    text: str
+
+
+def _can_json(run_dir: Path) -> dict:
+    try:
+        return json.loads((run_dir / "can" / "can.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def cyclictest_late(run_dir: Path) -> dict | None:
+    """``{"late": n, "samples": m, "threshold_us": t}`` from ``cyclictest.json`` beside the run, if any."""
+    try:
+        d = json.loads((Path(run_dir) / "cyclictest.json").read_text())
+        return {"late": int(d["late"]), "samples": int(d["samples"]), "threshold_us": float(d["threshold_us"])}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def latency_rows(run) -> list[dict]:
+    from rtctl.can_report import frame_latency_rows
+
+    return frame_latency_rows(run)
+
+
+def run_verdict(run) -> list[VerdictItem]:
+    items: list[VerdictItem] = []
+    run_dir = Path(run.run_dir)
+    seq = next((c for c in run.task_counters.values() if isinstance(c, dict) and "engagements" in c and "stale_aborts" in c), None)
+    from rtctl.clutch_metrics import constraint_check, is_clutch_run
+
+    if seq is not None:
+        started = int(seq.get("engagements", 0))
+        aborted = int(seq.get("aborted_engagements", 0))
+        done = started - aborted
+        stale = int(seq.get("stale_aborts", 0))
+        items.append(VerdictItem("engagements", started > 0 and done == started and stale == 0,
+                                 f"{done} of {started} completed, {aborted} aborted ({stale} stale aborts)"))
+    if is_clutch_run(run):
+        c = constraint_check(run)
+        items.append(VerdictItem("constraints", c["violations"] == 0 and c["nan_samples"] == 0,
+                                 f"{c['violations']} samples outside (5.34)/(5.36) beyond the noise band "
+                                 f"(pressure max {c['p_max_bar']:.2f} bar), {c['nan_samples']} NaN samples"))
+    groups = sorted(run.stats.groups.values(), key=lambda g: g.period_ns)
+    if run.stats.clock == "real" and groups:
+        cyc = cyclictest_late(run_dir)
+        allowed = FAST_GROUP_SLACK + (cyc["late"] if cyc else 0)
+        parts, ok = [], True
+        for i, g in enumerate(groups):
+            if i == 0:
+                good = g.deadline_misses <= allowed
+                parts.append(f"{g.name} {g.deadline_misses} missed (allowed {allowed}: "
+                             + (f"cyclictest {cyc['late']} of {cyc['samples']} wake-ups > {cyc['threshold_us']:g} us late + {FAST_GROUP_SLACK})"
+                                if cyc else f"{FAST_GROUP_SLACK}, no cyclictest beside this run)"))
+            else:
+                good = g.deadline_misses == 0 and g.skipped == 0
+                parts.append(f"{g.name} {g.deadline_misses} missed, {g.skipped} skipped")
+            ok &= good
+        items.append(VerdictItem("deadlines", ok, "; ".join(parts)))
+    rows = latency_rows(run)
+    if rows:
+        dur = max(float(run.meta.get("duration_s") or 0.0), 1e-9)
+        worst, bad, lost = [], [], 0
+        for r in rows:
+            lat = r.get("latency") or {}
+            p99, mx, n = lat.get("p99_us"), lat.get("max_us"), int(lat.get("n") or 0)
+            lost += int(r.get("frames_lost", 0) or 0) + int(r.get("late", 0) or 0)
+            if p99 is None:
+                continue
+            fast = n / dur >= FAST_FRAME_RATE_HZ
+            over = p99 > (FAST_P99_US if fast else SLOW_P99_US) or (fast and mx > FAST_MAX_US)
+            hop = ((r.get("hops") or {}).get("p99_age_from"))
+            label = f"{r.get('name', r['id'])} at {r['receiver']} p99 {p99:.0f} / max {mx:.0f} us" + (f" (age p99 from hop '{hop}')" if hop else "")
+            worst.append((p99 / (FAST_P99_US if fast else SLOW_P99_US), label))
+            if over:
+                bad.append(label)
+        worst.sort(reverse=True)
+        text = (f"{len(bad)} of {len(worst)} frame ids over budget (1 ms frames p99 <= {FAST_P99_US:.0f} us, max <= {FAST_MAX_US:.0f} us; "
+                f"others p99 <= {SLOW_P99_US:.0f} us); worst: {worst[0][1] if worst else '-'}; {lost} frames lost or late")
+        if bad:
+            text += "; over: " + "; ".join(bad[:4])
+        items.append(VerdictItem("CAN latency", not bad and lost == 0, text))
+    can = _can_json(run_dir)
+    if can:
+        ended = can.get("ended_during_run") or []
+        items.append(VerdictItem("processes", not ended,
+                                 "every ECU and node ran to the end" if not ended else
+                                 "; ".join(f"{e['kind']} {e['name']} ended at t = {e['t_run_s']:.2f} s (exit {e['exit_code']})" for e in ended)))
+    return items
+
+
+def verdict_ok(items: list[VerdictItem]) -> bool:
+    return all(i.ok for i in items)
+
+
+def verdict_lines(run) -> list[str]:
+    items = run_verdict(run)
+    if not items:
+        return []
+    head = "VERDICT: " + ("PASS" if verdict_ok(items) else "FAIL (" + ", ".join(i.name for i in items if not i.ok) + ")")
+    return [head, *(f"  [{'ok' if i.ok else 'FAIL'}] {i.name}: {i.text}" for i in items)]
+
+
+def verdict_html(run) -> str:
+    items = run_verdict(run)
+    if not items:
+        return ""
+    esc = html.escape
+    ok = verdict_ok(items)
+    rows = "".join(
+        f"<tr class='{'' if i.ok else 'bad'}'><td>{esc(i.name)}</td><td style='text-align:left'>"
+        f"<b style='color:{'#1a7f37' if i.ok else '#c00'}'>{'ok' if i.ok else 'FAIL'}</b> {esc(i.text)}</td></tr>"
+        for i in items
+    )
+    return (f"<h2 style='color:{'#1a7f37' if ok else '#c00'}'>Verdict: {'PASS' if ok else 'FAIL'}</h2>"
+            f"<table class='verdict'>{rows}</table>")
+
+
+def verdict_dict(run) -> dict:
+    items = run_verdict(run)
+    return {"ok": verdict_ok(items), "items": [asdict(i) for i in items]}
