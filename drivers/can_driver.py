@@ -144,7 +144,8 @@ class CanDriver(Driver):
 
             per_release = sum(1.0 / max(f.cycle_steps(self.period_s), 1) for f in self._rx_specs)
             io = "thread" if self.mode == "lockstep" else link_io_for(self.bus, per_release)
-            self._link = CanLink(self.bus, rx_ids=[f.frame_id for f in self._rx_specs], io=io)
+            self._link = CanLink(self.bus, rx_ids=[f.frame_id for f in self._rx_specs], io=io,
+                                 send_timeout_s=self.lockstep_timeout_s if self.mode == "lockstep" else 0.0)
             late_check = self.mode == "free" and self._link.spec.stamp_clock == "monotonic"
             self._latency_kind = self._link.spec.latency_kind
         else:

@@ -217,7 +217,7 @@ class CanLink:
     """A node's connection to a real bus (see the module docstring). Not picklable once open."""
 
     def __init__(self, spec: BusSpec | str, *, reconnect_interval_s: float = 0.1, rx_ids=None,
-                 opener: Callable[..., can.BusABC] = open_bus, io: str = "auto"):
+                 opener: Callable[..., can.BusABC] = open_bus, io: str = "auto", send_timeout_s: float = 0.0):
         """``rx_ids``: the identifiers this node receives (acceptance filtering, see
         :func:`acceptance_filters`); None receives everything. ``io``: "thread", "poll" or
         "auto" (poll on the unix bus, a thread otherwise; see the module docstring)."""
@@ -225,6 +225,7 @@ class CanLink:
         if io not in ("auto", "thread", "poll"):
             raise ValueError(f"io must be 'auto', 'thread' or 'poll', got {io!r}")
         self.io = ("poll" if self.spec.kind == "unix" else "thread") if io == "auto" else io
+        self.send_timeout_s = float(send_timeout_s)  # unix bus: > 0 waits for a full receiver (lockstep)
         self._next_reopen = 0.0
         self._filters = acceptance_filters(rx_ids)
         self._opener = opener
@@ -290,7 +291,10 @@ class CanLink:
         if not msg.timestamp:
             msg.timestamp = self.clock()
         try:
-            bus.send(msg)
+            if self.spec.kind == "unix":
+                bus.send(msg, self.send_timeout_s)
+            else:
+                bus.send(msg)
         except Exception as exc:  # backend-specific: CanOperationError, OSError, RemoteError ...
             self.counters.tx_errors += 1
             self.counters.last_error = f"send: {type(exc).__name__}: {exc}"

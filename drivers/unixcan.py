@@ -151,6 +151,9 @@ def remove_bus_dir(channel: str) -> None:
         pass
 
 
+_thread_ns = time.thread_time_ns
+
+
 def _mono_minus_real() -> float:
     return time.monotonic() - time.time()
 
@@ -174,7 +177,7 @@ class UnixDgramBus(can.BusABC):
         self._prefix = str(self._dir) + os.sep
         self._uid = os.getuid()
         self.stats = dict.fromkeys(("tx_frames", "tx_datagrams", "tx_dropped_full", "peers_lost", "rx_frames",
-                                    "rx_refused", "rx_malformed"), 0)
+                                    "rx_refused", "rx_malformed", "tx_waited", "cpu_ns"), 0)  # cpu_ns: thread CPU in send/receive
         self._peers: list[tuple[str, list | None]] = []  # (path, filter hint or None = all)
         self._dir_mtime = -1
         self._next_scan = 0.0
@@ -267,7 +270,13 @@ class UnixDgramBus(can.BusABC):
 
     # -- send ------------------------------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """One datagram to every other node (never blocks; full queues drop and count)."""
+        """One datagram to every other node.
+
+        ``timeout`` None or 0 (the rig's free-running nodes): never waits; a node whose queue is
+        full loses the frame, counted. ``timeout`` > 0 (lockstep, where every frame matters):
+        waits up to that long for each full queue to make room (backpressure, as a CAN node
+        waits for the bus), then drops and counts."""
+        c0 = _thread_ns()
         now = time.monotonic()
         if now >= self._next_scan:
             self._next_scan = now + RESCAN_S
@@ -289,7 +298,11 @@ class UnixDgramBus(can.BusABC):
                 sendto(dgram, path)
                 st["tx_datagrams"] += 1
             except BlockingIOError:
-                st["tx_dropped_full"] += 1
+                if timeout and self._send_waiting(dgram, path, timeout):
+                    st["tx_datagrams"] += 1
+                    st["tx_waited"] += 1
+                else:
+                    st["tx_dropped_full"] += 1
             except (ConnectionRefusedError, FileNotFoundError):
                 (lost := lost or []).append(path)
             except OSError as exc:
@@ -300,6 +313,20 @@ class UnixDgramBus(can.BusABC):
         st["tx_frames"] += 1
         if lost:
             self._forget(lost)
+        st["cpu_ns"] += _thread_ns() - c0
+
+    def _send_waiting(self, dgram: bytes, path: str, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            time.sleep(50e-6)
+            try:
+                self._sock.sendto(dgram, path)
+                return True
+            except BlockingIOError:
+                continue
+            except OSError:
+                return False
+        return False
 
     def _forget(self, paths: list[str]) -> None:
         self.stats["peers_lost"] += len(paths)
@@ -313,6 +340,13 @@ class UnixDgramBus(can.BusABC):
 
     # -- receive ---------------------------------------------------------------------------------
     def _recv_internal(self, timeout: float | None):
+        c0 = _thread_ns()
+        try:
+            return self._recv_one(timeout)
+        finally:
+            self.stats["cpu_ns"] += _thread_ns() - c0
+
+    def _recv_one(self, timeout: float | None):
         deadline = None if timeout is None else time.monotonic() + timeout
         recvmsg = self._sock.recvmsg
         while True:

@@ -145,7 +145,8 @@ def _cmd_plant(args) -> int:
 
     per_tick = sum(1.0 / max(rf.cycle_steps, 1) for rf in ecu.receiver.all)
     link = CanLink(args.bus, rx_ids=[*ecu.receiver.by_id, ecu.lock.frame_id],
-                   io="thread" if args.mode == "lockstep" else link_io_for(args.bus, per_tick))
+                   io="thread" if args.mode == "lockstep" else link_io_for(args.bus, per_tick),
+                   send_timeout_s=2.0 if args.mode == "lockstep" else 0.0)
     set_process_name(f"ecu-{name}")
     stop = threading.Event()
     install_stop_signals(stop)

@@ -129,6 +129,7 @@ BENCHES = {
     "hydrostat": "tools.bench_hydrostat",
     "can": "tools.measure_can",
     "can-lockstep": "tools.compare_can_lockstep",
+    "rig": "tools.bench_rig",
     "qp": "tools.bench_qp",
     "epsac": "tools.bench_epsac",
     "campaign": "tools.bench_campaign",

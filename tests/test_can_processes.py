@@ -94,8 +94,9 @@ def _free_port() -> int:
 
 
 def test_bus_up_prints_a_loopback_spec_last_and_bus_down_stops_it(no_leftovers):
+    """The websocket hub, asked for (without vcan0 the default is the unix bus: test_can_unixbus.py)."""
     name = f"test{os.getpid()}"
-    up = _rtctl("bus", "up", "--name", name, "--no-vcan")
+    up = _rtctl("bus", "up", "--name", name, "--no-vcan", "--transport", "hub")
     assert up.returncode == 0, up.stderr
     spec = up.stdout.strip().splitlines()[-1]
     assert spec.startswith("remote:ws://127.0.0.1:") and spec.endswith("/")
@@ -104,7 +105,7 @@ def test_bus_up_prints_a_loopback_spec_last_and_bus_down_stops_it(no_leftovers):
     try:
         st = _rtctl("bus", "status", "--name", name)
         assert st.returncode == 0 and st.stdout.strip().splitlines()[-1] == spec
-        again = _rtctl("bus", "up", "--name", name, "--no-vcan")  # idempotent: the same bus
+        again = _rtctl("bus", "up", "--name", name, "--no-vcan", "--transport", "hub")  # idempotent: the same bus
         assert again.stdout.strip().splitlines()[-1] == spec
         conns = [c for c in psutil.Process(state["pid"]).net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
         assert conns and all(c.laddr.ip == "127.0.0.1" for c in conns)
@@ -118,7 +119,7 @@ def test_the_hub_refuses_a_non_loopback_address_unless_asked():
     r = subprocess.run([sys.executable, "-m", "drivers.hub", "--host", "0.0.0.0", "--port", "0"], capture_output=True,
                        text=True, env=_env(), cwd=ROOT, timeout=60)
     assert r.returncode == 2 and "non-loopback" in r.stderr
-    r = _rtctl("bus", "up", "--name", f"nl{os.getpid()}", "--no-vcan", "--host", "192.0.2.1")
+    r = _rtctl("bus", "up", "--name", f"nl{os.getpid()}", "--no-vcan", "--transport", "hub", "--host", "192.0.2.1")
     assert r.returncode == 2 and r.stderr.startswith("rtctl: error:") and "non-loopback" in r.stderr
 
 
@@ -242,7 +243,7 @@ def test_the_hub_stopped_and_restarted_mid_run_is_detected_and_recovered(tmp_pat
 def test_ctrl_c_stops_every_process_and_keeps_the_run_directory(tmp_path, no_leftovers):
     text = default_scenario_path().read_text()
     text = text.replace('driver = "inprocess"', 'driver = "can"').replace("duration_s = 10.0", "duration_s = 60.0")
-    text = text.replace('output_dir = "runs"', f'output_dir = "{tmp_path / "runs"}"') + "\n[can]\ncreate_vcan = false\n"
+    text = text.replace('output_dir = "runs"', f'output_dir = "{tmp_path / "runs"}"') + "\n[can]\ncreate_vcan = false\ntransport = \"hub\"\n"
     text += '\n[[node]]\nname = "ctl"\ntasks = ["setpoint", "disturbance", "epsac"]\n'  # a node process too
     f = tmp_path / "ctrlc.toml"
     f.write_text(text)
@@ -339,13 +340,24 @@ def test_node_routing_errors_name_the_signal_or_the_frame():
 
 
 def test_an_ecu_that_cannot_connect_fails_the_run_cleanly(tmp_path, no_leftovers):
-    """Nothing listens on the named hub: the ECU process gives up, the run fails with one clear
-    error naming the ECU, and every process the rig started is stopped."""
-    from rtctl.errors import RuntimeFault
+    """Nothing listens on the named hub: the run fails before any process starts, with one
+    error naming the bus; a hub that goes away between the check and the ECU's connect is
+    the ECU's failure, named (every process the rig started is stopped)."""
+    from drivers import busup
+    from rtctl.errors import RtctlError, RuntimeFault
 
     data = _msd_can(2.0, "real", bus=f"remote:ws://127.0.0.1:{_free_port()}/", startup_timeout_s=3.0)
-    with pytest.raises(RuntimeFault, match="plant ECU 'msd' did not start"):
+    with pytest.raises(RtctlError, match="is not up: no hub at 127.0.0.1"):
         run_scenario(parse_scenario(data, "noconnect.toml"), run_dir=tmp_path / "noconnect")
+    import rtctl.can_rig  # noqa: F401  (the rig checks through drivers.busup.require_bus_up)
+
+    orig = busup.require_bus_up
+    busup.require_bus_up = lambda spec: None  # as if the hub vanished right after the check
+    try:
+        with pytest.raises(RuntimeFault, match="plant ECU 'msd' did not start"):
+            run_scenario(parse_scenario(data, "noconnect.toml"), run_dir=tmp_path / "noconnect2")
+    finally:
+        busup.require_bus_up = orig
 
 
 def test_the_lockstep_comparison_tool_reports_zero_difference(tmp_path, no_leftovers):

@@ -11,6 +11,7 @@ that uses "auto" runs over it.
 """
 
 import json
+import os
 import select
 import socket
 import threading
@@ -105,13 +106,19 @@ def test_vcan0_is_detected_with_python_cans_own_interface_list_and_selected(monk
     assert h.stop() == "nothing to stop"  # an existing vcan0 is not ours to delete
 
 
-def test_without_vcan0_the_hub_is_used(monkeypatch):
+def test_without_vcan0_the_unix_bus_is_used_and_the_hub_when_asked(monkeypatch):
     monkeypatch.setattr(sc_utils.subprocess, "check_output", lambda cmd, text=True: json.dumps([]))
     monkeypatch.setattr(busup, "try_create_vcan", lambda name: (False, "no vcan module"))
     started = {}
     monkeypatch.setattr(busup, "start_hub", lambda **kw: started.update(kw) or busup.BusHandle("remote:ws://127.0.0.1:1/", "hub"))
-    h = busup.bus_up()
-    assert h.kind == "hub" and started["host"] == "127.0.0.1" and "no vcan0 (no vcan module)" in h.note
+    h = busup.bus_up(name=f"sc{os.getpid()}")
+    try:
+        assert h.kind == "unix" and h.spec == f"unix:sc{os.getpid()}" and "no vcan0 (no vcan module)" in h.note
+        assert h.alive() and not started
+    finally:
+        assert "removed" in h.stop() and not h.alive()
+    h = busup.bus_up(transport="hub")
+    assert h.kind == "hub" and started["host"] == "127.0.0.1"
 
 
 def test_the_socketcan_spec_opens_python_cans_socketcan_bus(soft_vcan):
