@@ -67,6 +67,8 @@ _ANC = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(12)
 _TS = struct.Struct("qq")
 _CRED = struct.Struct("iII")
 RESCAN_S = 0.002  # a sender looks for joined/left nodes (directory mtime) at most this often
+FULL_RESCAN_S = 0.1  # ... and lists the directory at least this often: its mtime has a coarse clock
+RECENT_MTIME_S = 0.05  # an mtime this recent may hide a change in the same clock tick: list again
 
 
 class StampedMessage(can.Message):
@@ -181,6 +183,8 @@ class UnixDgramBus(can.BusABC):
         self._peers: list[tuple[str, list | None]] = []  # (path, filter hint or None = all)
         self._dir_mtime = -1
         self._next_scan = 0.0
+        self._next_full_scan = 0.0
+        self._hints: dict[str, list | None] = {}
         self._offset = _mono_minus_real()
         self._next_offset = time.monotonic() + 0.5
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
@@ -239,9 +243,13 @@ class UnixDgramBus(can.BusABC):
         except OSError:
             self._peers = []
             return
-        if m == self._dir_mtime and not force:
+        now = time.monotonic()
+        if m == self._dir_mtime and not force and now < self._next_full_scan \
+                and time.time_ns() - m > RECENT_MTIME_S * 1e9:
             return
+        reuse = m == self._dir_mtime and not force  # same directory state: filter hints unchanged
         self._dir_mtime = m
+        self._next_full_scan = now + FULL_RESCAN_S
         peers = []
         try:
             names = os.listdir(self._dir)
@@ -253,15 +261,16 @@ class UnixDgramBus(can.BusABC):
             p = self._prefix + n
             if p == self._path and not self._receive_own:
                 continue
-            hint = None
-            try:
-                hint = json.loads((self._dir / (n[:-5] + ".flt")).read_text())
-            except FileNotFoundError:
-                hint = None
-            except (OSError, ValueError):
-                hint = None  # unreadable hint: send everything, the receiver filters
+            if reuse and p in self._hints:
+                hint = self._hints[p]
+            else:
+                try:
+                    hint = json.loads((self._dir / (n[:-5] + ".flt")).read_text())
+                except (OSError, ValueError):
+                    hint = None  # none or unreadable: send everything, the receiver filters
             peers.append((p, hint))
         self._peers = peers
+        self._hints = dict(peers)
 
     @property
     def peers(self) -> list[str]:

@@ -191,3 +191,46 @@ def test_bus_up_gives_the_unix_bus_without_vcan_and_bus_down_removes_it():
         down = _rtctl("bus", "down", "--name", name)
     assert "removed" in down.stdout and not bus_dir(name).exists()
     assert _rtctl("bus", "status", "--name", name).returncode == 1
+
+
+def test_a_plant_ecu_killed_mid_run_the_others_go_on_counted_and_reported(tmp_path):
+    """The default rig on the unix bus; the hydrostat ECU is SIGKILLed 2.5 s into the run: the
+    clutch ECU, the supervisor's groups and both DNMPC agents run to the end, the death is
+    recorded (time, exit code), the verdict fails on it and the summary names it."""
+    import json
+    import threading
+
+    import numpy as np
+
+    from rtctl.run import report_text, run_scenario
+    from rtctl.runtime.recorder import load_run
+    from rtctl.scenario import default_run_path, load_scenario
+
+    scen = load_scenario(default_run_path())
+    killed = {}
+
+    def progress(msg):
+        if msg.startswith("ECU hydro: ready"):
+            killed["pid"] = int(msg.rsplit("pid ", 1)[1].rstrip(")"))
+        if msg.startswith("running ") and "pid" in killed:
+            threading.Timer(4.0, lambda: os.kill(killed["pid"], signal.SIGKILL)).start()  # start-up takes seconds
+
+    run = run_scenario(scen, clock="real", duration_s=8.0, run_dir=tmp_path / "kill", progress=progress)
+    assert run.result.status == "completed" and "pid" in killed
+    can_json = json.loads((tmp_path / "kill" / "can" / "can.json").read_text())
+    ended = can_json["ended_during_run"]
+    assert [(e["kind"], e["name"], e["exit_code"]) for e in ended] == [("ECU", "hydro", -signal.SIGKILL)]
+    t_kill = ended[0]["t_run_s"]
+    assert 0.0 < t_kill < 8.0
+    d = load_run(tmp_path / "kill")
+    t, p = d.signal("clutch.p[bar]")
+    after = t > t_kill + 0.5
+    assert after.sum() > 1000 and np.isfinite(p[after]).mean() > 0.95  # the clutch loop goes on
+    th, w1 = d.signal("hydro.w1[rpm]")
+    assert not np.isfinite(w1[th > t_kill + 1.0]).any()  # the hydrostat's sensors went stale (NaN), counted
+    assert d.driver_health["hydro"]["counters"]["stale_reads"] > 0
+    for node in ("agent1", "agent2"):
+        assert json.loads((tmp_path / "kill" / "nodes" / node / "run.json").read_text())["status"] == "completed"
+    text = report_text(tmp_path / "kill")
+    assert "ECU hydro" in text and "ENDED DURING THE RUN" in text
+    assert "[FAIL] processes: ECU hydro ended at t =" in text
