@@ -271,21 +271,51 @@ class PlantEcu:
 # ---------------------------------------------------------------------------------------------
 
 
+class Epoch:
+    """A new tick grid for a running ECU: ``set(t_ns)`` makes its ticks fall on ``t_ns + k * period``
+    from the next tick on (the rig's common start time plus the ECU's phase)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._t_ns: int | None = None
+
+    def set(self, t_ns: int) -> None:
+        with self._lock:
+            self._t_ns = int(t_ns)
+
+    def take(self) -> int | None:
+        with self._lock:
+            t, self._t_ns = self._t_ns, None
+            return t
+
+
 def run_free(ecu: PlantEcu, link, stop: threading.Event, *, duration_s: float | None = None,
-             spin_ns: int = 0) -> dict:
-    """Free-running on the real clock until ``stop`` (or ``duration_s``). Returns timing data."""
+             spin_ns: int = 0, epoch: Epoch | None = None) -> dict:
+    """Free-running on the real clock until ``stop`` (or ``duration_s``). Returns timing data.
+
+    ``epoch``: the ECU runs on its own grid from its start (so the controller's drivers see its
+    frames while they configure) and moves to the grid ``epoch`` is set to when it is (the
+    rig's t0 + phase: the ECU's tick then falls where the 1 ms group is idle)."""
     from rtctl.runtime.clock import AbsoluteSleeper
 
     sleeper = AbsoluteSleeper(spin_ns)
     period_ns = round(ecu.period_s * 1e9)
     ecu.reset()
     t0 = time.monotonic_ns()
+    rephased = 0
     lateness = np.zeros(1 << 16)
     n_late = 0
     t_first_cmd: float | None = None
     k = 0
     end = None if duration_s is None else t0 + round(duration_s * 1e9)
     while not stop.is_set():
+        if epoch is not None:
+            t_new = epoch.take()
+            if t_new is not None:  # the same tick count, on the new grid from the next grid point on
+                now_ns = time.monotonic_ns()
+                j = max(0, -(-(now_ns - t_new) // period_ns))
+                t0 = t_new + (j - k) * period_ns
+                rephased += 1
         target = t0 + k * period_ns
         if end is not None and target >= end:
             break
@@ -311,6 +341,7 @@ def run_free(ecu: PlantEcu, link, stop: threading.Event, *, duration_s: float | 
             k += int(behind)
     lat = lateness[: min(n_late, lateness.size)]
     return {
+        "rephased": rephased,
         "wakeup_lateness_us": {
             "p50": float(np.percentile(lat, 50)) if lat.size else None,
             "p99": float(np.percentile(lat, 99)) if lat.size else None,

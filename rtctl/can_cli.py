@@ -159,7 +159,19 @@ def _cmd_plant(args) -> int:
         if args.mode == "lockstep":
             timing = run_lockstep(ecu, link, stop)
         else:
-            timing = run_free(ecu, link, stop, duration_s=args.duration, spin_ns=int(args.spin_us * 1e3))
+            epoch = None
+            if args.t0_from_stdin:  # the rig sends "start T0_NS PHASE_NS" once its groups are ready
+                from plants.ecu import Epoch
+
+                epoch = Epoch()
+
+                def read_start():
+                    parts = sys.stdin.readline().split()
+                    if len(parts) == 3 and parts[0] == "start":
+                        epoch.set(int(parts[1]) + int(parts[2]))
+
+                threading.Thread(target=read_start, name="ecu-epoch", daemon=True).start()
+            timing = run_free(ecu, link, stop, duration_s=args.duration, spin_ns=int(args.spin_us * 1e3), epoch=epoch)
     finally:
         link.close()
     report = ecu.report()
@@ -293,6 +305,8 @@ def add_commands(sub) -> None:
     p.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority (0: normal scheduling)")
     p.add_argument("--cpus", type=lambda s: [int(c) for c in s.split(",")], help="CPU affinity, e.g. 0 or 0,1")
     p.add_argument("--spin-us", type=float, default=0.0, help="busy-wait this long before each tick")
+    p.add_argument("--t0-from-stdin", action="store_true",
+                   help="free: move the tick grid to T0 + PHASE when 'start T0_NS PHASE_NS' comes on stdin (rtctl run does this)")
     p.add_argument("--connect-timeout", type=float, default=10.0)
     p.add_argument("--dump-dbc", action="store_true", help="print the ECU's DBC file and exit")
     p.set_defaults(fn=_cmd_plant)

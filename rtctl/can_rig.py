@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from rtctl.errors import RuntimeFault
+
+ECU_PHASE = 0.7  # free-running ECU of the fastest period: its tick at t0 + 0.7 period (see CanRig._ecu_phase)
 from rtctl.scenario import CanBinding, CanSection, Scenario, build_plant, plant_frames_of
 
 
@@ -138,6 +140,7 @@ class CanRig:
     _deaths: list = field(default_factory=list)  # processes of the rig that ended during the run
     _watch_stop: object = None
     _run_t0: float | None = None  # monotonic s when the groups were started (run_starts)
+    _ecu_phase_ns: dict = field(default_factory=dict)
 
     @property
     def can(self) -> CanSection:
@@ -254,15 +257,19 @@ class CanRig:
                    "--connect-timeout", repr(can.startup_timeout_s)]
             for f in ps.can_faults:
                 cmd += ["--fault", f.cli()]
+            if mode == "free":
+                cmd += ["--t0-from-stdin"]
             ecu_prio, cpus = self._placement(f"ecu {ps.name}", can, "ecu")
             if ecu_prio:
                 cmd += ["--rt-priority", str(ecu_prio)]
             if cpus:
                 cmd += ["--cpus", ",".join(str(c) for c in cpus)]
             with open(log, "ab") as lf:
-                proc = subprocess.Popen(cmd, env=child_env(), stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                        stderr=lf, start_new_session=True, preexec_fn=_pdeathsig, bufsize=0)
+                proc = subprocess.Popen(cmd, env=child_env(), stdin=subprocess.PIPE if mode == "free" else subprocess.DEVNULL,
+                                        stdout=subprocess.PIPE, stderr=lf, start_new_session=True, preexec_fn=_pdeathsig,
+                                        bufsize=0)
             self._ecus.append(_EcuProcess(ps.name, proc, stats, log))
+            self._ecu_phase_ns[ps.name] = self._ecu_phase(ps)
             self._monitor.watch(proc.pid, f"ecu {ps.name}")
         deadline = time.monotonic() + can.startup_timeout_s
         for e in self._ecus:
@@ -342,12 +349,37 @@ class CanRig:
             if mode != "free":
                 e.proc.stdout.close()
 
+    def _ecu_phase(self, ps) -> int:
+        """Free-running ECU tick phase [ns] after the run's t0: ``ecu_phase_ms`` when given, else
+        ECU_PHASE of the period for an ECU as fast as the fastest group (its tick then falls where
+        that group is idle, and the command it reads was sent in the same period), 0 otherwise
+        (the ECU steps first in each period, as in lockstep)."""
+        if ps.ecu_phase_ms:
+            return round(ps.ecu_phase_ms * 1e6)
+        fastest = min([t.period_ms for t in self.scenario.tasks] + [p.period_ms for p in self.scenario.plants])
+        return round(ECU_PHASE * ps.period_ms * 1e6) if ps.period_ms <= fastest else 0
+
+    def _start_ecus_on(self, t0_ns: int) -> None:
+        for e in self._ecus:
+            if e.proc.stdin is None:
+                continue
+            try:
+                e.proc.stdin.write(f"start {t0_ns} {self._ecu_phase_ns.get(e.name, 0)}\n".encode())
+                e.proc.stdin.close()
+            except OSError:
+                pass
+
     def on_ready(self) -> int | None:
         """The supervisor's groups are ready: wait until the free-running nodes' groups are
-        (they configure meanwhile), then choose the common start time and send it to them."""
+        (they configure meanwhile), then choose the common start time and send it to them and
+        to the free-running ECUs (which move their tick grid onto it, plus their phase)."""
         nodes = [e for e in self._nodes if e.proc.stdin is not None]
         if not nodes:
-            return None
+            if not any(e.proc.stdin is not None for e in self._ecus):
+                return None
+            self.t0_ns = time.monotonic_ns() + round(self.can.node_start_margin_s * 1e9)
+            self._start_ecus_on(self.t0_ns)
+            return self.t0_ns
         deadline = time.monotonic() + self.can.startup_timeout_s
         for e in nodes:
             line = _readline_until(e.proc, deadline)
@@ -356,6 +388,7 @@ class CanRig:
                 raise RuntimeFault(f"node '{e.name}' did not get its groups ready (exit {e.proc.poll()}): {' | '.join(tail)}")
             e.proc.stdout.close()
         self.t0_ns = time.monotonic_ns() + self._node_margin_ns
+        self._start_ecus_on(self.t0_ns)
         for e in nodes:
             try:
                 e.proc.stdin.write(f"start {self.t0_ns}\n".encode())

@@ -133,7 +133,9 @@ class _RssSampler(threading.Thread):
                     if name in ("cyclictest",) or "while True" in " ".join(p.cmdline()):
                         continue
                     key = ("bench/supervisor" if p.pid == me.pid else name) + f" ({p.pid})"
-                    self.series.setdefault(key, []).append((now, p.memory_info().rss / 2**20))
+                    rss = p.memory_info().rss
+                    if rss and p.status() != self.psutil.STATUS_ZOMBIE:  # an exited process reads 0
+                        self.series.setdefault(key, []).append((now, rss / 2**20))
                 except self.psutil.Error:
                     continue
 
