@@ -153,7 +153,7 @@ def remove_bus_dir(channel: str) -> None:
         pass
 
 
-_thread_ns = time.thread_time_ns
+_busy_ns = time.perf_counter_ns
 
 
 def _mono_minus_real() -> float:
@@ -179,8 +179,11 @@ class UnixDgramBus(can.BusABC):
         self._prefix = str(self._dir) + os.sep
         self._uid = os.getuid()
         self.stats = dict.fromkeys(("tx_frames", "tx_datagrams", "tx_dropped_full", "peers_lost", "rx_frames",
-                                    "rx_refused", "rx_malformed", "tx_waited", "cpu_ns"), 0)  # cpu_ns: thread CPU in send/receive
+                                    "rx_refused", "rx_malformed", "tx_waited", "cpu_ns"), 0)
+        # cpu_ns: time spent in send and receive, waits excluded (perf_counter: a thread CPU clock
+        # costs a system call, ~1.3 us, per reading: more than a send)
         self._peers: list[tuple[str, list | None]] = []  # (path, filter hint or None = all)
+        self._targets: dict[tuple[int, bool], list[str]] = {}  # (id, extended) -> peer paths
         self._dir_mtime = -1
         self._next_scan = 0.0
         self._next_full_scan = 0.0
@@ -242,6 +245,7 @@ class UnixDgramBus(can.BusABC):
             m = os.stat(self._dir).st_mtime_ns
         except OSError:
             self._peers = []
+            self._targets = {}
             return
         now = time.monotonic()
         if m == self._dir_mtime and not force and now < self._next_full_scan \
@@ -271,6 +275,7 @@ class UnixDgramBus(can.BusABC):
             peers.append((p, hint))
         self._peers = peers
         self._hints = dict(peers)
+        self._targets = {}
 
     @property
     def peers(self) -> list[str]:
@@ -285,7 +290,7 @@ class UnixDgramBus(can.BusABC):
         full loses the frame, counted. ``timeout`` > 0 (lockstep, where every frame matters):
         waits up to that long for each full queue to make room (backpressure, as a CAN node
         waits for the bus), then drops and counts."""
-        c0 = _thread_ns()
+        c0 = _busy_ns()
         now = time.monotonic()
         if now >= self._next_scan:
             self._next_scan = now + RESCAN_S
@@ -296,13 +301,15 @@ class UnixDgramBus(can.BusABC):
                  | (_F_BRS if msg.bitrate_switch else 0) | (_F_ESI if msg.error_state_indicator else 0))
         ts = msg.timestamp or now
         dgram = _HDR.pack(_MAGIC, flags, msg.dlc, len(data), msg.arbitration_id, ts) + data
-        arb, ext = msg.arbitration_id, bool(msg.is_extended_id)
+        key = (msg.arbitration_id, bool(msg.is_extended_id))
+        targets = self._targets.get(key)
+        if targets is None:  # the peers whose filter hint accepts this id (cached until the peers change)
+            targets = self._targets[key] = [path for path, hint in self._peers
+                                            if hint is None or self._hint_accepts(hint, key[0], key[1])]
         sendto = self._sock.sendto
         st = self.stats
         lost = None
-        for path, hint in self._peers:
-            if hint is not None and not self._hint_accepts(hint, arb, ext):
-                continue
+        for path in targets:
             try:
                 sendto(dgram, path)
                 st["tx_datagrams"] += 1
@@ -322,7 +329,7 @@ class UnixDgramBus(can.BusABC):
         st["tx_frames"] += 1
         if lost:
             self._forget(lost)
-        st["cpu_ns"] += _thread_ns() - c0
+        st["cpu_ns"] += _busy_ns() - c0
 
     def _send_waiting(self, dgram: bytes, path: str, timeout: float) -> bool:
         deadline = time.monotonic() + timeout
@@ -340,6 +347,7 @@ class UnixDgramBus(can.BusABC):
     def _forget(self, paths: list[str]) -> None:
         self.stats["peers_lost"] += len(paths)
         self._peers = [(p, h) for p, h in self._peers if p not in paths]
+        self._targets = {}
         for p in paths:  # nobody is bound there (the node died): remove it for everyone
             for q in (p, p[:-5] + ".flt"):
                 try:
@@ -349,13 +357,8 @@ class UnixDgramBus(can.BusABC):
 
     # -- receive ---------------------------------------------------------------------------------
     def _recv_internal(self, timeout: float | None):
-        c0 = _thread_ns()
-        try:
-            return self._recv_one(timeout)
-        finally:
-            self.stats["cpu_ns"] += _thread_ns() - c0
-
-    def _recv_one(self, timeout: float | None):
+        st = self.stats
+        c0 = _busy_ns()
         deadline = None if timeout is None else time.monotonic() + timeout
         recvmsg = self._sock.recvmsg
         while True:
@@ -363,14 +366,15 @@ class UnixDgramBus(can.BusABC):
                 data, anc, _flags, addr = recvmsg(_MAX_DGRAM, _ANC)
             except BlockingIOError:
                 if timeout == 0:
+                    st["cpu_ns"] += _busy_ns() - c0
                     return None, True
-                if deadline is None:
-                    self._poller.poll(None)
-                    continue
-                left = deadline - time.monotonic()
-                if left <= 0:
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    st["cpu_ns"] += _busy_ns() - c0
                     return None, True
-                self._poller.poll(max(1, int(left * 1000 + 0.999)))
+                st["cpu_ns"] += _busy_ns() - c0  # the wait is not transport work
+                self._poller.poll(None if left is None else max(1, int(left * 1000 + 0.999)))
+                c0 = _busy_ns()
                 continue
             except OSError as exc:
                 raise can.CanOperationError(f"rtctl_unix receive: {exc}") from exc
@@ -399,7 +403,7 @@ class UnixDgramBus(can.BusABC):
                     self._offset = _mono_minus_real()
                     self._next_offset = now + 0.5
                 t_k += self._offset
-            self.stats["rx_frames"] += 1
+            st["rx_frames"] += 1
             msg = StampedMessage(
                 timestamp=ts, arbitration_id=arb, is_extended_id=bool(flags & _F_EXT),
                 is_remote_frame=bool(flags & _F_RTR), is_error_frame=bool(flags & _F_ERR),
@@ -407,6 +411,7 @@ class UnixDgramBus(can.BusABC):
                 error_state_indicator=bool(flags & _F_ESI), dlc=dlc, data=data[_HDR.size:],
                 channel=self._channel, is_rx=True, check=False, t_transport=t_k,
             )
+            st["cpu_ns"] += _busy_ns() - c0
             return msg, False
 
     def fileno(self) -> int:
