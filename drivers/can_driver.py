@@ -167,6 +167,12 @@ class CanDriver(Driver):
         if self.mode == "lockstep":
             self._lock = lockstep_frame()
             self._lock_counter = 0
+        self.rx.prepare_fresh_statistics()  # the first release swaps them in (no allocation there)
+        for tf in self.tx.all:  # warm the encode path (first calls are slow); counters start again at 0
+            self.tx.message(tf, {**{s.name: s.start_value for s in tf.spec.signals}, **self.held})
+        self.tx.reset()
+        for tf in self.tx.all:
+            tf.saturated = 0
         self._link.open(timeout_s=self.startup_timeout_s)
         if self.mode == "lockstep":
             if self.ecu_owner:
@@ -218,6 +224,14 @@ class CanDriver(Driver):
                 tf.failed += 1
         if self.mode == "lockstep":
             self._send_lockstep(LOCKSTEP_STEP, k)
+
+    def prestart(self) -> None:
+        """Called by the runtime between the start message and t0: :meth:`_start_run` there,
+        and the receivers of this driver's frames looked up (every node has joined by now)."""
+        if self._network is None and hasattr(self._link, "prepare_send"):
+            self._link.prepare_send([tf.spec.frame_id for tf in self.tx.all])
+        if not self._started:
+            self._start_run()
 
     def _start_run(self) -> None:
         """First release (free-running): what was received while the run was being set up (process

@@ -268,6 +268,12 @@ class CanLink:
         self._thread = threading.Thread(target=self._io_loop, name=f"can-io-{self.spec.text}", daemon=True)
         self._thread.start()
 
+    def prepare_send(self, ids) -> None:
+        """Let the backend look up the receivers of ``ids`` before the run (the unix bus); not real-time safe."""
+        fn = getattr(self._bus, "prepare_targets", None)
+        if fn is not None:
+            fn(ids)
+
     def transport_stats(self) -> dict:
         """The backend's own counters (the unix bus: drops at full queues, refused senders, ...)."""
         bus = self._bus

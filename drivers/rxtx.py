@@ -132,12 +132,20 @@ class Receiver:
         for rf in self.all:
             rf.reset()
 
+    def prepare_fresh_statistics(self) -> None:
+        """Build the empty histograms :meth:`clear_statistics` will swap in (not real-time safe:
+        ~100 kB per frame id; call it at configure so that the first release does not allocate)."""
+        self._fresh = [(LatencyHistogram(), HopStats()) for _ in self.all]
+
     def clear_statistics(self) -> None:
-        """Forget counts and latencies so far (values and E2E state stay): statistics of the run."""
-        for rf in self.all:
+        """Forget counts and latencies so far (values and E2E state stay): statistics of the run.
+        Real-time safe after :meth:`prepare_fresh_statistics` (swaps prepared objects in)."""
+        fresh = getattr(self, "_fresh", None) or [(LatencyHistogram(), HopStats()) for _ in self.all]
+        self._fresh = None
+        for rf, (h, hops) in zip(self.all, fresh):
             rf.n = dict.fromkeys(RX_COUNTERS, 0)
-            rf.hist = LatencyHistogram()
-            rf.hops = HopStats()
+            rf.hist = h
+            rf.hops = hops
         self.stale = dict.fromkeys(self.stale, 0)
         self.unknown = {}
         self.foreign = 0

@@ -67,8 +67,9 @@ _ANC = socket.CMSG_SPACE(16) + socket.CMSG_SPACE(12)
 _TS = struct.Struct("qq")
 _CRED = struct.Struct("iII")
 RESCAN_S = 0.002  # a sender looks for joined/left nodes (directory mtime) at most this often
-FULL_RESCAN_S = 0.1  # ... and lists the directory at least this often: its mtime has a coarse clock
+FULL_RESCAN_S = 1.0  # ... and lists the directory at least this often (belt and braces, see _scan)
 RECENT_MTIME_S = 0.05  # an mtime this recent may hide a change in the same clock tick: list again
+_MAGIC_HELLO = 0xC8  # "a node joined": receivers look for peers again before their next send
 
 
 class StampedMessage(can.Message):
@@ -154,6 +155,7 @@ def remove_bus_dir(channel: str) -> None:
 
 
 _busy_ns = time.perf_counter_ns
+_new = object.__new__
 
 
 def _mono_minus_real() -> float:
@@ -208,6 +210,12 @@ class UnixDgramBus(can.BusABC):
         self._poller = select.poll()
         self._poller.register(self._sock.fileno(), select.POLLIN)
         self._scan(force=True)
+        hello = _HDR.pack(_MAGIC_HELLO, 0, 0, 0, 0, time.monotonic())
+        for path, _ in self._peers:  # the directory's mtime clock is coarse: tell the others we are here
+            try:
+                self._sock.sendto(hello, path)
+            except OSError:
+                pass
 
     # -- filters -------------------------------------------------------------------------------
     def _apply_filters(self, filters) -> None:
@@ -276,6 +284,14 @@ class UnixDgramBus(can.BusABC):
         self._peers = peers
         self._hints = dict(peers)
         self._targets = {}
+
+    def prepare_targets(self, ids, extended: bool = False) -> None:
+        """Look the receivers of ``ids`` up now (not real-time safe), so the first sends do not."""
+        self._scan(force=True)
+        for i in ids:
+            key = (int(i), bool(extended))
+            self._targets[key] = [path for path, hint in self._peers
+                                  if hint is None or self._hint_accepts(hint, key[0], key[1])]
 
     @property
     def peers(self) -> list[str]:
@@ -394,6 +410,10 @@ class UnixDgramBus(can.BusABC):
                 self.stats["rx_malformed"] += 1
                 continue
             magic, flags, dlc, n, arb, ts = _HDR.unpack_from(data)
+            if magic == _MAGIC_HELLO:
+                self._next_scan = 0.0
+                self._dir_mtime = -1  # list the directory before the next send
+                continue
             if magic != _MAGIC or len(data) != _HDR.size + n:
                 self.stats["rx_malformed"] += 1
                 continue
@@ -404,13 +424,21 @@ class UnixDgramBus(can.BusABC):
                     self._next_offset = now + 0.5
                 t_k += self._offset
             st["rx_frames"] += 1
-            msg = StampedMessage(
-                timestamp=ts, arbitration_id=arb, is_extended_id=bool(flags & _F_EXT),
-                is_remote_frame=bool(flags & _F_RTR), is_error_frame=bool(flags & _F_ERR),
-                is_fd=bool(flags & _F_FD), bitrate_switch=bool(flags & _F_BRS),
-                error_state_indicator=bool(flags & _F_ESI), dlc=dlc, data=data[_HDR.size:],
-                channel=self._channel, is_rx=True, check=False, t_transport=t_k,
-            )
+            # the fields python-can's constructor would set (check=False), without its argument handling
+            msg = _new(StampedMessage)
+            msg.timestamp = ts
+            msg.arbitration_id = arb
+            msg.is_extended_id = bool(flags & _F_EXT)
+            msg.is_remote_frame = bool(flags & _F_RTR)
+            msg.is_error_frame = bool(flags & _F_ERR)
+            msg.channel = self._channel
+            msg.dlc = dlc
+            msg.data = bytearray(data[_HDR.size:])
+            msg.is_fd = bool(flags & _F_FD)
+            msg.is_rx = True
+            msg.bitrate_switch = bool(flags & _F_BRS)
+            msg.error_state_indicator = bool(flags & _F_ESI)
+            msg.t_transport = t_k
             st["cpu_ns"] += _busy_ns() - c0
             return msg, False
 

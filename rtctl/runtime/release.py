@@ -93,6 +93,15 @@ class GroupRunner:
         for t in self.group.tasks:
             t.configure()
 
+    def prestart(self) -> None:
+        """Between the start message and t0 (not real-time safe): each driver that has a
+        ``prestart()`` (the CAN driver: take in what arrived during set-up, start its statistics)
+        does it now, so the first release does only a release's work."""
+        for d in self.group.drivers:
+            fn = getattr(d, "prestart", None)
+            if fn is not None:
+                fn()
+
     def shutdown(self) -> list[str]:
         problems = []
         for d in self.group.drivers:
