@@ -50,6 +50,7 @@ from rtctl.errors import ConfigError, RuntimeFault
 LOCKSTEP_RESET = 1
 LOCKSTEP_STEP = 2
 LOST_AFTER_TIMEOUTS = 3
+PRESTART_MARGIN_NS = 1_000_000  # free-running: frames are taken in until 1 ms before t0
 
 
 def lockstep_frame():
@@ -225,11 +226,19 @@ class CanDriver(Driver):
         if self.mode == "lockstep":
             self._send_lockstep(LOCKSTEP_STEP, k)
 
-    def prestart(self) -> None:
-        """Called by the runtime between the start message and t0: :meth:`_start_run` there,
-        and the receivers of this driver's frames looked up (every node has joined by now)."""
+    def prestart(self, t0_ns: int | None = None) -> None:
+        """Called by the runtime between the start message and t0 (CLOCK_MONOTONIC ns): the
+        receivers of this driver's frames looked up (every node has joined by now); free-running,
+        the frames that arrive are taken in until just before t0 (a socket queue left alone
+        until then would hold only the oldest frames: stale at t0), then :meth:`_start_run`."""
         if self._network is None and hasattr(self._link, "prepare_send"):
             self._link.prepare_send([tf.spec.frame_id for tf in self.tx.all])
+        if self.mode != "lockstep" and self._network is None and t0_ns is not None:
+            until = t0_ns - PRESTART_MARGIN_NS
+            while time.monotonic_ns() < until:
+                item = self._link.wait(min(0.005, max(0.0, (until - time.monotonic_ns()) / 1e9)))
+                if item is not None:
+                    self._process(item[0], item[1], item[0])
         if not self._started:
             self._start_run()
 
@@ -238,9 +247,18 @@ class CanDriver(Driver):
         start, mlockall, other groups' configure) is taken in, then the statistics start from zero."""
         self._started = True
         if self.mode != "lockstep" and self._network is None:  # lockstep and simulated time start with the run
-            self._drain(self._link.now())
+            now = self._link.now()
+            self._drain(now)
             self.rx.clear_statistics()
             self._seen = {fid: 0 for fid in self.rx.by_id}
+            # a frame whose sender runs later in the period (a node after us) has not been sent
+            # at the first release: its signals read 0.0, the scheduler's initial value, as in
+            # lockstep and in-process (not NaN) until its first frame comes
+            for fid, lag in self.rx_lag.items():
+                rf = self.rx.by_id.get(fid)
+                if lag and rf is not None and not rf.n["accepted"] and rf.last_rx == -math.inf:
+                    rf.values = {sg.name: 0.0 for sg in rf.spec.signals}
+                    rf.last_rx = now
 
     # -- receive -------------------------------------------------------------------------------
     def _drain(self, now: float) -> None:

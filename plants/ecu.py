@@ -313,7 +313,7 @@ def run_free(ecu: PlantEcu, link, stop: threading.Event, *, duration_s: float | 
             t_new = epoch.take()
             if t_new is not None:  # the same tick count, on the new grid from the next grid point on
                 now_ns = time.monotonic_ns()
-                j = max(0, -(-(now_ns - t_new) // period_ns))
+                j = -(-(now_ns - t_new) // period_ns)  # next grid point at or after now (before t_new too: keep ticking)
                 t0 = t_new + (j - k) * period_ns
                 rephased += 1
         target = t0 + k * period_ns

@@ -86,7 +86,7 @@ def group_process_main(spec: ChildSpec, conn) -> None:
             conn.send(("done", runner.final_report()))
             return
         phase = "run"
-        runner.prestart()  # before t0: drivers take in what arrived during set-up
+        runner.prestart(int(msg[1]))  # before t0: drivers take in what arrives until then
         run_real_loop(runner, int(msg[1]), spec.end_tick, spec.ctrl["ctrl"], sleeper)
         phase = "finish"
         conn.send(("done", runner.final_report()))

@@ -93,14 +93,15 @@ class GroupRunner:
         for t in self.group.tasks:
             t.configure()
 
-    def prestart(self) -> None:
-        """Between the start message and t0 (not real-time safe): each driver that has a
-        ``prestart()`` (the CAN driver: take in what arrived during set-up, start its statistics)
-        does it now, so the first release does only a release's work."""
+    def prestart(self, t0_ns: int | None = None) -> None:
+        """Between the start message and ``t0_ns`` (CLOCK_MONOTONIC; not real-time safe): each
+        driver that has a ``prestart(t0_ns)`` (the CAN driver: take in what arrives until just
+        before t0, start its statistics) does it now, so the first release does only a
+        release's work and reads fresh values."""
         for d in self.group.drivers:
             fn = getattr(d, "prestart", None)
             if fn is not None:
-                fn()
+                fn(t0_ns)
 
     def shutdown(self) -> list[str]:
         problems = []
