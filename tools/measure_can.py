@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", help="scenario file (default: the default `rtctl run` scenario)")
     p.add_argument("--duration", type=float, default=30.0)
     p.add_argument("--no-cyclictest", action="store_true")
-    p.add_argument("--priority", type=int, default=80, help="the scheduler's base priority (its 1 ms group) and cyclictest's")
+    p.add_argument("--priority", type=int, default=99, help="cyclictest's SCHED_FIFO priority (99: above the rig's CPU plan, so it measures the host)")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
 
