@@ -237,7 +237,8 @@ def main(argv: list[str] | None = None) -> int:
         load_before = f.read().split()[:3]
     cyc = _Cyclictest(args.duration + 90.0, fast_cpu, rest)  # covers start-up (tens of s under load) and the run
     rss = _RssSampler(10.0 if soak else 1.0)
-    with (_Load(len(cpus)) if args.load else _NoLoad()):
+    load = _Load(len(cpus) if args.load else 0)
+    with load:
         cyc.start()
         time.sleep(0.5)
         rss.start()
@@ -260,6 +261,10 @@ def main(argv: list[str] | None = None) -> int:
                   "exec_p50_us": st.exec.p50 / 1e3, "exec_p99_us": st.exec.p99 / 1e3}
               for g, st in sorted(d.stats.groups.items(), key=lambda kv: kv[1].period_ns)}
     cpu = can.get("cpu") or {}
+    # the rig's processes only: not the --load busy loops, not cyclictest (both children of this process)
+    not_rig = {p.pid for p in load.procs} | {v["pid"] for k, v in cpu.items() if k.startswith("cyclictest")}
+    background = {k: v for k, v in cpu.items() if v["pid"] in not_rig}
+    cpu = {k: v for k, v in cpu.items() if v["pid"] not in not_rig}
     rig_cpu = round(sum(v["cpu_percent"] for v in cpu.values()), 1)
     out = {
         "scenario": scen.scenario.name, "duration_s": args.duration, "load": args.load, "status": res.result.status,
@@ -270,6 +275,7 @@ def main(argv: list[str] | None = None) -> int:
         "nan_samples": cons.get("nan_samples"), "constraint_samples_outside": cons.get("violations"),
         "frames": frames, "groups": groups, "cyclictest": ct,
         "cpu_percent": {k: v["cpu_percent"] for k, v in sorted(cpu.items(), key=lambda kv: -kv[1]["cpu_s"])},
+        "background_cpu_percent": {k: v["cpu_percent"] for k, v in background.items()},
         "rig_cpu_percent": rig_cpu, "transport_cpu": _transport_cpu(run_dir, can, max(args.duration, 1e-9)),
         "rss": rss.summary(t0, 60.0 if soak else 2.0), "ended_during_run": can.get("ended_during_run"),
         "verdict": verdict_dict(d),
@@ -301,20 +307,14 @@ def main(argv: list[str] | None = None) -> int:
     tc = out["transport_cpu"]
     print(f"  CPU: rig {rig_cpu:.0f} % of one core (budget 100 %), transport {tc['cpu_percent']:.1f} % ({tc['kind']}; budget 15 %)")
     print("  CPU per process: " + ", ".join(f"{k} {v:.0f} %" for k, v in out["cpu_percent"].items()))
+    if out["background_cpu_percent"]:
+        print("  not counted (load, cyclictest): " + ", ".join(f"{k} {v:.0f} %" for k, v in out["background_cpu_percent"].items()))
     print("  RSS per process [MB, last (growth)]: " + ", ".join(f"{k} {v['last_mb']:.0f} ({v['growth_mb']:+.1f})" for k, v in out["rss"].items()))
     if soak:
         for k, v in out["soak"]["latency_p99_first_vs_last_10min"].items():
             print(f"  soak {k}: p99 {v['p99_first_10min_us']:.0f} -> {v['p99_last_10min_us']:.0f} us (ratio {v['ratio']:.2f}, budget 1.2)")
     print(f"figures: {out_json}")
     return 0 if out["verdict"]["ok"] else 1
-
-
-class _NoLoad:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return None
 
 
 if __name__ == "__main__":
