@@ -53,6 +53,20 @@ def cyclictest_late(run_dir: Path) -> dict | None:
         return None
 
 
+def miss_events(run, group: str, gap_s: float = 0.02) -> int | None:
+    """Deadline misses of ``group`` grouped into events (misses less than ``gap_s`` apart are one
+    stall: a group that runs every release late after a host stall of n ms misses ~n releases,
+    where cyclictest, which skips the periods it overslept, counts one late wake-up)."""
+    import numpy as np
+
+    raw = run.raw.get(group)
+    if raw is None or not len(raw.ideal_ns):
+        return None
+    st = run.stats.groups[group]
+    t = raw.ideal_ns[(raw.end_ns - raw.ideal_ns) > st.deadline_ns] / 1e9
+    return 0 if not t.size else int(1 + np.sum(np.diff(t) > gap_s))
+
+
 def latency_rows(run) -> list[dict]:
     from rtctl.can_report import frame_latency_rows
 
@@ -85,7 +99,9 @@ def run_verdict(run) -> list[VerdictItem]:
         for i, g in enumerate(groups):
             if i == 0:
                 good = g.deadline_misses <= allowed
-                parts.append(f"{g.name} {g.deadline_misses} missed (allowed {allowed}: "
+                ev = miss_events(run, g.name)
+                parts.append(f"{g.name} {g.deadline_misses} missed" + (f" in {ev} stall events" if ev is not None else "")
+                             + f" (allowed {allowed}: "
                              + (f"cyclictest {cyc['late']} of {cyc['samples']} wake-ups > {cyc['threshold_us']:g} us late + {FAST_GROUP_SLACK})"
                                 if cyc else f"{FAST_GROUP_SLACK}, no cyclictest beside this run)"))
             else:
