@@ -7,8 +7,8 @@ Every process of a real-clock rig run gets its place from :func:`plan_rig`:
   ``TOP - BAND * r``. Inside a band: the transport process (the websocket hub, band 0 only: it
   carries the 1 ms frames), then the plant ECUs of that period (they stand for hardware, and
   their tick is short), then the rate groups and nodes of that period. For the default rig:
-  hub 90, clutch ECU 89, 1 ms group 88; 10 ms slip group 78; hydrostat ECU 69, 100 ms group and
-  the DNMPC agents 68. The supervisor (recording, rerun, CPU accounting) and the nodes' own
+  clutch ECU 90, 1 ms group 89 (with the hub: hub 90, ECU 89, group 88); 10 ms slip group 79;
+  hydrostat ECU 70, 100 ms group and the DNMPC agents 69. The supervisor (recording, rerun, CPU accounting) and the nodes' own
   supervisors stay SCHED_OTHER: below every one of them.
 - **I/O threads.** Links of the unix bus that a 1 ms consumer drains at its release have no
   thread (:class:`drivers.canlink.CanLink`, ``io="poll"``). A link that keeps an I/O thread
@@ -36,7 +36,9 @@ from typing import Sequence
 
 TOP = 90
 BAND = 10
-CHAIN_BUDGET = 0.7  # the fastest band gets a CPU of its own if its load fits in this share of it
+CHAIN_BUDGET = 0.6  # the fastest band gets a CPU of its own if its load fits in this share of it
+# (measured: with the hub, ~70 % of the chain's CPU, the 1 ms group missed 1139 of 10000 releases: the
+# hub's threads wake per frame above it; the hub and the ECU then go to the other CPUs)
 
 # CPU use per process [% of one core], measured with `rtctl run` (default rig, unix bus) on the
 # 2-core development machine; keys: kind and period [ms]. Used to place processes on CPUs.

@@ -37,11 +37,10 @@ def test_the_hub_is_the_top_of_the_1ms_chain_and_one_cpu_means_no_pinning(monkey
 
     plan = plan_rig(**RIG, hub=True, cpus=[0, 1])
     assert _prio(plan, "hub") > _prio(plan, "ecu clutch") > _prio(plan, "g1ms")
-    assert plan.get("hub").cpus == (1,) and not plan.note  # ~68 % measured: fits the chain's CPU
-    # a hub measured at the 47 %: the chain does not fit, the ECU and the hub go to the other CPU
-    monkeypatch.setitem(can_cpuplan.MEASURED_LOAD, ("transport", 1.0), 47.0)
-    plan = plan_rig(**RIG, hub=True, cpus=[0, 1])
+    # hub + ECU + group ~68 % measured: over the chain's budget, the ECU and the hub go to the other CPU
     assert plan.get("g1ms").cpus == (1,) and plan.get("hub").cpus == (0,) and plan.get("ecu clutch").cpus == (0,)
     assert "1 ms chain" in plan.note
+    monkeypatch.setitem(can_cpuplan.MEASURED_LOAD, ("transport", 1.0), 10.0)  # a cheap relay would fit
+    assert plan_rig(**RIG, hub=True, cpus=[0, 1]).get("hub").cpus == (1,)
     one = plan_rig(**RIG, hub=False, cpus=[0])
     assert all(p.cpus is None for p in one.processes) and _prio(one, "ecu clutch") > _prio(one, "g10ms")
