@@ -50,6 +50,7 @@ from rtctl.errors import ConfigError, RuntimeFault
 LOCKSTEP_RESET = 1
 LOCKSTEP_STEP = 2
 LOST_AFTER_TIMEOUTS = 3
+PRESTART_MARGIN_NS = 1_000_000  # free-running: frames are taken in until 1 ms before t0
 
 
 def lockstep_frame():
@@ -140,7 +141,12 @@ class CanDriver(Driver):
 
             self.known_ids = network_frame_ids([self.frames])
         if isinstance(self.bus, str):
-            self._link = CanLink(self.bus, rx_ids=[f.frame_id for f in self._rx_specs])
+            from drivers.canlink import link_io_for
+
+            per_release = sum(1.0 / max(f.cycle_steps(self.period_s), 1) for f in self._rx_specs)
+            io = "thread" if self.mode == "lockstep" else link_io_for(self.bus, per_release)
+            self._link = CanLink(self.bus, rx_ids=[f.frame_id for f in self._rx_specs], io=io,
+                                 send_timeout_s=self.lockstep_timeout_s if self.mode == "lockstep" else 0.0)
             late_check = self.mode == "free" and self._link.spec.stamp_clock == "monotonic"
             self._latency_kind = self._link.spec.latency_kind
         else:
@@ -162,6 +168,12 @@ class CanDriver(Driver):
         if self.mode == "lockstep":
             self._lock = lockstep_frame()
             self._lock_counter = 0
+        self.rx.prepare_fresh_statistics()  # the first release swaps them in (no allocation there)
+        for tf in self.tx.all:  # warm the encode path (first calls are slow); counters start again at 0
+            self.tx.message(tf, {**{s.name: s.start_value for s in tf.spec.signals}, **self.held})
+        self.tx.reset()
+        for tf in self.tx.all:
+            tf.saturated = 0
         self._link.open(timeout_s=self.startup_timeout_s)
         if self.mode == "lockstep":
             if self.ecu_owner:
@@ -214,14 +226,39 @@ class CanDriver(Driver):
         if self.mode == "lockstep":
             self._send_lockstep(LOCKSTEP_STEP, k)
 
+    def prestart(self, t0_ns: int | None = None) -> None:
+        """Called by the runtime between the start message and t0 (CLOCK_MONOTONIC ns): the
+        receivers of this driver's frames looked up (every node has joined by now); free-running,
+        the frames that arrive are taken in until just before t0 (a socket queue left alone
+        until then would hold only the oldest frames: stale at t0), then :meth:`_start_run`."""
+        if self._network is None and hasattr(self._link, "prepare_send"):
+            self._link.prepare_send([tf.spec.frame_id for tf in self.tx.all])
+        if self.mode != "lockstep" and self._network is None and t0_ns is not None:
+            until = t0_ns - PRESTART_MARGIN_NS
+            while time.monotonic_ns() < until:
+                item = self._link.wait(min(0.005, max(0.0, (until - time.monotonic_ns()) / 1e9)))
+                if item is not None:
+                    self._process(item[0], item[1], item[0])
+        if not self._started:
+            self._start_run()
+
     def _start_run(self) -> None:
         """First release (free-running): what was received while the run was being set up (process
         start, mlockall, other groups' configure) is taken in, then the statistics start from zero."""
         self._started = True
         if self.mode != "lockstep" and self._network is None:  # lockstep and simulated time start with the run
-            self._drain(self._link.now())
+            now = self._link.now()
+            self._drain(now)
             self.rx.clear_statistics()
             self._seen = {fid: 0 for fid in self.rx.by_id}
+            # a frame whose sender runs later in the period (a node after us) has not been sent
+            # at the first release: its signals read 0.0, the scheduler's initial value, as in
+            # lockstep and in-process (not NaN) until its first frame comes
+            for fid, lag in self.rx_lag.items():
+                rf = self.rx.by_id.get(fid)
+                if lag and rf is not None and not rf.n["accepted"] and rf.last_rx == -math.inf:
+                    rf.values = {sg.name: 0.0 for sg in rf.spec.signals}
+                    rf.last_rx = now
 
     # -- receive -------------------------------------------------------------------------------
     def _drain(self, now: float) -> None:
@@ -234,7 +271,7 @@ class CanDriver(Driver):
 
     def _process(self, t_rx: float, msg: can.Message, now: float) -> None:
         if self.mode != "lockstep":
-            self.rx.process(t_rx, msg, t_rx)
+            self.rx.process(t_rx, msg, t_rx, t_read=max(now, t_rx))
             return
         # lockstep: queue each accepted transmission; a read applies the one of its step
         rf = self.rx.process(t_rx, msg, now, apply=False)
@@ -372,6 +409,10 @@ class CanDriver(Driver):
             "disconnects": lc.disconnects,
             "reconnects": lc.reconnects,
         }
+        ts = self._link.transport_stats() if hasattr(self._link, "transport_stats") else {}
+        if ts:
+            counters["tx_dropped_at_peers"] = ts.get("tx_dropped_full", 0)  # a receiver's queue was full
+            counters["rx_refused"] = ts.get("rx_refused", 0)  # a sender outside the bus
         traffic = ("frames_rx", "frames_accepted", "frames_tx", "resyncs")
         faults = {k: v for k, v in counters.items() if k not in traffic and v}
         details = {
@@ -381,5 +422,8 @@ class CanDriver(Driver):
             **self.rx.details(),
             "tx_frames": self.tx.details(),
             "link_last_error": lc.last_error,
+            "link_io": getattr(self._link, "io", "sim"),
+            "io_policy": getattr(self._link, "io_policy", ""),
+            "transport": ts,
         }
         return DriverHealth(ok=not faults, counters=counters, message=", ".join(f"{k}={v}" for k, v in faults.items()), details=details)

@@ -123,6 +123,9 @@ class RunReview(Protocol):
     def verdict(self, run) -> dict[str, Any]:
         """Figures of the run's verdict (e.g. engagements completed out of started, violations)."""
 
+    def verdict_items(self, run) -> list:
+        """The run verdict's items of this application (:class:`rtctl.rig.verdict.VerdictItem`)."""
+
     def records(self, run) -> list[dict[str, Any]]:
         """Per-event records that two equal runs share exactly (lockstep vs in-process)."""
 

@@ -205,7 +205,7 @@ def test_every_registered_name_resolves():
     assert all(hasattr(load_ref(m), "add_commands") for m in app_entries("COMMAND_MODULES"))
     for ref in app_entries("RUN_REVIEWS"):
         review = load_ref(ref)
-        assert all(callable(getattr(review, f)) for f in ("applies", "summary_lines", "verdict", "records"))
+        assert all(callable(getattr(review, f)) for f in ("applies", "summary_lines", "verdict", "verdict_items", "records"))
 
 
 def test_an_unknown_name_lists_the_known_ones():

@@ -18,6 +18,8 @@ BENCHES: NameTable = NameTable("benchmark", {
     "recording": "rtctl.bench.recording",
     "can": "rtctl.bench.can",
     "can-lockstep": "rtctl.bench.can_lockstep",
+    "rig": "rtctl.bench.rig",
+    "io-gil": "rtctl.bench.io_gil",
     "qp": "rtctl.bench.qp",
     "epsac": "rtctl.bench.epsac",
     "campaign": "rtctl.bench.campaign",

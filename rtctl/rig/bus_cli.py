@@ -1,7 +1,8 @@
 """CLI: ``rtctl bus up|down|status`` and ``rtctl plant MODEL --bus SPEC`` (a plant-ECU process).
 
-    rtctl bus up [--name N] [--no-vcan] [--host 127.0.0.1] [--port 0] [--allow-non-loopback]
-        vcan0 if present or creatable, else a local hub; the spec to use is the last line
+    rtctl bus up [--name N] [--no-vcan] [--transport auto|unix|hub] [--host 127.0.0.1] [--port 0] [--allow-non-loopback]
+        vcan0 if present or creatable, else the hub-less unix bus (--transport hub: a local
+        python-can-remote hub); the spec to use is the last line
     rtctl bus down [--name N]       stop what `bus up` started
     rtctl bus status [--name N]
     rtctl plant MODEL --bus SPEC [--mode free|lockstep] [--period-ms P] [--param K=V ...]
@@ -30,7 +31,7 @@ def _cmd_bus_up(args) -> int:
         print(old.spec)
         return 0
     h = bus_up(prefer_vcan=not args.no_vcan, create_vcan=not args.no_vcan, host=args.host, port=args.port,
-               allow_non_loopback=args.allow_non_loopback, detached=True)
+               allow_non_loopback=args.allow_non_loopback, detached=True, transport=args.transport, name=args.name)
     f = save_handle(args.name, h)
     print(f"bus '{args.name}' up: {h.note} (state {f}); stop it with `rtctl bus down"
           f"{'' if args.name == 'default' else ' --name ' + args.name}`", file=sys.stderr)
@@ -129,11 +130,19 @@ def _cmd_plant(args) -> int:
         faults = [parse_fault(f) for f in args.fault]
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+    from drivers.busup import require_bus_up
+
+    require_bus_up(args.bus)
     name = args.name or model
     late_check = args.mode == "free" and parse_bus_spec(args.bus).stamp_clock == "monotonic"
     ecu = build_ecu(model, name=name, params=params, period_ms=args.period_ms, ecu_index=args.ecu_index,
                     faults=faults, late_check=late_check)
-    link = CanLink(args.bus, rx_ids=[*ecu.receiver.by_id, ecu.lock.frame_id])
+    from drivers.canlink import link_io_for
+
+    per_tick = sum(1.0 / max(rf.cycle_steps, 1) for rf in ecu.receiver.all)
+    link = CanLink(args.bus, rx_ids=[*ecu.receiver.by_id, ecu.lock.frame_id],
+                   io="thread" if args.mode == "lockstep" else link_io_for(args.bus, per_tick),
+                   send_timeout_s=2.0 if args.mode == "lockstep" else 0.0)
     set_process_name(f"ecu-{name}")
     stop = threading.Event()
     install_stop_signals(stop)
@@ -146,11 +155,24 @@ def _cmd_plant(args) -> int:
         if args.mode == "lockstep":
             timing = run_lockstep(ecu, link, stop)
         else:
-            timing = run_free(ecu, link, stop, duration_s=args.duration, spin_ns=int(args.spin_us * 1e3))
+            epoch = None
+            if args.t0_from_stdin:  # the rig sends "start T0_NS PHASE_NS" once its groups are ready
+                from plants.ecu import Epoch
+
+                epoch = Epoch()
+
+                def read_start():
+                    parts = sys.stdin.readline().split()
+                    if len(parts) == 3 and parts[0] == "start":
+                        epoch.set(int(parts[1]) + int(parts[2]))
+
+                threading.Thread(target=read_start, name="ecu-epoch", daemon=True).start()
+            timing = run_free(ecu, link, stop, duration_s=args.duration, spin_ns=int(args.spin_us * 1e3), epoch=epoch)
     finally:
         link.close()
     report = ecu.report()
     report.update({"model": model, "mode": args.mode, "bus": args.bus, "latency_kind": link.spec.latency_kind,
+                   "link_io": link.io, "io_policy": link.io_policy, "transport": link.transport_stats(),
                    "timing": timing, "cpu_s": process_cpu_s() - cpu0, "rt_os": rt, "link": link.counters.__dict__})
     if args.stats:
         out = Path(args.stats)
@@ -184,6 +206,9 @@ def _cmd_node(args) -> int:
         raise ConfigError(f"scenario has no node '{args.name}' (nodes: {', '.join(n.name for n in scen.nodes) or 'none'})",
                           file=scen.file, key="node")
     can = scen.can or CanSection()
+    from drivers.busup import require_bus_up
+
+    require_bus_up(args.bus)
     binding = CanBinding(bus=args.bus, mode=args.mode, startup_timeout_s=can.startup_timeout_s,
                          lockstep_timeout_s=can.lockstep_timeout_s)
     groups = build_groups(scen, binding, process=node.name)
@@ -209,9 +234,14 @@ def _cmd_node(args) -> int:
         mine = {g.name: g.period_ticks for g in groups}
         rm = rate_monotonic_priorities({**periods, **mine}, 80)
         cpus = can.emulator_cpu_list()
+        if args.rt_priority is not None:  # the rig's CPU plan (rtctl.rig.cpu_plan)
+            rm = {g: args.rt_priority for g in mine}
+            cpus = args.cpus
         cfg = SchedulerConfig(
             duration_s=duration, tick_ns=sc.tick_ns, clock="real", spin_ns=round(sc.spin_us * 1e3),
-            priorities={g: rm[g] for g in mine}, cpu_affinity={g: tuple(cpus) for g in mine} if cpus else None,
+            priorities={g: rm[g] for g in mine} if all(rm[g] for g in mine) else None,
+            cpu_affinity={g: tuple(cpus) for g in mine} if cpus else None,
+            sched_fifo=bool(all(rm[g] for g in mine)),
         )
     print(f"ready node {node.name} ({', '.join(node.tasks)}) {args.mode} on {args.bus}", flush=True)
     on_ready = None
@@ -241,7 +271,9 @@ def add_commands(sub) -> None:
     bsub = b.add_subparsers(dest="bus_cmd", required=True, parser_class=type(b))
     s = bsub.add_parser("up", help="vcan0 if present or creatable, else a hub on 127.0.0.1; prints the spec last")
     s.add_argument("--name", default="default")
-    s.add_argument("--no-vcan", action="store_true", help="always start a hub")
+    s.add_argument("--no-vcan", action="store_true", help="do not use or create vcan0")
+    s.add_argument("--transport", choices=("auto", "unix", "hub"), default="auto",
+                   help="without vcan0: the hub-less unix bus (auto, unix) or a python-can-remote hub (hub, for a bus across hosts)")
     s.add_argument("--host", default="127.0.0.1", help="hub address (loopback unless --allow-non-loopback)")
     s.add_argument("--port", type=int, default=0, help="hub port (0: a free one)")
     s.add_argument("--allow-non-loopback", action="store_true")
@@ -269,6 +301,8 @@ def add_commands(sub) -> None:
     p.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority (0: normal scheduling)")
     p.add_argument("--cpus", type=lambda s: [int(c) for c in s.split(",")], help="CPU affinity, e.g. 0 or 0,1")
     p.add_argument("--spin-us", type=float, default=0.0, help="busy-wait this long before each tick")
+    p.add_argument("--t0-from-stdin", action="store_true",
+                   help="free: move the tick grid to T0 + PHASE when 'start T0_NS PHASE_NS' comes on stdin (rtctl run does this)")
     p.add_argument("--connect-timeout", type=float, default=10.0)
     p.add_argument("--dump-dbc", action="store_true", help="print the ECU's DBC file and exit")
     p.set_defaults(fn=_cmd_plant)
@@ -282,4 +316,6 @@ def add_commands(sub) -> None:
     n.add_argument("--t0-ns", type=int, help="free: CLOCK_MONOTONIC start time shared with the supervisor")
     n.add_argument("--t0-from-stdin", action="store_true", help="free: read 'start T0' from stdin (rtctl run does this)")
     n.add_argument("--duration", type=float)
+    n.add_argument("--rt-priority", type=int, help="free: SCHED_FIFO priority of the node's groups (0: SCHED_OTHER; the rig's CPU plan)")
+    n.add_argument("--cpus", type=lambda s: [int(c) for c in s.split(",")], help="free: CPU set of the node's groups")
     n.set_defaults(fn=_cmd_node)

@@ -128,6 +128,11 @@ def run_scenario(
 
         with CanRig(scen, clock=clock, run_dir=run_dir, progress=progress, duration_s=duration) as rig:
             groups = build_groups(scen, rig.binding)
+            prios, cpus = rig.group_schedule()
+            if prios is not None:
+                import dataclasses
+
+                config = dataclasses.replace(config, priorities=prios, cpu_affinity=cpus or "auto")
             rig.run_starts()
             result = _run_groups(scen, config, groups, run_dir, progress, clock, duration, sinks, on_ready=rig.on_ready)
             rig.run_finished(result.status)
@@ -195,7 +200,11 @@ def _constraint_lines(run) -> list[str]:
 
 def report_text(run_dir: Path) -> str:
     run = load_run(run_dir)
-    out = [f"run {run.run_dir}  status: {run.status}", format_table(run.stats)]
+    out = [f"run {run.run_dir}  status: {run.status}"]
+    from rtctl.rig.verdict import verdict_lines
+
+    out.extend(verdict_lines(run))  # the verdict first: each item against its budget
+    out.append(format_table(run.stats))
     from rtctl.rig.can_report import can_report_lines
 
     out.extend(can_report_lines(run))  # the bus's timing next to the groups'; the engagement metrics last

@@ -24,7 +24,27 @@ class ClutchReview:
         return {"completed": sum(not e.faults for e in engs), "aborted": sum(bool(e.faults) for e in engs),
                 "faults": [e.faults for e in engs], "stale_reads": seq.get("stale_reads", 0),
                 "stale_releases": seq.get("stale_releases", 0), "stale_max_ms": seq.get("stale_max_ms", 0.0),
-                "stale_aborts": seq.get("stale_aborts", 0), "violations": constraint_check(run)["violations"]}
+                "stale_aborts": seq.get("stale_aborts", 0), "violations": constraint_check(run)["violations"],
+                "nan_samples": constraint_check(run)["nan_samples"]}
+
+    def verdict_items(self, run) -> list:
+        """Engagements completed out of started (no stale abort), and (5.34)/(5.36) kept."""
+        from rtctl.rig.verdict import VerdictItem
+
+        items = []
+        seq = next((c for c in run.task_counters.values()
+                    if isinstance(c, dict) and "engagements" in c and "stale_aborts" in c), None)
+        if seq is not None:
+            started = int(seq.get("engagements", 0))
+            aborted = int(seq.get("aborted_engagements", 0))
+            stale = int(seq.get("stale_aborts", 0))
+            items.append(VerdictItem("engagements", started > 0 and aborted == 0 and stale == 0,
+                                     f"{started - aborted} of {started} completed, {aborted} aborted ({stale} stale aborts)"))
+        c = constraint_check(run)
+        items.append(VerdictItem("constraints", c["violations"] == 0 and c["nan_samples"] == 0,
+                                 f"{c['violations']} samples outside (5.34)/(5.36) beyond the noise band "
+                                 f"(pressure max {c['p_max_bar']:.2f} bar), {c['nan_samples']} NaN samples"))
+        return items
 
     def records(self, run) -> list[dict[str, Any]]:
         return [vars(e) for e in engagements(run)]
