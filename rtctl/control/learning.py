@@ -148,6 +148,9 @@ class TwoLevelConfig:
     eta1: float = -0.12
     eta2: float = -30.0
     eta_slip: float = 1.0
+    # (5.24) only when p_low can move contact: p_low enters (5.22) at the start of the rise,
+    # p_wid + 50 ms; a contact before that instant is p_wid's doing and leaves p_low unchanged
+    p_low_gate: bool = True
     p_wid_s: tuple[float, float, float] = (0.02, 0.60, 0.20)  # low, high, initial
     p_low_bar: tuple[float, float, float] = (3.0, 12.0, 6.0)  # >= the plates' contact pressure
     s_init: tuple[float, float, float] = (0.5, 1.0, 1.0)
@@ -191,10 +194,11 @@ class TwoLevelLearner(Learner):
         if not math.isfinite(t_contact):
             t_contact = end if math.isfinite(end) else t_contact_ideal(p_wid)
             notes.append(f"contact not detected: t_contact censored at {t_contact:.3f} s")
-        out = {
-            "p_wid[s]": p_wid + cfg.eta1 * (t_drag_ideal(p_wid) - t_drag),  # (5.23)
-            "p_low[bar]": p_low + cfg.eta2 * (t_contact_ideal(p_wid) - t_contact),  # (5.24)
-        }
+        out = {"p_wid[s]": p_wid + cfg.eta1 * (t_drag_ideal(p_wid) - t_drag)}  # (5.23)
+        if cfg.p_low_gate and t_contact < t_drag_ideal(p_wid):
+            notes.append(f"contact at {t_contact:.3f} s, before p_low enters the profile ({t_drag_ideal(p_wid):.3f} s): p_low kept")
+        else:
+            out["p_low[bar]"] = p_low + cfg.eta2 * (t_contact_ideal(p_wid) - t_contact)  # (5.24)
         if math.isfinite(record.s_switch) and math.isfinite(record.s_dot_switch):
             g = cfg.eta_slip
             out["s_init[1]"] = p["s_init[1]"] + g * (record.s_switch - p["s_init[1]"])

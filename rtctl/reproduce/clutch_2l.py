@@ -11,10 +11,13 @@ Runs (rtctl/scenarios/clutch_2l.toml, :mod:`rtctl.clutch_scenarios`):
 
 Keys (definitions):
 
-* ``engagements_to_converge``: the first engagement k (1-based) after which each of p_wid,
-  p_low, s_init and ṡ_init changes by less than 2 % from one engagement to the next for every
-  remaining engagement of the run (None if that never happens); ``hot_/heavy_engagements_to_
-  reconverge`` the same for the robustness runs (0: the nominal parameters already satisfy it).
+* ``engagements_to_converge``: :func:`rtctl.control.convergence.engagements_to_converge` — the
+  first engagement k after which each of p_wid, p_low, s_init and ṡ_init changes per
+  engagement by less than 2 % of its range (the learner's bounds) for every remaining
+  engagement of the run, at least 5 of them (None if that never happens); ``hot_/heavy_
+  engagements_to_reconverge`` the same for the robustness runs (0: the nominal parameters
+  already satisfy it). ``parameters_on_clamp_after_convergence``: the parameters that rest on a
+  bound in an engagement after convergence (None: the run did not converge).
 * ``first_max_abs_jerk``, ``final_max_abs_jerk``: max |d²s/dt²| (1/s²) of the first and the
   last nominal engagement, zero-phase estimate from the recorded slip
   (:mod:`rtctl.clutch_metrics`); ``final_engagement_time_s``: command to lock-up of the last.
@@ -41,7 +44,8 @@ from typing import Callable
 import numpy as np
 
 from rtctl.clutch_metrics import constraint_check, engagements
-from rtctl.clutch_scenarios import clutch_scenario
+from rtctl.clutch_scenarios import CLUTCH_SCENARIO, clutch_scenario
+from rtctl.control.convergence import engagements_to_converge, parameters_on_clamp
 from rtctl.run import run_scenario
 from rtctl.runtime.recorder import RunData, load_run
 from rtctl.tasklib import clutch_signals as cs
@@ -49,31 +53,33 @@ from rtctl.tasklib import clutch_signals as cs
 N_NOMINAL = 25
 N_ROBUST = 12
 PARAMS = ("p_wid[s]", "p_low[bar]", "s_init[1]", "s_dot_init[1/s]")
-CONVERGED_REL_CHANGE = 0.02
 
 
-def converged_after(history: list[dict]) -> int | None:
-    """First k (1-based) after which every later engagement-to-engagement change of every
-    parameter is below 2 % (relative to the earlier value)."""
-    n = len(history)
-    if n < 2:
-        return None
-    ok = [all(abs(history[j + 1][p] - history[j][p]) < CONVERGED_REL_CHANGE * abs(history[j][p]) for p in PARAMS)
-          for j in range(n - 1)]
-    for k in range(n - 1):
-        if all(ok[k:]):
-            return k  # parameters of engagement k+1 onwards are settled: k engagements needed
-    return None
+def learner_ranges(learner: dict | None = None) -> dict[str, tuple[float, float]]:
+    """Physical range (the learner's bounds) of every learned parameter of the clutch scenario."""
+    import tomllib
+
+    data = tomllib.loads(Path(CLUTCH_SCENARIO).read_text())
+    tl = dict(next(t for t in data["task"] if t["name"] == "learn").get("two_level", {}))
+    tl.update(learner or {})
+    keys = {"p_wid[s]": "p_wid_s", "p_low[bar]": "p_low_bar", "s_init[1]": "s_init", "s_dot_init[1/s]": "s_dot_init_per_s"}
+    return {p: (float(tl[k][0]), float(tl[k][1])) for p, k in keys.items()}
 
 
-def converged_after_each(history: list[dict]) -> dict:
-    """:func:`converged_after` for each parameter alone, and the spread of the relative
-    engagement-to-engagement changes over the last five engagements (measurement noise)."""
+def converged_after(history: list[dict], ranges: dict | None = None) -> int | None:
+    return engagements_to_converge(history, ranges or learner_ranges())
+
+
+def converged_after_each(history: list[dict], ranges: dict | None = None) -> dict:
+    """The criterion for each parameter alone, and the largest change over the last five
+    engagements as a fraction of its range (measurement noise)."""
+    rg = ranges or learner_ranges()
     out = {}
     for p in PARAMS:
-        ch = [abs(history[j + 1][p] - history[j][p]) / max(abs(history[j][p]), 1e-12) for j in range(len(history) - 1)]
-        k = next((k for k in range(len(ch)) if all(c < CONVERGED_REL_CHANGE for c in ch[k:])), None)
-        out[p] = {"converged_after": k, "last5_max_rel_change": float(max(ch[-5:])) if ch else None}
+        lo, hi = rg[p]
+        ch = [abs(history[j + 1][p] - history[j][p]) / (hi - lo) for j in range(len(history) - 1)]
+        out[p] = {"converged_after": engagements_to_converge(history, {p: rg[p]}),
+                  "last5_max_change_of_range": float(max(ch[-5:])) if ch else None}
     return out
 
 
@@ -197,13 +203,22 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
     }
     (out_dir / "details.json").write_text(json.dumps(details, indent=1, default=float))
     hist = lambda es: [e.params for e in es]  # noqa: E731
+    k_nom = converged_after(hist(eng_nom))
+    k_hot, k_heavy = converged_after(hist(eng_hot)), converged_after(hist(eng_heavy))
+    rg = learner_ranges()
+    on_clamp = None
+    if k_nom is not None:
+        on_clamp = sorted(set(parameters_on_clamp(hist(eng_nom), rg, k_nom))
+                          | set(parameters_on_clamp(hist(eng_hot), rg, k_hot) or [])
+                          | set(parameters_on_clamp(hist(eng_heavy), rg, k_heavy) or []))
     return {
-        "engagements_to_converge": converged_after(hist(eng_nom)),
+        "engagements_to_converge": k_nom,
+        "parameters_on_clamp_after_convergence": on_clamp,
         "first_max_abs_jerk": eng_nom[0].max_abs_jerk,
         "final_max_abs_jerk": eng_nom[-1].max_abs_jerk,
         "final_engagement_time_s": eng_nom[-1].engagement_time_s,
-        "hot_engagements_to_reconverge": converged_after(hist(eng_hot)),
-        "heavy_engagements_to_reconverge": converged_after(hist(eng_heavy)),
+        "hot_engagements_to_reconverge": k_hot,
+        "heavy_engagements_to_reconverge": k_heavy,
         "fill_task_exec_p99_us": _stats(fill).get("p99_us"),
         "slip_task_exec_p99_us": _stats(slip).get("p99_us"),
         "uncertified_fill_steps": int(sum(uncert.values())),

@@ -67,6 +67,7 @@ from typing import Mapping
 
 from scipy import signal as sps
 
+from rtctl.control.clutch_cues import CueConfig, InputTorqueConfig, TorqueCues
 from rtctl.control.clutch_reference import pressure_reference, t_switch
 from rtctl.control.engagement import JerkFilterConfig, SlipDifferentiator, WindowPolyEstimator
 from rtctl.control.learning import FAULT_CONTACT_TIMEOUT, FAULT_LOCK_TIMEOUT, FAULT_NO_DRAG, FAULT_SENSOR, fault_names
@@ -89,6 +90,17 @@ class ClutchSequencerConfig(TaskCommon):
     contact_w_in_dip_rpm: float = 4.0  # input-speed dip at which contact is detected (~400 Nm on the bench)
     contact_avg_ms: float = 4.0  # the input speed is averaged over this for the contact cue
     w_in_base_ms: float = 20.0  # input-speed level before the command: the dip's reference
+    # learning cues (rtctl.control.clutch_cues): "torque" = drag and contact from the clutch torque
+    # estimated on the speed-controlled input shaft (load- and p_low-independent); "legacy" = the
+    # filtered-slip drag threshold and the input-speed dip above (kept for comparison)
+    cues: str = "torque"
+    bench_kp_Nm_s_per_rad: float = 600.0  # the bench drive's speed loop (bench data) ...
+    bench_ti_s: float = 0.05
+    bench_J_in_kgm2: float = 3.0  # ... and the input-side inertia
+    cue_contact_high_Nm: float = 300.0
+    cue_contact_low_Nm: float = 150.0
+    cue_drag_Nm: float = 60.0
+    cue_drag_avg_ms: float = 15.0
     lock_slip: float = 0.005
     lock_confirm_ms: float = 10.0
     hold_after_lock_s: float = 0.2
@@ -124,6 +136,9 @@ class ClutchSequencerConfig(TaskCommon):
         if self.n_engagements < 0:
             raise ModelError(f"task '{self.name}': n_engagements must be >= 0")
         JerkFilterConfig(self.jerk_cutoff_Hz, self.jerk_order, self.period_s)  # validates
+        if self.cues not in ("torque", "legacy"):
+            raise ModelError(f"task '{self.name}': cues must be 'torque' or 'legacy', got {self.cues!r}")
+        self.torque_cues()  # validates
         self.ic_estimator()  # validates
 
     def ic_estimator(self) -> WindowPolyEstimator:
@@ -131,6 +146,14 @@ class ClutchSequencerConfig(TaskCommon):
         n = lambda ms: round(ms * 1e-3 / self.period_s)  # noqa: E731
         return WindowPolyEstimator(before=n(self.ic_window_before_ms), after=n(self.ic_window_after_ms),
                                    order=self.ic_fit_order, Ts_s=self.period_s, delay_samples=n(self.speed_delay_ms))
+
+    def torque_cues(self) -> TorqueCues:
+        """The drag and contact cues from the input shaft (used when ``cues = "torque"``)."""
+        tq = InputTorqueConfig(kp_Nm_s_per_rad=self.bench_kp_Nm_s_per_rad, ti_s=self.bench_ti_s,
+                               J_in_kgm2=self.bench_J_in_kgm2, Ts_s=self.period_s)
+        cc = CueConfig(high_Nm=self.cue_contact_high_Nm, low_Nm=self.cue_contact_low_Nm, drag_Nm=self.cue_drag_Nm,
+                       drag_avg=self.samples(self.cue_drag_avg_ms), speed_delay_ms=self.speed_delay_ms, Ts_s=self.period_s)
+        return TorqueCues(tq, cc)
 
     def samples(self, ms: float) -> int:
         return max(1, round(ms * 1e-3 / self.period_s))
@@ -200,6 +223,8 @@ class ClutchSequencer(Task):
         self.w_hist = [0.0] * max(self.n_avg, self.n_base)  # held input speed, ring buffer
         self.w_base = math.nan  # input-speed level before the command
         self.contact_delay_s = (self.n_avg - 1) / 2 * self.Ts + cfg.speed_delay_ms * 1e-3
+        self.cues = cfg.torque_cues()
+        self.legacy_cues = cfg.cues == "legacy"
         self.s_hist = [1.0] * self.ic_est.n_samples  # raw slip ring buffer for the estimator
         self.i_hist = [0.0] * self.n_plow
         self.phase = cs.PH_IDLE
@@ -352,6 +377,7 @@ class ClutchSequencer(Task):
                 self.t_start = t_s
                 self.diff.reset(self.s)
                 self.w_base = self._w_in_mean(self.n_base)
+                self.cues.reset(self.w_base)
                 s_f, s_d, s_dd = self.s, 0.0, 0.0
                 self.k_switch = round(t_switch(self.params[0]) / self.Ts)
                 self.t_switch_abs = cs.NOT_OBSERVED
@@ -375,10 +401,14 @@ class ClutchSequencer(Task):
                 self.max_jerk = max(self.max_jerk, abs(s_dd))
                 if math.isfinite(torque):
                     self.torque_peak = max(self.torque_peak, abs(torque))
-                if math.isnan(self.t_drag) and 1.0 - s_f >= cfg.drag_slip:
-                    self.t_drag = max(t_eng - self.tau_g, 0.0)
-                if math.isnan(self.t_contact) and self.w_base - self._w_in_mean(self.n_avg) >= cfg.contact_w_in_dip_rpm:
-                    self.t_contact = max(t_eng - self.contact_delay_s, 0.0)
+                if self.legacy_cues:
+                    if math.isnan(self.t_drag) and 1.0 - s_f >= cfg.drag_slip:
+                        self.t_drag = max(t_eng - self.tau_g, 0.0)
+                    if math.isnan(self.t_contact) and self.w_base - self._w_in_mean(self.n_avg) >= cfg.contact_w_in_dip_rpm:
+                        self.t_contact = max(t_eng - self.contact_delay_s, 0.0)
+                elif math.isnan(self.t_contact):
+                    self.cues.update(t_eng, w_in)
+                    self.t_drag, self.t_contact = self.cues.t_drag, self.cues.t_contact
                 if k == self.k_switch + self.ic_est.lag_samples and self.t_switch_abs >= 0:  # s, ds/dt at t_switch
                     j = self.k_total % len(self.s_hist)  # the oldest sample of the ring
                     self.s_sw, self.sd_sw = self.ic_est.estimate(self.s_hist[j:] + self.s_hist[:j])
