@@ -24,6 +24,7 @@ def clutch_scenario(
     plant: dict | None = None,
     initial: dict | None = None,
     learner: dict | None = None,
+    sequencer: dict | None = None,
     sensor_faults: list | None = None,
     shadow_online: bool = False,
     shadow_generic: bool = False,
@@ -38,7 +39,7 @@ def clutch_scenario(
     the table with the generic evaluator (benchmarks: same run, same θ).
     ``table``: another table file (its generated Python: ``<stem>_table.py`` next to it, if any).
     ``initial``: initial learned parameters by learner name (``{"p_wid[s]": 0.074, ...}``);
-    ``learner``: other [task.two_level] keys; ``plant``: plant parameters (temperature_C, ...).
+    ``learner``: other [task.two_level] keys; ``sequencer``: other keys of the sequencer task; ``plant``: plant parameters (temperature_C, ...).
     """
     data = tomllib.loads(Path(CLUTCH_SCENARIO).read_text())
     sc = data["scenario"]
@@ -50,6 +51,7 @@ def clutch_scenario(
         sc["name"] = name
     tasks = {t["name"]: t for t in data["task"]}
     tasks["seq"]["n_engagements"] = n_engagements
+    tasks["seq"].update(sequencer or {})
     if table is not None:
         tasks["fill"]["table"] = table
         tasks["fill"]["generated"] = "auto"
