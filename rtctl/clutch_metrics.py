@@ -62,6 +62,21 @@ class Engagement:
         return out
 
 
+def learner_ranges(learner: dict | None = None) -> dict[str, tuple[float, float]]:
+    """Physical range (the two-level learner's bounds) of every learned parameter of the shipped
+    clutch scenario, with ``learner`` overriding its [task.two_level] keys."""
+    import tomllib
+    from pathlib import Path
+
+    from rtctl.clutch_scenarios import CLUTCH_SCENARIO
+
+    data = tomllib.loads(Path(CLUTCH_SCENARIO).read_text())
+    tl = dict(next(t for t in data["task"] if t["name"] == "learn").get("two_level", {}))
+    tl.update(learner or {})
+    keys = {"p_wid[s]": "p_wid_s", "p_low[bar]": "p_low_bar", "s_init[1]": "s_init", "s_dot_init[1/s]": "s_dot_init_per_s"}
+    return {p: (float(tl[k][0]), float(tl[k][1])) for p, k in keys.items()}
+
+
 def _nan(v: float) -> float:
     return math.nan if v == cs.NOT_OBSERVED else float(v)
 

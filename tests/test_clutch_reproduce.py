@@ -16,6 +16,7 @@ KEYS = {
     "engagements_to_converge", "first_max_abs_jerk", "final_max_abs_jerk", "final_engagement_time_s",
     "hot_engagements_to_reconverge", "heavy_engagements_to_reconverge", "fill_task_exec_p99_us",
     "slip_task_exec_p99_us", "uncertified_fill_steps", "constraint_violations",
+    "parameters_on_clamp_after_convergence",
 }
 
 
@@ -35,3 +36,8 @@ def test_reproduce_clutch_2l_keys_plots_and_acceptance(tmp_path, monkeypatch):
     assert res["final_max_abs_jerk"] < 0.3 * res["first_max_abs_jerk"]  # acceptance 2
     assert nominal[-1]["slip_phase_s"] <= 1.0 + 0.3  # slip phase within ΔT + 0.3 s
     assert res["uncertified_fill_steps"] == sum(d["uncertified_fill_steps"].values())
+    # the convergence keys come from the shared criterion applied to the recorded parameters
+    from rtctl.control.convergence import engagements_to_converge
+    hist = [e["params"] for e in nominal]
+    assert res["engagements_to_converge"] == engagements_to_converge(hist, clutch_2l.learner_ranges())
+    assert (res["parameters_on_clamp_after_convergence"] is None) == (res["engagements_to_converge"] is None)

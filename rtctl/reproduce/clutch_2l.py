@@ -43,8 +43,8 @@ from typing import Callable
 
 import numpy as np
 
-from rtctl.clutch_metrics import constraint_check, engagements
-from rtctl.clutch_scenarios import CLUTCH_SCENARIO, clutch_scenario
+from rtctl.clutch_metrics import constraint_check, engagements, learner_ranges
+from rtctl.clutch_scenarios import clutch_scenario
 from rtctl.control.convergence import engagements_to_converge, parameters_on_clamp
 from rtctl.run import run_scenario
 from rtctl.runtime.recorder import RunData, load_run
@@ -53,17 +53,6 @@ from rtctl.tasklib import clutch_signals as cs
 N_NOMINAL = 25
 N_ROBUST = 12
 PARAMS = ("p_wid[s]", "p_low[bar]", "s_init[1]", "s_dot_init[1/s]")
-
-
-def learner_ranges(learner: dict | None = None) -> dict[str, tuple[float, float]]:
-    """Physical range (the learner's bounds) of every learned parameter of the clutch scenario."""
-    import tomllib
-
-    data = tomllib.loads(Path(CLUTCH_SCENARIO).read_text())
-    tl = dict(next(t for t in data["task"] if t["name"] == "learn").get("two_level", {}))
-    tl.update(learner or {})
-    keys = {"p_wid[s]": "p_wid_s", "p_low[bar]": "p_low_bar", "s_init[1]": "s_init", "s_dot_init[1/s]": "s_dot_init_per_s"}
-    return {p: (float(tl[k][0]), float(tl[k][1])) for p, k in keys.items()}
 
 
 def converged_after(history: list[dict], ranges: dict | None = None) -> int | None:

@@ -21,6 +21,10 @@ reduced to one row per case:
   [0, 1] beyond one encoder band), ``uncertified_fill_steps[1]`` (fill-phase steps whose table
   parameter vector was outside the certified set; each was handled by the fill task's
   ``outside_policy``) and ``nan_samples[1]`` (non-finite samples in any recorded signal).
+* learning: ``engagements_to_converge[1]`` (:func:`rtctl.control.convergence.engagements_to_converge`
+  on the parameters the engagements ran with, ranges = the shipped scenario's learner bounds;
+  NaN = not converged) and ``on_clamp_after_convergence[1]`` (how many parameters rest on a
+  bound after it; NaN = not converged) — the same code as ``rtctl reproduce clutch-2l``.
 """
 
 from __future__ import annotations
@@ -28,7 +32,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from rtctl.clutch_metrics import constraint_check, engagements, is_clutch_run
+from rtctl.clutch_metrics import constraint_check, engagements, is_clutch_run, learner_ranges
+from rtctl.control.convergence import engagements_to_converge, parameters_on_clamp
 from rtctl.signals import parse_signal
 from rtctl.tasklib import clutch_signals as cs
 from rtctl.tasklib.clutch_sequencer import PARAM_NAMES
@@ -40,7 +45,8 @@ PER_ENGAGEMENT = (  # column stem, Engagement attribute, unit
     ("max_abs_jerk", "max_abs_jerk", "1/s2"),
     ("torque_peak", "torque_peak_Nm", "Nm"),
 )
-COUNTS = ("engagements", "aborted", "violations_5_34", "violations_5_36", "uncertified_fill_steps", "nan_samples")
+COUNTS = ("engagements", "aborted", "violations_5_34", "violations_5_36", "uncertified_fill_steps", "nan_samples",
+          "engagements_to_converge", "on_clamp_after_convergence")
 
 
 @dataclass(frozen=True)
@@ -111,5 +117,10 @@ def extract_clutch(run, cfg: ClutchEngagementMetric) -> dict[str, float]:
                                    else sum(e.uncertified_fill_steps for e in engs)),
         "nan_samples": c["nan_samples"],
     }
+    hist = [e.params for e in engs]
+    rg = learner_ranges()
+    k = engagements_to_converge(hist, rg) if len(hist) > 1 else None
+    counts["engagements_to_converge"] = math.nan if k is None else k
+    counts["on_clamp_after_convergence"] = math.nan if k is None else len(parameters_on_clamp(hist, rg, k))
     out.update({f"{k}[1]": float(v) for k, v in counts.items()})
     return out
