@@ -43,6 +43,7 @@ def _contact_errors(tmp_path, temp, J, p_wid, p_low, n=2):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("temp", [40.0, 70.0])
 def test_contact_cue_bias_and_spread_do_not_depend_on_the_load(tmp_path, temp):
     # contact late in the rise (low p_low, short p_wid) and in the pulse

@@ -151,6 +151,12 @@ class TwoLevelConfig:
     # (5.24) only when p_low can move contact: p_low enters (5.22) at the start of the rise,
     # p_wid + 50 ms; a contact before that instant is p_wid's doing and leaves p_low unchanged
     p_low_gate: bool = True
+    # a late drag (t_drag,est - t_drag,ideal) counts in (5.23) at most this (s; 0 = unlimited).
+    # The piston comes closest to the plates at the end of the dip, where (5.23) puts the drag
+    # threshold; a pulse a little too short never reaches it in the dip and the cue jumps ~50 ms
+    # later, into the rise (a discontinuity at the law's own equilibrium). The limit bounds the
+    # step and keeps its direction; an early drag (overfilling: continuous in p_wid) is not limited.
+    drag_error_limit_s: float = 0.015
     p_wid_s: tuple[float, float, float] = (0.02, 0.60, 0.20)  # low, high, initial
     p_low_bar: tuple[float, float, float] = (3.0, 12.0, 6.0)  # >= the plates' contact pressure
     s_init: tuple[float, float, float] = (0.5, 1.0, 1.0)
@@ -159,6 +165,8 @@ class TwoLevelConfig:
     def __post_init__(self):
         if not self.eta1 < 0 or not self.eta2 < 0:
             raise ModelError(f"eta1 and eta2 must be negative (thesis 5.7.2.1), got {self.eta1}, {self.eta2}")
+        if not self.drag_error_limit_s >= 0:
+            raise ModelError(f"drag_error_limit_s must be >= 0, got {self.drag_error_limit_s}")
         if not 0 < self.eta_slip <= 1:
             raise ModelError(f"eta_slip must be in (0, 1], got {self.eta_slip}")
 
@@ -194,7 +202,12 @@ class TwoLevelLearner(Learner):
         if not math.isfinite(t_contact):
             t_contact = end if math.isfinite(end) else t_contact_ideal(p_wid)
             notes.append(f"contact not detected: t_contact censored at {t_contact:.3f} s")
-        out = {"p_wid[s]": p_wid + cfg.eta1 * (t_drag_ideal(p_wid) - t_drag)}  # (5.23)
+        e_drag = t_drag_ideal(p_wid) - t_drag
+        lim = cfg.drag_error_limit_s
+        if lim > 0 and e_drag < -lim:
+            notes.append(f"late drag: error {e_drag * 1e3:+.1f} ms limited to {-lim * 1e3:+.1f} ms")
+            e_drag = -lim
+        out = {"p_wid[s]": p_wid + cfg.eta1 * e_drag}  # (5.23)
         if cfg.p_low_gate and t_contact < t_drag_ideal(p_wid):
             notes.append(f"contact at {t_contact:.3f} s, before p_low enters the profile ({t_drag_ideal(p_wid):.3f} s): p_low kept")
         else:
