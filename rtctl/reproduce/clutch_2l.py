@@ -72,6 +72,41 @@ def converged_after_each(history: list[dict], ranges: dict | None = None) -> dic
     return out
 
 
+def uncertified_causes(run: RunData, spec_path: Path | None = None) -> dict:
+    """Which θ component is outside the certified set at each uncertified fill step, and when.
+
+    θ = [ŷ(t), ŷ(t−1), ŷ(t−2), u(t−1), n(t), w]. Classes, first match: ``fill_start`` (the
+    first 2 ms of the fill: u(t−1) is the idle 0 A and w jumps to 12 bar), ``n_out_of_range``
+    (the disturbance estimate n = y − ŷ outside the table's [n_min, n_max]: the model of the
+    filled, open clutch predicts the pressure rising while the empty chamber is still filling),
+    ``yhat_above_y_max`` (the model output above (5.34)'s 14 bar: the pressure overshoot at the
+    end of the chamber fill), ``other``. Also the fill times (ms from the command) at which
+    uncertified steps occur.
+    """
+    import tomllib
+
+    spec = tomllib.loads(Path(spec_path or Path(__file__).resolve().parents[2] / "specs" / "clutch_fill_runtime.toml").read_text())
+    n_lo, n_hi = spec["explicit"]["n_min"], spec["explicit"]["n_max"]
+    y_max = spec["constraints"]["y_max"]
+    g = run.signals["g1ms"]
+    m = (g[cs.PHASE] == cs.PH_FILL) & (g["fill.certified[1]"] < 0.5)
+    t = g[cs.T_ENG][m]
+    n = g["fill.n[bar]"][m]
+    yh = g["fill.yhat[bar]"][m]  # recorded absolute, like (5.34)
+    out = {"fill_start": 0, "n_out_of_range": 0, "yhat_above_y_max": 0, "other": 0}
+    for tk, nk, yk in zip(t, n, yh):
+        if tk < 0.002:
+            out["fill_start"] += 1
+        elif not n_lo <= nk <= n_hi:
+            out["n_out_of_range"] += 1
+        elif yk > y_max:
+            out["yhat_above_y_max"] += 1
+        else:
+            out["other"] += 1
+    out["t_fill_ms"] = sorted({int(round(x * 1e3)) for x in t})
+    return out
+
+
 def _phase_exec_us(run: RunData, task: str, phase: int) -> np.ndarray:
     """Execution times [µs] of ``task`` in the releases where the recorded phase equals ``phase``."""
     for gname, raw in run.raw.items():
@@ -183,6 +218,7 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
         "engagements": {name: [e.as_dict() for e in es] for name, es in (("nominal", eng_nom), ("hot", eng_hot), ("heavy", eng_heavy))},
         "constraints": checks,
         "uncertified_fill_steps": uncert,
+        "uncertified_fill_causes": {name: uncertified_causes(r) for name, r in (("nominal", nominal), ("hot", hot), ("heavy", heavy))},
         "exec_us": {"fill_table_fill_phase": _stats(fill), "fill_online_qp_fill_phase": _stats(fill_online),
                     "slip_nepsac_slip_phase": _stats(slip)},
         "table_vs_online_max_abs_diff_A": float(diff.max()) if diff.size else None,
