@@ -272,6 +272,29 @@ class CountingClock:
         return self.now
 
 
+def _free_response(C: list, D: list, y_hist: list, x_hist: list, N: int) -> np.ndarray:
+    """Next N outputs of D(q⁻¹) y = C(q⁻¹) x with zero future input, from the past outputs and
+    inputs (newest first): what ``lfilter(C, D, zeros(N), zi=lfiltic(C, D, y_hist, x_hist))``
+    computes, as a plain recursion (no scipy call per sample)."""
+    a0 = float(D[0])
+    ys = list(y_hist)  # y(t), y(t-1), ...
+    out = []
+    for k in range(1, N + 1):
+        acc = 0.0
+        for i in range(k, len(C)):  # inputs x(t+k-i) with k-i <= 0: the past ones
+            j = i - k
+            if j < len(x_hist):
+                acc += C[i] * x_hist[j]
+        for i in range(1, len(D)):  # outputs y(t+k-i)
+            j = i - k
+            if j < 0:
+                acc -= D[i] * out[k - i - 1]
+            elif j < len(ys):
+                acc -= D[i] * ys[j]
+        out.append(acc / a0)
+    return np.array(out)
+
+
 class NEPSAC:
     """NEPSAC on a SISO nonlinear prediction model.
 
@@ -328,6 +351,8 @@ class NEPSAC:
         self.u_prev = self._u0
         self.U_prev = np.full(cfg.horizons.Nu, self._u0)
         depth = max(cfg.disturbance.C.size, cfg.disturbance.D.size, 2)
+        self._C_list = [float(v) for v in cfg.disturbance.C]
+        self._D_list = [float(v) for v in cfg.disturbance.D]
         self._n = np.zeros(depth)  # n(t−1), n(t−2), ... (the model starts where the plant is)
         self._e = np.zeros(depth)
         self.invalidate_jacobian()
@@ -387,10 +412,9 @@ class NEPSAC:
             return np.zeros(N2)
         nd, nc = dm.D.size - 1, dm.C.size - 1
         depth = max(nd, nc, 1)
-        n_hist = np.concatenate([[n], self._n])[:depth]
-        e_hist = np.concatenate([[e], self._e])[:depth]
-        zi = sps.lfiltic(dm.C, dm.D, n_hist, e_hist)
-        return sps.lfilter(dm.C, dm.D, np.zeros(N2), zi=zi)[0]
+        n_hist = [n, *self._n.tolist()][:depth]
+        e_hist = [e, *self._e.tolist()][:depth]
+        return _free_response(self._C_list, self._D_list, n_hist, e_hist, N2)
 
     @staticmethod
     def _push(buf: np.ndarray, v: float) -> None:
@@ -485,6 +509,14 @@ class NEPSAC:
             du = np.diff(np.concatenate([[self.u_prev], moves]))
             V += cfg.rho * float(du @ du)
         return V if math.isfinite(V) else math.inf
+
+    @staticmethod
+    def _rank(G: np.ndarray) -> int:
+        """``matrix_rank(G, tol=_rank_tol(G))`` from one SVD (‖G‖₂ is the largest singular value)."""
+        if G.size == 0:
+            return 0
+        sv = np.linalg.svd(G, compute_uv=False)
+        return int(np.count_nonzero(sv > max(1e-10 * float(sv[0]), 1e-300)))
 
     @staticmethod
     def _rank_tol(G: np.ndarray) -> float:
@@ -592,7 +624,7 @@ class NEPSAC:
                     budget_out = True
                     break
             it += 1
-            if np.linalg.matrix_rank(G, tol=self._rank_tol(G)) < Nu:
+            if self._rank(G) < Nu:
                 rank_def = True
             dU, status = self._solve_step(G, ybar, r, U, lam)
             if status is not QPStatus.OPTIMAL:

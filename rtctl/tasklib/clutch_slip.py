@@ -37,6 +37,7 @@ import numpy as np
 from rtctl.control.clutch_reference import BangBangSlip
 from rtctl.control.epsac import Constraints, Horizons
 from rtctl.control.nepsac import NEPSAC, Damping, NEPSACConfig, Termination, WarmStart
+from rtctl.control.poly_narx_codegen import CompiledNARXModel
 from rtctl.control.nonlinear_model import narx_model
 from rtctl.control.poly_narx import PolyNARX
 from rtctl.errors import ModelError
@@ -59,12 +60,18 @@ class ClutchSlipConfig(TaskCommon):
     tol_u_A: float = 1e-6
     tol_y: float = 1e-4  # superposition test of section 5.2 step 3 (slip units, 0.08 rpm at 800 rpm)
     let_delay: int = 1  # samples between computing and applying a current (LET)
+    # "compiled": the horizon simulation is generated straight-line code for the identified
+    # polynomial (rtctl.control.poly_narx_codegen, same predictions to rounding); "generic":
+    # the NARX through the generic batched model (the reference the fast path is tested against)
+    model_code: str = "compiled"
     slip_duration_s: float = 1.0  # ΔT
     fault_policy: FaultPolicy = FaultPolicy.HOLD
 
     def __post_init__(self):
         if not (0 <= self.u_min_A < self.u_max_A):
             raise ModelError(f"task '{self.name}': need 0 <= u_min_A < u_max_A, got {self.u_min_A}, {self.u_max_A}")
+        if self.model_code not in ("compiled", "generic"):
+            raise ModelError(f"task '{self.name}': model_code must be 'compiled' or 'generic', got {self.model_code!r}")
         if self.let_delay not in (0, 1):
             raise ModelError(f"task '{self.name}': let_delay must be 0 or 1, got {self.let_delay}")
         if not self.lam > 0:
@@ -125,6 +132,8 @@ class ClutchSlipTask(Task):
         if abs(self.narx.Ts_s - cfg.period_s) > 1e-12:
             raise ModelError(f"task '{cfg.name}': slip model Ts_s = {self.narx.Ts_s} s differs from period_ms = {cfg.period_ms}")
         self.model = slip_prediction_model(self.narx, cfg.let_delay)
+        if cfg.model_code == "compiled":
+            self.model = CompiledNARXModel(self.model, self.narx, cfg.let_delay)
         self.ctrl = NEPSAC(self.model, cfg.nepsac_config(), u0=0.5 * (cfg.u_min_A + cfg.u_max_A))
         self.n_y = self.narx.n_y
         self.n_u_state = self.model.n_states - self.n_y
