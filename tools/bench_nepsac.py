@@ -1,6 +1,13 @@
 """Benchmark: NEPSAC iterations and compute time per step on the aircraft (section 5.3).
 
     python tools/bench_nepsac.py [--seconds 30] [--lam 0.001 0.01 0.1] [--budget-ms 50] [--json]
+    python tools/bench_nepsac.py --clutch-slip [--engagements 4] [--json]    # or: rtctl bench nepsac --clutch-slip
+
+``--clutch-slip``: the wet clutch's slip task (NEPSAC, N2 = 5, Nu = 4, 10 ms) with the generated
+NARX horizon code (``model_code = "compiled"``) and with the generic batched model
+(``"generic"``), side by side in one run: a simulated-clock clutch run records the slip task's
+inputs; both tasks are then fed the same inputs release by release, alternately, each release
+timed with ``time.perf_counter_ns``; their currents are compared.
 
 The nepsac-flight scenario (take-off with M = 0 for 8 s, then NEPSAC height control to 60 m,
 Nu = 1, N2 = 100, Ts = 50 ms, |M| ≤ 100 N·m, α = 0.99) is run for each λ; every NEPSAC step is
@@ -67,13 +74,74 @@ def run_once(lam: float, seconds: float, budget_ns: int | None) -> dict:
     }
 
 
+def clutch_slip_side_by_side(engagements: int) -> dict:
+    import tempfile
+    from pathlib import Path
+
+    from rtctl.clutch_scenarios import clutch_scenario
+    from rtctl.run import run_scenario
+    from rtctl.runtime.recorder import load_run
+    from rtctl.tasklib import clutch_signals as cs
+    from rtctl.tasklib.clutch_slip import ClutchSlipConfig, ClutchSlipTask
+
+    init = {"p_wid[s]": 0.0745, "p_low[bar]": 4.8, "s_init[1]": 0.985, "s_dot_init[1/s]": -1.2}
+    with tempfile.TemporaryDirectory() as tmp:
+        scen = clutch_scenario(clock="sim", n_engagements=engagements, initial=init, output_dir=tmp)
+        r = run_scenario(scen, run_dir=Path(tmp) / "run")
+        g = load_run(r.result.run_dir).signals["g1ms"]
+    names = (cs.SLIP, cs.PHASE, cs.T_SWITCH_ABS, cs.S_INIT, cs.S_DOT_INIT, cs.I_PLOW, cs.I_CMD)
+    ticks = np.arange(0, len(g.t_s), 10)  # the 10 ms releases
+    tasks = {}
+    for code in ("generic", "compiled"):
+        cfg = ClutchSlipConfig(name="slip", type="clutch_slip", period_ms=10.0, model="specs/clutch_slip_model.json",
+                               lam=10.0, model_code=code)
+        tasks[code] = ClutchSlipTask(cfg)
+        tasks[code].configure()
+    t_ns = {k: [] for k in tasks}
+    u = {k: [] for k in tasks}
+    for k in ticks:
+        inp = {n: float(g[n][k]) for n in names}
+        slip = int(inp[cs.PHASE]) == cs.PH_SLIP and inp[cs.T_SWITCH_ABS] >= 0
+        order = ("generic", "compiled") if (k // 10) % 2 == 0 else ("compiled", "generic")
+        for code in order:
+            t0 = time.perf_counter_ns()
+            out = tasks[code].step(float(g.t_s[k]), inp)
+            dt = time.perf_counter_ns() - t0
+            if slip:
+                t_ns[code].append(dt)
+                u[code].append(out[cs.I_CMD])
+    res = {}
+    for code in tasks:
+        x = np.array(t_ns[code]) / 1e6
+        res[code] = {"slip_releases": int(x.size), "time_ms_median": float(np.median(x)),
+                     "time_ms_p99": float(np.percentile(x, 99)), "time_ms_max": float(x.max())}
+    a, b = np.array(u["generic"]), np.array(u["compiled"])
+    res["max_abs_current_difference_A"] = float(np.max(np.abs(a - b))) if a.size else None
+    res["speed_up_median"] = res["generic"]["time_ms_median"] / res["compiled"]["time_ms_median"]
+    return res
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=30.0, help="controlled time after the take-off [s]")
     ap.add_argument("--lam", type=float, nargs="+", default=[0.001, 0.01, 0.1])
     ap.add_argument("--budget-ms", type=float, default=TS_S * 1e3, help="time budget per step for the second run")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--clutch-slip", action="store_true", help="the clutch slip task: compiled vs generic model, side by side")
+    ap.add_argument("--engagements", type=int, default=4, help="--clutch-slip: engagements of the recorded run")
     args = ap.parse_args()
+    if args.clutch_slip:
+        res = clutch_slip_side_by_side(args.engagements)
+        if args.json:
+            print(json.dumps({"machine": platform.processor() or platform.machine(), "clutch_slip": res}, indent=1))
+            return
+        print(f"clutch slip task (NEPSAC N2 = 5, Nu = 4), same inputs, alternating, {res['generic']['slip_releases']} slip releases")
+        print(f"{'model':>9s} {'t med[ms]':>9s} {'t p99[ms]':>9s} {'t max[ms]':>9s}")
+        for code in ("generic", "compiled"):
+            s_ = res[code]
+            print(f"{code:>9s} {s_['time_ms_median']:9.3f} {s_['time_ms_p99']:9.3f} {s_['time_ms_max']:9.3f}")
+        print(f"median speed-up {res['speed_up_median']:.2f}x; max |current difference| {res['max_abs_current_difference_A']:.3g} A")
+        return
     budget_ns = int(args.budget_ms * 1e6)
     rows = {}
     for lam in args.lam:
