@@ -34,16 +34,33 @@ def test_two_level_laws_are_5_23_5_24_and_the_ic_update():
     assert step.params["p_low[bar]"] == pytest.approx(5.0 - 12.0 * (0.20 - 0.23))
     assert step.params["s_init[1]"] == pytest.approx(0.97) and step.params["s_dot_init[1/s]"] == pytest.approx(-0.35)
     assert step.clamped == []
-    # drag too early -> p_wid shorter; contact too early -> p_low lower (eta < 0, thesis text)
-    early = L.update(EngagementRecord(1, P0, t_drag_s=0.05, t_contact_s=0.08))
+    # drag too early -> p_wid shorter; contact too early -> p_low lower (eta < 0, thesis text) ...
+    early = L.update(EngagementRecord(1, P0, t_drag_s=0.05, t_contact_s=0.17))
     assert early.params["p_wid[s]"] < P0["p_wid[s]"] and early.params["p_low[bar]"] < P0["p_low[bar]"]
     # no slip measurement: slip initial conditions kept
     assert early.params["s_init[1]"] == P0["s_init[1]"] and "kept" in early.note
+    # ... but a contact before p_low enters (5.22) (p_wid + 50 ms) is p_wid's doing: p_low kept
+    pulse = L.update(EngagementRecord(2, P0, t_drag_s=0.05, t_contact_s=0.08))
+    assert pulse.params["p_low[bar]"] == P0["p_low[bar]"] and "p_low kept" in pulse.note
+    ungated = TwoLevelLearner(TwoLevelConfig(eta1=-0.3, eta2=-12.0, p_low_gate=False))
+    assert ungated.update(EngagementRecord(2, P0, t_drag_s=0.05, t_contact_s=0.08)).params["p_low[bar]"] == pytest.approx(
+        5.0 - 12.0 * (0.20 - 0.08))
+
+
+def test_a_late_drag_counts_at_most_the_limit_and_an_early_one_fully():
+    L = TwoLevelLearner(TwoLevelConfig(eta1=-0.3, drag_error_limit_s=0.015))
+    late = L.update(EngagementRecord(0, P0, t_drag_s=0.20, t_contact_s=0.21))  # 50 ms late
+    assert late.params["p_wid[s]"] == pytest.approx(0.10 + 0.3 * 0.015) and "late drag" in late.note
+    early = L.update(EngagementRecord(1, P0, t_drag_s=0.09, t_contact_s=0.21))  # 60 ms early: not limited
+    assert early.params["p_wid[s]"] == pytest.approx(0.10 - 0.3 * 0.06)
+    free = TwoLevelLearner(TwoLevelConfig(eta1=-0.3, drag_error_limit_s=0.0))
+    assert free.update(EngagementRecord(0, P0, t_drag_s=0.20, t_contact_s=0.21)).params["p_wid[s]"] == pytest.approx(
+        0.10 + 0.3 * 0.05)
 
 
 def test_out_of_range_proposals_are_clamped_and_reported():
     L = TwoLevelLearner(TwoLevelConfig(eta2=-1000.0))
-    step = L.update(EngagementRecord(0, P0, t_drag_s=0.15, t_contact_s=0.05, s_switch=0.2, s_dot_switch=-9.0))
+    step = L.update(EngagementRecord(0, P0, t_drag_s=0.15, t_contact_s=0.16, s_switch=0.2, s_dot_switch=-9.0))
     assert step.params["p_low[bar]"] == 3.0 and step.proposal["p_low[bar]"] < 3.0
     assert step.params["s_init[1]"] == 0.5 and step.params["s_dot_init[1/s]"] == -5.0
     assert set(step.clamped) == {"p_low[bar]", "s_init[1]", "s_dot_init[1/s]"} and L.clamp_count == 3

@@ -15,15 +15,19 @@ Phases (``clutch.phase[1]``, also the mode that selects the valve-current produc
 * IDLE (0): safe current (the selection's default); at its start a bench-reset pulse
   (``clutch.bench_reset[1]``) restores the initial engagement state; after ``rest_s`` and the
   parameter handshake the next engagement starts, its parameters latched.
-* FILL (1): p_ref of (5.22) for the fill task. Drag: the filtered slip has fallen by
-  ``drag_slip`` (the drag torque has reached its threshold, section 5.7.2.1), corrected by the
-  low-pass filter's DC group delay. Contact (the cue of law 5.24, "observed from the speed
-  changes of the in- and output shafts"): the input shaft's speed, averaged over
+* FILL (1): p_ref of (5.22) for the fill task. Drag and contact (the cues of laws 5.23 and
+  5.24, "observed from the speed changes of the in- and output shafts"), with ``cues =
+  "torque"`` (default): :class:`~rtctl.control.clutch_cues.TorqueCues` — the clutch torque
+  estimated on the speed-controlled input shaft from the bench drive's speed loop
+  (``bench_*``: independent of the output inertia); drag when its 15 ms average reaches
+  ``cue_drag_Nm``, contact confirmed at ``cue_contact_high_Nm`` and dated back to the last
+  sample at or below ``cue_contact_low_Nm`` (the onset of the rise: independent of how fast
+  p_low builds the torque up). With ``cues = "legacy"``: drag when the filtered slip has fallen
+  by ``drag_slip`` (depends on the output inertia), contact when the input speed, averaged over
   ``contact_avg_ms``, has dipped ``contact_w_in_dip_rpm`` below its level over the
-  ``w_in_base_ms`` before the command. The dip is the clutch torque acting on the
-  speed-controlled input side, so the cue does not depend on the output inertia (a slip-rate
-  threshold does: ds/dt = -T/(J_out w_in)); the drag (< ~150 Nm) dips it < ~2 rpm, contact
-  (~1 kN within a few ms) 6-25 rpm. Corrected by the average's and the encoders' delay.
+  ``w_in_base_ms`` before the command (a torque threshold: late when the torque builds slowly).
+  Bias and spread of both against the plant's true contact: tests/test_clutch_cues.py,
+  tools/clutch_cue_validation.py.
 * SLIP (2) from t_switch: the slip task tracks the bang-bang reference. The slip and its
   derivative at t_switch, for the slip initial-condition update, come from a least-squares
   polynomial (order ``ic_fit_order``) through the raw slip samples within
