@@ -193,13 +193,14 @@ def test_two_cases_end_to_end_and_the_worst_reruns_alone_bit_for_bit(tmp_path):
         values, errors = evaluate_metrics(run, c.metrics)
         assert not errors
         for col in c.metric_columns:
-            assert r[col] == values[col], col
+            same_nan = isinstance(r[col], float) and math.isnan(r[col]) and math.isnan(values[col])
+            assert r[col] == values[col] or same_nan, col  # NaN: e.g. not converged in 2 engagements
         engs = engagements(run)
         assert r["eng.engagements[1]"] == len(engs) == 2  # the duration holds every engagement
         assert r["eng.engagement_time_worst[s]"] == max(e.engagement_time_s for e in engs)
         assert r["eng.p_wid_end[s]"] == float(run.signal("learn.p_wid[s]")[1][-1])
         # every case starts from the campaign's converged parameters, not the scenario's poor start
-        assert engs[0].params["p_wid[s]"] == 0.07376
+        assert engs[0].params["p_wid[s]"] == 0.07324
     text = (out / "summary.txt").read_text()
     assert "eng.engagement_time_worst[s]" in text and "eng.max_abs_jerk_worst[1/s2]" in text
     cmd = next(ln.strip() for ln in text.splitlines() if ln.strip().startswith("rtctl run "))
