@@ -109,7 +109,8 @@ def test_learned_parameters_at_the_end_are_the_next_engagements(runs):
         name, unit = p.split("[")
         assert two[f"{name}_end[{unit}"] == three[2].params[p]
     assert two["engagement_time_worst[s]"] == max(e.engagement_time_s for e in three[:2])
-    assert two["max_abs_jerk_last[1/s2]"] == three[1].max_abs_jerk
+    # zero-phase jerk (filtfilt over the whole record): the record's end leaves a ~1e-12 trace
+    assert two["max_abs_jerk_last[1/s2]"] == pytest.approx(three[1].max_abs_jerk, rel=1e-9)
 
 
 def test_an_aborted_engagement_is_counted_and_ranks_worst(runs, tmp_path):
