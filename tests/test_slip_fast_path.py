@@ -53,24 +53,42 @@ def test_rank_from_one_svd_equals_matrix_rank():
         assert NEPSAC._rank(G) == np.linalg.matrix_rank(G, tol=NEPSAC._rank_tol(G))
 
 
-def _episode(code: str):
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """The slip task's inputs of a heavy-load engagement (28.6 kg m²: the current reaches 0.25 A)."""
+    from rtctl.clutch_scenarios import clutch_scenario
+    from rtctl.run import run_scenario
+    from rtctl.runtime.recorder import load_run
+
+    d = tmp_path_factory.mktemp("slip")
+    init = {"p_wid[s]": 0.0745, "p_low[bar]": 4.8, "s_init[1]": 0.985, "s_dot_init[1/s]": -1.2}
+    r = run_scenario(clutch_scenario(clock="sim", n_engagements=1, plant={"J_out_kgm2": 28.6}, initial=init,
+                                     output_dir=str(d)), run_dir=d / "run")
+    g = load_run(r.result.run_dir).signals["g1ms"]
+    names = (cs.SLIP, cs.PHASE, cs.T_SWITCH_ABS, cs.S_INIT, cs.S_DOT_INIT, cs.I_PLOW, cs.I_CMD)
+    return [(float(g.t_s[k]), {n: float(g[n][k]) for n in names}) for k in range(0, len(g.t_s), 10)]
+
+
+def _replay(recorded, code: str, solver: str):
     cfg = ClutchSlipConfig(name="slip", type="clutch_slip", period_ms=10.0, model="specs/clutch_slip_model.json",
-                           lam=10.0, model_code=code)
+                           lam=10.0, model_code=code, solver=solver)
     task = ClutchSlipTask(cfg)
     task.configure()
-    task.u_hist = [0.17] * len(task.u_hist)
-    task.last_out = 0.17
-    task.y_hist = [0.97] * len(task.y_hist)
-    s, u = 0.97, []
-    for k in range(100):
-        inp = {cs.SLIP: s, cs.PHASE: cs.PH_SLIP, cs.T_SWITCH_ABS: 0.0, cs.S_INIT: 0.97, cs.S_DOT_INIT: -1.0,
-               cs.I_PLOW: 0.17, cs.I_CMD: task.last_out}
-        u.append(task.step(k * 0.01, inp)[cs.I_CMD])
-        s = max(0.0, task.s_ref + 0.002 * np.sin(k))
-    return np.array(u)
+    return np.array([task.step(t, inp)[cs.I_CMD] for t, inp in recorded])
 
 
-def test_slip_task_fast_path_gives_the_same_control_moves():
-    a, b = _episode("generic"), _episode("compiled")
-    assert np.ptp(a) > 0.01  # the episode moves the current
+@pytest.mark.parametrize("code,solver", [("compiled", "active_set"), ("compiled", "daqp")])
+def test_slip_task_fast_path_gives_the_same_control_moves(recorded, code, solver):
+    a, b = _replay(recorded, "generic", "active_set"), _replay(recorded, code, solver)  # the former path, a fast one
+    assert np.ptp(a) > 0.05 and np.sum(np.isclose(a, 0.25)) >= 5  # the current moves and rests on (5.36)'s bound
     np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12)
+
+
+def test_rounding_level_differences_can_flip_a_nepsac_termination_test(recorded):
+    """Generic model + DAQP: the QP solutions differ from the active set's at rounding level, and
+    in a few releases that flips NEPSAC's accept/superposition test (a discontinuous decision):
+    there the current differs by up to ~3e-4 A, until the internal state re-aligns. Measured, not
+    hidden: the tight agreement above is of the tested recording, not a guarantee."""
+    a, b = _replay(recorded, "generic", "active_set"), _replay(recorded, "generic", "daqp")
+    d = np.abs(a - b)
+    assert np.max(d) < 1e-3 and np.mean(d > 1e-9) < 0.1, (np.max(d), np.mean(d > 1e-9))

@@ -3,9 +3,10 @@
     python tools/bench_nepsac.py [--seconds 30] [--lam 0.001 0.01 0.1] [--budget-ms 50] [--json]
     python tools/bench_nepsac.py --clutch-slip [--engagements 4] [--json]    # or: rtctl bench nepsac --clutch-slip
 
-``--clutch-slip``: the wet clutch's slip task (NEPSAC, N2 = 5, Nu = 4, 10 ms) with the generated
-NARX horizon code (``model_code = "compiled"``) and with the generic batched model
-(``"generic"``), side by side in one run: a simulated-clock clutch run records the slip task's
+``--clutch-slip``: the wet clutch's slip task (NEPSAC, N2 = 5, Nu = 4, 10 ms) in three variants
+side by side in one run — ``generic`` (generic batched NARX, Python primal active-set QP: the
+former path), ``compiled`` (generated NARX horizon code, same QP) and ``fast`` (generated code,
+DAQP: the task's default): a simulated-clock clutch run records the slip task's
 inputs; both tasks are then fed the same inputs release by release, alternately, each release
 timed with ``time.perf_counter_ns``; their currents are compared.
 
@@ -92,9 +93,10 @@ def clutch_slip_side_by_side(engagements: int) -> dict:
     names = (cs.SLIP, cs.PHASE, cs.T_SWITCH_ABS, cs.S_INIT, cs.S_DOT_INIT, cs.I_PLOW, cs.I_CMD)
     ticks = np.arange(0, len(g.t_s), 10)  # the 10 ms releases
     tasks = {}
-    for code in ("generic", "compiled"):
+    variants = {"generic": ("generic", "active_set"), "compiled": ("compiled", "active_set"), "fast": ("compiled", "daqp")}
+    for code, (model_code, solver) in variants.items():
         cfg = ClutchSlipConfig(name="slip", type="clutch_slip", period_ms=10.0, model="specs/clutch_slip_model.json",
-                               lam=10.0, model_code=code)
+                               lam=10.0, model_code=model_code, solver=solver)
         tasks[code] = ClutchSlipTask(cfg)
         tasks[code].configure()
     t_ns = {k: [] for k in tasks}
@@ -102,7 +104,7 @@ def clutch_slip_side_by_side(engagements: int) -> dict:
     for k in ticks:
         inp = {n: float(g[n][k]) for n in names}
         slip = int(inp[cs.PHASE]) == cs.PH_SLIP and inp[cs.T_SWITCH_ABS] >= 0
-        order = ("generic", "compiled") if (k // 10) % 2 == 0 else ("compiled", "generic")
+        order = list(variants) if (k // 10) % 2 == 0 else list(variants)[::-1]
         for code in order:
             t0 = time.perf_counter_ns()
             out = tasks[code].step(float(g.t_s[k]), inp)
@@ -115,9 +117,12 @@ def clutch_slip_side_by_side(engagements: int) -> dict:
         x = np.array(t_ns[code]) / 1e6
         res[code] = {"slip_releases": int(x.size), "time_ms_median": float(np.median(x)),
                      "time_ms_p99": float(np.percentile(x, 99)), "time_ms_max": float(x.max())}
-    a, b = np.array(u["generic"]), np.array(u["compiled"])
-    res["max_abs_current_difference_A"] = float(np.max(np.abs(a - b))) if a.size else None
-    res["speed_up_median"] = res["generic"]["time_ms_median"] / res["compiled"]["time_ms_median"]
+    a = np.array(u["generic"])
+    for code in ("compiled", "fast"):
+        b = np.array(u[code])
+        res[f"{code}_max_abs_current_difference_A"] = float(np.max(np.abs(a - b))) if a.size else None
+        res[f"{code}_speed_up_median"] = res["generic"]["time_ms_median"] / res[code]["time_ms_median"]
+        res[f"{code}_speed_up_p99"] = res["generic"]["time_ms_p99"] / res[code]["time_ms_p99"]
     return res
 
 
@@ -137,10 +142,12 @@ def main() -> None:
             return
         print(f"clutch slip task (NEPSAC N2 = 5, Nu = 4), same inputs, alternating, {res['generic']['slip_releases']} slip releases")
         print(f"{'model':>9s} {'t med[ms]':>9s} {'t p99[ms]':>9s} {'t max[ms]':>9s}")
-        for code in ("generic", "compiled"):
+        for code in ("generic", "compiled", "fast"):
             s_ = res[code]
             print(f"{code:>9s} {s_['time_ms_median']:9.3f} {s_['time_ms_p99']:9.3f} {s_['time_ms_max']:9.3f}")
-        print(f"median speed-up {res['speed_up_median']:.2f}x; max |current difference| {res['max_abs_current_difference_A']:.3g} A")
+        for code in ("compiled", "fast"):
+            print(f"{code}: speed-up median {res[f'{code}_speed_up_median']:.2f}x, p99 {res[f'{code}_speed_up_p99']:.2f}x; "
+                  f"max |current - generic| {res[f'{code}_max_abs_current_difference_A']:.3g} A")
         return
     budget_ns = int(args.budget_ms * 1e6)
     rows = {}

@@ -35,11 +35,11 @@ from typing import Mapping
 import numpy as np
 
 from rtctl.control.clutch_reference import BangBangSlip
-from rtctl.control.epsac import Constraints, Horizons
+from rtctl.control.epsac import Constraints, Horizons, Solver
 from rtctl.control.nepsac import NEPSAC, Damping, NEPSACConfig, Termination, WarmStart
-from rtctl.control.poly_narx_codegen import CompiledNARXModel
 from rtctl.control.nonlinear_model import narx_model
 from rtctl.control.poly_narx import PolyNARX
+from rtctl.control.poly_narx_codegen import CompiledNARXModel
 from rtctl.errors import ModelError
 from rtctl.tasklib import clutch_signals as cs
 from rtctl.tasklib.clutch_fill import resolve_path
@@ -64,12 +64,18 @@ class ClutchSlipConfig(TaskCommon):
     # polynomial (rtctl.control.poly_narx_codegen, same predictions to rounding); "generic":
     # the NARX through the generic batched model (the reference the fast path is tested against)
     model_code: str = "compiled"
+    # inner QP of NEPSAC's constrained step (remark 5.2.2): "daqp" (dual active set in C) or
+    # "active_set" (the thesis's primal active set in Python, whose phase-1 LP costs ~4 ms
+    # whenever neither the unconstrained optimum nor the last solution is feasible)
+    solver: str = "daqp"
     slip_duration_s: float = 1.0  # ΔT
     fault_policy: FaultPolicy = FaultPolicy.HOLD
 
     def __post_init__(self):
         if not (0 <= self.u_min_A < self.u_max_A):
             raise ModelError(f"task '{self.name}': need 0 <= u_min_A < u_max_A, got {self.u_min_A}, {self.u_max_A}")
+        if self.solver not in ("daqp", "active_set"):
+            raise ModelError(f"task '{self.name}': solver must be 'daqp' or 'active_set', got {self.solver!r}")
         if self.model_code not in ("compiled", "generic"):
             raise ModelError(f"task '{self.name}': model_code must be 'compiled' or 'generic', got {self.model_code!r}")
         if self.let_delay not in (0, 1):
@@ -82,6 +88,7 @@ class ClutchSlipConfig(TaskCommon):
             horizons=self.horizons, lam=self.lam, damping=Damping.IDENTITY, warm_start=WarmStart.FIXED,
             constraints=Constraints(u_min=self.u_min_A, u_max=self.u_max_A, y_min=self.y_min, y_max=self.y_max),
             max_iter=self.max_iter, tol_u=self.tol_u_A, tol_y=self.tol_y, termination=Termination.SUPERPOSITION,
+            solver=Solver(self.solver),
         )
 
 
