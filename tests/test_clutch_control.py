@@ -219,7 +219,8 @@ def test_contact_never_detected_times_out_to_the_safe_current_and_the_next_engag
 
 
 def test_learning_out_of_range_is_clamped_logged_and_the_next_engagement_runs(tmp_path):
-    data = run(tmp_path, "clamp", duration_s=5.0, n_engagements=2, learn={"eta2": -1000.0})
+    # the gate of (5.24) off: the first (overfilled) engagement's contact falls in the pulse
+    data = run(tmp_path, "clamp", duration_s=5.0, n_engagements=2, learn={"eta2": -1000.0, "p_low_gate": False})
     engs = engagements(data)
     learn = data.task_counters["learn"]
     assert learn["clamped_parameters"] >= 1 and "clamped p_low[bar]" in learn["last_fault"]

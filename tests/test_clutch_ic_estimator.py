@@ -88,8 +88,8 @@ def test_estimator_tracks_the_true_slip_derivative_and_beats_the_filtered_differ
 
 def test_learning_converges_on_a_short_run_and_the_capture_is_the_estimator(tmp_path):
     """12 engagements from a milder poor start (p_wid 0.12 s: still overfilled, contact in the
-    high-pressure pulse; the reproduction starts at 0.20 s): p_wid and s_init settle (< 2 % per engagement over the
-    last three), the jerk falls well below the first engagement's, and every captured
+    high-pressure pulse; the reproduction starts at 0.20 s): p_wid and s_init settle (< 2 % of
+    their range per engagement over the last three, rtctl.control.convergence), the jerk falls well below the first engagement's, and every captured
     (s, ds/dt) at t_switch is the window estimator applied to the recorded 1 ms slip."""
     import dataclasses
     from pathlib import Path
@@ -109,9 +109,13 @@ def test_learning_converges_on_a_short_run_and_the_capture_is_the_estimator(tmp_
     data = load_run(r.result.run_dir)
     engs = engagements(data)
     assert len(engs) == 12 and not any(e.faults for e in engs)
-    for name in ("p_wid[s]", "s_init[1]"):
-        v = [e.params[name] for e in engs[-4:]]
-        assert all(abs(b - a) < 0.02 * abs(a) for a, b in zip(v, v[1:])), (name, v)
+    from rtctl.clutch_metrics import learner_ranges
+    from rtctl.control.convergence import settled_changes
+
+    rg = learner_ranges()
+    for name in ("p_wid[s]", "s_init[1]"):  # the shared criterion: < 2 % of the range per engagement
+        v = [e.params for e in engs[-4:]]
+        assert all(settled_changes(v, {name: rg[name]})), (name, [x[name] for x in v])
     assert engs[-1].max_abs_jerk < 0.3 * engs[0].max_abs_jerk
     g = data.signals["g1ms"]
     est = ClutchSequencerConfig(name="seq", type="clutch_sequencer", period_ms=1.0).ic_estimator()
