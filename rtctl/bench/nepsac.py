@@ -1,6 +1,8 @@
 """Benchmark: NEPSAC iterations and compute time per step on the aircraft (section 5.3).
 
-    python rtctl/bench/nepsac.py [--seconds 30] [--lam 0.001 0.01 0.1] [--budget-ms 50] [--json]
+    rtctl bench nepsac [--seconds 30] [--lam 0.001 0.01 0.1] [--budget-ms 50] [--json]
+
+The wet clutch's slip NEPSAC, side by side in three variants: ``rtctl bench clutch-slip``.
 
 The nepsac-flight scenario (take-off with M = 0 for 8 s, then NEPSAC height control to 60 m,
 Nu = 1, N2 = 100, Ts = 50 ms, |M| ≤ 100 N·m, α = 0.99) is run for each λ; every NEPSAC step is

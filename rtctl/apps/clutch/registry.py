@@ -11,6 +11,6 @@ REPRODUCE_CASES = {
     "clutch-2l": "rtctl.apps.clutch.reproduce_2l",
     "clutch-fill-certify": "rtctl.apps.clutch.reproduce_fill_certify",
 }
-BENCHES = {"clutch": "rtctl.apps.clutch.bench"}
+BENCHES = {"clutch": "rtctl.apps.clutch.bench", "clutch-slip": "rtctl.apps.clutch.bench_slip"}
 COMMAND_MODULES = ["rtctl.apps.clutch.identify_cli"]
 RUN_REVIEWS = ["rtctl.apps.clutch.review:REVIEW"]

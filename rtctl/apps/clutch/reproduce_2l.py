@@ -11,10 +11,13 @@ Runs (rtctl/scenarios/clutch_2l.toml, :mod:`rtctl.apps.clutch.scenarios`):
 
 Keys (definitions):
 
-* ``engagements_to_converge``: the first engagement k (1-based) after which each of p_wid,
-  p_low, s_init and ṡ_init changes by less than 2 % from one engagement to the next for every
-  remaining engagement of the run (None if that never happens); ``hot_/heavy_engagements_to_
-  reconverge`` the same for the robustness runs (0: the nominal parameters already satisfy it).
+* ``engagements_to_converge``: :func:`rtctl.apps.clutch.convergence.engagements_to_converge` — the
+  first engagement k after which each of p_wid, p_low, s_init and ṡ_init changes per
+  engagement by less than 2 % of its range (the learner's bounds) for every remaining
+  engagement of the run, at least 5 of them (None if that never happens); ``hot_/heavy_
+  engagements_to_reconverge`` the same for the robustness runs (0: the nominal parameters
+  already satisfy it). ``parameters_on_clamp_after_convergence``: the parameters that rest on a
+  bound in an engagement after convergence (None: the run did not converge).
 * ``first_max_abs_jerk``, ``final_max_abs_jerk``: max |d²s/dt²| (1/s²) of the first and the
   last nominal engagement, zero-phase estimate from the recorded slip
   (:mod:`rtctl.apps.clutch.metrics`); ``final_engagement_time_s``: command to lock-up of the last.
@@ -40,8 +43,9 @@ from typing import Callable
 
 import numpy as np
 
-from rtctl.apps.clutch.metrics import constraint_check, engagements
+from rtctl.apps.clutch.metrics import constraint_check, engagements, learner_ranges
 from rtctl.apps.clutch.scenarios import clutch_scenario
+from rtctl.apps.clutch.convergence import engagements_to_converge, parameters_on_clamp
 from rtctl.rig.run import run_scenario
 from rtctl.runtime.recorder import RunData, load_run
 from rtctl.apps.clutch import signals as cs
@@ -49,31 +53,57 @@ from rtctl.apps.clutch import signals as cs
 N_NOMINAL = 25
 N_ROBUST = 12
 PARAMS = ("p_wid[s]", "p_low[bar]", "s_init[1]", "s_dot_init[1/s]")
-CONVERGED_REL_CHANGE = 0.02
 
 
-def converged_after(history: list[dict]) -> int | None:
-    """First k (1-based) after which every later engagement-to-engagement change of every
-    parameter is below 2 % (relative to the earlier value)."""
-    n = len(history)
-    if n < 2:
-        return None
-    ok = [all(abs(history[j + 1][p] - history[j][p]) < CONVERGED_REL_CHANGE * abs(history[j][p]) for p in PARAMS)
-          for j in range(n - 1)]
-    for k in range(n - 1):
-        if all(ok[k:]):
-            return k  # parameters of engagement k+1 onwards are settled: k engagements needed
-    return None
+def converged_after(history: list[dict], ranges: dict | None = None) -> int | None:
+    return engagements_to_converge(history, ranges or learner_ranges())
 
 
-def converged_after_each(history: list[dict]) -> dict:
-    """:func:`converged_after` for each parameter alone, and the spread of the relative
-    engagement-to-engagement changes over the last five engagements (measurement noise)."""
+def converged_after_each(history: list[dict], ranges: dict | None = None) -> dict:
+    """The criterion for each parameter alone, and the largest change over the last five
+    engagements as a fraction of its range (measurement noise)."""
+    rg = ranges or learner_ranges()
     out = {}
     for p in PARAMS:
-        ch = [abs(history[j + 1][p] - history[j][p]) / max(abs(history[j][p]), 1e-12) for j in range(len(history) - 1)]
-        k = next((k for k in range(len(ch)) if all(c < CONVERGED_REL_CHANGE for c in ch[k:])), None)
-        out[p] = {"converged_after": k, "last5_max_rel_change": float(max(ch[-5:])) if ch else None}
+        lo, hi = rg[p]
+        ch = [abs(history[j + 1][p] - history[j][p]) / (hi - lo) for j in range(len(history) - 1)]
+        out[p] = {"converged_after": engagements_to_converge(history, {p: rg[p]}),
+                  "last5_max_change_of_range": float(max(ch[-5:])) if ch else None}
+    return out
+
+
+def uncertified_causes(run: RunData, spec_path: Path | None = None) -> dict:
+    """Which θ component is outside the certified set at each uncertified fill step, and when.
+
+    θ = [ŷ(t), ŷ(t−1), ŷ(t−2), u(t−1), n(t), w]. Classes, first match: ``fill_start`` (the
+    first 2 ms of the fill: u(t−1) is the idle 0 A and w jumps to 12 bar), ``n_out_of_range``
+    (the disturbance estimate n = y − ŷ outside the table's [n_min, n_max]: the model of the
+    filled, open clutch predicts the pressure rising while the empty chamber is still filling),
+    ``yhat_above_y_max`` (the model output above (5.34)'s 14 bar: the pressure overshoot at the
+    end of the chamber fill), ``other``. Also the fill times (ms from the command) at which
+    uncertified steps occur.
+    """
+    import tomllib
+
+    spec = tomllib.loads(Path(spec_path or Path(__file__).resolve().parents[2] / "specs" / "clutch_fill_runtime.toml").read_text())
+    n_lo, n_hi = spec["explicit"]["n_min"], spec["explicit"]["n_max"]
+    y_max = spec["constraints"]["y_max"]
+    g = run.signals["g1ms"]
+    m = (g[cs.PHASE] == cs.PH_FILL) & (g["fill.certified[1]"] < 0.5)
+    t = g[cs.T_ENG][m]
+    n = g["fill.n[bar]"][m]
+    yh = g["fill.yhat[bar]"][m]  # recorded absolute, like (5.34)
+    out = {"fill_start": 0, "n_out_of_range": 0, "yhat_above_y_max": 0, "other": 0}
+    for tk, nk, yk in zip(t, n, yh):
+        if tk < 0.002:
+            out["fill_start"] += 1
+        elif not n_lo <= nk <= n_hi:
+            out["n_out_of_range"] += 1
+        elif yk > y_max:
+            out["yhat_above_y_max"] += 1
+        else:
+            out["other"] += 1
+    out["t_fill_ms"] = sorted({int(round(x * 1e3)) for x in t})
     return out
 
 
@@ -188,6 +218,7 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
         "engagements": {name: [e.as_dict() for e in es] for name, es in (("nominal", eng_nom), ("hot", eng_hot), ("heavy", eng_heavy))},
         "constraints": checks,
         "uncertified_fill_steps": uncert,
+        "uncertified_fill_causes": {name: uncertified_causes(r) for name, r in (("nominal", nominal), ("hot", hot), ("heavy", heavy))},
         "exec_us": {"fill_table_fill_phase": _stats(fill), "fill_online_qp_fill_phase": _stats(fill_online),
                     "slip_nepsac_slip_phase": _stats(slip)},
         "table_vs_online_max_abs_diff_A": float(diff.max()) if diff.size else None,
@@ -197,13 +228,22 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
     }
     (out_dir / "details.json").write_text(json.dumps(details, indent=1, default=float))
     hist = lambda es: [e.params for e in es]  # noqa: E731
+    k_nom = converged_after(hist(eng_nom))
+    k_hot, k_heavy = converged_after(hist(eng_hot)), converged_after(hist(eng_heavy))
+    rg = learner_ranges()
+    on_clamp = None
+    if k_nom is not None:
+        on_clamp = sorted(set(parameters_on_clamp(hist(eng_nom), rg, k_nom))
+                          | set(parameters_on_clamp(hist(eng_hot), rg, k_hot) or [])
+                          | set(parameters_on_clamp(hist(eng_heavy), rg, k_heavy) or []))
     return {
-        "engagements_to_converge": converged_after(hist(eng_nom)),
+        "engagements_to_converge": k_nom,
+        "parameters_on_clamp_after_convergence": on_clamp,
         "first_max_abs_jerk": eng_nom[0].max_abs_jerk,
         "final_max_abs_jerk": eng_nom[-1].max_abs_jerk,
         "final_engagement_time_s": eng_nom[-1].engagement_time_s,
-        "hot_engagements_to_reconverge": converged_after(hist(eng_hot)),
-        "heavy_engagements_to_reconverge": converged_after(hist(eng_heavy)),
+        "hot_engagements_to_reconverge": k_hot,
+        "heavy_engagements_to_reconverge": k_heavy,
         "fill_task_exec_p99_us": _stats(fill).get("p99_us"),
         "slip_task_exec_p99_us": _stats(slip).get("p99_us"),
         "uncertified_fill_steps": int(sum(uncert.values())),

@@ -15,15 +15,19 @@ Phases (``clutch.phase[1]``, also the mode that selects the valve-current produc
 * IDLE (0): safe current (the selection's default); at its start a bench-reset pulse
   (``clutch.bench_reset[1]``) restores the initial engagement state; after ``rest_s`` and the
   parameter handshake the next engagement starts, its parameters latched.
-* FILL (1): p_ref of (5.22) for the fill task. Drag: the filtered slip has fallen by
-  ``drag_slip`` (the drag torque has reached its threshold, section 5.7.2.1), corrected by the
-  low-pass filter's DC group delay. Contact (the cue of law 5.24, "observed from the speed
-  changes of the in- and output shafts"): the input shaft's speed, averaged over
+* FILL (1): p_ref of (5.22) for the fill task. Drag and contact (the cues of laws 5.23 and
+  5.24, "observed from the speed changes of the in- and output shafts"), with ``cues =
+  "torque"`` (default): :class:`~rtctl.apps.clutch.cues.TorqueCues` — the clutch torque
+  estimated on the speed-controlled input shaft from the bench drive's speed loop
+  (``bench_*``: independent of the output inertia); drag when its 15 ms average reaches
+  ``cue_drag_Nm``, contact confirmed at ``cue_contact_high_Nm`` and dated back to the last
+  sample at or below ``cue_contact_low_Nm`` (the onset of the rise: independent of how fast
+  p_low builds the torque up). With ``cues = "legacy"``: drag when the filtered slip has fallen
+  by ``drag_slip`` (depends on the output inertia), contact when the input speed, averaged over
   ``contact_avg_ms``, has dipped ``contact_w_in_dip_rpm`` below its level over the
-  ``w_in_base_ms`` before the command. The dip is the clutch torque acting on the
-  speed-controlled input side, so the cue does not depend on the output inertia (a slip-rate
-  threshold does: ds/dt = -T/(J_out w_in)); the drag (< ~150 Nm) dips it < ~2 rpm, contact
-  (~1 kN within a few ms) 6-25 rpm. Corrected by the average's and the encoders' delay.
+  ``w_in_base_ms`` before the command (a torque threshold: late when the torque builds slowly).
+  Bias and spread of both against the plant's true contact: tests/test_clutch_cues.py,
+  tools/clutch_cue_validation.py.
 * SLIP (2) from t_switch: the slip task tracks the bang-bang reference. The slip and its
   derivative at t_switch, for the slip initial-condition update, come from a least-squares
   polynomial (order ``ic_fit_order``) through the raw slip samples within
@@ -67,6 +71,7 @@ from typing import Mapping
 
 from scipy import signal as sps
 
+from rtctl.apps.clutch.cues import CueConfig, InputTorqueConfig, TorqueCues
 from rtctl.apps.clutch.reference import pressure_reference, t_switch
 from rtctl.apps.clutch.engagement import JerkFilterConfig, SlipDifferentiator, WindowPolyEstimator
 from rtctl.apps.clutch.learning import FAULT_CONTACT_TIMEOUT, FAULT_LOCK_TIMEOUT, FAULT_NO_DRAG, FAULT_SENSOR, fault_names
@@ -89,6 +94,17 @@ class ClutchSequencerConfig(TaskCommon):
     contact_w_in_dip_rpm: float = 4.0  # input-speed dip at which contact is detected (~400 Nm on the bench)
     contact_avg_ms: float = 4.0  # the input speed is averaged over this for the contact cue
     w_in_base_ms: float = 20.0  # input-speed level before the command: the dip's reference
+    # learning cues (rtctl.apps.clutch.cues): "torque" = drag and contact from the clutch torque
+    # estimated on the speed-controlled input shaft (load- and p_low-independent); "legacy" = the
+    # filtered-slip drag threshold and the input-speed dip above (kept for comparison)
+    cues: str = "torque"
+    bench_kp_Nm_s_per_rad: float = 600.0  # the bench drive's speed loop (bench data) ...
+    bench_ti_s: float = 0.05
+    bench_J_in_kgm2: float = 3.0  # ... and the input-side inertia
+    cue_contact_high_Nm: float = 300.0
+    cue_contact_low_Nm: float = 150.0
+    cue_drag_Nm: float = 60.0
+    cue_drag_avg_ms: float = 15.0
     lock_slip: float = 0.005
     lock_confirm_ms: float = 10.0
     hold_after_lock_s: float = 0.2
@@ -124,6 +140,9 @@ class ClutchSequencerConfig(TaskCommon):
         if self.n_engagements < 0:
             raise ModelError(f"task '{self.name}': n_engagements must be >= 0")
         JerkFilterConfig(self.jerk_cutoff_Hz, self.jerk_order, self.period_s)  # validates
+        if self.cues not in ("torque", "legacy"):
+            raise ModelError(f"task '{self.name}': cues must be 'torque' or 'legacy', got {self.cues!r}")
+        self.torque_cues()  # validates
         self.ic_estimator()  # validates
 
     def ic_estimator(self) -> WindowPolyEstimator:
@@ -131,6 +150,14 @@ class ClutchSequencerConfig(TaskCommon):
         n = lambda ms: round(ms * 1e-3 / self.period_s)  # noqa: E731
         return WindowPolyEstimator(before=n(self.ic_window_before_ms), after=n(self.ic_window_after_ms),
                                    order=self.ic_fit_order, Ts_s=self.period_s, delay_samples=n(self.speed_delay_ms))
+
+    def torque_cues(self) -> TorqueCues:
+        """The drag and contact cues from the input shaft (used when ``cues = "torque"``)."""
+        tq = InputTorqueConfig(kp_Nm_s_per_rad=self.bench_kp_Nm_s_per_rad, ti_s=self.bench_ti_s,
+                               J_in_kgm2=self.bench_J_in_kgm2, Ts_s=self.period_s)
+        cc = CueConfig(high_Nm=self.cue_contact_high_Nm, low_Nm=self.cue_contact_low_Nm, drag_Nm=self.cue_drag_Nm,
+                       drag_avg=self.samples(self.cue_drag_avg_ms), speed_delay_ms=self.speed_delay_ms, Ts_s=self.period_s)
+        return TorqueCues(tq, cc)
 
     def samples(self, ms: float) -> int:
         return max(1, round(ms * 1e-3 / self.period_s))
@@ -200,6 +227,8 @@ class ClutchSequencer(Task):
         self.w_hist = [0.0] * max(self.n_avg, self.n_base)  # held input speed, ring buffer
         self.w_base = math.nan  # input-speed level before the command
         self.contact_delay_s = (self.n_avg - 1) / 2 * self.Ts + cfg.speed_delay_ms * 1e-3
+        self.cues = cfg.torque_cues()
+        self.legacy_cues = cfg.cues == "legacy"
         self.s_hist = [1.0] * self.ic_est.n_samples  # raw slip ring buffer for the estimator
         self.i_hist = [0.0] * self.n_plow
         self.phase = cs.PH_IDLE
@@ -352,6 +381,7 @@ class ClutchSequencer(Task):
                 self.t_start = t_s
                 self.diff.reset(self.s)
                 self.w_base = self._w_in_mean(self.n_base)
+                self.cues.reset(self.w_base)
                 s_f, s_d, s_dd = self.s, 0.0, 0.0
                 self.k_switch = round(t_switch(self.params[0]) / self.Ts)
                 self.t_switch_abs = cs.NOT_OBSERVED
@@ -375,10 +405,14 @@ class ClutchSequencer(Task):
                 self.max_jerk = max(self.max_jerk, abs(s_dd))
                 if math.isfinite(torque):
                     self.torque_peak = max(self.torque_peak, abs(torque))
-                if math.isnan(self.t_drag) and 1.0 - s_f >= cfg.drag_slip:
-                    self.t_drag = max(t_eng - self.tau_g, 0.0)
-                if math.isnan(self.t_contact) and self.w_base - self._w_in_mean(self.n_avg) >= cfg.contact_w_in_dip_rpm:
-                    self.t_contact = max(t_eng - self.contact_delay_s, 0.0)
+                if self.legacy_cues:
+                    if math.isnan(self.t_drag) and 1.0 - s_f >= cfg.drag_slip:
+                        self.t_drag = max(t_eng - self.tau_g, 0.0)
+                    if math.isnan(self.t_contact) and self.w_base - self._w_in_mean(self.n_avg) >= cfg.contact_w_in_dip_rpm:
+                        self.t_contact = max(t_eng - self.contact_delay_s, 0.0)
+                elif math.isnan(self.t_contact):
+                    self.cues.update(t_eng, w_in)
+                    self.t_drag, self.t_contact = self.cues.t_drag, self.cues.t_contact
                 if k == self.k_switch + self.ic_est.lag_samples and self.t_switch_abs >= 0:  # s, ds/dt at t_switch
                     j = self.k_total % len(self.s_hist)  # the oldest sample of the ring
                     self.s_sw, self.sd_sw = self.ic_est.estimate(self.s_hist[j:] + self.s_hist[:j])

@@ -35,10 +35,11 @@ from typing import Mapping
 import numpy as np
 
 from rtctl.apps.clutch.reference import BangBangSlip
-from rtctl.control.linear.epsac import Constraints, Horizons
+from rtctl.control.linear.epsac import Constraints, Horizons, Solver
 from rtctl.control.nonlinear.nepsac import NEPSAC, Damping, NEPSACConfig, Termination, WarmStart
 from rtctl.control.models.nonlinear_model import narx_model
 from rtctl.control.ident.poly_narx import PolyNARX
+from rtctl.control.ident.poly_narx_codegen import CompiledNARXModel
 from rtctl.errors import ModelError
 from rtctl.apps.clutch import signals as cs
 from rtctl.apps.clutch.fill import resolve_path
@@ -59,12 +60,24 @@ class ClutchSlipConfig(TaskCommon):
     tol_u_A: float = 1e-6
     tol_y: float = 1e-4  # superposition test of section 5.2 step 3 (slip units, 0.08 rpm at 800 rpm)
     let_delay: int = 1  # samples between computing and applying a current (LET)
+    # "compiled": the horizon simulation is generated straight-line code for the identified
+    # polynomial (rtctl.control.ident.poly_narx_codegen, same predictions to rounding); "generic":
+    # the NARX through the generic batched model (the reference the fast path is tested against)
+    model_code: str = "compiled"
+    # inner QP of NEPSAC's constrained step (remark 5.2.2): "daqp" (dual active set in C) or
+    # "active_set" (the thesis's primal active set in Python, whose phase-1 LP costs ~4 ms
+    # whenever neither the unconstrained optimum nor the last solution is feasible)
+    solver: str = "daqp"
     slip_duration_s: float = 1.0  # ΔT
     fault_policy: FaultPolicy = FaultPolicy.HOLD
 
     def __post_init__(self):
         if not (0 <= self.u_min_A < self.u_max_A):
             raise ModelError(f"task '{self.name}': need 0 <= u_min_A < u_max_A, got {self.u_min_A}, {self.u_max_A}")
+        if self.solver not in ("daqp", "active_set"):
+            raise ModelError(f"task '{self.name}': solver must be 'daqp' or 'active_set', got {self.solver!r}")
+        if self.model_code not in ("compiled", "generic"):
+            raise ModelError(f"task '{self.name}': model_code must be 'compiled' or 'generic', got {self.model_code!r}")
         if self.let_delay not in (0, 1):
             raise ModelError(f"task '{self.name}': let_delay must be 0 or 1, got {self.let_delay}")
         if not self.lam > 0:
@@ -75,6 +88,7 @@ class ClutchSlipConfig(TaskCommon):
             horizons=self.horizons, lam=self.lam, damping=Damping.IDENTITY, warm_start=WarmStart.FIXED,
             constraints=Constraints(u_min=self.u_min_A, u_max=self.u_max_A, y_min=self.y_min, y_max=self.y_max),
             max_iter=self.max_iter, tol_u=self.tol_u_A, tol_y=self.tol_y, termination=Termination.SUPERPOSITION,
+            solver=Solver(self.solver),
         )
 
 
@@ -125,6 +139,8 @@ class ClutchSlipTask(Task):
         if abs(self.narx.Ts_s - cfg.period_s) > 1e-12:
             raise ModelError(f"task '{cfg.name}': slip model Ts_s = {self.narx.Ts_s} s differs from period_ms = {cfg.period_ms}")
         self.model = slip_prediction_model(self.narx, cfg.let_delay)
+        if cfg.model_code == "compiled":
+            self.model = CompiledNARXModel(self.model, self.narx, cfg.let_delay)
         self.ctrl = NEPSAC(self.model, cfg.nepsac_config(), u0=0.5 * (cfg.u_min_A + cfg.u_max_A))
         self.n_y = self.narx.n_y
         self.n_u_state = self.model.n_states - self.n_y
