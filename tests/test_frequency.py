@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 from scipy import signal as sps
+from scipy.optimize import minimize_scalar
 
 from rtctl.control.diophantine import closed_loop
 from rtctl.control.epsac import EPSACConfig, Horizons
@@ -21,6 +22,20 @@ def _sweep(num, den, n=400_001):
     """L on a uniform grid of ω in (0, π] rad/sample (Ts = 1)."""
     w = np.linspace(1e-7, math.pi, n)
     return w, frequency_response(num, den, w, 1.0)
+
+
+def _abs_one_plus_l_rounding(num, den, w):
+    """Bound on the rounding of |1 + N/D| evaluated at ω by Horner in complex arithmetic:
+    |ΔN| <= γ Σ|N_k|, |ΔD| <= γ Σ|D_k| with γ = 2(n + 2)ε (n = the degree, z^-k rounded too),
+    so |Δ(1 + L)| <= (γ Σ|N| + |L| γ Σ|D|)/|D| + 2ε(1 + |L|). On the MSD loops (Σ|N| + Σ|D|
+    ≈ 10^3 |D|) that is a few 1e-12: a bare 1e-12 was below it."""
+    N, D = np.asarray(num, dtype=float), np.asarray(den, dtype=float)
+    eps = np.finfo(float).eps
+    gamma = 2.0 * (max(N.size, D.size) + 2) * eps
+    z = np.exp(-1j * w)
+    dv = abs(np.polyval(D[::-1], z))
+    L = abs(np.polyval(N[::-1], z)) / dv
+    return (gamma * np.abs(N).sum() + L * gamma * np.abs(D).sum()) / dv + 2 * eps * (1 + L)
 
 
 def _sweep_margins(num, den):
@@ -94,7 +109,19 @@ def test_margins_equal_dense_sweep(i):
     else:
         assert not math.isfinite(m.phase_margin_deg)
     assert m.modulus_margin == pytest.approx(mm, rel=1e-7)
-    assert m.modulus_margin <= mm + 1e-12  # the analytic minimum is never above the grid's
+    # the analytic minimum is never above the grid's, nor above a local refinement of the grid's
+    # minimum on the exact function, beyond the rounding of the two evaluations of |1 + L|
+    w, L = _sweep(num, den)
+    w_grid = w[np.nanargmin(np.abs(1 + L))]
+    w_mm = m.modulus_freq_rad_s
+    tol = _abs_one_plus_l_rounding(num, den, w_mm) + _abs_one_plus_l_rounding(num, den, w_grid)
+    assert m.modulus_margin <= mm + tol, (m.modulus_margin - mm, tol)
+    f = lambda w: float(np.abs(1 + frequency_response(num, den, [w], 1.0))[0])  # noqa: E731
+    step = math.pi / 400_000
+    ref = minimize_scalar(f, bounds=(max(w_grid - step, 0.0), min(w_grid + step, math.pi)), method="bounded",
+                          options={"xatol": 1e-14})
+    tol = _abs_one_plus_l_rounding(num, den, w_mm) + _abs_one_plus_l_rounding(num, den, ref.x)
+    assert m.modulus_margin <= min(ref.fun, f(w_grid)) + tol, (m.modulus_margin - ref.fun, tol)
     # modulus margin = 1 / max|S| with S = T_y/n = A I/φ_c (eq. 2.20), another transfer function
     w, S = _sweep(*cl.T_yn)
     assert m.modulus_margin == pytest.approx(1.0 / np.abs(S[np.isfinite(S)]).max(), rel=1e-7)

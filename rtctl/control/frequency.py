@@ -223,7 +223,17 @@ def stability_margins(num, den, Ts_s: float) -> Margins:
     n = max(P.size, Q.size)
     P, Q = np.pad(P, (0, n - P.size)), np.pad(Q, (0, n - Q.size))
     stat = cheb.chebsub(cheb.chebmul(_deriv_over_sin(P), Q), cheb.chebmul(P, _deriv_over_sin(Q)))
-    cands = [0.0, math.pi] + list(_roots_in_unit_interval(stat, imag_tol=1e-5))
+    # the Chebyshev roots carry the companion matrix's error (1e-6 rad on the MSD loops): polish
+    # each on the exact dF/dω of F = |1 + L|², 2 Re(conj(1 + L) L'), L' = (N'D - N D')/D²
+    kN, kD = np.arange(N.size), np.arange(D.size)
+
+    def dF(w):
+        z = np.exp(-1j * w)
+        n_, d_ = np.polyval(N[::-1], z), np.polyval(D[::-1], z)
+        dn, dd = np.polyval((-1j * kN * N)[::-1], z), np.polyval((-1j * kD * D)[::-1], z)
+        return float(2.0 * np.real(np.conj(1.0 + n_ / d_) * (dn * d_ - n_ * dd) / d_**2))
+
+    cands = [0.0, math.pi] + [_polish(dF, w) for w in _roots_in_unit_interval(stat, imag_tol=1e-5)]
     vals = []
     for w in cands:
         val = L(w)[0]
