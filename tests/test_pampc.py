@@ -139,14 +139,52 @@ def test_fixed_lambda_equals_diophantine_polynomial_controller(model):
     y_p, u_p, _ = simulate_nominal(model, ctl, w)
     cl = closed_loop(model, EPSACConfig(horizons=HZ, ref_alpha=alpha), Lambda=np.diag(lam))
     y_d, u_d, _ = simulate_nominal(model, _Wrap(PolynomialController(cl)), w)
-    scale = np.max(np.abs(u_p))
-    assert np.max(np.abs(u_p - u_d)) <= 1e-9 * scale
-    assert np.max(np.abs(y_p - y_d)) <= 1e-9 * np.max(np.abs(y_p))
+    tol_u, tol_y = _rounding_of_the_two_loops(model, cl, lam, w, y_d, u_d, u_p)
+    assert np.max(np.abs(u_p - u_d)) <= tol_u, (np.max(np.abs(u_p - u_d)), tol_u)
+    assert np.max(np.abs(y_p - y_d)) <= tol_y, (np.max(np.abs(y_p - y_d)), tol_y)
     # and the closed-loop polynomial of eq. 4.7 is the one of the Diophantine module
     polys = controller_polynomials(model, HZ, lam, alpha)
     phi = closed_loop_polynomial(model, polys)
     assert np.allclose(np.pad(phi, (0, 60 - phi.size)), np.pad(cl.phi_c, (0, 60 - cl.phi_c.size)), atol=1e-9)
     assert np.allclose(polys.K, cl.K_setpoint[: polys.K.size], atol=1e-12)
+
+
+def _l1_gain(num, den, n: int) -> float:
+    """ℓ1 norm of the first n samples of the impulse response of num/den (an exact bound on
+    the peak output over n samples per unit peak input)."""
+    imp = np.zeros(n)
+    imp[0] = 1.0
+    return float(np.abs(sps.lfilter(num, den, imp)).sum())
+
+
+def _rounding_of_the_two_loops(model, cl, lam, w, y_d, u_d, u_p):
+    """Bounds on |u_p - u_d| and |y_p - y_d| from the rounding of the two closed loops.
+
+    Per step, the polynomial law u = A C s - J y - I' u sums terms far larger than u (with
+    D = Δ A, Σ|J| = 6e5: terms of 2e5 for |u| <= 7), so its rounding is n ε m_t with m_t the
+    sum of the terms' magnitudes and n their number; PAMPC's solve with H = GᵀG + Λ adds
+    Nu κ(H) ε |u|. Either error enters the loop at the input; it reaches u through the
+    sensitivity A I/φ_c and y through the plant B̄/A (ℓ1 gains over the run's length), and
+    each plant simulation rounds by ε (Σ|A_i||y| + Σ|B̄_i||u|) through 1/A."""
+    eps = np.finfo(float).eps
+    n = len(w)
+    AC = mul(model.A, model.C)
+    s = float(cl.kappa.sum()) * np.asarray(w)
+
+    def past(x, k, t, first=0):
+        return np.array([abs(x[t - i]) if t - i >= 0 else 0.0 for i in range(first, k)])
+
+    m = max(np.abs(AC) @ past(s, AC.size, t) + np.abs(cl.J) @ past(y_d, cl.J.size, t)
+            + np.abs(cl.I[1:]) @ past(u_d, cl.I.size, t, 1) for t in range(n))
+    n_terms = AC.size + cl.J.size + cl.I.size - 1
+    G = step_matrix(model, HZ)
+    kappa_H = np.linalg.cond(G.T @ G + np.diag(lam))
+    per_step = eps * (n_terms * m + HZ.Nu * kappa_H * np.max(np.abs(u_p)))
+    tol_u = (1.0 + _l1_gain(*cl.T_yn, n)) * per_step
+    plant = eps * max(np.abs(model.A) @ past(y_d, model.A.size, t) + np.abs(model.Bd) @ past(u_d, model.Bd.size, t)
+                      for t in range(n))
+    tol_y = _l1_gain(model.Bd, model.A, n) * tol_u + 2.0 * _l1_gain([1.0], model.A, n) * plant
+    return tol_u, tol_y
 
 
 class _Wrap:
