@@ -175,3 +175,63 @@ def test_rerun_options_without_rerun_sdk_fail_in_one_line_before_anything_is_wri
         lines = p.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("rtctl: error: --rerun") and "needs the rerun-sdk package" in lines[0]
         assert not (tmp_path / "run").exists() and not (tmp_path / "x.rrd").exists()
+
+
+# -- --rerun-connect URLs: what the installed rerun accepts, asked of rerun itself ---------------
+#    rerun 0.46 serves and prints .../proxy; 0.47 prints .../relay and still takes .../proxy.
+URL_EVERY_VERSION = ("rerun+http://127.0.0.1:9876/proxy", "rerun://127.0.0.1:9876/proxy",
+                     "rerun+https://example.org:443/proxy", "rerun+http://127.0.0.1:9876/proxy/",
+                     "rerun+http://[::1]:9876/proxy")
+URL_FROM_0_47 = ("rerun+http://127.0.0.1:9876/relay", "rerun://127.0.0.1:9876/relay", "rerun+http://localhost:53919/relay/")
+URL_NEVER = ("http://127.0.0.1:9876/proxy", "rerun+http://127.0.0.1:9876", "rerun+http://127.0.0.1:9876/foo",
+             "127.0.0.1:9876", "", "rerun+http://127.0.0.1:9876/recording/abc")
+
+
+def _url_answers(urls):
+    """(rerun version, the URL a relay served by this rerun reports, check_url's answer per URL)."""
+    import rerun as rr
+
+    from rtctl.errors import ConfigError
+    from rtctl.viz.cli import check_url
+
+    rec = rr.RecordingStream("rtctl-url-test")
+    serve = getattr(rec, "serve_relay", None) or rec.serve_grpc  # 0.47 / 0.46 (listens on 127.0.0.1)
+    served = serve(grpc_port=0)
+    out = {}
+    for u in (*urls, served):
+        try:
+            out[u] = ("ok", check_url(u))
+        except ConfigError as exc:
+            out[u] = ("refused", str(exc))
+    rec.disconnect()
+    return rr.__version__, served, out
+
+
+def test_rerun_connect_takes_the_url_forms_the_installed_rerun_takes():
+    version, served, got = _fresh(_url_answers, URL_EVERY_VERSION + URL_FROM_0_47 + URL_NEVER)
+    major_minor = tuple(int(x) for x in version.split(".")[:2])
+    assert major_minor >= (0, 46), version  # the versions pyproject admits
+    assert got[served] == ("ok", served), (served, got[served])  # what the viewer/relay prints is taken
+    for u in URL_EVERY_VERSION:
+        assert got[u] == ("ok", u), (u, got[u])
+    example = "rerun+http://127.0.0.1:9876/relay" if major_minor >= (0, 47) else "rerun+http://127.0.0.1:9876/proxy"
+    for u in URL_FROM_0_47:
+        if major_minor >= (0, 47):
+            assert got[u] == ("ok", u), (u, got[u])
+        else:
+            assert got[u][0] == "refused" and f"rerun {version}" in got[u][1] and example in got[u][1], (u, got[u])
+    for u in URL_NEVER:
+        kind, msg = got[u]
+        assert kind == "refused", (u, got[u])
+        assert msg.startswith(f"--rerun-connect {u!r}: rerun {version} does not accept this URL (") and example in msg, msg
+
+
+def test_a_refused_rerun_connect_url_is_one_line_and_exit_2_before_the_run(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.run([sys.executable, "-m", "rtctl", "run", "--clock", "sim", "--duration", "0.1", "--out",
+                        str(tmp_path / "run"), "--rerun-connect", "http://127.0.0.1:9876/relay"],
+                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("rtctl: error: --rerun-connect 'http://127.0.0.1:9876/relay': rerun ")
+    assert "scheme" in lines[0] and not (tmp_path / "run").exists()

@@ -25,7 +25,7 @@ def add_live_arguments(parser) -> None:
     g = parser.add_mutually_exclusive_group()
     g.add_argument("--rerun", action="store_true", help="spawn the rerun viewer and stream the signals live")
     g.add_argument("--rerun-save", metavar="FILE.rrd", help="save the live rerun stream to FILE.rrd (headless machines)")
-    g.add_argument("--rerun-connect", metavar="URL", help="stream to a rerun viewer already running (rerun+http://127.0.0.1:9876/proxy)")
+    g.add_argument("--rerun-connect", metavar="URL", help="stream to a rerun viewer already running: the URL it prints (rerun+http://127.0.0.1:9876/relay; /proxy before rerun 0.47)")
 
 
 def live_sinks(args, recording_name: str) -> list:
@@ -45,10 +45,34 @@ def live_sinks(args, recording_name: str) -> list:
     return [RerunSink(save=check_new_file(args.rerun_save, "--rerun-save"), recording_name=recording_name)]
 
 
-def check_url(url: str) -> str:
-    if not url.startswith(("rerun://", "rerun+http://", "rerun+https://")) or not url.rstrip("/").endswith("/proxy"):
-        raise ConfigError(f"--rerun-connect {url!r}: expected a rerun gRPC URL such as rerun+http://127.0.0.1:9876/proxy")
-    return url
+_URL_FORMS = ("rerun+http://127.0.0.1:9876/relay", "rerun+http://127.0.0.1:9876/proxy")  # 0.47+, 0.46
+
+
+def _rerun_refuses(url: str) -> str | None:
+    """Why the installed rerun would not connect to ``url`` (None: it would).
+
+    Asked of rerun itself: ``rerun.GrpcSink(url)`` parses the URL as ``connect_grpc`` does,
+    without connecting (rerun 0.46 takes ``/proxy`` only, 0.47 ``/relay`` and ``/proxy``)."""
+    import rerun as rr
+
+    try:
+        rr.GrpcSink(url)
+    except (RuntimeError, ValueError, TypeError) as exc:
+        return str(exc) or type(exc).__name__
+    return None
+
+
+def check_url(url: str, option: str = "--rerun-connect") -> str:
+    """``url`` if the installed rerun accepts it for ``connect_grpc``, else a ConfigError that
+    says rerun's reason and gives a form this version accepts."""
+    reason = _rerun_refuses(url)
+    if reason is None:
+        return url
+    import rerun as rr
+
+    example = next((u for u in _URL_FORMS if _rerun_refuses(u) is None), _URL_FORMS[0])
+    raise ConfigError(f"{option} {url!r}: rerun {rr.__version__} does not accept this URL ({reason}); "
+                      f"give the URL the viewer prints, such as {example}")
 
 
 def _cmd_replay(args) -> int:

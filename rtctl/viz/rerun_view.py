@@ -103,7 +103,7 @@ def blueprint(signals: Mapping[str, SignalInfo] | list[str], groups: Mapping[str
 
 class RerunSink:
     """Streams a run to rerun: a viewer it spawns (``spawn=True``, listening on 127.0.0.1 only),
-    a viewer already running (``connect="rerun+http://127.0.0.1:9876/proxy"``) or an ``.rrd``
+    a viewer already running (``connect="rerun+http://127.0.0.1:9876/relay"``) or an ``.rrd``
     file (``save=FILE``)."""
 
     def __init__(self, *, save: str | Path | None = None, spawn: bool = False, connect: str | None = None,
