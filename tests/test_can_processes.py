@@ -24,6 +24,7 @@ import tomllib
 from rtctl.run import report_text, run_scenario
 from rtctl.runtime.recorder import load_run
 from rtctl.scenario import default_scenario_path, parse_scenario
+from waiting import LineReader, wait_recorded
 
 ROOT = Path(__file__).resolve().parent.parent
 RIG = ROOT / "rtctl" / "scenarios" / "can_msd_rig.toml"
@@ -62,15 +63,21 @@ def no_leftovers():
     before = {p.pid for p in me.children(recursive=True)}
     extra: list[int] = []  # pids started detached (not our children), registered by the test
     yield extra
-    time.sleep(0.2)
-    left = [p for p in me.children(recursive=True) if p.pid not in before and _alive(p.pid) and not _infrastructure(p)]
-    left += [psutil.Process(pid) for pid in extra if _alive(pid)]
+
+    def left_running():
+        left = [p for p in me.children(recursive=True) if p.pid not in before and _alive(p.pid) and not _infrastructure(p)]
+        return left + [psutil.Process(pid) for pid in extra if _alive(pid)]
+
+    # a process told to stop may still be exiting (seconds under load): wait for it, not a fixed time
+    t_end = time.monotonic() + 30.0
+    while (left := left_running()) and time.monotonic() < t_end:
+        time.sleep(0.1)
     for p in left:
         try:
             p.kill()
         except psutil.Error:
             pass
-    assert not left, f"processes left running: {[(p.pid, p.name()) for p in left]}"
+    assert not left, f"processes left running 30 s after the test: {[(p.pid, p.name()) for p in left]}"
 
 
 def _msd_can(duration_s, clock, **can):
@@ -169,13 +176,23 @@ def test_lockstep_over_the_hub_equals_in_process_with_the_same_quantisation(tmp_
 def test_a_plant_process_killed_mid_run_is_detected_and_the_run_completes(tmp_path, no_leftovers):
     killed = {}
 
+    def kill_when_recorded(pid):  # once the run has recorded 1.5 s of plant output (start-up is slow under load)
+        try:
+            killed["at_s"] = wait_recorded(tmp_path / "kill" / "run.mcap", 1.5, signal="msd.y[mm]", timeout_s=60)
+            os.kill(pid, signal.SIGKILL)
+        except AssertionError as exc:
+            killed["error"] = str(exc)
+
     def progress(msg):
         if msg.startswith("ECU msd: ready"):
             pid = int(msg.rsplit("pid ", 1)[1].rstrip(")"))
             killed["pid"] = pid
-            threading.Timer(2.5, lambda: os.kill(pid, signal.SIGKILL)).start()
+            killed["thread"] = threading.Thread(target=kill_when_recorded, args=(pid,), daemon=True)
+            killed["thread"].start()
 
     run = run_scenario(parse_scenario(_msd_can(5.0, "real"), "kill.toml"), run_dir=tmp_path / "kill", progress=progress)
+    killed["thread"].join(60)
+    assert "error" not in killed, killed["error"]
     assert run.ok and "pid" in killed and not _alive(killed["pid"])
     d = load_run(run.result.run_dir)
     t, y = d.signal("msd.y[mm]")
@@ -211,9 +228,17 @@ def test_the_hub_stopped_and_restarted_mid_run_is_detected_and_recovered(tmp_pat
         no_leftovers.append(h2.pid)
         events["second"] = h2
 
+    def outage_when_recorded():  # once the run has recorded 2 s of plant output ("running" comes seconds before)
+        try:
+            wait_recorded(tmp_path / "hub" / "run.mcap", 2.0, signal="msd.y[mm]", timeout_s=60)
+            outage()
+        except AssertionError as exc:
+            events["error"] = str(exc)
+
     def progress(msg):
         if msg.startswith("running "):
-            threading.Timer(3.5, outage).start()  # "running" comes before the groups start (seconds under load)
+            events["thread"] = threading.Thread(target=outage_when_recorded, daemon=True)
+            events["thread"].start()
 
     try:
         run = run_scenario(parse_scenario(_msd_can(10.0, "real", bus=spec), "hub.toml"), run_dir=tmp_path / "hub",
@@ -222,6 +247,8 @@ def test_the_hub_stopped_and_restarted_mid_run_is_detected_and_recovered(tmp_pat
         if "second" in events:
             events["second"].stop()
         hub.stop()
+    events["thread"].join(60)
+    assert "error" not in events, events["error"]
     assert run.ok and "stopped" in events["stop"] and "second" in events
     d = load_run(run.result.run_dir)
     c = d.driver_health["msd"]["counters"]
@@ -246,38 +273,42 @@ def test_ctrl_c_stops_every_process_and_keeps_the_run_directory(tmp_path, no_lef
     text += '\n[[node]]\nname = "ctl"\ntasks = ["setpoint", "disturbance", "epsac"]\n'  # a node process too
     f = tmp_path / "ctrlc.toml"
     f.write_text(text)
-    p = subprocess.Popen([sys.executable, "-m", "rtctl", "run", str(f)], stdout=subprocess.PIPE,
+    p = subprocess.Popen([sys.executable, "-m", "rtctl", "run", str(f)], stdout=subprocess.DEVNULL,
                          stderr=subprocess.PIPE, text=True, env=_env(), cwd=ROOT)
-    pids, lines = {}, []
+    err = LineReader(p.stderr)
+    pids = {}
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            line = p.stderr.readline()
-            if not line:
-                break
-            lines.append(line)
+        err.wait_for(lambda ln: ln.lstrip(" .").startswith("running "), "'running' line")
+        for line in err.lines:
             if "hub (virtual backend) pid" in line:
                 pids["hub"] = int(line.split("hub (virtual backend) pid ")[1].split(",")[0])
             if "ECU msd: ready" in line:
                 pids["ecu"] = int(line.rsplit("pid ", 1)[1].split(")")[0])
             if "node ctl: ready" in line:
                 pids["node"] = int(line.rsplit("pid ", 1)[1].split(")")[0])
-            if line.lstrip(" .").startswith("running "):
-                break
-        assert set(pids) == {"hub", "ecu", "node"}, lines
-        time.sleep(2.0)
+        assert set(pids) == {"hub", "ecu", "node"}, err.text()
+        # Ctrl-C once the run has recorded a second of plant output (start-up takes seconds under load)
+        runs = tmp_path / "runs"
+        t_end = time.monotonic() + 120
+        while not list(runs.glob("*/run.mcap")) and time.monotonic() < t_end and p.poll() is None:
+            time.sleep(0.2)
+        mcaps = list(runs.glob("*/run.mcap"))
+        assert len(mcaps) == 1, f"no run.mcap under {runs} within 120 s: {err.text()[-2000:]}"
+        wait_recorded(mcaps[0], 1.0, signal="msd.y[mm]", proc=p)
         p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=60)
+        p.wait(timeout=120)
+        err = err.join()
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
     assert p.returncode == 1, err  # interrupted: what was recorded is kept
-    run_dir = [ln.split("run directory: ")[1].strip() for ln in (lines + err.splitlines()) if "run directory: " in ln][0]
+    run_dir = [ln.split("run directory: ")[1].strip() for ln in err.splitlines() if "run directory: " in ln][0]
+    assert Path(run_dir) == mcaps[0].parent
     d = load_run(run_dir)
     assert d.status == "interrupted"
     t, y = d.signal("msd.y[mm]")
-    assert 0 < t[-1] < 30 and np.isfinite(y[-1])  # cut short, what ran is there
+    assert 1.0 <= t[-1] < 30 and np.isfinite(y[-1])  # cut short (a 60 s run), what ran is there
     assert not _alive(pids["hub"]) and not _alive(pids["ecu"]) and not _alive(pids["node"])
     assert "bus down: hub pid" in err
 

@@ -225,7 +225,7 @@ def _rtctl(*args, **kw) -> subprocess.Popen:
                             stderr=subprocess.PIPE, **kw)
 
 
-def _wait_for_chunks(path: Path, n: int, proc: subprocess.Popen, timeout_s: float = 60.0) -> None:
+def _wait_for_chunks(path: Path, n: int, proc: subprocess.Popen, timeout_s: float = 120.0) -> None:
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end:
         if proc.poll() is not None:
@@ -237,7 +237,48 @@ def _wait_for_chunks(path: Path, n: int, proc: subprocess.Popen, timeout_s: floa
             except ValueError:
                 pass
         time.sleep(0.2)
-    raise AssertionError(f"no {n} chunks in {path} after {timeout_s} s")
+    raise AssertionError(f"waited {timeout_s:g} s for {n} complete chunks in {path} (a running sim run drains every 0.5 s of run time)")
+
+
+def _recorded_end_s(path: Path) -> float | None:
+    """How far the recording has got, in the run's own time (None while nothing is readable)."""
+    try:
+        return load_recording(path).end_s
+    except (ValueError, OSError):
+        return None
+
+
+def _stop_with(proc: subprocess.Popen, sig: int, mcap: Path, timeout_s: float = 120.0) -> bytes:
+    """Stop a running ``rtctl run`` with ``sig``; its stderr.
+
+    One signal, then wait for the exit. OSQP (the EPSAC task's solver) replaces Python's SIGINT
+    handler during each solve, so a Ctrl-C that lands at the end of a solve can be lost (see
+    rtctl/control/qp.py); a user presses it again, and so does this test, but only once the
+    recording shows the run went on (more than two drains of run time recorded after the
+    signal): a second Ctrl-C while the run writes what it recorded would cut that short.
+    Under load, writing takes many seconds, so the wait is for the exit, not a fixed time.
+    """
+    name = signal.Signals(sig).name
+    went_on = 2 * 0.5  # s of run time: two drains (record_interval_s)
+    t_end = time.monotonic() + timeout_s
+    sent = 0
+    while True:
+        proc.send_signal(sig)
+        sent += 1
+        at_send = _recorded_end_s(mcap)
+        while True:
+            try:
+                return proc.communicate(timeout=1.0)[1]
+            except subprocess.TimeoutExpired:
+                pass
+            if time.monotonic() > t_end:
+                raise AssertionError(f"the run did not exit within {timeout_s:g} s of the first {name} ({sent} sent); "
+                                     f"recorded up to t = {_recorded_end_s(mcap)} s")
+            now = _recorded_end_s(mcap)
+            if at_send is not None and now is not None and now > at_send + went_on:
+                break  # it kept running: the signal was not taken
+        assert sig == signal.SIGINT, f"the run went on after {name} (recorded t = {at_send} s -> {now} s)"
+        assert sent < 15, f"{sent} Ctrl-C did not stop the run (recorded t = {now} s)"
 
 
 def _long_sim_scenario(tmp_path: Path) -> Path:
@@ -288,18 +329,7 @@ def test_sigterm_and_ctrl_c_finish_the_mcap(tmp_path, sig):
     proc = _rtctl("run", str(scen), "--clock", "sim", "--out", str(out), "-q")
     try:
         _wait_for_chunks(out / "run.mcap", 3, proc)
-        # OSQP (the EPSAC task's solver) replaces Python's SIGINT handler during each solve, so
-        # a Ctrl-C that lands there can be lost (see rtctl/control/qp.py); a user presses it
-        # again, and so does this test. SIGTERM is not affected.
-        for _ in range(15):
-            proc.send_signal(sig)
-            try:
-                _, err = proc.communicate(timeout=4)
-                break
-            except subprocess.TimeoutExpired:
-                assert sig == signal.SIGINT, "SIGTERM must stop the run at once"
-        else:
-            raise AssertionError("15 Ctrl-C did not stop the run")
+        err = _stop_with(proc, sig, out / "run.mcap")
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -454,10 +484,15 @@ def test_a_signal_during_a_drain_is_delivered_after_it(sig):
     try:
         done = []
         with pytest.raises(KeyboardInterrupt):
-            with _signals_held():
+            with _signals_held() as noted:
                 os.kill(os.getpid(), sig)
-                for _ in range(1000):  # Python runs pending handlers between bytecodes: here
-                    time.sleep(0)
+                # the kernel may hand the signal to another thread of this process, whose C handler
+                # runs when that thread is scheduled (late on a loaded machine): wait until the
+                # held-back handler has noted it, then finish the "drain"
+                deadline = time.monotonic() + 60.0
+                while not noted and time.monotonic() < deadline:
+                    time.sleep(0.001)
+                assert noted == [sig], f"signal {sig} sent to this process was not noted within 60 s"
                 done.append("drain finished")
         assert done == ["drain finished"]
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler and signal.getsignal(signal.SIGTERM) is interrupt
@@ -467,10 +502,32 @@ def test_a_signal_during_a_drain_is_delivered_after_it(sig):
 
 def test_a_ctrl_c_that_osqp_catches_is_raised_again():
     """OSQP swallows a SIGINT that arrives during its iterations (status "interrupted"); the
-    backend raises it again, so a Ctrl-C stops a loop of solves instead of failing one QP."""
+    backend raises it again, so a Ctrl-C stops a loop of solves instead of failing one QP.
+
+    The SIGINT is sent while a solve is under way (an event set around OSQP's solve), and the
+    attempt repeats until OSQP itself reported the interrupt at least once: a signal that
+    lands between two solves is raised by Python directly and does not test the re-raise."""
     import threading
 
+    import osqp
+
     from rtctl.control.qp import OSQPBackend
+
+    class Spy:  # OSQP's solver object, with "a solve is running" and the statuses it returned
+        def __init__(self, solver):
+            self._solver, self.running, self.statuses = solver, threading.Event(), []
+
+        def solve(self, *args, **kw):
+            self.running.set()
+            try:
+                res = self._solver.solve(*args, **kw)
+            finally:
+                self.running.clear()
+            self.statuses.append(res.info.status_val)
+            return res
+
+        def __getattr__(self, name):
+            return getattr(self._solver, name)
 
     rng = np.random.default_rng(0)
     n = 80
@@ -478,13 +535,30 @@ def test_a_ctrl_c_that_osqp_catches_is_raised_again():
     H = R @ R.T + np.eye(n)
     M = rng.standard_normal((2 * n, n))
     N = np.ones(2 * n)
-    qp = OSQPBackend(eps=1e-10, polish=False)
-    timer = threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGINT))
-    solves = 0
-    t0 = time.monotonic()
-    timer.start()
-    with pytest.raises(KeyboardInterrupt):
-        while time.monotonic() - t0 < 10.0:
-            qp.solve(H, rng.standard_normal(n), M, N)
-            solves += 1
-    assert time.monotonic() - t0 < 5.0 and solves > 0
+    caught_by_osqp = 0
+    for attempt in range(20):
+        qp = OSQPBackend(eps=1e-10, polish=False)
+        qp.solve(H, rng.standard_normal(n), M, N)  # set up (slow under load) before any signal
+        spy = qp._solver = Spy(qp._solver)
+        sent = []
+
+        def ctrl_c():
+            if spy.running.wait(60.0):
+                sent.append(time.monotonic())
+                os.kill(os.getpid(), signal.SIGINT)
+
+        sender = threading.Thread(target=ctrl_c)
+        sender.start()
+        try:
+            with pytest.raises(KeyboardInterrupt):
+                t_end = time.monotonic() + 60.0
+                while time.monotonic() < t_end:
+                    qp.solve(H, rng.standard_normal(n), M, N)
+                raise AssertionError(f"no KeyboardInterrupt within 60 s of the loop's start (SIGINT sent: {bool(sent)})")
+        finally:
+            sender.join()
+        assert sent, "no solve was seen running within 60 s"
+        if spy.statuses and spy.statuses[-1] == osqp.SolverStatus.OSQP_SIGINT:
+            caught_by_osqp += 1
+            break
+    assert caught_by_osqp, "in 20 attempts OSQP never caught the SIGINT: the re-raise was not exercised"

@@ -444,14 +444,15 @@ def test_real_ctrl_c_stops_cleanly_and_keeps_the_recording(tmp_path):
 
     fast = Fn("ok", (), ("f[1]",), ctrl_c_at_200)
     slow = Fn("s", (), ("s[1]",), tick_of("s[1]"))
-    t0 = time.monotonic()
-    res = real([RateGroup("fast", 1, [fast]), RateGroup("slow", 10, [slow])], 10.0, tmp_path)
-    assert time.monotonic() - t0 < 8.0
+    # the Ctrl-C comes from the run itself at its 200th release, so the test is in the run's
+    # time base: it must end the 30 s run long before its end (start-up time, which load
+    # stretches, is not part of it)
+    res = real([RateGroup("fast", 1, [fast]), RateGroup("slow", 10, [slow])], 30.0, tmp_path)
     assert res.status == "interrupted"
     run = load_run(res.run_dir)
     ticks = run.signals["fast"].tick
-    # stopped soon after tick 200 (rows, not ticks: a loaded machine may skip releases)
-    assert 200 <= ticks[-1] < 10_000 and run.status == "interrupted"
+    # stopped after tick 200 and long before the end (rows, not ticks: a loaded machine may skip releases)
+    assert 200 <= ticks[-1] < 15_000 and run.status == "interrupted", f"last recorded tick {ticks[-1]} of 30000"
     np.testing.assert_array_equal(run.signals["fast"]["f[1]"], run.signals["fast"].tick)
     assert run.task_counters["ok"]["exceptions"] == 0  # the groups reported before exiting
 

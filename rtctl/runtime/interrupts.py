@@ -22,16 +22,19 @@ STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 @contextmanager
 def signals_deferred():
-    """Run the block to its end even if SIGINT/SIGTERM arrive; deliver them right after."""
+    """Run the block to its end even if SIGINT/SIGTERM arrive; deliver them right after.
+
+    Yields the list of the signals noted so far in the block (empty outside the main thread,
+    where no handler runs), so a caller can see that a signal was held back."""
     if threading.current_thread() is not threading.main_thread():
-        yield  # only the main thread runs Python signal handlers
+        yield []  # only the main thread runs Python signal handlers
         return
     caught: list[int] = []
     old: dict[int, Any] = {}
     try:
         for s in STOP_SIGNALS:
             old[s] = signal.signal(s, lambda signum, frame: caught.append(signum))
-        yield
+        yield caught
     finally:
         for s, h in old.items():
             signal.signal(s, h)
