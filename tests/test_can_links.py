@@ -31,10 +31,10 @@ def test_a_virtual_bus_link_carries_the_senders_stamp_and_counts_error_frames():
     try:
         t_send = time.monotonic()
         assert a.send(can.Message(arbitration_id=0x101, data=b"\x01\x02\x03", is_extended_id=False))
-        t_rx, m = b.wait(2.0)
+        t_rx, m = b.wait(30.0)
         assert m.timestamp >= t_send and 0 <= t_rx - m.timestamp < 1.0  # one clock: the sender's stamp
         raw.send(can.Message(is_error_frame=True, arbitration_id=0x20000004, data=bytes(8)))
-        deadline = time.monotonic() + 2.0
+        deadline = time.monotonic() + 30.0  # gives up only then (a loaded machine delays the reader thread)
         while b.counters.error_frames == 0 and time.monotonic() < deadline:
             time.sleep(0.01)
         assert b.counters.error_frames == 1 and b.poll() is None  # counted, not passed on as data

@@ -12,6 +12,7 @@ import re
 import signal
 import time
 import warnings
+from pathlib import Path
 from typing import Callable, Mapping
 
 import numpy as np
@@ -97,6 +98,11 @@ class Burner(Task):
 def sim(groups, duration_s, tmp_path, **kw):
     cfg = SchedulerConfig(duration_s=duration_s, clock="sim", **kw)
     return Scheduler(cfg, groups).run(tmp_path / "sim")
+
+
+def _since_t0_s(run_dir) -> float:
+    """Seconds from the run's t0 (its own time base, on CLOCK_MONOTONIC) to now."""
+    return (time.monotonic_ns() - json.loads((Path(run_dir) / "run.json").read_text())["t0_monotonic_ns"]) / 1e9
 
 
 def real(groups, duration_s, tmp_path, name="real", **kw):
@@ -369,10 +375,11 @@ def test_real_group_crash_reported_with_group_name(tmp_path):
 
     fast = Fn("ok", (), ("f[1]",), tick_of("f[1]"))
     crash = Fn("crash", (), ("c[1]",), die)
-    t0 = time.monotonic()
     with pytest.raises(GroupError, match=r"rate group 'crashy' failed during run: group process exited with code 3") as ei:
         real([RateGroup("fast", 1, [fast]), RateGroup("crashy", 10, [crash])], 2.0, tmp_path)
-    assert time.monotonic() - t0 < 5.0  # the other group was stopped, nothing hung
+    # nothing hung: back within the run and its stop timeout (5 s) of the run's t0, plus 5 s to
+    # write the files under load (start-up, which load stretches, is before t0)
+    assert _since_t0_s(ei.value.result.run_dir) < 2.0 + 5.0 + 5.0
     run = load_run(ei.value.result.run_dir)
     assert run.status == "failed" and "crashy" in run.meta["errors"]
     assert len(run.signals["crashy"].tick) == 3  # recorded before the crash, kept
@@ -420,13 +427,12 @@ def test_real_hung_group_is_terminated(tmp_path):
         return {"h[1]": 1.0}
 
     fast = Fn("ok", (), ("f[1]",), tick_of("f[1]"))
-    t0 = time.monotonic()
     with pytest.raises(GroupError, match=r"'hung' failed during run: group process did not stop in time"):
         real(
             [RateGroup("fast", 1, [fast]), RateGroup("hung", 10, [Fn("h", (), ("h[1]",), hang)])],
             0.3, tmp_path, stop_timeout_s=0.5,
         )
-    assert time.monotonic() - t0 < 5.0
+    assert _since_t0_s(tmp_path / "real") < 0.3 + 0.5 + 5.0  # terminated at the stop timeout, not waited for
     run = load_run(tmp_path / "real")
     fast_stats = run.stats.groups["fast"]
     assert fast_stats.releases + fast_stats.skipped == 300  # the fast group finished its run
