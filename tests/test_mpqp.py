@@ -88,7 +88,8 @@ def check_against_qp(prob, sol, n_points, seed):
     return worst, n_feas, n_infeas
 
 
-@pytest.mark.parametrize("seed", range(8))
+# seeds 0, 1 (each with and without degenerate rows) in the default run; 2..7 behind -m slow
+@pytest.mark.parametrize("seed", [0, 1] + [pytest.param(s, marks=pytest.mark.slow) for s in range(2, 8)])
 @pytest.mark.parametrize("degenerate", [False, True])
 def test_random_mpqp_equals_active_set_qp(seed, degenerate):
     prob = random_problem(seed, degenerate)

@@ -25,6 +25,22 @@ sys.path.insert(0, str(ROOT))  # run from a source checkout (python tools/rerun_
 LVP = Path("/usr/share/vulkan/icd.d/lvp_icd.x86_64.json")
 
 
+def _screenshot(viewer, path: Path, tries: int = 4) -> None:
+    """viewer.save_screenshot, tried again when the software rasterizer misses its frame
+    deadline (lavapipe on a loaded machine: "PollError: The requested Wait timed out"; the
+    viewer then drops the request)."""
+    for k in range(1, tries + 1):
+        try:
+            viewer.save_screenshot(str(path))
+            return
+        except ConnectionError as exc:
+            if k == tries:
+                raise
+            print(f"rerun_live_check: screenshot {path.name} failed ({str(exc).splitlines()[0]}); try {k + 1} of {tries}",
+                  file=sys.stderr)
+            time.sleep(2.0)
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -66,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
                 time.sleep(0.3)
             time.sleep(1.0)
             if proc.poll() is None:
-                viewer.save_screenshot(str(a.out_dir / "live_mid_run.png"))
+                _screenshot(viewer, a.out_dir / "live_mid_run.png")
                 shots.append("live_mid_run.png")
         out, err = proc.communicate(timeout=a.duration + 120)
         if proc.returncode != 0:
@@ -92,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
             ctl.flush(timeout_sec=5)
             time.sleep(2.5)
             f = f"tab_{name}.png"
-            viewer.save_screenshot(str(a.out_dir / f))
+            _screenshot(viewer, a.out_dir / f)
             shots.append(f)
         ctl.disconnect()
         entities = sorted(e.entity_path for e in schema.entities)
