@@ -125,11 +125,13 @@ def test_the_socketcan_spec_opens_python_cans_socketcan_bus(soft_vcan):
         sent = [can.Message(arbitration_id=0x101 + i, data=bytes(range(i, i + 8)), is_extended_id=False) for i in range(5)]
         for m in sent:
             assert a.send(m)
-        got = [b.wait(2.0) for _ in sent]
+        got = [b.wait(30.0) for _ in sent]  # a deadline only: a loaded machine delays the soft vcan's thread
+        assert all(g is not None for g in got), f"{sum(g is None for g in got)} of 5 frames not received within 30 s"
         assert [m.arbitration_id for _, m in got] == [m.arbitration_id for m in sent]
         assert [bytes(m.data) for _, m in got] == [bytes(m.data) for m in sent]
-        # SO_TIMESTAMPNS receive stamps (CLOCK_REALTIME), taken before the application saw the frame
-        assert all(0 <= t_rx - m.timestamp < 1.0 for t_rx, m in got)
+        # SO_TIMESTAMPNS receive stamps (CLOCK_REALTIME), taken before the application saw the frame and
+        # on its clock: at most the 30 s wait apart (CLOCK_MONOTONIC would be decades off)
+        assert all(0 <= t_rx - m.timestamp < 30.0 for t_rx, m in got), [t_rx - m.timestamp for t_rx, m in got]
     finally:
         a.close()
         b.close()
