@@ -10,9 +10,10 @@ A rtctl DBC file (``drivers/dbc/``) describes each frame with
   safe value when its command times out),
 - two E2E signals ``counter`` (4 bit) and ``crc`` (8 bit, byte aligned), see :mod:`drivers.e2e`.
 
-:class:`FrameSet` encodes and decodes through cantools, so the quantisation a signal suffers
-on the bus is cantools' own; ``quantise`` runs the very same encode/decode path for the
-in-process driver. Values outside a signal's [minimum, maximum] saturate (counted), as an ECU
+:class:`FrameSet` encodes and decodes with a codec precomputed per frame from its cantools
+message (:mod:`drivers.codec`), bit-for-bit equal to cantools (``encode_reference`` /
+``decode_reference``), so the quantisation a signal suffers on the bus is cantools' own;
+``quantise`` runs the very same encode/decode path for the in-process driver. Values outside a signal's [minimum, maximum] saturate (counted), as an ECU
 would, instead of wrapping around in the bit field.
 """
 
@@ -66,6 +67,13 @@ class FrameSpec:
     signals: tuple[SignalSpec, ...]
     crc_byte: int
     message: Any = field(compare=False, repr=False)  # cantools Message
+    codec: Any = field(default=None, compare=False, repr=False)  # drivers.codec.FrameCodec (built from message)
+
+    def __post_init__(self):
+        if self.codec is None and self.message is not None:
+            from drivers.codec import FrameCodec
+
+            object.__setattr__(self, "codec", FrameCodec(self.message, self.frame_id, self.dlc, self.crc_byte, self.signals))
 
     def cycle_steps(self, period_s: float) -> int:
         """How many periods of ``period_s`` one cycle of this frame lasts (ConfigError if not whole)."""
@@ -169,8 +177,8 @@ def load_dbc(path: str | Path) -> "FrameSet":
 class FrameSet:
     """A set of rtctl frames with lookup by frame id, frame name and rtctl signal.
 
-    ``encode``/``decode`` are real-time safe in the sense of the runtime (no I/O, no
-    allocation beyond cantools' own small dicts).
+    ``encode``/``decode`` are real-time safe in the sense of the runtime (no I/O; they
+    allocate only the payload and the values dict).
     """
 
     def __init__(self, frames: Iterable[FrameSpec], source: str = ""):
@@ -213,8 +221,23 @@ class FrameSet:
     def encode(frame: FrameSpec, values: Mapping[str, float], counter: int) -> tuple[bytearray, int]:
         """Payload of ``frame`` from physical values (missing or non-finite ones: start value).
 
-        Returns ``(payload, n_saturated)``: values outside [minimum, maximum] are clipped.
+        Returns ``(payload, n_saturated)``: values outside [minimum, maximum] are clipped,
+        non-finite ones replaced by the start value (both counted). Runs the frame's
+        precomputed codec (:mod:`drivers.codec`), bit-for-bit equal to :meth:`encode_reference`.
         """
+        return frame.codec.encode(values, counter)
+
+    @staticmethod
+    def decode(frame: FrameSpec, payload: bytes | bytearray) -> tuple[dict[str, float], int, bool]:
+        """``(values, counter, crc_ok)`` of a received payload (values keyed by rtctl name).
+
+        The frame's precomputed codec, equal to :meth:`decode_reference`."""
+        return frame.codec.decode(payload)
+
+    # -- the reference: cantools ---------------------------------------------------------
+    @staticmethod
+    def encode_reference(frame: FrameSpec, values: Mapping[str, float], counter: int) -> tuple[bytearray, int]:
+        """:meth:`encode` through cantools (the reference the codec is tested against)."""
         data: dict[str, float] = {}
         sat = 0
         for s in frame.signals:
@@ -236,8 +259,8 @@ class FrameSet:
         return payload, sat
 
     @staticmethod
-    def decode(frame: FrameSpec, payload: bytes | bytearray) -> tuple[dict[str, float], int, bool]:
-        """``(values, counter, crc_ok)`` of a received payload (values keyed by rtctl name)."""
+    def decode_reference(frame: FrameSpec, payload: bytes | bytearray) -> tuple[dict[str, float], int, bool]:
+        """:meth:`decode` through cantools (the reference)."""
         if len(payload) != frame.dlc:
             return {}, -1, False
         crc_ok = payload[frame.crc_byte] == frame_crc(frame.frame_id, payload, frame.crc_byte)
