@@ -24,4 +24,5 @@ BENCHES: NameTable = NameTable("benchmark", {
     "epsac": "rtctl.bench.epsac",
     "campaign": "rtctl.bench.campaign",
     "core": "rtctl.bench.core",
+    "codec": "rtctl.bench.codec",
 }, "BENCHES")
