@@ -9,6 +9,14 @@ in this one process, so that machine load hits both alike. Printed: per frame th
 frames. Every pair's payload and values are also checked equal (a mismatch exits 1).
 
     rtctl bench codec [--rounds 15] [--n 300] [--json]
+    rtctl bench codec --rig-ref CHECKOUT [--rig-rounds 3] [--rig-duration 3]
+
+``--rig-ref CHECKOUT`` (e.g. a checkout of the branch before the codec): the default rig on the
+simulated clock (``rtctl run --clock sim``, lockstep ECU and node processes), alternately from
+this checkout and from CHECKOUT (``PYTHONPATH=CHECKOUT``, the same interpreter and packages),
+``--rig-rounds`` times; printed per round the 1 ms group's exec p50 both ways and whether
+every recorded signal (latency stamps aside) is equal, then the medians. The exec time of a
+lockstep release includes the wait for the ECU's step (its decode and encode too).
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ import json
 import statistics
 import sys
 import time
+from pathlib import Path
 
 
 def _frames():
@@ -52,12 +61,60 @@ def _pair_us(enc, dec, frame, values, n: int) -> float:
     return (time.perf_counter_ns() - t0) / n / 1e3
 
 
+def _rig_run(out: str, ref: str | None, duration: float) -> dict:
+    import os
+    import subprocess
+
+    env = dict(os.environ)
+    if ref:
+        env["PYTHONPATH"] = ref + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    p = subprocess.run([sys.executable, "-m", "rtctl", "run", "--clock", "sim", "--duration", str(duration), "--out", out],
+                       env=env, capture_output=True, text=True, timeout=600)
+    if not (Path(out) / "timing.json").is_file():
+        raise SystemExit(f"rig run {'of ' + ref if ref else ''} failed (exit {p.returncode}): {p.stderr[-400:]}")
+    return json.loads((Path(out) / "timing.json").read_text())
+
+
+def _rig(ref: str, rounds: int, duration: float) -> dict:
+    import tempfile
+
+    import numpy as np
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="rtctl-bench-codec-") as tmp:
+        for r in range(rounds):
+            new = _rig_run(f"{tmp}/new{r}", None, duration)
+            old = _rig_run(f"{tmp}/ref{r}", ref, duration)
+            differ = []
+            for g in ("g1ms", "g10ms", "g100ms"):
+                fa, fb = Path(f"{tmp}/ref{r}/signals_{g}.npz"), Path(f"{tmp}/new{r}/signals_{g}.npz")
+                if not (fa.is_file() and fb.is_file()):
+                    continue
+                a, b = np.load(fa), np.load(fb)
+                keys = sorted((set(a.keys()) | set(b.keys())) - {k for k in a.keys() if "latency" in k})
+                differ += [k for k in keys if k not in a or k not in b or not np.array_equal(a[k], b[k], equal_nan=True)]
+            row = {"round": r, "ref_g1ms_exec_p50_us": old["groups"]["g1ms"]["exec"]["p50"] / 1e3,
+                   "new_g1ms_exec_p50_us": new["groups"]["g1ms"]["exec"]["p50"] / 1e3, "signals_differing": differ}
+            rows.append(row)
+            print(f"rig round {r}: g1ms exec p50 ref {row['ref_g1ms_exec_p50_us']:.1f} µs, this checkout "
+                  f"{row['new_g1ms_exec_p50_us']:.1f} µs; signals differing: {differ or 'none'}", file=sys.stderr)
+    return {"rounds": rows, "ref": ref, "duration_s": duration,
+            "ref_g1ms_exec_p50_us_median": statistics.median(x["ref_g1ms_exec_p50_us"] for x in rows),
+            "new_g1ms_exec_p50_us_median": statistics.median(x["new_g1ms_exec_p50_us"] for x in rows),
+            "signals_equal": not any(x["signals_differing"] for x in rows)}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="rtctl bench codec", description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=15)
     ap.add_argument("--n", type=int, default=300, help="encode+decode pairs per frame and round")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--rig-ref", metavar="CHECKOUT", help="also run the sim-clock rig against this checkout (module doc)")
+    ap.add_argument("--rig-rounds", type=int, default=3)
+    ap.add_argument("--rig-duration", type=float, default=3.0)
     args = ap.parse_args(argv)
+    if args.rig_ref and not (Path(args.rig_ref) / "rtctl").is_dir():
+        ap.error(f"--rig-ref {args.rig_ref}: not a checkout of rtctl")
     from drivers.frames import FrameSet
 
     rows = []
@@ -80,8 +137,9 @@ def main(argv=None) -> int:
         "speedup_median": statistics.median(x["speedup"] for x in rows),
         "rounds": args.rounds, "n": args.n, "mismatches": mismatch,
     }
+    rig = _rig(args.rig_ref, args.rig_rounds, args.rig_duration) if args.rig_ref else None
     if args.json:
-        print(json.dumps({"frames": rows, "summary": summary}, indent=1))
+        print(json.dumps({"frames": rows, "summary": summary, "rig": rig}, indent=1))
     else:
         print(f"{'frame':<28}{'source':<16}{'sig':>4}{'cantools µs':>13}{'codec µs':>10}{'x':>7}")
         for x in rows:
@@ -91,7 +149,11 @@ def main(argv=None) -> int:
               f"{summary['speedup_median']:.1f}x")
         if mismatch:
             print(f"MISMATCH against cantools: {mismatch}")
-    return 1 if mismatch else 0
+        if rig:
+            print(f"rig (sim clock, {args.rig_rounds} x {args.rig_duration:g} s, alternating): 1 ms group exec p50 "
+                  f"{rig['ref_g1ms_exec_p50_us_median']:.1f} µs ({args.rig_ref}) vs {rig['new_g1ms_exec_p50_us_median']:.1f} µs "
+                  f"(this checkout); recorded signals {'equal' if rig['signals_equal'] else 'DIFFER'}")
+    return 1 if mismatch or (rig and not rig["signals_equal"]) else 0
 
 
 if __name__ == "__main__":
