@@ -117,9 +117,14 @@ def main(argv=None) -> int:
         ap.error(f"--rig-ref {args.rig_ref}: not a checkout of rtctl")
     from drivers.frames import FrameSet
 
+    import gc
+
+    frames = _frames()
+    gc.collect()
+    gc.freeze()  # as a rate-group process does after its set-up: the heap loaded so far is never scanned again
     rows = []
     mismatch = []
-    for src, f in _frames():
+    for src, f in frames:
         v = _values(f)
         a, b = FrameSet.encode_reference(f, v, 5), FrameSet.encode(f, v, 5)
         if a != b or FrameSet.decode_reference(f, a[0]) != FrameSet.decode(f, b[0]):
