@@ -103,6 +103,7 @@ class FrameCodec:
         if message.is_multiplexed() or getattr(message, "is_container", False):
             raise ConfigError(f"frame {message.name}: multiplexed or container frames are not supported")
         by_name = {s.name: s for s in message.signals}
+        self._args = (message, frame_id, dlc, crc_byte, tuple(signals))
         self.frame_id = frame_id
         self.dlc = dlc
         self.crc_byte = crc_byte
@@ -119,6 +120,9 @@ class FrameCodec:
         exec(compile(self.source, f"<codec of frame {message.name}>", "exec"), ns)
         self.encode: Callable[..., tuple[bytearray, int]] = ns["encode"]
         self.decode: Callable[..., tuple[dict[str, float], int, bool]] = ns["decode"]
+
+    def __reduce__(self):  # the generated functions do not pickle: a process that receives a frame rebuilds them
+        return (FrameCodec, self._args)
 
     # -- code generation -----------------------------------------------------------------
     def _crc_expr(self, buf: str) -> str:

@@ -163,3 +163,14 @@ def test_multiplexed_frames_are_refused_at_load():
     assert msg.is_multiplexed()
     with pytest.raises(ConfigError, match="multiplexed"):
         FrameCodec(msg, msg.frame_id, msg.length, 7, ())
+
+
+def test_frames_pickle_with_their_codec():
+    import pickle
+
+    fs = load_dbc("clutch_ecu.dbc")
+    f = fs.by_name["CLUTCH_SENSORS"]
+    g = pickle.loads(pickle.dumps(f))
+    values = {"clutch.p[bar]": 4.321, "clutch.w_in[rpm]": 812.5, "clutch.w_out[rpm]": -99999.0}
+    assert g.codec is not f.codec and g.codec.source == f.codec.source
+    assert FrameSet.encode(g, values, 9) == FrameSet.encode(f, values, 9) == FrameSet.encode_reference(f, values, 9)
