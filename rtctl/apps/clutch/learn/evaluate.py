@@ -1,0 +1,81 @@
+"""Score one five-parameter current profile on the simulated clutch (GA and PGPE trials).
+
+:class:`ProfileEvaluator` clips the parameters to their physical ranges (and, through
+:class:`CurrentProfile`, the current to (5.34)), optionally runs the reduced-load safety
+pre-test first (thesis B.4.2: "each set of control signal parameters were first tested under
+conditions with a reduced load"; counted separately, never as a trial), runs the trial and
+turns it into (B.5). A trial that diverges or violates (5.34)/(5.36) — at the pre-test or at
+the real load — is returned with ``unsafe`` set and ``fitness`` = UNSAFE_REWARD; its raw
+reward is kept for the record.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from rtctl.apps.clutch.learn.bench import Conditions, TrialResult, run_trial
+from rtctl.apps.clutch.learn.current_profile import HIGH, LOW, CurrentProfile
+from rtctl.apps.clutch.learn.reward import UNSAFE_REWARD, RewardConfig
+
+REDUCED_LOAD_FACTOR = 0.5
+
+
+@dataclass
+class ProfileScore:
+    theta: np.ndarray  # the clipped parameters that ran
+    fitness: float  # what the search uses
+    reward: float  # (B.5) of the trial (NaN if it diverged)
+    unsafe: bool
+    pretest_unsafe: bool
+    max_abs_jerk: float
+    engagement_time_s: float
+    worst_excess: dict
+    ran_full_load: bool
+    log_reward: float = math.nan  # ln (B.5), computed without underflow
+
+    def as_dict(self) -> dict:
+        f = lambda x: float(x) if math.isfinite(x) else None  # noqa: E731
+        return {"theta": [float(v) for v in self.theta], "fitness": f(self.fitness), "reward": f(self.reward),
+                "unsafe": self.unsafe, "pretest_unsafe": self.pretest_unsafe, "max_abs_jerk": f(self.max_abs_jerk),
+                "engagement_time_s": f(self.engagement_time_s), "worst_excess": self.worst_excess,
+                "ran_full_load": self.ran_full_load}
+
+
+class ProfileEvaluator:
+    """Trials of current profiles at ``cond``; counts trials, pre-tests and unsafe trials."""
+
+    def __init__(self, cond: Conditions, reward: RewardConfig, *, pretest: bool = True):
+        self.cond = cond
+        self.reward = reward
+        self.pretest = pretest
+        self.trials = 0  # engagements at the real load (what "trials to converge" counts)
+        self.pretests = 0
+        self.unsafe = 0
+        self.last_trial: TrialResult | None = None
+
+    def __call__(self, theta) -> ProfileScore:
+        th = np.clip(np.asarray(theta, float), LOW, HIGH)
+        prof = CurrentProfile.from_vector(th).current_A
+        if not np.all(np.isfinite(th)):
+            th = np.where(np.isfinite(th), th, 0.5 * (LOW + HIGH))  # a search that produced NaN: scored at mid-range
+        if self.pretest:
+            self.pretests += 1
+            pre = run_trial(prof, self.cond.reduced_load(REDUCED_LOAD_FACTOR))
+            if pre.unsafe:
+                self.unsafe += 1
+                r = self.reward.reward(pre.max_abs_jerk, pre.engagement_time_s)
+                return ProfileScore(th, UNSAFE_REWARD, r, True, True, pre.max_abs_jerk, pre.engagement_time_s,
+                                    pre.worst_excess, False, self.reward.log_reward(pre.max_abs_jerk, pre.engagement_time_s))
+        self.trials += 1
+        tr = run_trial(prof, self.cond)
+        self.last_trial = tr
+        r = self.reward.reward(tr.max_abs_jerk, tr.engagement_time_s)
+        lr = self.reward.log_reward(tr.max_abs_jerk, tr.engagement_time_s)
+        unsafe = tr.unsafe or not math.isfinite(lr)
+        if unsafe:
+            self.unsafe += 1
+        return ProfileScore(th, UNSAFE_REWARD if unsafe else r, r, unsafe, False, tr.max_abs_jerk,
+                            tr.engagement_time_s, tr.worst_excess, True, lr)
