@@ -58,9 +58,9 @@ class ProfileEvaluator:
 
     def __call__(self, theta) -> ProfileScore:
         th = np.clip(np.asarray(theta, float), LOW, HIGH)
-        prof = CurrentProfile.from_vector(th).current_A
         if not np.all(np.isfinite(th)):
             th = np.where(np.isfinite(th), th, 0.5 * (LOW + HIGH))  # a search that produced NaN: scored at mid-range
+        prof = CurrentProfile.from_vector(th).current_A
         if self.pretest:
             self.pretests += 1
             pre = run_trial(prof, self.cond.reduced_load(REDUCED_LOAD_FACTOR))

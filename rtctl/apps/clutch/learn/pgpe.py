@@ -13,7 +13,8 @@ PGPE paper cited by the thesis [123]: per update, ε ~ N(0, σ²) and the pair �
 engagements); μ moves by α_μ ε (r⁺ − r⁻)/(2m − r⁺ − r⁻) and σ by
 α_σ ((r⁺ + r⁻)/2 − b)/(m − b) · (ε² − σ²)/σ, m the best return seen (the paper's
 normalisation, which makes the steps independent of the reward's scale). ``symmetric =
-False``: plain (B.6) with N = 1 and the same normalisation by (m − b).
+False``: plain (B.6) with N = 1 and the same normalisation by (m − b), the step weight
+clipped to [−1, 1].
 
 The return is ln r of (B.5) — a monotone transform, which the thesis allows ("the important
 thing is just that this reward function monotonically decreases in the objective"): on this
@@ -114,7 +115,7 @@ def run_pgpe(evaluate: Callable, cfg: PGPEConfig, seed: int, *, init: np.ndarray
             if b is None:
                 b = r
             if m - b > 0:
-                w = (r - b) / (m - b)
+                w = float(np.clip((r - b) / (m - b), -1.0, 1.0))  # a far-worse sample must not fling μ
                 mu = mu + cfg.alpha_mu * w * eps  # σ² ∇_μ log p (natural-gradient scaling)
                 sigma = sigma + cfg.alpha_sigma * w * (eps * eps - sigma * sigma) / sigma
             r_mean = r
