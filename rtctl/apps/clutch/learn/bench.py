@@ -62,6 +62,7 @@ class TrialResult:
     torque_Nm: np.ndarray  # measured torque
     contact_true: np.ndarray
     locked_true: np.ndarray
+    w_in_rpm: np.ndarray = None  # measured input speed
     max_abs_jerk: float = math.nan  # 1/s²
     engagement_time_s: float = math.nan
     t_contact_s: float = math.nan  # ground truth, for the score and the plots only
@@ -80,8 +81,13 @@ class TrialResult:
                 "violations": dict(self.violations), "worst_excess": dict(self.worst_excess)}
 
 
-def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: WetClutch | None = None) -> TrialResult:
+def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: WetClutch | None = None,
+              slip_phase_start_s: float | None = None) -> TrialResult:
     """Apply ``current_A`` (array at 1 ms from the command, or a callable i(t)) and score it.
+
+    ``slip_phase_start_s``: where (5.36) starts to apply — a two-level method's t_switch (its
+    slip controller's phase, as the 2L-NMPC's check uses the sequencer's phase); None (an
+    open-loop profile has no phases): from the plant's true contact.
 
     The current is clipped to (5.34) sample by sample; after its last sample the last value
     is held. ``plant``: a plant to reuse (bench-reset at the start), else a new one.
@@ -102,6 +108,7 @@ def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: W
     p = np.full(n, np.nan)
     s = np.full(n, np.nan)
     tq = np.full(n, np.nan)
+    wi = np.full(n, np.nan)
     ct = np.zeros(n)
     lk = np.zeros(n)
     n_run = n
@@ -109,19 +116,19 @@ def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: W
     for k in range(n):
         o = pl.step(TS_S, {I_CMD: float(u[k]), RESET: 0.0})
         p[k], tq[k], ct[k], lk[k] = o[P], o[TORQUE], o[CONTACT_TRUE], o[LOCKED_TRUE]
-        w_in = o[W_IN]
+        w_in = wi[k] = o[W_IN]
         s[k] = (w_in - o[W_OUT]) / w_in if w_in > 1.0 else math.nan
         if lock_k is None and lk[k] > 0.5:
             lock_k = k
         if lock_k is not None and k >= lock_k + int(round(JERK_WINDOW_AFTER_LOCK_S / TS_S)) + 5:
             n_run = k + 1
             break
-    r = TrialResult(t[:n_run], u[:n_run], p[:n_run], s[:n_run], tq[:n_run], ct[:n_run], lk[:n_run])
-    _score(r, lock_k)
+    r = TrialResult(t[:n_run], u[:n_run], p[:n_run], s[:n_run], tq[:n_run], ct[:n_run], lk[:n_run], wi[:n_run])
+    _score(r, lock_k, slip_phase_start_s)
     return r
 
 
-def _score(r: TrialResult, lock_k: int | None) -> None:
+def _score(r: TrialResult, lock_k: int | None, slip_start_s: float | None = None) -> None:
     finite = np.all(np.isfinite(r.p_bar)) and np.all(np.isfinite(r.slip))
     r.diverged = (not finite) or lock_k is None
     contact = np.flatnonzero(r.contact_true > 0.5)
@@ -135,9 +142,11 @@ def _score(r: TrialResult, lock_k: int | None) -> None:
         m = r.t_s <= end
         r.max_abs_jerk = float(np.max(np.abs(jerk[m])))
     slip_phase = np.zeros(r.t_s.size, bool)
-    if contact.size:
+    start_k = (int(round(slip_start_s / TS_S)) if slip_start_s is not None
+               else (int(contact[0]) if contact.size else None))
+    if start_k is not None:
         end_k = lock_k if lock_k is not None else r.t_s.size
-        slip_phase[contact[0]:end_k] = True
+        slip_phase[start_k:end_k] = True
     i, p = r.i_A, r.p_bar
     pf = np.where(np.isfinite(p), p, 0.0)
     r.violations = {

@@ -1,0 +1,173 @@
+"""Two-level ILC on the wet clutch (thesis B.2.1): fig. 5.8 with ILC instead of (N)MPC.
+
+Low level, one ILC per phase (B.1), updated after every trial on that trial's error:
+
+* fill (0 .. t_switch): the valve current that makes the line pressure track p_ref (5.22);
+  linearised model (5.33) P̂ = 0.234 q⁻²/A(q⁻¹), L = α_fill P̂⁻¹, Q zero-phase low-pass;
+* slip (t_switch .. t_switch + ΔT + 0.2 s): the current that makes the slip track the
+  bang-bang reference (5.25)-(5.32); one linearised model for all conditions,
+  s(k+1) − s(k) = −κ T_s u(k − d + 1) with κ = (torque per bar) · (valve gain) / (J ω_in) at
+  the nominal 8.4 kg m², 40 °C (the friction torque's sensitivity to the current), d = 10 ms
+  (valve lag), L = α_slip P̂⁻¹, Q a lower low-pass (the slip loop is detuned on purpose:
+  jerk, not tracking, is the goal). The slip current is clipped to (5.36), the fill's to (5.34).
+
+Initial feedforward: the static inverse of the linearised valve (i = 0.11 A + p/90 bar/A).
+
+High level, every ``high_level_every`` (5) trials, the learning laws of the 2L-NMPC
+(:class:`TwoLevelLearner`: (5.23), (5.24), the slip initial conditions) on the cues of the
+last trial (:mod:`.cues`); the low-level corrections (u − the static inverse) are kept, aligned
+at the start of their phase, when the references change.
+
+Before learning starts, :meth:`ILCDesign.check` tests (B.2) for both designs — the fill
+against (5.33) and the identified ARX of ``specs/clutch_fill_model.toml``, the slip against
+its model at 8.4, 28.6 kg m² and 70 °C — and refuses a failing L; the gains and the (B.3)
+remaining-error prediction (rms over the reference spectrum) are reported.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from plants.clutch import RPM, ClutchParams
+from rtctl.apps.clutch.learn.bench import TS_S, Conditions, run_trial
+from rtctl.apps.clutch.learn.cues import trial_record
+from rtctl.apps.clutch.learn.ilc import ILCDesign, default_grid, plant_frf, remaining_error
+from rtctl.apps.clutch.learning import TwoLevelConfig, TwoLevelLearner
+from rtctl.apps.clutch.reference import BangBangSlip, pressure_reference, t_switch
+from rtctl.errors import ConfigError
+
+A533 = (1.0, -2.736, 2.515, -0.7764)
+B533 = 0.234
+VALVE_BAR_PER_A = 90.0
+VALVE_THRESHOLD_A = 0.11
+SLIP_DT_S = 1.0
+SLIP_TAIL_S = 0.2
+SLIP_DELAY = 10
+FILL_MODEL = Path(__file__).resolve().parents[4] / "specs" / "clutch_fill_model.toml"
+
+
+def slip_gain_per_A_s(params: ClutchParams = ClutchParams()) -> float:
+    """κ: d(ṡ)/di of the linearised slip dynamics [1/(s·A)]."""
+    return params.torque_per_bar_Nm * VALVE_BAR_PER_A / (params.J_out_kgm2 * params.w_in_ref_rpm * RPM)
+
+
+@dataclass(frozen=True)
+class ILC2LConfig:
+    alpha_fill: float = 0.5
+    q_fill_Hz: float = 30.0
+    alpha_slip: float = 0.3
+    q_slip_Hz: float = 3.0
+    high_level_every: int = 5
+    two_level: TwoLevelConfig = field(default_factory=TwoLevelConfig)
+
+    def __post_init__(self):
+        if int(self.high_level_every) != self.high_level_every or self.high_level_every < 1:
+            raise ConfigError(f"2L-ILC high_level_every must be an integer >= 1, got {self.high_level_every}",
+                              key="ilc.high_level_every")
+
+    def designs(self) -> tuple[ILCDesign, ILCDesign]:
+        fill = ILCDesign(b=B533, a=A533, delay=2, alpha=self.alpha_fill, q_cutoff_Hz=self.q_fill_Hz, Ts_s=TS_S,
+                         name="ilc")
+        k = slip_gain_per_A_s()
+        slip = ILCDesign(b=-k * TS_S, a=(1.0, -1.0), delay=SLIP_DELAY, alpha=self.alpha_slip,
+                         q_cutoff_Hz=self.q_slip_Hz, Ts_s=TS_S, name="ilc")
+        return fill, slip
+
+
+def check_designs(cfg: ILC2LConfig) -> dict:
+    """(B.2) for both phases against their plant estimates (ConfigError when it fails) and the
+    (B.3) remaining-error prediction for the initial references."""
+    fill, slip = cfg.designs()
+    w = default_grid()
+    plants_fill = {}
+    if FILL_MODEL.exists():
+        m = tomllib.loads(FILL_MODEL.read_text())["model"]
+        b = [c for c in m["B"] if c != 0.0]
+        plants_fill["identified_arx"] = plant_frf(b[0], tuple(m["A"]), int(m["delay"]) + m["B"].index(b[0]), w)
+    g_fill = fill.check(plants_fill, w)
+    plants_slip = {}
+    for name, pp in (("heavy_28.6", ClutchParams(J_out_kgm2=28.6)), ("hot_70C", ClutchParams(temperature_C=70.0))):
+        plants_slip[name] = plant_frf(-slip_gain_per_A_s(pp) * TS_S, (1.0, -1.0), SLIP_DELAY, w)
+    g_slip = slip.check(plants_slip, w)
+    # (B.3) for the initial references, on the DFT grid of the trial
+    tl = cfg.two_level
+    pw, pl = tl.p_wid_s[2], tl.p_low_bar[2]
+    n_f = int(round(t_switch(pw) / TS_S))
+    r_f = np.array([pressure_reference(k * TS_S, pw, pl) for k in range(n_f)])
+    wf = 2 * np.pi * np.arange(1, n_f // 2) / n_f
+    Ef = remaining_error(fill, fill.model_frf(wf), np.fft.fft(r_f)[1:n_f // 2], wf)
+    ref = BangBangSlip(tl.s_init[2], tl.s_dot_init_per_s[2], SLIP_DT_S)
+    n_s = int(round((SLIP_DT_S + SLIP_TAIL_S) / TS_S))
+    r_s = ref.slip(np.arange(n_s) * TS_S)
+    ws = 2 * np.pi * np.arange(1, n_s // 2) / n_s
+    Es = remaining_error(slip, slip.model_frf(ws), np.fft.fft(r_s)[1:n_s // 2], ws)
+    rms = lambda E, n: float(np.sqrt(2 * np.sum(np.abs(E) ** 2)) / n)  # noqa: E731 (Parseval, one-sided)
+    return {"b2_gain_fill": g_fill, "b2_gain_slip": g_slip,
+            "b3_remaining_error_rms_fill_bar": rms(Ef, n_f), "b3_remaining_error_rms_slip": rms(Es, n_s)}
+
+
+@dataclass
+class ILC2LRun:
+    params: list = field(default_factory=list)  # per trial: the high-level parameters it ran with
+    trials: list = field(default_factory=list)  # TrialResult.summary() per trial
+    tracking_rms: list = field(default_factory=list)  # (fill [bar], slip [-]) per trial
+    last_trial: object = None
+    final_state: dict = field(default_factory=dict)
+    design_check: dict = field(default_factory=dict)
+
+
+def _fill_ref(pw: float, pl: float) -> np.ndarray:
+    n = int(round(t_switch(pw) / TS_S))
+    return np.array([pressure_reference(k * TS_S, pw, pl) for k in range(n)])
+
+
+def _inverse(p_bar: np.ndarray) -> np.ndarray:
+    return VALVE_THRESHOLD_A + np.asarray(p_bar) / VALVE_BAR_PER_A
+
+
+def _fit(x: np.ndarray, n: int) -> np.ndarray:
+    return x[:n] if x.size >= n else np.concatenate([x, np.zeros(n - x.size)])
+
+
+def run_2l_ilc(cfg: ILC2LConfig, cond: Conditions, n_trials: int, *, start: dict | None = None) -> ILC2LRun:
+    """``n_trials`` engagements of the 2L-ILC at ``cond``; ``start``: a previous run's
+    ``final_state`` (hot start: high-level parameters and the learned low-level corrections)."""
+    out = ILC2LRun(design_check=check_designs(cfg))
+    fill, slip = cfg.designs()
+    learner = TwoLevelLearner(cfg.two_level)
+    params = dict(start["params"]) if start else learner.initial()
+    du_fill = np.array(start["du_fill"]) if start else np.zeros(0)
+    du_slip = np.array(start["du_slip"]) if start else np.zeros(0)
+    n_s = int(round((SLIP_DT_S + SLIP_TAIL_S) / TS_S))
+    for i in range(int(n_trials)):
+        pw, pl = params["p_wid[s]"], params["p_low[bar]"]
+        r_f = _fill_ref(pw, pl)
+        n_f = r_f.size
+        ref = BangBangSlip(params["s_init[1]"], params["s_dot_init[1/s]"], SLIP_DT_S)
+        r_s = ref.slip(np.arange(n_s) * TS_S)
+        du_fill, du_slip = _fit(du_fill, n_f), _fit(du_slip, n_s)
+        u_f = np.clip(_inverse(r_f) + du_fill, 0.0, 0.8)
+        u_s = np.clip(_inverse(pl) + du_slip, 0.15, 0.25)
+        tr = run_trial(np.concatenate([u_f, u_s]), cond, slip_phase_start_s=n_f * TS_S)
+        out.params.append(dict(params))
+        out.trials.append(tr.summary())
+        out.last_trial = tr
+        p_meas = _fit(np.where(np.isfinite(tr.p_bar), tr.p_bar, 0.0), n_f)
+        s_meas = tr.slip[n_f:n_f + n_s]
+        s_meas = np.concatenate([s_meas, np.zeros(n_s - s_meas.size)])  # locked: slip 0 (measured ±1 count)
+        s_meas = np.where(np.isfinite(s_meas), s_meas, 0.0)
+        e_f, e_s = r_f - p_meas, r_s - s_meas
+        out.tracking_rms.append((float(np.sqrt(np.mean(e_f ** 2))), float(np.sqrt(np.mean(e_s ** 2)))))
+        # (B.1) per phase, on the applied (clipped) inputs
+        du_fill = fill.update(u_f, e_f) - _inverse(r_f)
+        du_slip = slip.update(u_s, e_s) - _inverse(pl)
+        if (i + 1) % int(cfg.high_level_every) == 0:
+            rec = trial_record(i, params, tr, t_switch(pw))
+            params = learner.update(rec).params
+    out.final_state = {"params": dict(params), "du_fill": du_fill.tolist(), "du_slip": du_slip.tolist()}
+    return out
