@@ -10,6 +10,10 @@
                           z̃(K1) = z_final,  (z̃(K1) − z̃(K1−1))/T_s ≤ ε            (B.4l)
     terminal:             s(N) = 0,  v(N) = 0                                    (B.4m)
 
+``v_end_tol`` relaxes ṡ(N) = 0 of (B.4m) to |ṡ(N)| ≤ v_end_tol: on this plant the linear slip
+model re-estimated from the data puts the current at which ṡ stops changing (u_c ≈ 0.147 A)
+below (5.36)'s 0.15 A, so ṡ(N) = 0 is infeasible inside (5.36) (measured: every LP infeasible).
+
 The models are linear, so for a fixed K1 the problem in (u, j_max) is a linear program; it is
 solved exactly by HiGHS (``scipy.optimize.linprog``, already rtctl's LP solver) and K1, an
 integer, by enumeration over ``k1_candidates`` (the smallest objective wins). A non-linear
@@ -52,6 +56,7 @@ class OCPConstraints:
     z_final: float = 1.0
     eps_z: float = 1.0  # bound on the piston model's speed at the switch [1/s]
     s_trans: float = 1.0
+    v_end_tol: float = 0.0  # |ṡ(N)| <= this; 0 = (B.4m) exactly
 
 
 @dataclass
@@ -130,7 +135,11 @@ def solve_fixed_k1(m: OCPModels, c: OCPConstraints, K1: int) -> OCPSolution | No
         A_ub.append(row(None, d_u, -1.0)); b_ub.append(-d_0)
         A_ub.append(row(None, -d_u, -1.0)); b_ub.append(d_0)
     A_eq.append(row(None, Su[K2])); b_eq.append(-S0[K2])  # (B.4m)
-    A_eq.append(row(None, Vu[K2])); b_eq.append(-V0[K2])
+    if c.v_end_tol > 0:
+        A_ub.append(row(None, Vu[K2])); b_ub.append(c.v_end_tol - V0[K2])
+        A_ub.append(row(None, -Vu[K2])); b_ub.append(c.v_end_tol + V0[K2])
+    else:
+        A_eq.append(row(None, Vu[K2])); b_eq.append(-V0[K2])
     bounds = [c.u_fill] * K1 + [c.u_slip] * K2 + [(0.0, None)]
     cost = np.zeros(nv)
     cost[N] = c.gamma

@@ -1,0 +1,202 @@
+"""Iterative optimisation on the wet clutch (thesis B.2.2, fig. B.2).
+
+Before each engagement the low level solves (B.4) (:mod:`.io_ocp`) on 10 ms samples with the
+current models and constraint parameters; the optimal current (ZOH to 1 ms, the slip part
+clipped to (5.36), then a ramp to 0.25 A to hold the locked clutch) is applied open loop. After
+the engagement the high level
+
+* re-estimates the models recursively from the engagement's data (:class:`RLS`, forgetting
+  ``forgetting``, combining the previous estimate with the new samples): the fill model
+  p(k+1) = a_f p(k) + b_f u(k) + c_f on the samples before the detected contact, the slip model
+  v(k+1) = a_s v(k) + b_s u(k) + c_s (v = ṡ from the zero-phase filtered slip, u_c = −c_s/b_s)
+  on the samples between the switch and lock-up;
+* rescales the first-principles piston model z̃ (which is not measured) by a rule like (5.21):
+  g_z ← g_z · (K1 T_s / t_contact,est)^η_z (contact before the planned switch: the piston is
+  faster than modelled);
+* learns the transition constraints: p1 moves a fraction ``eta_p1`` towards the line pressure
+  measured at the detected contact, x_trans = (s, ṡ) towards the values measured at the switch;
+* reports the models' prediction error on this engagement, before the update (fig. B.8): rms
+  of the pressure over the fill [bar] and of the slip over the slip phase, each the model
+  simulated on the applied input.
+
+The learned parameters judged by the shared convergence criterion: p1, s_trans, v_trans and the
+planned fill duration K1 T_s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import signal as sps
+
+from rtctl.apps.clutch.learn.bench import TS_S, Conditions, run_trial
+from rtctl.apps.clutch.learn.cues import trial_record
+from rtctl.apps.clutch.learn.ilc_clutch import VALVE_BAR_PER_A, VALVE_THRESHOLD_A, slip_gain_per_A_s
+from rtctl.apps.clutch.learn.io_ocp import OCPConstraints, OCPModels, simulate, solve_ocp
+from rtctl.errors import ConfigError
+
+IO_RANGES = {"p1[bar]": (3.0, 12.0), "s_trans[1]": (0.5, 1.0), "v_trans[1/s]": (-5.0, 0.5), "t_fill[s]": (0.02, 0.6)}
+
+
+@dataclass(frozen=True)
+class IOConfig:
+    Ts_s: float = 0.02
+    horizon_s: float = 1.4
+    gamma: float = 0.5  # weight of j_max [1/s²] against K1 [samples] in (B.4a)
+    k1_range_s: tuple = (0.03, 0.40)
+    p_max_bar: float = 13.0  # (5.34)'s 14 bar with a margin for the model error
+    forgetting: float = 0.9
+    eta_z: float = 0.5
+    eta_p1: float = 0.5
+    eta_x: float = 1.0
+    p1_bar: float = 5.0
+    z_final: float = 1.0
+    eps_z: float = 20.0
+    g_z0: float = 1.0  # initial piston model: full stroke in 0.1 s at 10 bar above the preload
+    p_pre_bar: float = 1.5
+    tail_ramp_A_per_s: float = 0.5
+    v_end_tol_per_s: float = 1.0  # (B.4m) relaxed: |ṡ| at the end of the horizon (see io_ocp)
+
+    def __post_init__(self):
+        for k in ("eta_z", "eta_p1", "eta_x", "gamma"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"IO learning gain {k} must be >= 0, got {v}", key=f"io.{k}")
+        if not 0 < self.forgetting <= 1:
+            raise ConfigError(f"IO forgetting must be in (0, 1], got {self.forgetting}", key="io.forgetting")
+
+
+class RLS:
+    """Recursive least squares with exponential forgetting: θ, P updated sample by sample."""
+
+    def __init__(self, theta0, p0: float = 1e3, lam: float = 0.9):
+        self.theta = np.asarray(theta0, float).copy()
+        self.P = np.eye(self.theta.size) * p0
+        self.lam = lam
+
+    def update(self, phi: np.ndarray, y: float) -> None:
+        phi = np.asarray(phi, float)
+        Pp = self.P @ phi
+        k = Pp / (self.lam + phi @ Pp)
+        self.theta = self.theta + k * (y - phi @ self.theta)
+        self.P = (self.P - np.outer(k, Pp)) / self.lam
+
+    def update_batch(self, Phi: np.ndarray, Y: np.ndarray, lam_per_sample: float) -> None:
+        lam = self.lam
+        self.lam = lam_per_sample
+        for phi, y in zip(Phi, Y):
+            self.update(phi, y)
+        self.lam = lam
+
+
+@dataclass
+class IORun:
+    params: list = field(default_factory=list)  # learned constraint parameters per engagement
+    trials: list = field(default_factory=list)
+    prediction_error: list = field(default_factory=list)  # (fill p rms [bar], slip s rms) per engagement
+    models: list = field(default_factory=list)
+    j_max_planned: list = field(default_factory=list)
+    last_trial: object = None
+    final_state: dict = field(default_factory=dict)
+
+
+def _initial_models(cfg: IOConfig) -> OCPModels:
+    a_f = math.exp(-cfg.Ts_s / 0.015)
+    a_s = math.exp(-cfg.Ts_s / 0.03)
+    k = slip_gain_per_A_s()
+    return OCPModels(a_f=a_f, b_f=VALVE_BAR_PER_A * (1 - a_f), c_f=-VALVE_BAR_PER_A * VALVE_THRESHOLD_A * (1 - a_f),
+                     a_s=a_s, b_s=-k * (1 - a_s), u_c=VALVE_THRESHOLD_A + 3.0 / VALVE_BAR_PER_A, g_z=cfg.g_z0,
+                     p_pre_bar=cfg.p_pre_bar)
+
+
+def _down(x: np.ndarray, n: int) -> np.ndarray:
+    m = x.size // n
+    return x[: m * n].reshape(m, n).mean(axis=1)
+
+
+def run_io(cfg: IOConfig, cond: Conditions, n_trials: int, *, start: dict | None = None) -> IORun:
+    """``n_trials`` engagements of IO at ``cond``; ``start``: a previous run's ``final_state``."""
+    out = IORun()
+    st = start or {}
+    m = OCPModels(**st["models"]) if "models" in st else _initial_models(cfg)
+    p1 = st.get("p1", cfg.p1_bar)
+    x_trans = tuple(st.get("x_trans", (1.0, 0.0)))
+    rls_f = RLS([m.a_f, m.b_f, m.c_f], p0=st.get("p0_f", 10.0), lam=cfg.forgetting)
+    rls_s = RLS([m.a_s, m.b_s, -m.b_s * m.u_c], p0=st.get("p0_s", 10.0), lam=cfg.forgetting)
+    if "P_f" in st:
+        rls_f.P, rls_s.P = np.array(st["P_f"]), np.array(st["P_s"])
+    N = int(round(cfg.horizon_s / cfg.Ts_s))
+    ds = int(round(cfg.Ts_s / TS_S))
+    k1s = range(int(round(cfg.k1_range_s[0] / cfg.Ts_s)), int(round(cfg.k1_range_s[1] / cfg.Ts_s)) + 1)
+    sos = sps.butter(2, 10.0, fs=1.0 / TS_S, output="sos")
+    prev = None
+    for i in range(int(n_trials)):
+        c = OCPConstraints(N=N, Ts_s=cfg.Ts_s, gamma=cfg.gamma, u_fill=(0.0, 0.8), u_slip=(0.15, 0.25),
+                           p_bounds=(0.0, cfg.p_max_bar), p1_bar=p1, x_trans=x_trans, z_final=cfg.z_final,
+                           eps_z=cfg.eps_z, s_trans=1.0, v_end_tol=cfg.v_end_tol_per_s)
+        sol = solve_ocp(m, c, k1s)
+        if sol is None and prev is not None:  # infeasible with these models: the previous optimal input again
+            u, K1 = prev[0].copy(), prev[1]
+            out.j_max_planned.append(None)
+        elif sol is None:  # infeasible from the start: the static inverse of a 0.1 s pulse, then u_c
+            K1 = int(round(0.1 / cfg.Ts_s))
+            u = np.r_[np.full(K1, 0.25), np.full(N - K1, m.u_c)]
+            out.j_max_planned.append(None)
+        else:
+            u, K1 = sol.u.copy(), sol.K1
+            prev = (u.copy(), K1)
+            out.j_max_planned.append(sol.j_max)
+        u[K1:] = np.clip(u[K1:], 0.15, 0.25)
+        u1 = np.repeat(u, ds)
+        tail = np.minimum(u1[-1] + cfg.tail_ramp_A_per_s * TS_S * np.arange(1, 1001), 0.25)
+        tr = run_trial(np.r_[u1, tail], cond, slip_phase_start_s=K1 * cfg.Ts_s)
+        out.last_trial = tr
+        out.trials.append(tr.summary())
+        out.params.append({"p1[bar]": p1, "s_trans[1]": x_trans[0], "v_trans[1/s]": x_trans[1], "t_fill[s]": K1 * cfg.Ts_s})
+        out.models.append({k: float(getattr(m, k)) for k in ("a_f", "b_f", "c_f", "a_s", "b_s", "u_c", "g_z")})
+        # measured data at 10 ms
+        p_m = _down(np.where(np.isfinite(tr.p_bar), tr.p_bar, 0.0), ds)
+        s_f = sps.sosfiltfilt(sos, np.where(np.isfinite(tr.slip), tr.slip, 0.0)) if tr.slip.size > 20 else tr.slip
+        s_m = _down(s_f, ds)
+        v_m = np.gradient(s_m, cfg.Ts_s)
+        rec = trial_record(i, {}, tr, K1 * cfg.Ts_s)
+        t_c = rec.t_contact_s if math.isfinite(rec.t_contact_s) else tr.t_s[-1]
+        kc = max(2, min(int(t_c / cfg.Ts_s), K1 + 20, p_m.size - 1))
+        k_lock = int(tr.engagement_time_s / cfg.Ts_s) if math.isfinite(tr.engagement_time_s) else s_m.size - 1
+        k_lock = min(k_lock, s_m.size - 1, N)
+        # prediction error of the current models on this engagement (fig. B.8)
+        p_pred, s_pred, _ = simulate(m, u[:N], K1, cfg.Ts_s, (s_m[K1], v_m[K1]) if K1 < s_m.size else x_trans)
+        nf = min(K1, kc, p_m.size - 1)
+        e_f = float(np.sqrt(np.mean((p_pred[1:nf + 1] - p_m[1:nf + 1]) ** 2))) if nf > 1 else math.nan
+        ns = max(0, min(k_lock - K1, s_pred.size - 1))
+        e_s = float(np.sqrt(np.mean((s_pred[:ns] - s_m[K1:K1 + ns]) ** 2))) if ns > 1 else math.nan
+        out.prediction_error.append((e_f, e_s))
+        # recursive re-estimation (one pass over this engagement's samples)
+        if kc > 3:
+            Phi = np.c_[p_m[:kc - 1], u[:kc - 1], np.ones(kc - 1)]
+            rls_f.update_batch(Phi, p_m[1:kc], cfg.forgetting ** (1.0 / max(kc - 1, 1)))
+        if k_lock - K1 > 3:
+            j = np.arange(K1, k_lock - 1)
+            Phi = np.c_[v_m[j], u[j], np.ones(j.size)]
+            rls_s.update_batch(Phi, v_m[j + 1], cfg.forgetting ** (1.0 / max(j.size, 1)))
+        a_f, b_f, c_f = rls_f.theta
+        a_s, b_s, c_s = rls_s.theta
+        if not (0 <= a_f < 1 and b_f > 0):  # an estimate without physical sense is not used
+            a_f, b_f, c_f = m.a_f, m.b_f, m.c_f
+        if not (0 <= a_s < 1 and b_s < 0):
+            a_s, b_s, c_s = m.a_s, m.b_s, -m.b_s * m.u_c
+        # high level: the piston model (5.21-like), p1, x_trans
+        g_z = m.g_z * (K1 * cfg.Ts_s / max(t_c, 0.005)) ** cfg.eta_z
+        m = OCPModels(a_f=float(a_f), b_f=float(b_f), c_f=float(c_f), a_s=float(a_s), b_s=float(b_s),
+                      u_c=float(-c_s / b_s), g_z=float(np.clip(g_z, 0.05, 50.0)), p_pre_bar=cfg.p_pre_bar)
+        if math.isfinite(rec.t_contact_s):
+            kk = min(int(rec.t_contact_s / TS_S), tr.p_bar.size - 1)
+            p1 = float(np.clip(p1 + cfg.eta_p1 * (tr.p_bar[kk] - p1), *IO_RANGES["p1[bar]"]))
+        if math.isfinite(rec.s_switch) and math.isfinite(rec.s_dot_switch):
+            x_trans = (float(np.clip(x_trans[0] + cfg.eta_x * (rec.s_switch - x_trans[0]), *IO_RANGES["s_trans[1]"])),
+                       float(np.clip(x_trans[1] + cfg.eta_x * (rec.s_dot_switch - x_trans[1]), *IO_RANGES["v_trans[1/s]"])))
+    out.final_state = {"models": {k: float(getattr(m, k)) for k in ("a_f", "b_f", "c_f", "a_s", "b_s", "u_c", "g_z", "p_pre_bar")},
+                       "p1": p1, "x_trans": list(x_trans), "P_f": rls_f.P.tolist(), "P_s": rls_s.P.tolist()}
+    return out
