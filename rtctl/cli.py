@@ -91,7 +91,14 @@ def _cmd_reproduce(args) -> int:
     out_dir = Path(args.output_dir) / args.case
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    result = mod.run(out_dir, _progress(args.json or args.quiet))
+    import inspect
+
+    params = inspect.signature(mod.run).parameters
+    extra = {k: getattr(args, k) for k in ("seeds", "workers", "config", "methods") if getattr(args, k) is not None}
+    unsupported = [k for k in extra if k not in params]
+    if unsupported:
+        raise ConfigError(f"reproduction case '{args.case}' takes no --{', --'.join(unsupported)}")
+    result = mod.run(out_dir, _progress(args.json or args.quiet), **extra)
     elapsed = time.perf_counter() - t0
     (out_dir / "result.json").write_text(json.dumps(result, indent=2, default=_json_default))
     if args.json:
@@ -187,6 +194,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--output-dir", default="runs/reproduce")
     s.add_argument("-q", "--quiet", action="store_true")
+    s.add_argument("--seeds", type=int, help="number of seeds (cases that run over seeds)")
+    s.add_argument("--workers", type=int, help="Dask workers of the local cluster (cases that run a campaign)")
+    s.add_argument("--config", help="settings file of the case (TOML)")
+    s.add_argument("--methods", help="comma-separated subset of the case's methods")
     s.set_defaults(fn=_cmd_reproduce)
 
     s = sub.add_parser("compile", help="compile an explicit PWA table + certificate from a spec")

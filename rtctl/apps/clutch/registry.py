@@ -10,6 +10,7 @@ METRIC_KINDS = {"clutch_engagements": "rtctl.apps.clutch.campaign_metrics:KIND"}
 REPRODUCE_CASES = {
     "clutch-2l": "rtctl.apps.clutch.reproduce_2l",
     "clutch-fill-certify": "rtctl.apps.clutch.reproduce_fill_certify",
+    "clutch-learning": "rtctl.apps.clutch.reproduce_learning",
 }
 BENCHES = {"clutch": "rtctl.apps.clutch.bench"}
 COMMAND_MODULES = ["rtctl.apps.clutch.identify_cli"]

@@ -72,10 +72,10 @@ class ILC2LConfig:
 
     def designs(self) -> tuple[ILCDesign, ILCDesign]:
         fill = ILCDesign(b=B533, a=A533, delay=2, alpha=self.alpha_fill, q_cutoff_Hz=self.q_fill_Hz, Ts_s=TS_S,
-                         name="ilc")
+                         name="ilc_fill")
         k = slip_gain_per_A_s()
         slip = ILCDesign(b=-k * TS_S, a=(1.0, -1.0), delay=SLIP_DELAY, alpha=self.alpha_slip,
-                         q_cutoff_Hz=self.q_slip_Hz, Ts_s=TS_S, name="ilc")
+                         q_cutoff_Hz=self.q_slip_Hz, Ts_s=TS_S, name="ilc_slip")
         return fill, slip
 
 
