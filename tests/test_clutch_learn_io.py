@@ -52,3 +52,28 @@ def test_against_brute_force_on_a_toy_problem():
                 best, arg = jm, us
     assert np.isfinite(best)
     assert best == pytest.approx(sol.j_max, abs=0.06 * max(sol.j_max, 1.0))
+
+
+def test_rls_equals_batch_least_squares_without_forgetting():
+    from rtctl.apps.clutch.learn.io_clutch import RLS
+
+    rng = np.random.default_rng(0)
+    Phi = np.c_[rng.normal(size=200), rng.normal(size=200), np.ones(200)]
+    y = Phi @ np.array([0.6, 30.0, -3.0]) + 0.01 * rng.normal(size=200)
+    r = RLS([0.0, 0.0, 0.0], p0=1e8, lam=1.0)
+    r.update_batch(Phi, y, 1.0)
+    ls = np.linalg.lstsq(Phi, y, rcond=None)[0]
+    assert r.theta == pytest.approx(ls, rel=1e-5, abs=1e-6)
+
+
+def test_io_and_2l_ilc_runs_are_bit_for_bit_repeatable():
+    from rtctl.apps.clutch.learn.bench import Conditions
+    from rtctl.apps.clutch.learn.ilc_clutch import ILC2LConfig, run_2l_ilc
+    from rtctl.apps.clutch.learn.io_clutch import IOConfig, run_io
+
+    a, b = run_io(IOConfig(), Conditions(noise_seed=2), 2), run_io(IOConfig(), Conditions(noise_seed=2), 2)
+    assert a.params == b.params and a.trials == b.trials and a.prediction_error == b.prediction_error
+    c, d = run_2l_ilc(ILC2LConfig(high_level_every=1), Conditions(), 3), run_2l_ilc(ILC2LConfig(high_level_every=1), Conditions(), 3)
+    assert c.params == d.params and c.trials == d.trials
+    assert c.params[1] != c.params[0]  # the high level moved after the first trial
+    assert c.design_check["b2_gain_fill"]["model"] < 1 and c.design_check["b2_gain_slip"]["heavy_28.6"] < 1
