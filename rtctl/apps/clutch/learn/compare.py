@@ -92,6 +92,7 @@ def reduce_keys(results: list[dict]) -> dict:
             "unsafe_trials": _stat([float(sum(r[c]["unsafe_trials"] for c in ("nominal", "hot", "heavy"))) for r in recs]),
             "hot_trials_to_reconverge": _stat([r["hot"]["trials_to_converge"] for r in recs]),
             "heavy_trials_to_reconverge": _stat([r["heavy"]["trials_to_converge"] for r in recs]),
+            "final_unsafe_of_last_5": _stat([float(r["nominal"].get("final_unsafe", 0)) for r in recs]),
         }
     return out
 

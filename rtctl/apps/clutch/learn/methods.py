@@ -11,8 +11,9 @@ convergence criterion (:mod:`rtctl.apps.clutch.convergence`) on the parameters i
 * ``pgpe``: :mod:`.pgpe`, μ per update (trials = 2 per symmetric update).
 
 The figures of an engagement after convergence (``max_abs_jerk``, ``engagement_time_s``) are the
-medians over the last ``FINAL_WINDOW`` safe engagements of the nominal run (for GA/PGPE: the
-engagements of the final answer, re-run ``FINAL_WINDOW`` times with fresh noise seeds).
+medians over the last ``FINAL_WINDOW`` engagements of the run, safe or not (``final_unsafe`` says
+how many of them were unsafe); for GA/PGPE the engagements of the final answer, re-run
+``FINAL_WINDOW`` times with fresh noise seeds.
 """
 
 from __future__ import annotations
@@ -71,9 +72,9 @@ def _med(x):
 
 def _summary(history: list, rngs: dict, trials_per_step: int, trials: list) -> dict:
     k = convergence.engagements_to_converge(history, rngs)
-    safe = [t for t in trials if not t["unsafe"]]
-    last = safe[-FINAL_WINDOW:]
+    last = trials[-FINAL_WINDOW:]
     return {
+        "final_unsafe": int(sum(1 for t in last if t["unsafe"])),
         "trials_to_converge": None if k is None else int(k * trials_per_step),
         "steps_to_converge": k,
         "unsafe_trials": int(sum(1 for t in trials if t["unsafe"])),
@@ -120,8 +121,8 @@ def _run_model_free(method: str, b: Budget, seed: int) -> dict:
         trials = [dict(s.as_dict(), unsafe=s.unsafe, worst_excess=s.worst_excess) for s in res.scores]
         summ = _summary(hist, rngs, step, trials)
         fin = _final_engagements(final, ckw, seed)
-        summ["max_abs_jerk"] = _med([t["max_abs_jerk"] for t in fin if not t["unsafe"]])
-        summ["engagement_time_s"] = _med([t["engagement_time_s"] for t in fin if not t["unsafe"]])
+        summ["max_abs_jerk"] = _med([t["max_abs_jerk"] for t in fin])
+        summ["engagement_time_s"] = _med([t["engagement_time_s"] for t in fin])
         summ["final_unsafe"] = sum(1 for t in fin if t["unsafe"])
         summ.update(trials_run=ev.trials, safety_pretests=ev.pretests, unsafe_trials=ev.unsafe)
         summ["history"] = hist
