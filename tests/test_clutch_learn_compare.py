@@ -42,7 +42,7 @@ def test_reduce_and_orderings_on_synthetic_records():
                 {"ok": True, "method": "ga", "seed": seed, "record": _rec(650, 4.5, 1.5, unsafe=7)},
                 {"ok": True, "method": "pgpe", "seed": seed, "record": _rec(None if seed else 85, 3.9, 1.3)}]
     keys = reduce_keys(res)
-    assert set(keys["2l_nmpc"]) == set(KEYS)
+    assert set(keys["2l_nmpc"]) == set(KEYS) | {"final_unsafe_of_last_5"}
     assert keys["2l_nmpc"]["trials_to_converge"] == {"median": 12.0, "range": [10.0, 14.0], "n": 2, "seeds": 2}
     assert keys["ga"]["unsafe_trials"]["median"] == 21.0  # nominal + hot + heavy
     o = orderings(keys)
