@@ -85,7 +85,7 @@ def uncertified_causes(run: RunData, spec_path: Path | None = None) -> dict:
     """
     import tomllib
 
-    spec = tomllib.loads(Path(spec_path or Path(__file__).resolve().parents[2] / "specs" / "clutch_fill_runtime.toml").read_text())
+    spec = tomllib.loads(Path(spec_path or Path(__file__).resolve().parents[3] / "specs" / "clutch_fill_runtime.toml").read_text())
     n_lo, n_hi = spec["explicit"]["n_min"], spec["explicit"]["n_max"]
     y_max = spec["constraints"]["y_max"]
     g = run.signals["g1ms"]
