@@ -119,6 +119,17 @@ class ClutchSequencerConfig(TaskCommon):
     ic_window_before_ms: float = 10.0
     ic_window_after_ms: float = 10.0
     ic_fit_order: int = 3  # a cubic follows the contact onset at t_switch (see the docstring)
+    # where ṡ_init is measured: "switch" = at t_switch with the window above (the thesis's
+    # instant; contact is driven onto it by (5.24), so ṡ there is read at the kink of the slip
+    # and follows the contact jitter); "contact" = the slip rate over ic_slope_window_ms centred
+    # at max(t_switch, t_contact,est + ic_slope_after_contact_ms), LS polynomial of order
+    # ic_slope_order: the slip rate the slip phase starts from once the torque has built up
+    # after the *measured* contact, whatever the contact's offset to t_switch (a contact in the
+    # dip, well before t_switch: at t_switch itself). s_init stays measured at t_switch.
+    ic_slope_anchor: str = "switch"
+    ic_slope_after_contact_ms: float = 20.0
+    ic_slope_window_ms: float = 20.0
+    ic_slope_order: int = 1
     speed_delay_ms: float = 2.0  # encoder speeds are counts differenced over 4 ms: 2 ms late
     jerk_cutoff_Hz: float = 10.0
     jerk_order: int = 2
@@ -144,12 +155,24 @@ class ClutchSequencerConfig(TaskCommon):
             raise ModelError(f"task '{self.name}': cues must be 'torque' or 'legacy', got {self.cues!r}")
         self.torque_cues()  # validates
         self.ic_estimator()  # validates
+        if self.ic_slope_anchor not in ("switch", "contact"):
+            raise ModelError(f"task '{self.name}': ic_slope_anchor must be 'switch' or 'contact', got {self.ic_slope_anchor!r}")
+        if not self.ic_slope_after_contact_ms >= 0 or not self.ic_slope_window_ms > 0:
+            raise ModelError(f"task '{self.name}': need ic_slope_after_contact_ms >= 0 and ic_slope_window_ms > 0")
+        self.slope_estimator()  # validates
 
     def ic_estimator(self) -> WindowPolyEstimator:
         """The estimator of the slip and its derivative at t_switch."""
         n = lambda ms: round(ms * 1e-3 / self.period_s)  # noqa: E731
         return WindowPolyEstimator(before=n(self.ic_window_before_ms), after=n(self.ic_window_after_ms),
                                    order=self.ic_fit_order, Ts_s=self.period_s, delay_samples=n(self.speed_delay_ms))
+
+    def slope_estimator(self) -> WindowPolyEstimator:
+        """The estimator of ds/dt after the measured contact (``ic_slope_anchor = "contact"``)."""
+        n = lambda ms: round(ms * 1e-3 / self.period_s)  # noqa: E731
+        h = n(self.ic_slope_window_ms / 2.0)
+        return WindowPolyEstimator(before=h, after=h, order=self.ic_slope_order, Ts_s=self.period_s,
+                                   delay_samples=n(self.speed_delay_ms))
 
     def torque_cues(self) -> TorqueCues:
         """The drag and contact cues from the input shaft (used when ``cues = "torque"``)."""
@@ -229,7 +252,12 @@ class ClutchSequencer(Task):
         self.contact_delay_s = (self.n_avg - 1) / 2 * self.Ts + cfg.speed_delay_ms * 1e-3
         self.cues = cfg.torque_cues()
         self.legacy_cues = cfg.cues == "legacy"
-        self.s_hist = [1.0] * self.ic_est.n_samples  # raw slip ring buffer for the estimator
+        self.slope_est = cfg.slope_estimator()
+        self.contact_anchor = cfg.ic_slope_anchor == "contact"
+        self.n_slope_after = round(cfg.ic_slope_after_contact_ms * 1e-3 / self.Ts)
+        # raw slip ring buffer for the estimators (long enough to look back from a late switch)
+        self.n_back = 256
+        self.s_hist = [1.0] * (max(self.ic_est.n_samples, self.slope_est.n_samples) + self.n_back)
         self.i_hist = [0.0] * self.n_plow
         self.phase = cs.PH_IDLE
         self.k_phase = 0  # releases since the phase began
@@ -258,6 +286,7 @@ class ClutchSequencer(Task):
         self.k_locked_at = -1
         self.s_sw = math.nan
         self.sd_sw = math.nan
+        self.sd_contact = math.nan  # ds/dt after the measured contact (ic_slope_anchor = "contact")
         self.max_jerk = 0.0
         self.torque_peak = 0.0
         self.faults = 0
@@ -309,6 +338,12 @@ class ClutchSequencer(Task):
         j = (self.k_total - 1) % m  # this release's slot (k_total already advanced)
         return sum(self.w_hist[(j - i) % m] for i in range(n)) / n
 
+    def _slip_window(self, n: int, back: int) -> list[float]:
+        """The n raw slip samples (oldest first) ending ``back`` releases before this one."""
+        m = len(self.s_hist)
+        end = self.k_total - 1 - back  # slot index (mod m) of the newest sample wanted
+        return [self.s_hist[(end - n + 1 + i) % m] for i in range(n)]
+
     def _enter(self, phase: int) -> None:
         self.phase = phase
         self.k_phase = 0
@@ -327,6 +362,8 @@ class ClutchSequencer(Task):
             return x if math.isfinite(x) else nan
 
         ts = self.k_switch * self.Ts if self.t_switch_abs >= 0 else math.nan  # switch reached?
+        if self.contact_anchor:  # ṡ_init from after the measured contact (NaN: not measured)
+            self.sd_sw = self.sd_contact if math.isfinite(self.s_sw) else math.nan
         self.rec.update({
             "count": float(self.eng_index + 1), "t_start": self.t_start, "t_drag": v(self.t_drag),
             "t_contact": v(self.t_contact), "t_switch": v(ts), "t_lock": v(self.t_lock),
@@ -414,8 +451,13 @@ class ClutchSequencer(Task):
                     self.cues.update(t_eng, w_in)
                     self.t_drag, self.t_contact = self.cues.t_drag, self.cues.t_contact
                 if k == self.k_switch + self.ic_est.lag_samples and self.t_switch_abs >= 0:  # s, ds/dt at t_switch
-                    j = self.k_total % len(self.s_hist)  # the oldest sample of the ring
-                    self.s_sw, self.sd_sw = self.ic_est.estimate(self.s_hist[j:] + self.s_hist[:j])
+                    self.s_sw, self.sd_sw = self.ic_est.estimate(self._slip_window(self.ic_est.n_samples, 0))
+                if (self.contact_anchor and math.isnan(self.sd_contact) and math.isfinite(self.t_contact)
+                        and self.t_switch_abs >= 0):
+                    k_at = max(self.k_switch, round(self.t_contact / self.Ts) + self.n_slope_after)  # window centre
+                    back = k - (k_at + self.slope_est.lag_samples)  # its newest sample: this many releases ago
+                    if 0 <= back <= self.n_back:
+                        self.sd_contact = self.slope_est.estimate(self._slip_window(self.slope_est.n_samples, back))[1]
         if phase in (cs.PH_FILL, cs.PH_SLIP) and math.isnan(self.t_lock):
             if self.s <= cfg.lock_slip:
                 self.k_lock_run += 1
