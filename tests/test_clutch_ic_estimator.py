@@ -86,6 +86,62 @@ def test_estimator_tracks_the_true_slip_derivative_and_beats_the_filtered_differ
     assert rms(err_new) < 0.5 * rms(err_old)  # the filtered difference lags at the contact onset
 
 
+def _engagement_with_cue(seed: int, t_end_pulse: float, cfg):
+    """Open-loop engagement (pulse to ``t_end_pulse``, then a constant current) with the
+    sequencer's torque cue run on the measured input speed: measured slip, true slip, true
+    contact sample, t_contact,est (samples from the start of the record)."""
+    plant = WetClutch(ClutchParams(noise_seed=seed))
+    cues = cfg.torque_cues()
+    s_meas, s_true, contact = [], [], []
+    for k in range(700):
+        t = k * 1e-3
+        i = 0.0 if t < 0.1 else (0.3 if t < t_end_pulse else 0.155)
+        o = plant.step(1e-3, {"clutch.i_cmd[A]": i, "clutch.bench_reset[1]": 0.0})
+        tr = plant.truth()
+        if k == 99:
+            cues.reset(o["clutch.w_in[rpm]"])
+        elif k >= 100 and math.isnan(cues.t_contact):
+            cues.update((k - 100) * 1e-3, o["clutch.w_in[rpm]"])
+        s_meas.append((o["clutch.w_in[rpm]"] - o["clutch.w_out[rpm]"]) / o["clutch.w_in[rpm]"])
+        s_true.append((tr["w_in_rad_s"] - tr["w_out_rad_s"]) / tr["w_in_rad_s"])
+        contact.append(o["clutch.contact_true[1]"])
+    return np.array(s_meas), np.array(s_true), int(np.argmax(np.array(contact) > 0.5)), 100 + round(cues.t_contact / 1e-3)
+
+
+def test_contact_anchored_slip_rate_is_well_defined_where_the_switch_one_is_not():
+    """ic_slope_anchor = "contact": ds/dt at max(t_switch, t_contact,est + 20 ms). Ground truth:
+    the plant's noise-free slip. Contact is moved across a fixed switch instant (pulse end
+    ±5 ms: contact about 20 ms before to 20 ms after it), as contact jitter does around t_switch
+    when (5.24) has driven it there. The switch-anchored ds/dt jumps between the pre-contact
+    drag slope and the post-contact slope (the kink); the contact-anchored one stays put and
+    matches the truth at its own instant."""
+    cfg = ClutchSequencerConfig(name="seq", type="clutch_sequencer", period_ms=1.0, ic_slope_anchor="contact")
+    sl, ic = cfg.slope_estimator(), cfg.ic_estimator()
+    n_after = round(cfg.ic_slope_after_contact_ms)
+
+    def at(est, s, j):  # the estimate at sample j (its window's newest sample is j + lag)
+        return est.estimate(list(s[j - est.before + est.lag_samples - est.after: j + est.lag_samples + 1]))[1]
+
+    k_switch = 290
+    for seed in (1, 2):
+        d_switch, d_contact, offsets = [], [], []
+        for t_end in (0.165, 0.168, 0.170, 0.172, 0.175):
+            s_meas, s_true, kc, kce = _engagement_with_cue(seed, t_end, cfg)
+            sd_true = np.gradient(s_true, 1e-3)
+            assert abs(kce - kc) <= 10  # the cue finds this contact
+            ka = max(k_switch, kce + n_after)
+            d_switch.append(at(ic, s_meas, k_switch))
+            d_contact.append(at(sl, s_meas, ka))
+            offsets.append(kc - k_switch)
+            # against the truth at the anchor (the plant's output at j reports the state after j - 1)
+            assert abs(d_contact[-1] - sd_true[ka - 1]) < 0.06, (seed, t_end, d_contact[-1], sd_true[ka - 1])
+        assert min(offsets) < -10 and max(offsets) > 10  # contact did cross the switch instant
+        assert np.ptp(d_switch) > 1.0  # read at the kink: the contact offset decides the value
+        # well defined: spread over the contact offsets < 2 % of ṡ_init's range [-5, 0.5] x 2
+        assert np.ptp(d_contact) < 0.22 and np.ptp(d_contact) < 0.2 * np.ptp(d_switch)
+        assert max(d_contact) < -1.0  # the post-contact slip rate, not the drag slope
+
+
 def test_learning_converges_on_a_short_run_and_the_capture_is_the_estimator(tmp_path):
     """12 engagements from a milder poor start (p_wid 0.12 s: still overfilled, contact in the
     high-pressure pulse; the reproduction starts at 0.20 s): p_wid and s_init settle (< 2 % of
@@ -118,14 +174,21 @@ def test_learning_converges_on_a_short_run_and_the_capture_is_the_estimator(tmp_
         assert all(settled_changes(v, {name: rg[name]})), (name, [x[name] for x in v])
     assert engs[-1].max_abs_jerk < 0.3 * engs[0].max_abs_jerk
     g = data.signals["g1ms"]
-    est = ClutchSequencerConfig(name="seq", type="clutch_sequencer", period_ms=1.0).ic_estimator()
+    seq_cfg = ClutchSequencerConfig(name="seq", type="clutch_sequencer", period_ms=1.0)
+    seq_task = next(t for t in scen.tasks if t.name == "seq")
+    assert seq_task.ic_slope_anchor == "contact"
+    est, sl = seq_cfg.ic_estimator(), seq_cfg.slope_estimator()
     s, count = g[cs.SLIP], g[cs.rec("count")]
     checked = 0
     for e in engs[1:]:
         k0 = int(np.searchsorted(g.t_s, e.t_start_s - 1e-9))
         ks = round((e.params["p_wid[s]"] + 0.1) / 1e-3)
         j = k0 + ks + est.lag_samples  # release of the capture
-        v, d = est.estimate(list(s[j - est.n_samples + 1: j + 1]))
+        v, _ = est.estimate(list(s[j - est.n_samples + 1: j + 1]))
+        # ṡ_init (the scenario's ic_slope_anchor = "contact"): at max(t_switch, t_contact,est + 20 ms)
+        ka = max(ks, round(e.t_contact_s / 1e-3) + round(seq_cfg.ic_slope_after_contact_ms))
+        j = k0 + ka + sl.lag_samples
+        _, d = sl.estimate(list(s[j - sl.n_samples + 1: j + 1]))
         jj = int(np.argmax(count >= e.index + 1))  # the record of this engagement
         if g[cs.rec("s_switch")][jj] == cs.NOT_OBSERVED:
             continue  # locked up in the fill (no switch)
