@@ -58,7 +58,9 @@ class EngagementRecord:
     """What one engagement measured (times from the engagement start, s; NaN = not observed).
 
     ``params``: the parameters it ran with. ``s_switch``/``s_dot_switch``: slip and its
-    derivative measured at t_switch. ``max_abs_jerk``: max |d²s/dt²| (1/s²).
+    derivative measured at the start of the slip phase (the slip at t_switch; the derivative
+    at t_switch or, with the sequencer's ``ic_slope_anchor = "contact"``, once the torque has
+    built up after the measured contact). ``max_abs_jerk``: max |d²s/dt²| (1/s²).
     """
 
     index: int

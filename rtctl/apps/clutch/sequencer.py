@@ -34,7 +34,14 @@ Phases (``clutch.phase[1]``, also the mode that selects the valve-current produc
   ``ic_window_before_ms`` / ``ic_window_after_ms`` of t_switch, the window shifted by the
   speed sensors' delay ``speed_delay_ms`` (:class:`~rtctl.apps.clutch.engagement.WindowPolyEstimator`:
   no filter transient, and only ``ic_window_after_ms`` of the slip controller's response in
-  it); the current that held p_low (mean applied current over the last ``i_plow_window_ms``
+  it). With ``ic_slope_anchor = "contact"`` (the clutch-2l scenario) the derivative comes
+  instead from an LS line (``ic_slope_order``) over ``ic_slope_window_ms`` centred at
+  max(t_switch, t_contact,est + ``ic_slope_after_contact_ms``): (5.24) drives contact onto
+  t_switch, where ds/dt jumps from the drag slope (~−0.07 1/s) to the post-contact slope
+  (~−2 1/s) within ~20 ms, so a value read at t_switch follows the contact's millisecond
+  offset; 20 ms after the measured contact the torque has built up and the slope is the one
+  the slip phase actually starts from (a contact in the dip, long before t_switch: read at
+  t_switch). The current that held p_low (mean applied current over the last ``i_plow_window_ms``
   of the fill) is the slip task's base input. Lock-up: the
   slip stays below ``lock_slip`` for ``lock_confirm_ms``; the slip phase continues for
   ``hold_after_lock_s`` (the lock-up jerk counts) and then the engagement is DONE. An
