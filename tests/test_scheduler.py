@@ -369,7 +369,7 @@ def test_overrun_safe_publishes_safe_outputs(tmp_path):
 @real_clock
 def test_real_group_crash_reported_with_group_name(tmp_path):
     def die(k, i):
-        if k == 30:
+        if k >= 30:  # not == 30: under load a skipped release can step over tick 30
             os._exit(3)
         return {"c[1]": 1.0}
 
@@ -382,7 +382,7 @@ def test_real_group_crash_reported_with_group_name(tmp_path):
     assert _since_t0_s(ei.value.result.run_dir) < 2.0 + 5.0 + 5.0
     run = load_run(ei.value.result.run_dir)
     assert run.status == "failed" and "crashy" in run.meta["errors"]
-    assert len(run.signals["crashy"].tick) == 3  # recorded before the crash, kept
+    assert 1 <= len(run.signals["crashy"].tick) <= 3  # recorded before the crash (ticks 0, 10, 20 unless skipped), kept
     assert 0 < len(run.signals["fast"].tick) < 2000
     assert "unavailable" in json.dumps(run.task_counters["crash"])
 
