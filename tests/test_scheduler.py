@@ -383,7 +383,13 @@ def test_real_group_crash_reported_with_group_name(tmp_path):
     run = load_run(ei.value.result.run_dir)
     assert run.status == "failed" and "crashy" in run.meta["errors"]
     assert 1 <= len(run.signals["crashy"].tick) <= 3  # recorded before the crash (ticks 0, 10, 20 unless skipped), kept
-    assert 0 < len(run.signals["fast"].tick) < 2000
+    # Every release the fast group made before the stop is kept. How many it made depends on
+    # the host: a higher SCHED_FIFO process on its CPU (a second suite's rig test) can hold it
+    # off for the whole 30 ms, so 0 releases is a valid outcome; losing a recorded one is not.
+    fast_ticks = run.signals["fast"].tick
+    fast_releases = json.loads((ei.value.result.run_dir / "timing.json").read_text())["groups"]["fast"]["releases"]
+    assert len(fast_ticks) == fast_releases < 2000, f"fast group: {fast_releases} releases, {len(fast_ticks)} recorded"
+    assert np.all(np.diff(fast_ticks) > 0)
     assert "unavailable" in json.dumps(run.task_counters["crash"])
 
 
