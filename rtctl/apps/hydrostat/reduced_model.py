@@ -128,6 +128,7 @@ class HydrostatModel(MIMOModel):
     n_params = 2
     input_units = ("%", "%")
     output_units = ("rpm", "rpm")
+    numpy_arithmetic = False  # scalar math: the predictors skip numpy's error-state context
 
     def __init__(self, params: HydrostatParams = HydrostatParams(), Ts_s: float = 0.1, n_substeps: int = 4,
                  *, stroke_init_pct: tuple[float, float] = (40.0, 40.0), load_init_Nm: tuple[float, float] = (20.0, 20.0),
@@ -168,26 +169,27 @@ class HydrostatModel(MIMOModel):
 
     def _simulate(self, x, U, d, TH):
         B, N, _ = U.shape
-        Y = np.empty((B, N, 2))
         c = self.c
         h = self.Ts_s / self.n_substeps
         h2, h6 = 0.5 * h, h / 6.0
         ks, bV, J, Qp, Ci, Ce, cfS, wf = c.k_s, c.bV, c.J, c.Qp, c.Ci, c.Ce, c.cfS, c.wf
         T1, T2, P2 = float(d[0]), float(d[1]), float(d[2])
+        Q0 = Qp + Ci * P2  # loop invariants, hoisted out of the sample loop (same values)
+        Cs = Ci + Ce
         tanh = math.tanh
         ns = self.n_substeps
+        rpm = RAD_S_TO_RPM
         Ul = U.tolist()
         THl = TH.tolist()
+        x0, x1, x2 = (float(v) for v in x)
+        out = []
+        push = out.append
         for b in range(B):
-            w1, w2, P1 = float(x[0]), float(x[1]), float(x[2])
+            w1, w2, P1 = x0, x1, x2
             B1, B2 = THl[b]
-            Ub = Ul[b]
-            Yb = Y[b]
-            for k in range(N):
-                S1 = ks * Ub[k][0]
-                S2 = ks * Ub[k][1]
-                Q0 = Qp + Ci * P2
-                Cs = Ci + Ce
+            for uk in Ul[b]:
+                S1 = ks * uk[0]
+                S2 = ks * uk[1]
                 for _ in range(ns):
                     # stage 1
                     fr = cfS * (P1 + P2)
@@ -219,10 +221,10 @@ class HydrostatModel(MIMOModel):
                     w1 += h6 * (a1 + 2.0 * (b1 + c1) + e1)
                     w2 += h6 * (a2 + 2.0 * (b2 + c2) + e2)
                     P1 += h6 * (a3 + 2.0 * (b3 + c3) + e3)
-                Yb[k, 0] = w1 * RAD_S_TO_RPM
-                Yb[k, 1] = w2 * RAD_S_TO_RPM
+                push(w1 * rpm)
+                push(w2 * rpm)
             self._last_state = (w1, w2, P1)
-        return Y
+        return np.array(out).reshape(B, N, 2)
 
     def _advance(self, x, u, d, th):
         self._simulate(x, u.reshape(1, 1, 2), d, th.reshape(1, 2))

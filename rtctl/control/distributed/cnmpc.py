@@ -3,7 +3,8 @@
 The baseline DNMPC is compared against: the same global cost (6.8) and the same plant-wide
 model, minimised over the joint increments [U_1, .., U_M] (n_u·Nu variables) by NEPSAC's
 Levenberg–Marquardt iteration (section 5.2): G for every input move by finite differences in
-one batched simulation, the joint box-constrained QP (DAQP) of
+one batched simulation (the base of an iterate is the candidate accepted at the previous one,
+already simulated: ``reuse_candidate``, same numbers, one trajectory fewer per iteration), the joint box-constrained QP (DAQP) of
 min ‖R − Ȳ − G δ‖² + λ‖δ‖², the candidate checked on the nonlinear model, λ raised after a
 cost rise (remark 5.2.1) and the previous iterate kept when ``lam_retries`` raises did not
 help (infinite penalty). Iterates until the step is below ``tol_u`` (a stationary point of V
@@ -40,6 +41,7 @@ class CNMPCConfig:
     cost_rtol: float = 1e-9
     fd_step: float = 1e-4
     fd_scale: float = 1.0
+    reuse_candidate: bool = True  # an accepted candidate's Ȳ is the next iterate's base (not re-simulated)
 
     def __post_init__(self):
         require_plantwide_nepsac(self, ("lam", "tol_u", "fd_step", "fd_scale"), (("max_iter", 1),))
@@ -96,9 +98,12 @@ class CentralNEPSAC:
         cfg, hz, pred = self.cfg, self.cfg.horizons, self.pred
         n_adv = k - self.k if self.k >= 0 else k
         for _ in range(n_adv):
-            with np.errstate(all="ignore"):
+            if pred.numpy_arithmetic:
+                with np.errstate(all="ignore"):
+                    xn = self.model.advance(self.x, self.u_prev, self.d_prev, self.theta)
+            else:
                 xn = self.model.advance(self.x, self.u_prev, self.d_prev, self.theta)
-            if np.all(np.isfinite(xn)):
+            if np.isfinite(xn).all():
                 self.x = xn
         self.k = int(k)
         if theta is not None:
@@ -120,12 +125,13 @@ class CentralNEPSAC:
         it = 0
         lo_all = pred.u_min[:, None]
         hi_all = pred.u_max[:, None]
+        known = None  # (Ȳ, V) of the accepted candidate: the next iterate's base, not simulated again
         while it < cfg.max_iter:
-            base, V0, G = pred.base_and_jacobian(ctx, moves, inputs)
+            base, V0, G = pred.base_and_jacobian(ctx, moves, inputs, known if cfg.reuse_candidate else None)
             sims += 1
             if not costs:
                 costs.append(V0)
-            if not math.isfinite(V0) or not np.all(np.isfinite(G)):
+            if not math.isfinite(V0) or not np.isfinite(G).all():
                 guard = True
                 break
             it += 1
@@ -137,15 +143,17 @@ class CentralNEPSAC:
             for _ in range(cfg.lam_retries + 1):
                 delta, qp_ok = lm_step(G, e, lam, lo, hi)
                 qp_fail += not qp_ok
-                step = float(np.max(np.abs(delta))) if delta.size else 0.0
+                step = float(np.abs(delta).max()) if delta.size else 0.0
                 if step <= cfg.tol_u:
                     converged = qp_ok
                     break
                 cand = moves + delta.reshape(moves.shape)
-                Vc = float(pred.cost(ctx, pred.predict(ctx, cand[None]))[0])
+                Yc = pred.predict(ctx, cand[None])
+                Vc = float(pred.cost(ctx, Yc)[0])
                 sims += 1
                 if Vc <= V0 + cfg.cost_rtol * abs(V0):
                     moves = cand
+                    known = (Yc[0], Vc)
                     costs.append(Vc)
                     accepted = True
                     break

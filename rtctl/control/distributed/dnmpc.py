@@ -111,21 +111,29 @@ class CoordinateStep:
     qp_ok: bool = True
 
 
+def _advance_quiet(model: MIMOModel, pred: PlantwidePredictor, x, u, d, th) -> np.ndarray:
+    """x(t+1) of a model copy, numpy's floating-point warnings silenced for numpy models."""
+    if pred.numpy_arithmetic:
+        with np.errstate(all="ignore"):
+            return model.advance(x, u, d, th)
+    return model.advance(x, u, d, th)
+
+
 def coordinate_step(pred: PlantwidePredictor, ctx: SampleContext, moves: np.ndarray, j: int, cfg: DNMPCConfig) -> CoordinateStep:
     """Update ``moves[j]`` in place: the LM step of eq. 6.10 with the freeze of theorem 6.2.1."""
     base, V0, G = pred.base_and_jacobian(ctx, moves, [j])
+    if not math.isfinite(V0) or not np.isfinite(G).all():
+        return CoordinateStep(j, V0, V0, np.zeros_like(moves[j]), math.inf, 0, True, False)
     e = (ctx.R - base).ravel()
     lo = pred.u_min[j] - moves[j]
     hi = pred.u_max[j] - moves[j]
     lam = cfg.lam
     trials = 0
     qp_ok = True
-    if not math.isfinite(V0) or not np.all(np.isfinite(G)):
-        return CoordinateStep(j, V0, V0, np.zeros_like(moves[j]), math.inf, 0, True, False)
     for _ in range(cfg.lam_retries + 1):
         delta, ok = lm_step(G, e, lam, lo, hi)
         qp_ok = qp_ok and ok
-        if float(np.max(np.abs(delta))) <= 1e-12:
+        if float(np.abs(delta).max()) <= 1e-12:
             return CoordinateStep(j, V0, V0, np.zeros_like(delta), lam, trials, False, qp_ok)
         cand = moves.copy()
         cand[j] += delta
@@ -223,6 +231,7 @@ class DNMPCAgent:
         self.status: dict[int, str] = {}
         self.ctx: SampleContext | None = None
         self.yhat = self.model.output(self.x)
+        self._yhat_received = None
         self.lost_samples = 0  # samples with at least one neighbour lost
         self.msgs_prev: dict[int, Message] = {}
 
@@ -265,15 +274,15 @@ class DNMPCAgent:
         prev = PreviousSample(self.u_cur.copy(), self.yhat + prev_noise, self.d_cur.copy(), self.theta_cur.copy())
         if self.k >= 0:
             for _ in range(k - self.k):
-                with np.errstate(all="ignore"):
-                    xn = self.model.advance(self.x, self.u_cur, self.d_cur, self.theta_cur)
-                if np.all(np.isfinite(xn)):
+                xn = _advance_quiet(self.model, self.pred, self.x, self.u_cur, self.d_cur, self.theta_cur)
+                if np.isfinite(xn).all():
                     self.x = xn
         else:
             for _ in range(k):  # first sample later than t = 0: the plant held u0 until now
                 self.x = self.model.advance(self.x, self.u_cur, self.d_cur, self.theta_cur)
         self.k = k
         yhat_k = self.model.output(self.x)
+        self._yhat_received = yhat_k  # ŷ(t) of the copy, reused by observe() (the state does not change in between)
         # what sample k brings: earlier agents' fresh trajectories, everyone else shifted
         moves = np.empty_like(self.traj)
         for j in range(self.model.n_inputs):
@@ -301,8 +310,10 @@ class DNMPCAgent:
 
     def _store_theta(self, j: int, msg: Message, target: np.ndarray) -> None:
         owned = self._owned[j]  # precomputed: a scan of param_owner here made M agents cost O(M³)
+        if not owned:
+            return
         th = np.asarray(msg.theta, dtype=float).reshape(-1)
-        if owned and th.size == len(owned) and np.all(np.isfinite(th)):
+        if th.size == len(owned) and np.isfinite(th).all():
             target[owned] = th
 
     def observe(self, y_own: float, w, d, theta_own=None) -> SampleContext:
@@ -315,7 +326,8 @@ class DNMPCAgent:
             self.theta[self.own_params] = th
         self.d_cur = d.copy()
         self.theta_cur = self.theta.copy()
-        self.yhat = self.model.output(self.x)
+        yh, self._yhat_received = self._yhat_received, None
+        self.yhat = yh if yh is not None else self.model.output(self.x)
         if math.isfinite(y_own) and math.isfinite(self.yhat[self.i]):
             self.noise[self.i] = float(y_own) - float(self.yhat[self.i])
         self.ctx = self._context(w)
@@ -326,7 +338,9 @@ class DNMPCAgent:
         n = self.noise if self.cfg.integrating_disturbance else np.zeros_like(self.noise)
         y_now = self.yhat + self.noise
         self._w = w
-        return SampleContext(self.x.copy(), self.d_cur.copy(), self.theta.copy(),
+        # x and d_cur are replaced, never written in place, so the context may hold them; θ is
+        # written in place (received and learned parameters), so the context gets a copy
+        return SampleContext(self.x, self.d_cur, self.theta.copy(),
                              np.repeat(n[:, None], hz.N2, axis=1), references(y_now, w, hz, self.cfg.ref_alpha))
 
     def optimise(self) -> AgentStep:
@@ -409,7 +423,7 @@ class SequentialDNMPC:
         cost (the scaling study times every agent separately) calls it itself, in ``order``.
         """
         ag = self.agents[a]
-        ag.receive(k, {j: m for j, m in self.messages.items() if j != a})
+        ag.receive(k, self.messages)  # an agent reads only its neighbours' entries
         ag.observe(y_a, w, d)
         res = ag.optimise()
         msg = ag.commit()
@@ -544,10 +558,9 @@ class SharedCostMonitor:
         d = np.asarray(d, dtype=float)
         n_adv = k - self.k if self.k >= 0 else k
         for _ in range(n_adv):
-            with np.errstate(all="ignore"):
-                xn = self.pred.model.advance(self.x, self.u_prev, self.d_prev if self.d_prev is not None else d,
-                                             self.th_prev)
-            if np.all(np.isfinite(xn)):
+            xn = _advance_quiet(self.pred.model, self.pred, self.x, self.u_prev,
+                                self.d_prev if self.d_prev is not None else d, self.th_prev)
+            if np.isfinite(xn).all():
                 self.x = xn
         self.k = int(k)
         th = self.theta0.copy() if theta is None else np.asarray(theta, dtype=float).reshape(-1)

@@ -55,6 +55,9 @@ def references(y_now: np.ndarray, w: np.ndarray, horizons: Horizons, alpha: floa
     w = np.asarray(w, dtype=float).reshape(-1)
     if y.shape != w.shape:
         raise ModelError(f"references: {y.size} outputs but {w.size} set-points")
+    if alpha == 0.0 and np.isfinite(y).all():
+        # 0·r + 1·w = w exactly for finite r: the step to the set-point without the recursion
+        return np.repeat(w[:, None], horizons.N2 - horizons.N1 + 1, axis=1)
     r = np.empty((w.size, horizons.N2))
     prev = y
     for k in range(horizons.N2):
@@ -85,6 +88,7 @@ class PlantwidePredictor:
         self.u_min, self.u_max = lo, hi
         self.fd_step = float(fd_step)
         self.fd_scale = float(fd_scale)
+        self.numpy_arithmetic = bool(getattr(model, "numpy_arithmetic", True))
 
     @property
     def n_inputs(self) -> int:
@@ -97,6 +101,8 @@ class PlantwidePredictor:
     def expand(self, moves: np.ndarray) -> np.ndarray:
         """(B, n_u, Nu) moves -> (B, N2, n_u) input trajectories, last move held."""
         hz = self.hz
+        if hz.Nu == 1:
+            return np.repeat(moves.transpose(0, 2, 1), hz.N2, axis=1)
         B = moves.shape[0]
         U = np.empty((B, hz.N2, moves.shape[1]))
         U[:, : hz.Nu, :] = moves.transpose(0, 2, 1)
@@ -106,8 +112,11 @@ class PlantwidePredictor:
     def predict(self, ctx: SampleContext, moves: np.ndarray) -> np.ndarray:
         """Ȳ (B, n_y, n_pred) of a batch of moves (B, n_u, Nu): model + disturbance."""
         hz = self.hz
-        with np.errstate(all="ignore"):
-            Y = self.model.simulate(ctx.x, self.expand(moves), ctx.d, ctx.theta)  # (B, N2, n_y)
+        if self.numpy_arithmetic:
+            with np.errstate(all="ignore"):
+                Y = self.model.simulate(ctx.x, self.expand(moves), ctx.d, ctx.theta)  # (B, N2, n_y)
+        else:  # scalar-arithmetic model: numpy's error state does not apply (saves its enter/exit)
+            Y = self.model.simulate(ctx.x, self.expand(moves), ctx.d, ctx.theta)
         Y = Y.transpose(0, 2, 1) + ctx.noise[None, :, :]
         return Y[:, :, hz.N1 - 1 : hz.N2]
 
@@ -115,28 +124,36 @@ class PlantwidePredictor:
         """Global tracking cost (6.11) of each member of Ȳ (B, n_y, n_pred); inf if not finite."""
         E = ctx.R[None, :, :] - Ybar
         V = np.einsum("bij,bij->b", E, E)
+        if np.isfinite(V).all():
+            return V
         return np.where(np.isfinite(V), V, np.inf)
 
     def fd_steps(self, moves: np.ndarray, inputs) -> np.ndarray:
         """Finite-difference step per (input, move), into the admissible side of the bounds."""
-        sub = moves[list(inputs)]
+        inputs = list(inputs)
+        sub = moves[inputs]
         eps = self.fd_step * np.maximum(self.fd_scale, np.abs(sub))
-        hi = self.u_max[list(inputs)][:, None]
+        hi = self.u_max[inputs][:, None]
         return np.where(sub + eps > hi, -eps, eps)
 
-    def base_and_jacobian(self, ctx: SampleContext, moves: np.ndarray, inputs) -> tuple[np.ndarray, float, np.ndarray]:
+    def base_and_jacobian(self, ctx: SampleContext, moves: np.ndarray, inputs,
+                          known: tuple[np.ndarray, float] | None = None) -> tuple[np.ndarray, float, np.ndarray]:
         """(Ȳ (n_y, n_pred), V, G) at the base ``moves`` (n_u, Nu).
 
         G has one column per (input in ``inputs``, move m), in that order, and rows ordered
         output by output (Ȳ.ravel() order): the G_ij blocks of eq. 6.7 for the listed inputs.
-        One batched simulation of 1 + len(inputs)·Nu trajectories.
+        One batched simulation of 1 + len(inputs)·Nu trajectories; with ``known`` = (Ȳ, V) of
+        these very ``moves`` in this very context (an LM iterate whose candidate was just
+        simulated and accepted), the base is not simulated again: len(inputs)·Nu trajectories,
+        and the same Ȳ, V and G (the model is deterministic per batch member).
         """
         Nu = self.hz.Nu
         inputs = list(inputs)
         eps = self.fd_steps(moves, inputs)
         n_col = len(inputs) * Nu
-        batch = np.repeat(moves[None, :, :], 1 + n_col, axis=0)
-        col = 0
+        off = 1 if known is None else 0
+        batch = np.repeat(moves[None, :, :], off + n_col, axis=0)
+        col = off - 1
         for a, j in enumerate(inputs):
             for m in range(Nu):
                 col += 1
@@ -145,22 +162,68 @@ class PlantwidePredictor:
                 else:
                     batch[col, j, m:] += eps[a, m]  # step: the last move is held
         Y = self.predict(ctx, batch)
-        base = Y[0]
-        G = (Y[1:] - base[None]).reshape(n_col, -1).T / eps.reshape(-1)[None, :]
-        V = float(self.cost(ctx, base[None])[0])
+        if known is None:
+            base = Y[0]
+            V = float(self.cost(ctx, base[None])[0])
+            Yp = Y[1:]
+        else:
+            base, V = known
+            Yp = Y
+        G = (Yp - base[None]).reshape(n_col, -1).T / eps.reshape(-1)[None, :]
         return base, V, G
 
     def clip_moves(self, moves: np.ndarray) -> np.ndarray:
-        return np.clip(moves, self.u_min[:, None], self.u_max[:, None])
+        # np.minimum(np.maximum()) is np.clip's arithmetic (NaN propagates) at half its call cost
+        return np.minimum(np.maximum(moves, self.u_min[:, None]), self.u_max[:, None])
 
 
 def lm_step(G: np.ndarray, e: np.ndarray, lam: float, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
     """δ = argmin ‖e − G δ‖² + λ ‖δ‖² subject to lo ≤ δ ≤ hi (eq. 5.8 / 6.10 with bounds).
 
-    One variable: the unconstrained optimum clipped, which is exact (remark 5.2.2). More: the
-    unconstrained optimum if it is inside the box, otherwise the box-constrained QP by DAQP
-    (dual active set). Returns (δ, ok); ok is False only if DAQP fails (then δ = 0).
+    One variable: the unconstrained optimum clipped, which is exact (remark 5.2.2) — a scalar
+    division (section 6.2.1), done on Python floats. Two: the 2×2 normal equations solved in
+    closed form (Cramer's rule on the symmetric positive definite GᵀG + λI) — the same optimum as
+    ``np.linalg.solve`` to rounding, without its per-call overhead. More: ``np.linalg.solve``.
+    The unconstrained optimum is returned if it is inside the box, otherwise the
+    box-constrained QP by DAQP (dual active set). Returns (δ, ok); ok is False only if DAQP
+    fails (then δ = 0). :func:`lm_step_reference` is the plain numpy form the fast paths are
+    tested against.
     """
+    n = G.shape[1]
+    if n == 1:
+        g = G[:, 0]
+        return np.array([min(max(float(g @ e) / (float(g @ g) + lam), lo[0]), hi[0])]), True
+    if n == 2:
+        g0, g1 = G[:, 0], G[:, 1]
+        a, b, c = float(g0 @ g0) + lam, float(g0 @ g1), float(g1 @ g1) + lam
+        f0, f1 = float(g0 @ e), float(g1 @ e)
+        det = a * c - b * b
+        x0, x1 = (c * f0 - b * f1) / det, (a * f1 - b * f0) / det
+        if lo[0] <= x0 <= hi[0] and lo[1] <= x1 <= hi[1]:
+            return np.array([x0, x1]), True
+        return _box_qp(np.array([[a, b], [b, c]]), np.array([f0, f1]), lo, hi)
+    H = G.T @ G + lam * np.eye(n)
+    f = G.T @ e
+    x = np.linalg.solve(H, f)
+    if np.all(x >= lo) and np.all(x <= hi):
+        return x, True
+    return _box_qp(H, f, lo, hi)
+
+
+def _box_qp(H: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
+    """min δᵀHδ − 2fᵀδ subject to lo ≤ δ ≤ hi by DAQP."""
+    import daqp
+
+    n = H.shape[0]
+    xs, _, flag, _ = daqp.solve(2.0 * H, -2.0 * f, np.zeros((0, n)), np.asarray(hi, dtype=float),
+                                np.asarray(lo, dtype=float), np.zeros(n, dtype=np.int32))
+    if flag != 1 or not np.all(np.isfinite(xs)):
+        return np.zeros(n), False
+    return np.clip(np.asarray(xs, dtype=float), lo, hi), True
+
+
+def lm_step_reference(G: np.ndarray, e: np.ndarray, lam: float, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
+    """:func:`lm_step` in plain numpy for every size (the form before its fast paths)."""
     n = G.shape[1]
     H = G.T @ G + lam * np.eye(n)
     f = G.T @ e
@@ -169,10 +232,4 @@ def lm_step(G: np.ndarray, e: np.ndarray, lam: float, lo: np.ndarray, hi: np.nda
     x = np.linalg.solve(H, f)
     if np.all(x >= lo) and np.all(x <= hi):
         return x, True
-    import daqp
-
-    xs, _, flag, _ = daqp.solve(2.0 * H, -2.0 * f, np.zeros((0, n)), np.asarray(hi, dtype=float),
-                                np.asarray(lo, dtype=float), np.zeros(n, dtype=np.int32))
-    if flag != 1 or not np.all(np.isfinite(xs)):
-        return np.zeros(n), False
-    return np.clip(np.asarray(xs, dtype=float), lo, hi), True
+    return _box_qp(H, f, lo, hi)

@@ -1,0 +1,167 @@
+"""The optimised DNMPC / CNMPC code paths against the code before them (issue 21, cost item).
+
+The oracle is ``tests/hydro_reference_impl.py``, the predictor, LM step, both controllers and
+the controllers' scalar RK4 as they were, copied verbatim. Both are fed the same
+measurements, sample by sample, and must give the same inputs, costs and iterations — to
+rounding (in practice to the last bit). CNMPC's reuse of the accepted candidate as the next
+iterate's base must change nothing but the number of simulated trajectories.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import hydro_reference_impl as ref
+from plants.hydrostat import BAR_TO_PA, Hydrostat, HydrostatParams
+from plants.hydrostat_chain import ChainParams, chain_model
+from rtctl.apps.hydrostat.reduced_model import HydrostatModel
+from rtctl.apps.hydrostat.scaling import SimulationCounter
+from rtctl.control.distributed.cnmpc import CentralNEPSAC, CNMPCConfig
+from rtctl.control.distributed.dnmpc import DNMPCConfig, SequentialDNMPC
+from rtctl.control.distributed.plantwide import lm_step, lm_step_reference
+
+P = HydrostatParams()
+TIGHT = dict(rtol=1e-12, atol=1e-12)
+ROUNDING = dict(rtol=1e-9, atol=1e-9)  # CNMPC's 2×2 solve: Cramer's rule instead of LU, δ differs in the last bits
+
+
+def _setpoints(k):
+    return (105.0, 105.0) if k < 20 else ((130.0, 110.0) if k < 90 else (100.0, 300.0))  # the last saturates
+
+
+def _drivetrain_loop(n, step_new, step_old):
+    """One plant driven by the new controller; both controllers get its measurements."""
+    plant = Hydrostat(P, noise_seed=11)
+    o = plant.output()
+    for k in range(n):
+        y = [o["hydro.w1[rpm]"], o["hydro.w2[rpm]"]]
+        d = [o["hydro.load1_meas[Nm]"], o["hydro.load2_meas[Nm]"], o["hydro.p_lp[bar]"] * BAR_TO_PA]
+        u = step_new(k, y, _setpoints(k), d)
+        step_old(k, y, _setpoints(k), d)
+        load = 30.0 if k >= 60 else 20.0
+        o = plant.step(0.1, {plant.in_stroke1: u[0], plant.in_stroke2: u[1], plant.in_load1: load, plant.in_load2: 20.0})
+
+
+@pytest.mark.parametrize("drop_window", [(0, 0), (40, 50)])
+def test_dnmpc_agents_equal_the_previous_implementation_sample_by_sample(drop_window):
+    new = SequentialDNMPC(HydrostatModel(P), DNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0], param_owner=(0, 1))
+    old = ref.SequentialDNMPC(ref.ReferenceHydrostatModel(P), ref.DNMPCConfig(), u_min=12.0, u_max=100.0,
+                              u0=[40.0, 40.0], param_owner=(0, 1))
+    rows = []
+
+    def drop(k):
+        return (0, 1) if drop_window[0] <= k < drop_window[1] else ()
+
+    def step_new(k, y, w, d):
+        r = new.step(k, y, w, d, drop=drop(k))
+        rows.append([list(r.u), [(s.own.V_before, s.own.V_after, s.own.frozen) for s in r.steps]])
+        return r.u
+
+    def step_old(k, y, w, d):
+        r = old.step(k, y, w, d, drop=drop(k))
+        rows[-1] += [list(r.u), [(s.own.V_before, s.own.V_after, s.own.frozen) for s in r.steps]]
+
+    _drivetrain_loop(150, step_new, step_old)
+    u_new = np.array([r[0] for r in rows])
+    u_old = np.array([r[2] for r in rows])
+    np.testing.assert_allclose(u_new, u_old, **TIGHT)
+    np.testing.assert_allclose(np.array([r[1] for r in rows], dtype=float), np.array([r[3] for r in rows], dtype=float),
+                               **TIGHT)
+    assert np.ptp(u_new[:, 0]) > 5.0  # the loop did move (set-point changes, a saturating one, a load step)
+
+
+@pytest.mark.parametrize("max_iter", [1, 10])
+def test_cnmpc_equals_the_previous_implementation_with_one_base_simulation_fewer_per_accepted_step(max_iter):
+    model = HydrostatModel(P)
+    cnt = SimulationCounter(model)
+    new = CentralNEPSAC(model, CNMPCConfig(max_iter=max_iter), u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
+    old_model = ref.ReferenceHydrostatModel(P)
+    cnt_old = SimulationCounter(old_model)
+    old = ref.CentralNEPSAC(old_model, ref.CNMPCConfig(max_iter=max_iter), u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
+    res = []
+
+    def step_new(k, y, w, d):
+        r = new.step(k, y, w, d)
+        res.append([r, cnt.take()[0]])
+        return r.u
+
+    def step_old(k, y, w, d):
+        res[-1] += [old.step(k, y, w, d), cnt_old.take()[0]]
+
+    _drivetrain_loop(120, step_new, step_old)
+    saved = 0
+    for rn, cn_new, ro, cn_old in res:
+        np.testing.assert_allclose(rn.moves, ro.moves, **ROUNDING)
+        np.testing.assert_allclose(rn.cost_trace, ro.cost_trace, **ROUNDING)
+        assert (rn.iterations, rn.converged, rn.guard_fired) == (ro.iterations, ro.converged, ro.guard_fired)
+        # every iterate after an accepted candidate skips its base: one trajectory × N2 × n_x fewer
+        accepted_then_iterated = min(len(rn.cost_trace) - 1, rn.iterations - 1)
+        assert cn_old - cn_new == accepted_then_iterated * 5 * 3
+        saved += accepted_then_iterated
+    if max_iter > 1:
+        assert saved > 100  # the reuse was exercised
+    else:
+        assert saved == 0  # one iteration: there is no next iterate to reuse a candidate in
+
+
+def test_cnmpc_reuse_switch_changes_nothing_but_the_work():
+    """``reuse_candidate=False`` is the old loop inside the new code; both give the same steps."""
+    a = CentralNEPSAC(HydrostatModel(P), CNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
+    b = CentralNEPSAC(HydrostatModel(P), CNMPCConfig(reuse_candidate=False), u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
+    sims = [0, 0]
+
+    def step_new(k, y, w, d):
+        r = a.step(k, y, w, d)
+        sims[0] += r.simulations
+        step_new.last = r
+        return r.u
+
+    def step_old(k, y, w, d):
+        r = b.step(k, y, w, d)
+        sims[1] += r.simulations
+        assert np.array_equal(r.moves, step_new.last.moves) and np.array_equal(r.cost_trace, step_new.last.cost_trace)
+
+    _drivetrain_loop(60, step_new, step_old)
+    assert sims[0] == sims[1]  # same number of batched simulations, smaller first batches
+
+
+def test_chain_controllers_equal_the_previous_implementation():
+    """The vectorised numpy model path (the scaling study's chain), both controllers."""
+    M = 3
+    p = ChainParams(M)
+    mk = lambda: chain_model(p)  # noqa: E731
+    plant = chain_model(p, n_substeps=16)
+    dn_new = SequentialDNMPC(mk(), DNMPCConfig(), u_min=12.0, u_max=100.0, u0=40.0)
+    dn_old = ref.SequentialDNMPC(mk(), ref.DNMPCConfig(), u_min=12.0, u_max=100.0, u0=40.0)
+    cn_new = CentralNEPSAC(mk(), CNMPCConfig(), u_min=12.0, u_max=100.0, u0=40.0)
+    cn_old = ref.CentralNEPSAC(mk(), ref.CNMPCConfig(), u_min=12.0, u_max=100.0, u0=40.0)
+    x = plant.x0.copy()
+    d = plant.d0
+    y0 = plant.output(x)
+    for k in range(25):
+        y = plant.output(x)
+        w = y0 + (np.array([10.0, -10.0, 10.0]) if k >= 3 else 0.0)
+        a, b = dn_new.step(k, y, w, d), dn_old.step(k, y, w, d)
+        np.testing.assert_allclose(a.u, b.u, **TIGHT)
+        c, e = cn_new.step(k, y, w, d), cn_old.step(k, y, w, d)
+        np.testing.assert_allclose(c.moves, e.moves, **ROUNDING)
+        np.testing.assert_allclose(c.cost_trace, e.cost_trace, **ROUNDING)
+        x = plant.advance(x, a.u, d)
+
+
+def test_lm_step_fast_paths_equal_the_numpy_form():
+    rng = np.random.default_rng(5)
+    hits = {"inside": 0, "box": 0}
+    for n in (1, 2):
+        for _ in range(300):
+            G = rng.normal(size=(10, n)) * rng.uniform(0.05, 30.0, n)
+            e = rng.normal(size=10) * rng.uniform(0.1, 50.0)
+            lam = 10 ** rng.uniform(-3, 2)
+            lo, hi = -rng.uniform(0, 2, n), rng.uniform(0, 2, n)
+            x, ok = lm_step(G, e, lam, lo, hi)
+            xr, okr = lm_step_reference(G, e, lam, lo, hi)
+            assert ok and okr
+            np.testing.assert_allclose(x, xr, rtol=1e-9, atol=1e-10)
+            hits["box" if np.any((xr <= lo + 1e-12) | (xr >= hi - 1e-12)) else "inside"] += 1
+    assert min(hits.values()) > 50  # both the clipped/QP and the interior branches were compared
