@@ -26,6 +26,7 @@ class ReferenceHydrostatModel(HydrostatModel):
     """:class:`HydrostatModel` with its RK4 as it was (and the numpy error state in force)."""
 
     numpy_arithmetic = True
+    simulate = MIMOModel.simulate
 
     def _simulate(self, x, U, d, TH):
         B, N, _ = U.shape

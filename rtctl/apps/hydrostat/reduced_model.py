@@ -167,6 +167,22 @@ class HydrostatModel(MIMOModel):
             raise ModelError(f"hydrostat model: no equilibrium at strokes {s} % ({sol.message})")
         return np.array([sol.x[0] * w_g, sol.x[1] * w_g, d[2] + sol.x[2] * dP_g])
 
+    def simulate(self, x, U, d=None, theta=None) -> np.ndarray:
+        """:meth:`MIMOModel.simulate` with the same checks; one θ for all members is copied into
+        its (B, 2) rows directly instead of through ``np.broadcast_to`` (same values, a few µs
+        less per call — the controllers call it 2–4 times per update)."""
+        th = self.theta0 if theta is None else np.asarray(theta, dtype=float)
+        if th.ndim == 2 and th.shape[0] != 1:
+            return super().simulate(x, U, d, th)
+        U = np.asarray(U, dtype=float)
+        if U.ndim != 3 or U.shape[2] != 2:
+            raise ModelError(f"U must have shape (B, N, 2), got {U.shape}")
+        x = np.asarray(x, dtype=float).reshape(3)
+        d = self.d0 if d is None else np.asarray(d, dtype=float).reshape(3)
+        TH = np.empty((U.shape[0], 2))
+        TH[:] = th.reshape(2)
+        return self._simulate(x, U, d, TH)
+
     def _simulate(self, x, U, d, TH):
         B, N, _ = U.shape
         c = self.c

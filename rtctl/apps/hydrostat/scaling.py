@@ -127,6 +127,8 @@ def measure(M: int, samples: int = 30, hop_ms: float = 0.0) -> dict:
         "cnmpc_over_dnmpc_work": cm / wk, "cnmpc_over_dnmpc_slowest_agent": cm / sl,
         "cnmpc_over_dnmpc_latency_can": cm / float(lat_can.mean()),
         "dnmpc_traj_states": float(np.mean(traj[0])), "cnmpc_traj_states": float(np.mean(traj[1])),
+        "dnmpc_traj_states_max": float(np.max(traj[0])), "cnmpc_traj_states_max": float(np.max(traj[1])),
+        "cnmpc_over_dnmpc_traj_states": float(np.mean(traj[1]) / np.mean(traj[0])),
         "dnmpc_simulations": float(np.mean(calls[0])), "cnmpc_simulations": float(np.mean(calls[1])),
         "cnmpc_iterations_mean": float(np.mean(it_cn)),
         "dnmpc_final_max_error_rpm": err[0][-1], "cnmpc_final_max_error_rpm": err[1][-1],
@@ -140,6 +142,17 @@ def measure_drivetrain(samples: int = 300) -> dict:
     CPU time of the measuring thread; DNMPC as Σ_i t_i (both agents, each timed on its own)
     and max_i t_i; ``cnmpc_over_dnmpc_mean`` / ``_max``: the ratios of the means and of the
     maxima of the per-sample times (the ``m2_cnmpc_over_dnmpc_*`` keys of the reproduction).
+
+    Independent of the hardware: ``*_traj_states``, simulated trajectory samples × states per
+    sample. Each DNMPC agent holds the plant-wide model (remark 6.2.1; the cooperative cost
+    needs G_ji, the effect of its input on every output, eq. 6.10) and the drivetrain's three
+    states are all shared (ω1, ω2 and the one high-pressure line P1 both motors load), so an
+    agent has no smaller local model to simulate: per agent, its copy advanced one sample
+    (1 × 3), base + its G column (2 × 5 × 3) and the candidate of the freeze check (1 × 5 × 3),
+    48, i.e. 96 per sample. CNMPC per LM iterate: its two G columns (2 × 5 × 3), the candidate
+    (1 × 5 × 3) and, at the first iterate only, the base (1 × 5 × 3; later bases are the
+    accepted candidates, ``cnmpc_bases_reused``); ``cnmpc_traj_states_if_base_resimulated``
+    is the count of the implementation before that reuse.
     """
     from plants.hydrostat import BAR_TO_PA, Hydrostat, HydrostatParams
     from rtctl.apps.hydrostat.reduced_model import HydrostatModel
@@ -153,7 +166,9 @@ def measure_drivetrain(samples: int = 300) -> dict:
     outs = [pl.output() for pl in plants]
     work, slowest, t_cn, it_cn = [], [], [], []
     traj = [[], []]
+    reused = []  # CNMPC iterates whose base was the accepted candidate (not simulated again)
     profile = ((105.0, 105.0), (130.0, 110.0), (100.0, 120.0))
+    per_traj = models[1].n_states * DNMPCConfig().horizons.N2
     for k in range(samples):
         w = profile[(k // 100) % 3]
         us = []
@@ -175,6 +190,7 @@ def measure_drivetrain(samples: int = 300) -> dict:
                 res = cn.step(k, y, w, d)
                 t_cn.append((time.thread_time_ns() - c0) / 1e6)
                 it_cn.append(res.iterations)
+                reused.append(min(len(res.cost_trace) - 1, res.iterations - 1))
                 u = res.u
             us.append(u)
             traj[c].append(counters[c].take()[0])
@@ -192,7 +208,11 @@ def measure_drivetrain(samples: int = 300) -> dict:
             "cnmpc": cw, "cnmpc_over_dnmpc_mean": cw["mean_ms"] / dw["mean_ms"],
             "cnmpc_over_dnmpc_max": cw["max_ms"] / dw["max_ms"], "cnmpc_over_dnmpc_median": cw["p50_ms"] / dw["p50_ms"],
             "dnmpc_traj_states": float(np.mean(traj[0])), "cnmpc_traj_states": float(np.mean(traj[1])),
+            "dnmpc_traj_states_max": float(np.max(traj[0])), "cnmpc_traj_states_max": float(np.max(traj[1])),
             "cnmpc_over_dnmpc_traj_states": float(np.mean(traj[1]) / np.mean(traj[0])),
+            "cnmpc_over_dnmpc_traj_states_max": float(np.max(traj[1]) / np.max(traj[0])),
+            "cnmpc_bases_reused": float(np.mean(reused)),
+            "cnmpc_traj_states_if_base_resimulated": float(np.mean(np.array(traj[1]) + per_traj * np.array(reused))),
             "cnmpc_iterations": {"mean": float(np.mean(it_cn)), "max": int(np.max(it_cn))}}
 
 
@@ -214,3 +234,120 @@ def linear_fit(rows: list[dict], key: str) -> dict:
     r2 = 1.0 - float(np.sum((t - pred) ** 2) / np.sum((t - t.mean()) ** 2)) if t.size > 2 else float("nan")
     slope = float(np.polyfit(np.log(M), np.log(t), 1)[0])
     return {"intercept_ms": float(coef[0]), "ms_per_subsystem": float(coef[1]), "r2_linear": r2, "loglog_slope": slope}
+
+
+# ---------------------------------------------------------------------------------------
+# where the time goes (drivetrain, both controllers in one run)
+# ---------------------------------------------------------------------------------------
+
+PROFILE_PARTS = ("rk4_kernel", "model_call", "prediction_wrapper", "jacobian_assembly", "cost_eval", "lm_solve",
+                 "bookkeeping")
+
+
+class _ExclusiveTimer:
+    """Exclusive thread-CPU time per named part: a wrapped call's time minus that of the wrapped
+    calls inside it (a stack), so the parts add up to the total."""
+
+    def __init__(self):
+        self.t = dict.fromkeys(PROFILE_PARTS, 0)
+        self.stack: list[list] = []
+
+    def wrap(self, part: str, fn):
+        def timed(*a, **kw):
+            frame = [0]
+            self.stack.append(frame)
+            c0 = time.thread_time_ns()
+            try:
+                return fn(*a, **kw)
+            finally:
+                dt = time.thread_time_ns() - c0
+                self.stack.pop()
+                self.t[part] += dt - frame[0]
+                if self.stack:
+                    self.stack[-1][0] += dt
+        return timed
+
+    def take(self) -> dict:
+        t, self.t = self.t, dict.fromkeys(PROFILE_PARTS, 0)
+        return t
+
+
+def _instrument(timer: _ExclusiveTimer, model, preds) -> None:
+    object.__setattr__(model, "_simulate", timer.wrap("rk4_kernel", model._simulate))
+    object.__setattr__(model, "simulate", timer.wrap("model_call", model.simulate))
+    object.__setattr__(model, "advance", timer.wrap("model_call", model.advance))
+    for p in preds:
+        p.predict = timer.wrap("prediction_wrapper", p.predict)
+        p.cost = timer.wrap("cost_eval", p.cost)
+        p.base_and_jacobian = timer.wrap("jacobian_assembly", p.base_and_jacobian)
+
+
+def profile_drivetrain(samples: int = 300) -> dict:
+    """Where DNMPC's and CNMPC's time goes on the drivetrain (the ``m2_*`` comparison's loop).
+
+    Same scenario as :func:`measure_drivetrain`, both controllers alternating in one run, every
+    call of the model, the predictor and the LM step timed on thread CPU time, exclusive:
+
+    * ``rk4_kernel``: the model's RK4 (scalar arithmetic, the simulation proper);
+    * ``model_call``: the model's public ``simulate`` / ``advance`` (argument checks, θ rows);
+    * ``prediction_wrapper``: input trajectories from moves, disturbance added, window cut;
+    * ``jacobian_assembly``: the perturbed batch and G from finite differences (its simulation
+      is counted above);
+    * ``cost_eval``: (6.11) on predictions;
+    * ``lm_solve``: the LM / QP step (scalar division for an agent, 2×2 solve or DAQP for CNMPC);
+    * ``bookkeeping``: everything else — messages, model-copy state, disturbance estimates,
+      references, contexts, the freeze / LM acceptance logic.
+
+    The timers themselves cost about 1 µs per wrapped call (counted in the caller's part), so
+    absolute figures are a little above the unprofiled ones; the ratios are what to read.
+    """
+    import rtctl.control.distributed.cnmpc as cnmpc_mod
+    import rtctl.control.distributed.dnmpc as dnmpc_mod
+    from plants.hydrostat import BAR_TO_PA, Hydrostat, HydrostatParams
+    from rtctl.apps.hydrostat.reduced_model import HydrostatModel
+
+    p = HydrostatParams()
+    plants = [Hydrostat(p, noise_seed=7), Hydrostat(p, noise_seed=7)]
+    models = [HydrostatModel(p), HydrostatModel(p)]
+    dn = SequentialDNMPC(models[0], DNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0], param_owner=(0, 1))
+    cn = CentralNEPSAC(models[1], CNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
+    timers = [_ExclusiveTimer(), _ExclusiveTimer()]
+    _instrument(timers[0], models[0], [a.pred for a in dn.agents])
+    _instrument(timers[1], models[1], [cn.pred])
+    saved = (dnmpc_mod.lm_step, cnmpc_mod.lm_step)
+    sums = [dict.fromkeys(PROFILE_PARTS, 0) for _ in range(2)]
+    totals = [0, 0]
+    outs = [pl.output() for pl in plants]
+    profile = ((105.0, 105.0), (130.0, 110.0), (100.0, 120.0))
+    try:
+        for k in range(samples):
+            w = profile[(k // 100) % 3]
+            for c in range(2):
+                o, pl = outs[c], plants[c]
+                y = [o[f"{pl.prefix}.w1[rpm]"], o[f"{pl.prefix}.w2[rpm]"]]
+                d = [o[f"{pl.prefix}.load1_meas[Nm]"], o[f"{pl.prefix}.load2_meas[Nm]"], o[f"{pl.prefix}.p_lp[bar]"] * BAR_TO_PA]
+                lm = timers[c].wrap("lm_solve", saved[c])
+                dnmpc_mod.lm_step, cnmpc_mod.lm_step = lm, lm
+                c0 = time.thread_time_ns()
+                if c == 0:
+                    for a in dn.order:
+                        dn.run_agent(a, k, float(y[a]), w, d)
+                    u = [dn.agents[0].u_cur[0], dn.agents[1].u_cur[1]]
+                else:
+                    u = cn.step(k, y, w, d).u
+                totals[c] += time.thread_time_ns() - c0
+                parts = timers[c].take()
+                for key in PROFILE_PARTS:
+                    sums[c][key] += parts[key]
+                outs[c] = pl.step(0.1, {pl.in_stroke1: u[0], pl.in_stroke2: u[1], pl.in_load1: 20.0, pl.in_load2: 20.0})
+    finally:
+        dnmpc_mod.lm_step, cnmpc_mod.lm_step = saved
+    out = {"samples": samples, "clock": "thread CPU time, exclusive per part", "unit": "us per sample"}
+    for c, name in enumerate(("dnmpc", "cnmpc")):
+        parts = {k: sums[c][k] / samples / 1e3 for k in PROFILE_PARTS if k != "bookkeeping"}
+        total = totals[c] / samples / 1e3
+        parts["bookkeeping"] = total - sum(parts.values())
+        out[name] = {"total_us": total, **{f"{k}_us": v for k, v in parts.items()}}
+    out["cnmpc_over_dnmpc"] = {k: out["cnmpc"][k] / out["dnmpc"][k] if out["dnmpc"][k] > 0 else None
+                               for k in out["dnmpc"]}
+    return out

@@ -46,7 +46,6 @@ class MIMOModel:
     d0: np.ndarray
     input_units: tuple[str, ...]
     output_units: tuple[str, ...]
-    numpy_arithmetic: bool = True  # False: scalar ``math`` code, numpy's error state does not apply
 
     # -- hooks -----------------------------------------------------------------------------
     def _simulate(self, x: np.ndarray, U: np.ndarray, d: np.ndarray, TH: np.ndarray) -> np.ndarray:  # pragma: no cover
@@ -74,11 +73,7 @@ class MIMOModel:
         x = np.asarray(x, dtype=float).reshape(self.n_states)
         d = self.d0 if d is None else np.asarray(d, dtype=float).reshape(self.n_disturbances)
         th = self.theta0 if theta is None else np.asarray(theta, dtype=float)
-        if th.ndim == 2 and th.shape[0] != 1:
-            TH = np.broadcast_to(th.reshape(-1, self.n_params), (B, self.n_params))
-        else:  # one θ for all members (cheaper than np.broadcast_to, same values)
-            TH = np.empty((B, self.n_params))
-            TH[:] = th.reshape(self.n_params)
+        TH = np.broadcast_to(th.reshape(-1, self.n_params) if th.ndim == 2 else th.reshape(1, self.n_params), (B, self.n_params))
         return self._simulate(x, U, d, TH)
 
     def advance(self, x, u, d=None, theta=None) -> np.ndarray:
