@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from rtctl.apps.hydrostat.scaling import DEFAULT_M, linear_fit, measure_drivetrain, scaling
+from rtctl.apps.hydrostat.scaling import DEFAULT_M, PROFILE_PARTS, linear_fit, measure_drivetrain, profile_drivetrain, scaling
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,8 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     side = measure_drivetrain(a.drivetrain_samples)
+    where = profile_drivetrain(a.drivetrain_samples)
     rows = scaling(a.M, a.samples)
-    out = {"drivetrain": side, "scaling": rows, "fit": {k: linear_fit(rows, k) for k in
+    out = {"drivetrain": side, "profile": where, "scaling": rows, "fit": {k: linear_fit(rows, k) for k in
                                                        ("dnmpc_work_ms", "dnmpc_slowest_agent_ms", "cnmpc_ms")}}
     if a.json:
         print(json.dumps(out, indent=2))
@@ -41,7 +42,14 @@ def main(argv: list[str] | None = None) -> int:
         s = side[k]
         print(f"  {k:20s}                     {s['mean_ms']:7.2f} {s['p50_ms']:7.2f} {s['p99_ms']:7.2f} {s['max_ms']:7.2f}")
     print(f"  CNMPC/DNMPC: mean {side['cnmpc_over_dnmpc_mean']:.2f}, max {side['cnmpc_over_dnmpc_max']:.2f}, "
-          f"simulated trajectory samples x states {side['cnmpc_over_dnmpc_traj_states']:.2f}")
+          f"simulated trajectory samples x states {side['cnmpc_over_dnmpc_traj_states']:.2f} "
+          f"({side['dnmpc_traj_states']:.0f} / {side['cnmpc_traj_states']:.0f}; "
+          f"{side['cnmpc_traj_states_if_base_resimulated']:.0f} if CNMPC re-simulated each accepted candidate)")
+    print("drivetrain, where the time goes (exclusive CPU per sample, us, profiled run):")
+    print("  part                   DNMPC    CNMPC   CNMPC/DNMPC")
+    for k in ("total", *PROFILE_PARTS):
+        dv, cv = where["dnmpc"][f"{k}_us"], where["cnmpc"][f"{k}_us"]
+        print(f"  {k:20s} {dv:7.1f}  {cv:7.1f}   {cv / dv if dv > 0 else float('nan'):6.2f}")
     print("chain of M subsystems, CPU per sample [ms] (mean):")
     print("   M   DNMPC work   slowest agent   latency (CAN hops)   CNMPC   CNMPC/work   traj x states DNMPC / CNMPC")
     for r in rows:

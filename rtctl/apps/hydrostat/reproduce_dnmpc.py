@@ -53,7 +53,12 @@ the code the campaign kind ``hydrostat_events`` uses:
   own per-release records (wall clock). The machine is shared and noisy: maxima carry its hiccups.
 * ``m2_cnmpc_over_dnmpc_mean`` / ``_max``: CNMPC over DNMPC per-sample CPU time (thread CPU,
   :func:`rtctl.apps.hydrostat.scaling.measure_drivetrain`: both controllers on their own
-  drivetrain, alternating sample by sample in one run), ratio of the means / of the maxima.
+  drivetrain, alternating sample by sample in one run), ratio of the means / of the maxima;
+  ``m2_cnmpc_over_dnmpc_traj_states``: the same run's ratio of simulated trajectory samples ×
+  states, independent of the hardware (its derivation is in ``measure_drivetrain``'s docstring).
+  Where each controller's time goes (RK4, model calls, prediction, Jacobian assembly, cost,
+  LM/QP solve, bookkeeping): details ``timing_profile_m2_us``
+  (:func:`rtctl.apps.hydrostat.scaling.profile_drivetrain`).
 * ``freeze_count``: agent updates of the ``hydro`` loop that the freeze refused (the penalty
   made infinite because the agent's own evaluation of the global cost would rise).
 * ``shared_cost_increases``: samples of the ``hydro`` loop at which the shared-context global
@@ -105,7 +110,9 @@ NOISE_SEED = 1
 SWEEPS = 3
 BANDS = (0.02, 0.05)
 SCALING_KEYS = ("M", "dnmpc_ms", "cnmpc_ms", "dnmpc_work_ms", "dnmpc_slowest_agent_ms", "dnmpc_latency_ms",
-                "dnmpc_latency_can_ms", "dnmpc_traj_states", "cnmpc_traj_states")
+                "dnmpc_latency_can_ms", "dnmpc_traj_states", "cnmpc_traj_states", "dnmpc_work_max_ms",
+                "dnmpc_slowest_agent_max_ms", "dnmpc_latency_max_ms", "dnmpc_latency_can_max_ms", "cnmpc_max_ms",
+                "dnmpc_traj_states_max", "cnmpc_traj_states_max")
 TUNED_LAM = 1.0  # Λ of the tuned one-sweep loop (details only; the headline keeps the thesis's Λ = 10)
 LOOPS = ("hydro", "hydroc", "hydroc1", "hydroc3", "hydrop", "hydrol", "hydrom", "hydrox", "hydros", "hydrot",
          "hydroct")
@@ -340,7 +347,7 @@ def _task_exec_ms(run, group: str, names: list[str]) -> np.ndarray:
 
 def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
     from rtctl.apps.hydrostat.plots import plot_drls, plot_pair, plot_scaling, plot_tracking
-    from rtctl.apps.hydrostat.scaling import DEFAULT_M, linear_fit, measure_drivetrain, scaling
+    from rtctl.apps.hydrostat.scaling import DEFAULT_M, linear_fit, measure_drivetrain, profile_drivetrain, scaling
     from rtctl.rig.run import run_scenario
     from rtctl.runtime.recorder import load_run
     from rtctl.rig.scenario import parse_scenario
@@ -434,6 +441,8 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
     rows = scaling(DEFAULT_M, 20, progress)
     progress("drivetrain: DNMPC vs CNMPC per-sample compute, wall and CPU time, side by side")
     side = measure_drivetrain(300)
+    progress("drivetrain: where each controller's time goes (exclusive CPU per part)")
+    where = profile_drivetrain(300)
     fit_dn = linear_fit(rows, "dnmpc_ms")
     fit_cn = linear_fit(rows, "cnmpc_ms")
 
@@ -470,6 +479,7 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
                  "neighbour_regressor": drls_neighbour},
         "comm_loss": comm, "stroke_range_pct": strokes, "stroke_command_violations": violations,
         "timing_side_by_side_ms": side,
+        "timing_profile_m2_us": where,
         "scaling": rows, "scaling_fit": {"dnmpc": fit_dn, "cnmpc": fit_cn,
                                          "dnmpc_slowest_agent": linear_fit(rows, "dnmpc_slowest_agent_ms")},
         "timing_note": ("scaling and timing_side_by_side_ms are thread CPU time; timing_ms is the runtime's wall-clock "
@@ -508,6 +518,7 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
         "cnmpc_step_ms_max": float(np.max(t_cn)),
         "m2_cnmpc_over_dnmpc_mean": float(side["cnmpc_over_dnmpc_mean"]),
         "m2_cnmpc_over_dnmpc_max": float(side["cnmpc_over_dnmpc_max"]),
+        "m2_cnmpc_over_dnmpc_traj_states": float(side["cnmpc_over_dnmpc_traj_states"]),
         "freeze_count": int(freeze_count),
         "shared_cost_increases": int(shared_inc),
         "global_cost_increases": int(tracking_inc),

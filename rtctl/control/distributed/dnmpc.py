@@ -238,6 +238,8 @@ class DNMPCAgent:
     # -- helpers ---------------------------------------------------------------------------
     @staticmethod
     def _shift(U: np.ndarray) -> np.ndarray:
+        if U.shape[0] == 1:  # Nu = 1: shifting a held move repeats it
+            return U.copy()
         return np.concatenate([U[1:], U[-1:]])
 
     def _expected_seq(self, j: int, k: int) -> int:
