@@ -56,7 +56,8 @@ def test_dnmpc_reproduction_keys_plots_and_guarantees(tmp_path):
                       "dnmpc_vs_cnmpc_rms_speed_diff", "dnmpc_step_ms_mean", "dnmpc_step_ms_max", "cnmpc_step_ms_mean",
                       "cnmpc_step_ms_max", "global_cost_increases", "drls_damping_final", "drls_seconds_to_5pct",
                       "scaling", "dnmpc_settling_s_5pct", "dnmpc_sweeps3_settling_s", "cnmpc_one_iteration_settling_s",
-                      "m2_cnmpc_over_dnmpc_mean", "m2_cnmpc_over_dnmpc_max", "freeze_count", "shared_cost_increases"}
+                      "m2_cnmpc_over_dnmpc_mean", "m2_cnmpc_over_dnmpc_max", "freeze_count", "shared_cost_increases",
+                      "m2_cnmpc_over_dnmpc_traj_states"}
     # the shared-context counts are real counts: bounded by the samples, tracking-only ≤ with penalty
     assert 0 <= r["global_cost_increases"] <= r["shared_cost_increases"] <= 1200
     assert r["dnmpc_settling_s_5pct"] <= r["dnmpc_settling_s"]  # a wider band settles no later
@@ -71,3 +72,10 @@ def test_dnmpc_reproduction_keys_plots_and_guarantees(tmp_path):
         assert (out / f).is_file(), f
     d = json.loads((out / "details.json").read_text())
     assert all(v == 0 for v in d["stroke_command_violations"].values())
+    # the hardware-independent ratio is the run's counts, and the profiled RK4 time follows them
+    side = d["timing_side_by_side_ms"]
+    assert r["m2_cnmpc_over_dnmpc_traj_states"] == pytest.approx(side["cnmpc_traj_states"] / side["dnmpc_traj_states"])
+    assert side["dnmpc_traj_states_max"] == 2 * 3 * (1 + 2 * 5 + 5)  # two agents: advance, base + G column, candidate
+    prof = d["timing_profile_m2_us"]
+    rk4_ratio = prof["cnmpc"]["rk4_kernel_us"] / prof["dnmpc"]["rk4_kernel_us"]
+    assert 0.6 < rk4_ratio / r["m2_cnmpc_over_dnmpc_traj_states"] < 1.4
