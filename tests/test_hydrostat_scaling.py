@@ -44,3 +44,17 @@ def test_scaling_row_separates_total_work_slowest_agent_and_sequential_latency()
     assert row["dnmpc_latency_can_ms"] == pytest.approx(row["dnmpc_work_ms"] + 2 * CAN_HOP_MS)
     assert row["dnmpc_traj_states"] > 0 and row["cnmpc_traj_states"] > 0
     assert "dnmpc_agent_ms" not in row
+
+
+def test_drivetrain_repeats_are_identical_runs_and_the_minimum_is_below_each():
+    from rtctl.apps.hydrostat.scaling import measure_drivetrain
+
+    r = measure_drivetrain(30, repeats=2)
+    mo = r["min_over_repeats"]
+    assert mo["repeats"] == 2
+    # a per-sample minimum over runs is at most the first run's figure, sample by sample
+    assert mo["dnmpc_work_mean_ms"] <= r["dnmpc_work"]["mean_ms"] + 1e-12
+    assert mo["cnmpc_max_ms"] <= r["cnmpc"]["max_ms"] + 1e-12
+    assert r["dnmpc_traj_states_max"] == 2 * 3 * (1 + 2 * 5 + 5)
+    assert r["cnmpc_bases_reused"] > 0 and r["cnmpc_traj_states_if_base_resimulated"] > r["cnmpc_traj_states"]
+    assert "min_over_repeats" not in measure_drivetrain(5)

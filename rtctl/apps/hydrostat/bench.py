@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--drivetrain-samples", type=int, default=300)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    side = measure_drivetrain(a.drivetrain_samples)
+    side = measure_drivetrain(a.drivetrain_samples, repeats=3)
     where = profile_drivetrain(a.drivetrain_samples)
     rows = scaling(a.M, a.samples)
     out = {"drivetrain": side, "profile": where, "scaling": rows, "fit": {k: linear_fit(rows, k) for k in
@@ -45,6 +45,10 @@ def main(argv: list[str] | None = None) -> int:
           f"simulated trajectory samples x states {side['cnmpc_over_dnmpc_traj_states']:.2f} "
           f"({side['dnmpc_traj_states']:.0f} / {side['cnmpc_traj_states']:.0f}; "
           f"{side['cnmpc_traj_states_if_base_resimulated']:.0f} if CNMPC re-simulated each accepted candidate)")
+    mo = side["min_over_repeats"]
+    print(f"  per-sample minimum over {mo['repeats']} identical runs: DNMPC mean {mo['dnmpc_work_mean_ms']:.3f} max "
+          f"{mo['dnmpc_work_max_ms']:.3f}, CNMPC mean {mo['cnmpc_mean_ms']:.3f} max {mo['cnmpc_max_ms']:.3f} ms; "
+          f"CNMPC/DNMPC mean {mo['cnmpc_over_dnmpc_mean']:.2f}, max {mo['cnmpc_over_dnmpc_max']:.2f}")
     print("drivetrain, where the time goes (exclusive CPU per sample, us, profiled run):")
     print("  part                   DNMPC    CNMPC   CNMPC/DNMPC")
     for k in ("total", *PROFILE_PARTS):

@@ -440,7 +440,7 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
     progress(f"scaling: chains of M = {', '.join(map(str, DEFAULT_M))} subsystems")
     rows = scaling(DEFAULT_M, 20, progress)
     progress("drivetrain: DNMPC vs CNMPC per-sample compute, wall and CPU time, side by side")
-    side = measure_drivetrain(300)
+    side = measure_drivetrain(300, repeats=3)  # headline keys: the first run; min_over_repeats in details
     progress("drivetrain: where each controller's time goes (exclusive CPU per part)")
     where = profile_drivetrain(300)
     fit_dn = linear_fit(rows, "dnmpc_ms")

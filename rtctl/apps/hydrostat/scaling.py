@@ -135,13 +135,17 @@ def measure(M: int, samples: int = 30, hop_ms: float = 0.0) -> dict:
     }
 
 
-def measure_drivetrain(samples: int = 300) -> dict:
+def measure_drivetrain(samples: int = 300, repeats: int = 1) -> dict:
     """DNMPC (both agents, one exchange) vs CNMPC on two instances of the drivetrain, alternating
     sample by sample, set-points (105, 105) -> (130, 110) -> (100, 120) rpm every 10 s.
 
     CPU time of the measuring thread; DNMPC as Σ_i t_i (both agents, each timed on its own)
     and max_i t_i; ``cnmpc_over_dnmpc_mean`` / ``_max``: the ratios of the means and of the
     maxima of the per-sample times (the ``m2_cnmpc_over_dnmpc_*`` keys of the reproduction).
+    With ``repeats`` > 1 the same deterministic run is repeated from scratch; the headline
+    figures stay those of the first run, and ``min_over_repeats`` adds, per sample, the least
+    CPU time any repetition took (what the computation costs without other processes' cache
+    and core contention, which a shared machine adds to some samples at random).
 
     Independent of the hardware: ``*_traj_states``, simulated trajectory samples × states per
     sample. Each DNMPC agent holds the plant-wide model (remark 6.2.1; the cooperative cost
@@ -157,46 +161,52 @@ def measure_drivetrain(samples: int = 300) -> dict:
     from plants.hydrostat import BAR_TO_PA, Hydrostat, HydrostatParams
     from rtctl.apps.hydrostat.reduced_model import HydrostatModel
 
-    p = HydrostatParams()
-    plants = [Hydrostat(p, noise_seed=7), Hydrostat(p, noise_seed=7)]
-    models = [HydrostatModel(p), HydrostatModel(p)]
-    counters = [SimulationCounter(m) for m in models]
-    dn = SequentialDNMPC(models[0], DNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0], param_owner=(0, 1))
-    cn = CentralNEPSAC(models[1], CNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
-    outs = [pl.output() for pl in plants]
-    work, slowest, t_cn, it_cn = [], [], [], []
-    traj = [[], []]
-    reused = []  # CNMPC iterates whose base was the accepted candidate (not simulated again)
-    profile = ((105.0, 105.0), (130.0, 110.0), (100.0, 120.0))
-    per_traj = models[1].n_states * DNMPCConfig().horizons.N2
-    for k in range(samples):
-        w = profile[(k // 100) % 3]
-        us = []
-        for c in range(2):
-            o, pl = outs[c], plants[c]
-            y = [o[f"{pl.prefix}.w1[rpm]"], o[f"{pl.prefix}.w2[rpm]"]]
-            d = [o[f"{pl.prefix}.load1_meas[Nm]"], o[f"{pl.prefix}.load2_meas[Nm]"], o[f"{pl.prefix}.p_lp[bar]"] * BAR_TO_PA]
-            if c == 0:
-                ts = []
-                for a in dn.order:
+    def once():
+        p = HydrostatParams()
+        plants = [Hydrostat(p, noise_seed=7), Hydrostat(p, noise_seed=7)]
+        models = [HydrostatModel(p), HydrostatModel(p)]
+        counters = [SimulationCounter(m) for m in models]
+        dn = SequentialDNMPC(models[0], DNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0], param_owner=(0, 1))
+        cn = CentralNEPSAC(models[1], CNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
+        outs = [pl.output() for pl in plants]
+        work, slowest, t_cn, it_cn = [], [], [], []
+        traj = [[], []]
+        reused = []  # CNMPC iterates whose base was the accepted candidate (not simulated again)
+        profile = ((105.0, 105.0), (130.0, 110.0), (100.0, 120.0))
+        per_traj = models[1].n_states * DNMPCConfig().horizons.N2
+        for k in range(samples):
+            w = profile[(k // 100) % 3]
+            us = []
+            for c in range(2):
+                o, pl = outs[c], plants[c]
+                y = [o[f"{pl.prefix}.w1[rpm]"], o[f"{pl.prefix}.w2[rpm]"]]
+                d = [o[f"{pl.prefix}.load1_meas[Nm]"], o[f"{pl.prefix}.load2_meas[Nm]"], o[f"{pl.prefix}.p_lp[bar]"] * BAR_TO_PA]
+                if c == 0:
+                    ts = []
+                    for a in dn.order:
+                        c0 = time.thread_time_ns()
+                        dn.run_agent(a, k, float(y[a]), w, d)
+                        ts.append(time.thread_time_ns() - c0)
+                    work.append(sum(ts) / 1e6)
+                    slowest.append(max(ts) / 1e6)
+                    u = [dn.agents[0].u_cur[0], dn.agents[1].u_cur[1]]
+                else:
                     c0 = time.thread_time_ns()
-                    dn.run_agent(a, k, float(y[a]), w, d)
-                    ts.append(time.thread_time_ns() - c0)
-                work.append(sum(ts) / 1e6)
-                slowest.append(max(ts) / 1e6)
-                u = [dn.agents[0].u_cur[0], dn.agents[1].u_cur[1]]
-            else:
-                c0 = time.thread_time_ns()
-                res = cn.step(k, y, w, d)
-                t_cn.append((time.thread_time_ns() - c0) / 1e6)
-                it_cn.append(res.iterations)
-                reused.append(min(len(res.cost_trace) - 1, res.iterations - 1))
-                u = res.u
-            us.append(u)
-            traj[c].append(counters[c].take()[0])
-        for c in range(2):
-            pl = plants[c]
-            outs[c] = pl.step(0.1, {pl.in_stroke1: us[c][0], pl.in_stroke2: us[c][1], pl.in_load1: 20.0, pl.in_load2: 20.0})
+                    res = cn.step(k, y, w, d)
+                    t_cn.append((time.thread_time_ns() - c0) / 1e6)
+                    it_cn.append(res.iterations)
+                    reused.append(min(len(res.cost_trace) - 1, res.iterations - 1))
+                    u = res.u
+                us.append(u)
+                traj[c].append(counters[c].take()[0])
+            for c in range(2):
+                pl = plants[c]
+                outs[c] = pl.step(0.1, {pl.in_stroke1: us[c][0], pl.in_stroke2: us[c][1], pl.in_load1: 20.0, pl.in_load2: 20.0})
+
+        return work, slowest, t_cn, it_cn, traj, reused, per_traj
+
+    runs = [once() for _ in range(repeats)]
+    work, slowest, t_cn, it_cn, traj, reused, per_traj = runs[0]
 
     def st(v):
         a = np.asarray(v, dtype=float)
@@ -213,7 +223,17 @@ def measure_drivetrain(samples: int = 300) -> dict:
             "cnmpc_over_dnmpc_traj_states_max": float(np.max(traj[1]) / np.max(traj[0])),
             "cnmpc_bases_reused": float(np.mean(reused)),
             "cnmpc_traj_states_if_base_resimulated": float(np.mean(np.array(traj[1]) + per_traj * np.array(reused))),
-            "cnmpc_iterations": {"mean": float(np.mean(it_cn)), "max": int(np.max(it_cn))}}
+            "cnmpc_iterations": {"mean": float(np.mean(it_cn)), "max": int(np.max(it_cn))},
+            **({"min_over_repeats": _min_over(runs)} if repeats > 1 else {})}
+
+
+def _min_over(runs) -> dict:
+    """Per-sample minimum CPU time over repeated identical runs, its mean and max, both ratios."""
+    dn = np.min(np.array([r[0] for r in runs]), axis=0)
+    cn = np.min(np.array([r[2] for r in runs]), axis=0)
+    return {"repeats": len(runs), "dnmpc_work_mean_ms": float(dn.mean()), "dnmpc_work_max_ms": float(dn.max()),
+            "cnmpc_mean_ms": float(cn.mean()), "cnmpc_max_ms": float(cn.max()),
+            "cnmpc_over_dnmpc_mean": float(cn.mean() / dn.mean()), "cnmpc_over_dnmpc_max": float(cn.max() / dn.max())}
 
 
 def scaling(Ms=DEFAULT_M, samples: int = 30, progress=lambda msg: None) -> list[dict]:
