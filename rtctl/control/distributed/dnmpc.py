@@ -301,7 +301,7 @@ class DNMPCAgent:
                 moves[j] = self._shift(self.traj[j])
         self.moves = self.pred.clip_moves(moves)
         self.status = status
-        self.msgs_prev = dict(inbox)
+        self.msgs_prev = {j: inbox[j] for j in self.neighbours if j in inbox}  # the inbox may hold our own entry
         return prev
 
     def _rebased(self, msg: Message, own_yhat: float) -> float:
