@@ -58,14 +58,29 @@ def miss_events(run, group: str, gap_s: float = 0.02) -> int | None:
     """Deadline misses of ``group`` grouped into events (misses less than ``gap_s`` apart are one
     stall: a group that runs every release late after a host stall of n ms misses ~n releases,
     where cyclictest, which skips the periods it overslept, counts one late wake-up)."""
-    import numpy as np
+    ev = group_stall_events(run, group, gap_s)
+    return None if ev is None else len(ev)
+
+
+def group_stall_events(run, group: str, gap_s: float = 0.02):
+    """:func:`rtctl.rig.stall_events.stall_events` of ``group`` in ``run`` (None: no releases)."""
+    from rtctl.rig.stall_events import stall_events
 
     raw = run.raw.get(group)
     if raw is None or not len(raw.ideal_ns):
         return None
-    st = run.stats.groups[group]
-    t = raw.ideal_ns[(raw.end_ns - raw.ideal_ns) > st.deadline_ns] / 1e9
-    return 0 if not t.size else int(1 + np.sum(np.diff(t) > gap_s))
+    return stall_events(raw.ideal_ns, raw.start_ns, raw.end_ns, run.stats.groups[group].deadline_ns, gap_s=gap_s)
+
+
+def _events_text(events) -> str:
+    """The events of a deadlines item, e.g. " in 6 stall events (4 woke > 1 period late ...; 2 overran ...)"."""
+    if events is None:
+        return ""
+    woke = [e for e in events if e.kind == "woke_late"]
+    over = [e for e in events if e.kind == "overran"]
+    parts = [f"{len(woke)} woke > 1 period late, as cyclictest counts a late wake-up: {sum(e.misses for e in woke)} misses"] if woke else []
+    parts += [f"{len(over)} overran after a wake-up in time: {sum(e.misses for e in over)} misses"] if over else []
+    return f" in {len(events)} stall events" + (f" ({'; '.join(parts)})" if parts else "")
 
 
 def latency_rows(run) -> list[dict]:
@@ -89,8 +104,7 @@ def run_verdict(run) -> list[VerdictItem]:
         for i, g in enumerate(groups):
             if i == 0:
                 good = g.deadline_misses <= allowed
-                ev = miss_events(run, g.name)
-                parts.append(f"{g.name} {g.deadline_misses} missed" + (f" in {ev} stall events" if ev is not None else "")
+                parts.append(f"{g.name} {g.deadline_misses} missed" + _events_text(group_stall_events(run, g.name))
                              + f" (allowed {allowed}: "
                              + (f"cyclictest {cyc['late']} of {cyc['samples']} wake-ups > {cyc['threshold_us']:g} us late + {FAST_GROUP_SLACK})"
                                 if cyc else f"{FAST_GROUP_SLACK}, no cyclictest beside this run)"))
