@@ -39,6 +39,18 @@ The memory always follows the current actually applied (the selected valve-curre
 read one release late), whichever task produced it; at the start of every fill phase the
 model is re-aligned with the measured pressure (n(t) = 0, ŷ history = measurement).
 Outside the fill phase the task only tracks (no table, no QP) and outputs the safe current.
+
+Loop delay (``command_delay_ticks`` = d, a Smith predictor; the certified table is unchanged).
+The fill model (5.33) was identified with the command applied in the release that computed
+it. On the free-running CAN rig the clutch ECU ticks 0.7 ms into the period: it applies the
+command of release t from t + 0.7 ms (not t) and the pressure the group reads at t + 1 was
+sampled at t + 0.7 ms, so the loop has one more tick of delay than the model; a command that
+misses the ECU's tick waits one more. With d > 0 the task feeds the table (and the online
+QP) the measurement predicted over the delay with the fill model itself,
+y_p(t) = y(t) + ŷ(t) − ŷ(t − d): ŷ is the model driven by the commands as sent, so ŷ(t − d)
+is what the measured plant has seen of them and ŷ(t) − ŷ(t − d) what is still on its way;
+the disturbance estimate n(t) = y(t) − ŷ(t − d) then compares like with like. With d = 0
+(the simulated clock, lockstep, in-process: no added delay) y_p = y.
 """
 
 from __future__ import annotations
@@ -76,8 +88,12 @@ class ClutchFillConfig(TaskCommon):
     output: str = cs.I_CMD
     active_phase: int = cs.PH_FILL
     fault_policy: FaultPolicy = FaultPolicy.SAFE
+    command_delay_ticks: int = 0  # loop delay beyond the fill model's, in releases (Smith predictor, module docstring)
 
     def __post_init__(self):
+        d = self.command_delay_ticks
+        if isinstance(d, bool) or not isinstance(d, int) or d < 0:
+            raise ModelError(f"task '{self.name}': command_delay_ticks must be a non-negative integer, got {d!r}")
         if self.law not in ("table", "online"):
             raise ModelError(f"task '{self.name}': law must be 'table' or 'online', got {self.law!r}")
         if self.evaluator not in ("auto", "python", "generic"):
@@ -184,7 +200,11 @@ class ClutchFillTask(Task):
         op = meta.get("operating_point") or {"u": 0.0, "y": 0.0}
         self.u0, self.y0 = float(op["u"]), float(op["y"])
         self.ctrl = EPSAC(model, ecfg, u0=0.0)
-        self.ctrl.step(0.0, 0.0)  # warm the solver (allocations here, not in the first release)
+        self.ctrl.warm_up()  # solver, relaxed solver and hold paths once each (allocations here, not in a release)
+        self.delay = cfg.command_delay_ticks
+        if self.delay > self.ctrl.mem.depth:
+            raise ModelError(f"task '{cfg.name}': command_delay_ticks = {self.delay} is longer than the fill model's "
+                             f"memory ({self.ctrl.mem.depth} samples of ŷ)")
         gen = generated_file(cfg, path)
         try:
             self.evaluator = table_evaluator(self.table, gen, prefer=cfg.evaluator)
@@ -195,6 +215,7 @@ class ClutchFillTask(Task):
             raise ModelError(f"task '{cfg.name}': {exc}") from None
         self.counters.evaluator = f"{self.evaluator.kind}: {self.evaluator.reason}"
         self.evaluate_raw = self.evaluator.evaluate_raw
+        self._warm_table(ecfg)
         self.theta = [0.0] * 6
         self.p_last = math.nan
         self.p_age_ms = 0.0
@@ -207,6 +228,17 @@ class ClutchFillTask(Task):
         self.n_est = 0.0
         self.yhat = 0.0
         self._realign(0.0, 0.0)
+
+    def _warm_table(self, ecfg: EPSACConfig) -> None:
+        """Evaluate the table over a grid of θ, inside and outside its certified set, before the
+        run: with the solver's warm-up (``EPSAC.warm_up``) this halves the first fill release's
+        cost (measured in-process, CPU time: 812 -> 407 us; the rest is the first touch of
+        that release's region data)."""
+        c = ecfg.constraints
+        for y in np.linspace(c.y_min, c.y_max, 5):
+            for n in (-4.0, 0.0, 4.0):
+                for w in (c.y_min, 0.5 * (c.y_min + c.y_max), c.y_max):
+                    self.evaluate_raw([float(y), float(y), float(y), 0.0, n, float(w)])
 
     def _realign(self, y_dev: float, u_dev: float) -> None:
         """Memory at rest at the measurement: ŷ history = y, n = 0, u history = u."""
@@ -232,6 +264,8 @@ class ClutchFillTask(Task):
         if active and not self.active:
             self._realign(y, u_prev)
         mem.u[0] = u_prev  # the input the plant actually got at t-1
+        if self.delay:
+            y = smith_prediction(y, ctrl.current_yhat(), mem.yhat, self.delay)
         self.active = active
         if not active:
             yhat, n, e = ctrl.disturbance_update(y)
@@ -286,6 +320,12 @@ class ClutchFillTask(Task):
     def after_fault(self, t_s: float, applied: Mapping[str, float]) -> None:
         """A bad measurement: the plant gets the safe current; the memory follows it next release."""
         self.active = False  # re-align at the next fill phase start
+
+
+def smith_prediction(y: float, yhat_t: float, yhat_past, d: int) -> float:
+    """The measurement predicted over a loop delay of ``d`` samples: y(t) + ŷ(t) − ŷ(t − d)
+    (``yhat_past`` newest first: ŷ(t−1), ŷ(t−2), ...; module docstring)."""
+    return y + yhat_t - float(yhat_past[d - 1]) if d else y
 
 
 def build_fill(cfg: ClutchFillConfig) -> ClutchFillTask:
