@@ -16,13 +16,17 @@ loop):
   computation, a higher-priority process of the rig on its CPU, or a hold shorter than a
   period).
 
-Measured beside ``rtctl bench rig`` with ftrace (sched_switch, local-timer and syscall events on
-the 1 ms chain's CPU; figures in the branch's notes for issue 17): every ``woke_late`` event
-was either an interval of several ms with no timer interrupt delivered to the guest at all
-(the vCPU was not running) or a kernel thread (khugepaged collapsing another process's huge
-pages, kdamond) keeping the CPU after the group's timer had fired (the kernel runs
-CONFIG_PREEMPT_NONE); cyclictest's late wake-ups in the same runs matched these events one to
-one.
+Measured on the 2-core development VM with ftrace (sched_switch, sched_wakeup, local-timer,
+IRQ and syscall events on the 1 ms chain's CPU) beside ``rtctl run`` and ``rtctl bench rig
+--load``: the ``woke_late`` events were intervals of 2-7.6 ms in which no timer interrupt
+reached the guest CPU at all while a user-space process of another session ran on it (the
+vCPU was not running: a host stall; cyclictest's late wake-ups matched them one to one, 4 of
+4 in a loaded 30 s bench), or a kernel thread (khugepaged collapsing another process's huge
+pages, up to 5 ms; kdamond, 0.9 ms) that kept the CPU after the group's timer had fired: the
+guest kernel is built CONFIG_PREEMPT_NONE, so an RT task woken during a long kernel path
+waits for its end. The ``overran`` events were a clutch-ECU tick (SCHED_FIFO above the group
+on its CPU) of up to 0.87 ms running into the group's release, or a hold shorter than a
+period.
 """
 
 from __future__ import annotations
