@@ -301,6 +301,7 @@ class CanRig:
 
     def _watch(self) -> None:
         seen = set()
+        run_s = self.duration_s if self.duration_s is not None else self.scenario.scenario.duration_s
         while not self._watch_stop.wait(0.05):
             for kind, procs in (("ECU", self._ecus), ("node", self._nodes)):
                 for e in procs:
@@ -308,8 +309,11 @@ class CanRig:
                     if code is not None and e.name not in seen:
                         seen.add(e.name)
                         t0 = self.t0_ns / 1e9 if self.t0_ns else self._run_t0
+                        t_run = time.monotonic() - t0
+                        if kind == "node" and code == 0 and t_run >= run_s:
+                            continue  # a node whose run is over ends by itself (the supervisor may still be writing)
                         self._deaths.append({"kind": kind, "name": e.name, "pid": e.proc.pid, "exit_code": code,
-                                             "t_run_s": round(time.monotonic() - t0, 3)})
+                                             "t_run_s": round(t_run, 3)})
 
     def _start_nodes(self, spec: str, mode: str, can: CanSection) -> None:
         """One `rtctl node` process per [[node]] (the scenario goes to them pickled)."""
