@@ -2,6 +2,7 @@
 
     rtctl bench rig [--duration S] [--load] [--scenario FILE] [--out DIR] [--json FILE]
     rtctl bench rig --duration 3600            # soak: RSS growth, latency p99 first vs last 10 min
+    rtctl bench rig --load --trace             # + what had the 1 ms chain's CPU in each stall (rtctl/bench/rig_trace.py)
 
 What it does, in one run:
 
@@ -208,6 +209,21 @@ def _soak_latency(d, t_end: float) -> dict:
     return out
 
 
+def _explain_stalls(trace, d, run_dir: Path, t0_ns: int, cpu: dict) -> dict:
+    """The fastest group's stall events beside the kernel trace (:mod:`rtctl.bench.rig_trace`)."""
+    from rtctl.bench.rig_trace import explain_events, write
+    from rtctl.rig.verdict import group_stall_events
+
+    if trace.error or not d.stats.groups:
+        write(run_dir, [], trace.error)
+        return {"error": trace.error, "events": []}
+    fast = min(d.stats.groups.values(), key=lambda g: g.period_ns)
+    events = group_stall_events(d, fast.name) or []
+    rows = explain_events(events, trace.text, t0_ns, {v["pid"] for v in cpu.values()}, fast.deadline_ns)
+    path = write(run_dir, rows)
+    return {"error": "", "events": rows, "file": str(path)}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="rtctl bench rig", description=__doc__.splitlines()[0])
     p.add_argument("--duration", type=float, default=30.0)
@@ -215,6 +231,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", help="scenario file (default: the default `rtctl run` rig)")
     p.add_argument("--out", help="run directory (default: a new temporary one)")
     p.add_argument("--json", help="write the figures here (default: RUN_DIR/bench_rig.json)")
+    p.add_argument("--trace", action="store_true", help="record the kernel's scheduling events on the 1 ms chain's CPU "
+                   "(root, tracefs) and tell what had that CPU in each stall event (RUN_DIR/stall_trace.json)")
     args = p.parse_args(argv)
 
     from rtctl.rig.can_report import load_can_json
@@ -234,12 +252,23 @@ def main(argv: list[str] | None = None) -> int:
     cyc = _Cyclictest(args.duration + 90.0, fast_cpu, rest)  # covers start-up (tens of s under load) and the run
     rss = _RssSampler(10.0 if soak else 1.0)
     load = _Load(len(cpus) if args.load else 0)
+    trace = None
+    if args.trace:
+        from rtctl.bench.rig_trace import SchedTrace
+
+        trace = SchedTrace(fast_cpu)
+        if not trace.start():
+            print(f"  {trace.error}; running without it", file=sys.stderr)
     with load:
         cyc.start()
         time.sleep(0.5)
         rss.start()
-        res = run_scenario(scen, clock="real", duration_s=args.duration, run_dir=run_dir,
-                           progress=lambda m: print(f"  .. {m}", file=sys.stderr))
+        try:
+            res = run_scenario(scen, clock="real", duration_s=args.duration, run_dir=run_dir,
+                               progress=lambda m: print(f"  .. {m}", file=sys.stderr))
+        finally:
+            if trace is not None:
+                trace.stop()
         rss.stop()
     meta = json.loads((run_dir / "run.json").read_text())
     t0 = (meta.get("t0_monotonic_ns") or 0) / 1e9
@@ -281,6 +310,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     if soak:
         out["soak"] = {"latency_p99_first_vs_last_10min": _soak_latency(d, args.duration), "budget_ratio": 1.2}
+    if trace is not None:
+        out["stall_trace"] = _explain_stalls(trace, d, run_dir, int(meta.get("t0_monotonic_ns") or 0), cpu)
     out_json = Path(args.json) if args.json else run_dir / "bench_rig.json"
     out_json.write_text(json.dumps(out, indent=2, default=str))
 
@@ -312,6 +343,11 @@ def main(argv: list[str] | None = None) -> int:
     if soak:
         for k, v in out["soak"]["latency_p99_first_vs_last_10min"].items():
             print(f"  soak {k}: p99 {v['p99_first_10min_us']:.0f} -> {v['p99_last_10min_us']:.0f} us (ratio {v['ratio']:.2f}, budget 1.2)")
+    for row in (out.get("stall_trace") or {}).get("events", []):
+        print(f"  stall at {row['t_s']:.3f} s, {row['misses']} misses ({row['kind']}): {row['cause']}; CPU "
+              + ", ".join(f"{k} {v} us" for k, v in list(row["cpu_us"].items())[:4]))
+    if out.get("stall_trace", {}).get("error"):
+        print(f"  stall trace: {out['stall_trace']['error']}")
     print(f"figures: {out_json}")
     return 0 if out["verdict"]["ok"] else 1
 
