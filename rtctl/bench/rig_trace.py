@@ -16,7 +16,8 @@ the end of its last one):
 - ``cpu_us``: CPU time per task (``comm:pid/prio``, kernel priority: 0-99 real time, 100-139
   normal) in the window;
 - ``cause``: ``host stall`` (a timer gap > 1.5 ms), ``kernel hold by <task>`` (a hold > 0.3
-  ms by a task outside the rig), ``rig: ...`` (a hold by a higher-priority process of the rig,
+  ms by a normal-priority task outside the rig), ``preempted by <task>`` (a real-time task
+  outside the rig, e.g. cyclictest), ``rig: ...`` (a hold by a higher-priority process of the rig,
   or most of the window's CPU went to the rig's own processes) or ``unclear``.
 
 The analysis goes into ``stall_trace.json`` in the run directory. Without tracefs or root
@@ -157,8 +158,13 @@ def explain_events(events, text: str, t0_ns: int, rt_pids: set[int], deadline_ns
             cause = f"host stall (no timer interrupt for {gap / 1e3:.1f} ms)"
         elif holds and max(h["waited_us"] for h in holds) > HOLD_US:
             h = max(holds, key=lambda h: h["waited_us"])
-            cause = (f"rig: {h['task']} waited {h['waited_us']} us for {h['cpu_held_by']}" if h["holder_in_rig"]
-                     else f"kernel hold by {h['cpu_held_by']} ({h['waited_us']} us)")
+            rt_holder = int(h["cpu_held_by"].rsplit("/p", 1)[-1] or 999) < 100 if "/p" in h["cpu_held_by"] else False
+            if h["holder_in_rig"]:
+                cause = f"rig: {h['task']} waited {h['waited_us']} us for {h['cpu_held_by']}"
+            elif rt_holder:  # a real-time task outside the rig above it (cyclictest at FIFO 99)
+                cause = f"preempted by {h['cpu_held_by']} ({h['waited_us']} us)"
+            else:
+                cause = f"kernel hold by {h['cpu_held_by']} ({h['waited_us']} us)"
         elif cpu and rig_us > 0.5 * sum(cpu.values()):
             cause = "rig"
         else:
