@@ -106,3 +106,82 @@ def test_cue_config_is_checked():
         CueConfig(low_Nm=300.0, high_Nm=200.0)
     with pytest.raises(Exception):
         InputTorqueConfig(J_in_kgm2=0.0)
+
+
+def _touch_then_recontact(t):
+    """Clutch torque of a hot-oil engagement whose pulse is a little long: drag, a brief touch in
+    the dip (0.100-0.108 s, 600 N m), the piston back at the drag level, contact again in the
+    rise at 0.140 s (the onset the slip phase starts from)."""
+    if t < 0.08:
+        return 0.0
+    if t < 0.100:
+        return 30.0
+    if t < 0.108:
+        return 600.0
+    if t < 0.140:
+        return 30.0
+    return 30.0 + 60e3 * (t - 0.140)  # 60 N m/ms
+
+
+def _cue_contact(rearm: bool, w):
+    c = TorqueCues(InputTorqueConfig(), CueConfig(speed_delay_ms=0.0, rearm=rearm))
+    c.reset(800.0)
+    for k, x in enumerate(w):
+        c.update(k * 1e-3, x)
+    return c
+
+
+def test_a_released_touch_is_not_the_contact_with_rearm_and_is_without():
+    w = _ramp_speed(_touch_then_recontact)
+    old, new = _cue_contact(False, w), _cue_contact(True, w)
+    # without re-arming the cue reports the touch in the dip, 40 ms before the contact the slip
+    # phase starts from: the case the re-arming is for
+    assert abs(old.t_contact - 0.100) <= 0.006 and old.releases == 0, old.t_contact
+    assert abs(new.t_contact - 0.140) <= 0.006, new.t_contact
+    assert new.releases == 1 and abs(new.t_first_contact - 0.100) <= 0.006
+    assert new.t_drag <= new.t_first_contact  # the drag cue is not moved by the re-arming
+
+
+def test_a_held_contact_is_not_released():
+    T = lambda t: 0.0 if t < 0.1 else min(30.0 + 40e3 * (t - 0.1), 2500.0)  # noqa: E731  held until the end
+    w = _ramp_speed(T)
+    c, ref = _cue_contact(True, w), _cue_contact(False, w)
+    assert c.releases == 0 and c.t_contact == ref.t_contact and abs(c.t_contact - 0.1) <= 0.010, c.t_contact
+
+
+def test_rearm_must_be_a_bool():
+    with pytest.raises(Exception, match="rearm"):
+        CueConfig(rearm="yes")
+
+
+def _held_contact_s(t, contact, t0, t_switch):
+    """Start of the plant's true contact that is still held at t_switch (s from t0; NaN: none)."""
+    k = int(np.searchsorted(t, t0 + t_switch - 1e-9))
+    if not contact[k]:
+        return math.nan
+    while contact[k - 1]:
+        k -= 1
+    return t[k] - t0
+
+
+@pytest.mark.parametrize("rearm", [False, True])
+def test_hot_touch_in_the_dip_the_contact_of_the_slip_phase(tmp_path, rearm):
+    # 70 C, the pulse of the hot run's 3rd engagement (p_wid 55.2 ms): the piston touches the
+    # plates in the dip (~0.098 s), backs off and is pressed on again in the rise (~0.14 s)
+    init = {"p_wid[s]": 0.0552, "p_low[bar]": 5.16, "s_init[1]": 0.95, "s_dot_init[1/s]": -2.5}
+    scen = clutch_scenario(clock="sim", n_engagements=2, plant={"temperature_C": 70.0}, initial=init, learner=HOLD,
+                           sequencer={"cue_contact_rearm": rearm}, output_dir=str(tmp_path))
+    r = run_scenario(scen, run_dir=tmp_path / "run")
+    assert r.ok
+    d = load_run(r.result.run_dir)
+    g = d.signals["g1ms"]
+    t, contact = g.t_s, g["clutch.contact_true[1]"] > 0.5
+    for e in engagements(d):
+        first = t[np.flatnonzero(contact & (t >= e.t_start_s))[0]] - e.t_start_s
+        held = _held_contact_s(t, contact, e.t_start_s, e.params["p_wid[s]"] + 0.1)
+        assert held - first >= 0.02, (first, held)  # the case: a released touch, then the held contact
+        if rearm:
+            assert abs(e.t_contact_s - held) <= 0.006, (e.t_contact_s, held)
+        else:  # without re-arming the cue reports the touch: 20+ ms before the slip phase's contact
+            assert abs(e.t_contact_s - first) <= 0.006, (e.t_contact_s, first)
+    assert (d.task_counters["seq"]["contact_releases"] >= 2) == rearm

@@ -24,6 +24,16 @@ plates) and when the piston touches the plates. Two properties matter for learni
   still at or below ``low_Nm`` (the drag level at contact): the onset of the rise, not the
   crossing of a level.
 
+* **the contact that starts the slip phase (``rearm``).** With hot oil a pulse a little too
+  long makes the piston touch the plates in the dip (the chamber pressure overshoots the
+  contact pressure for a few ms as the reference falls), back off as the pressure settles at
+  the dip's 2.5 bar, and touch again in the rise, where p_low builds the pressure up. The
+  first touch is p_wid's doing; the contact the slip phase starts from is the second. With
+  ``rearm`` a confirmed contact whose torque falls back to the drag level (the contact average
+  at or below ``low_Nm``) is *released*: the cue re-arms and reports the next onset, and counts
+  the release (``releases``; the first touch stays in ``t_first_contact``). The sequencer feeds
+  the cue through the fill phase only, so a contact confirmed by t_switch is final.
+
 The drag cue is the same torque estimate, averaged longer, reaching ``drag_Nm``; the drag at
 contact scales with the oil viscosity (≈ 150 N m at 40 °C, ≈ 55 N m at 70 °C on the
 simulated bench), so with hot oil the threshold is reached only at contact and the cue
@@ -147,8 +157,11 @@ class CueConfig:
     history: int = 250  # samples kept to date the onset back (≥ the slowest build-up)
     speed_delay_ms: float = 2.0
     Ts_s: float = 1e-3
+    rearm: bool = False  # a contact released back to the drag level re-arms the cue (module docstring)
 
     def __post_init__(self):
+        if not isinstance(self.rearm, bool):
+            raise ModelError(f"contact cue: rearm must be true or false, got {self.rearm!r}")
         if not 0 < self.low_Nm < self.high_Nm:
             raise ModelError(f"contact cue: need 0 < low_Nm < high_Nm, got {self.low_Nm}, {self.high_Nm}")
         if not self.drag_Nm > 0:
@@ -165,7 +178,9 @@ class TorqueCues:
     """Drag and contact instants of one engagement from the input speed, sample by sample.
 
     ``reset(w_base_rpm)`` at the command; ``update(t_s, w_in_rpm)`` every sample (t from the
-    command). ``t_drag`` / ``t_contact`` become finite when detected (s from the command).
+    command). ``t_drag`` / ``t_contact`` become finite when detected (s from the command). With
+    ``rearm``, ``t_contact`` returns to NaN when the contact is released (see the module
+    docstring); ``t_first_contact`` keeps the first confirmed onset and ``releases`` counts.
     """
 
     def __init__(self, torque: InputTorqueConfig, cues: CueConfig):
@@ -177,7 +192,10 @@ class TorqueCues:
         self.drag_lag_s = cues.speed_delay_ms * 1e-3 + (cues.drag_avg - 1) / 2.0 * cues.Ts_s
         self.reset(800.0)
 
-    def reset(self, w_base_rpm: float) -> None:
+    def reset(self, w_base_rpm: float, releasable_from_s: float = 0.0) -> None:
+        """A new engagement; with ``rearm``, only a contact whose onset is at or after
+        ``releasable_from_s`` (s from the command) can be released."""
+        self.releasable_from_s = float(releasable_from_s)
         self.est.reset(w_base_rpm)
         self._avg_c.reset()
         self._avg_d.reset()
@@ -186,6 +204,8 @@ class TorqueCues:
         self._k_low = -1  # last sample with the contact average at or below low_Nm
         self.t_drag = math.nan
         self.t_contact = math.nan
+        self.t_first_contact = math.nan
+        self.releases = 0
         self.torque = 0.0
 
     def update(self, t_s: float, w_in_rpm: float) -> None:
@@ -202,6 +222,9 @@ class TorqueCues:
             return
         if tc <= cfg.low_Nm:
             self._k_low = k
+            if cfg.rearm and self.t_contact >= self.releasable_from_s:  # back at the drag level: the piston left the plates
+                self.t_contact = math.nan
+                self.releases += 1
         if math.isnan(self.t_drag) and td >= cfg.drag_Nm and self._avg_d_full(k):
             self.t_drag = max(t_s - self.drag_lag_s, 0.0)
         if math.isnan(self.t_contact) and tc >= cfg.high_Nm:
@@ -209,6 +232,8 @@ class TorqueCues:
             if back > cfg.history:
                 back = cfg.history
             self.t_contact = max(t_s - back * cfg.Ts_s - self.onset_lag_s, 0.0)
+            if math.isnan(self.t_first_contact):
+                self.t_first_contact = self.t_contact
             if math.isnan(self.t_drag):  # never above the drag threshold before contact (hot oil)
                 self.t_drag = self.t_contact
 

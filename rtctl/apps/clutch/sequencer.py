@@ -27,7 +27,12 @@ Phases (``clutch.phase[1]``, also the mode that selects the valve-current produc
   ``contact_avg_ms``, has dipped ``contact_w_in_dip_rpm`` below its level over the
   ``w_in_base_ms`` before the command (a torque threshold: late when the torque builds slowly).
   Bias and spread of both against the plant's true contact: tests/test_clutch_cues.py,
-  tools/clutch_cue_validation.py.
+  tools/clutch_cue_validation.py. With ``cue_contact_rearm`` (the clutch-2l scenario) the torque
+  cue keeps running through the fill phase and a contact released back to the drag level
+  (a touch in the dip, the piston backing off before p_low's rise presses it on) is dropped:
+  the contact of the record, of (5.24) and of the ṡ_init anchor is the onset that is still
+  held at t_switch, i.e. the one the slip phase starts from (released touches:
+  ``contact_releases``).
 * SLIP (2) from t_switch: the slip task tracks the bang-bang reference. The slip and its
   derivative at t_switch, for the slip initial-condition update, come from a least-squares
   polynomial (order ``ic_fit_order``) through the raw slip samples within
@@ -112,6 +117,9 @@ class ClutchSequencerConfig(TaskCommon):
     cue_contact_low_Nm: float = 150.0
     cue_drag_Nm: float = 60.0
     cue_drag_avg_ms: float = 15.0
+    cue_contact_rearm: bool = False  # a contact released in the fill phase re-arms the torque cue (see above)
+    cue_rearm_dip_only: bool = True  # ... only a contact whose onset is after the pulse (>= p_wid): a contact made in the
+    # 12 bar pulse (an overfill) stays the contact, (5.24) leaves p_low alone for it (the gate) and (5.23) removes it
     lock_slip: float = 0.005
     lock_confirm_ms: float = 10.0
     hold_after_lock_s: float = 0.2
@@ -186,7 +194,8 @@ class ClutchSequencerConfig(TaskCommon):
         tq = InputTorqueConfig(kp_Nm_s_per_rad=self.bench_kp_Nm_s_per_rad, ti_s=self.bench_ti_s,
                                J_in_kgm2=self.bench_J_in_kgm2, Ts_s=self.period_s)
         cc = CueConfig(high_Nm=self.cue_contact_high_Nm, low_Nm=self.cue_contact_low_Nm, drag_Nm=self.cue_drag_Nm,
-                       drag_avg=self.samples(self.cue_drag_avg_ms), speed_delay_ms=self.speed_delay_ms, Ts_s=self.period_s)
+                       drag_avg=self.samples(self.cue_drag_avg_ms), speed_delay_ms=self.speed_delay_ms, Ts_s=self.period_s,
+                       rearm=self.cue_contact_rearm)
         return TorqueCues(tq, cc)
 
     def samples(self, ms: float) -> int:
@@ -207,6 +216,7 @@ class SequencerCounters(TaskCounters):
         self.stale_releases = 0  # releases with at least one such read
         self.stale_max_ms = 0.0  # longest run of stale reads of one sensor
         self.stale_aborts = 0  # engagements aborted because a gap exceeded stale_timeout_ms
+        self.contact_releases = 0  # confirmed contacts released in the fill phase (cue_contact_rearm)
 
 
 def _group_delay_s(cfg: JerkFilterConfig) -> float:
@@ -259,6 +269,8 @@ class ClutchSequencer(Task):
         self.contact_delay_s = (self.n_avg - 1) / 2 * self.Ts + cfg.speed_delay_ms * 1e-3
         self.cues = cfg.torque_cues()
         self.legacy_cues = cfg.cues == "legacy"
+        self.rearm = cfg.cue_contact_rearm
+        self.rearm_dip_only = cfg.cue_rearm_dip_only
         self.slope_est = cfg.slope_estimator()
         self.contact_anchor = cfg.ic_slope_anchor == "contact"
         self.n_slope_after = round(cfg.ic_slope_after_contact_ms * 1e-3 / self.Ts)
@@ -425,7 +437,7 @@ class ClutchSequencer(Task):
                 self.t_start = t_s
                 self.diff.reset(self.s)
                 self.w_base = self._w_in_mean(self.n_base)
-                self.cues.reset(self.w_base)
+                self.cues.reset(self.w_base, releasable_from_s=self.params[0] if self.rearm_dip_only else 0.0)
                 s_f, s_d, s_dd = self.s, 0.0, 0.0
                 self.k_switch = round(t_switch(self.params[0]) / self.Ts)
                 self.t_switch_abs = cs.NOT_OBSERVED
@@ -454,8 +466,10 @@ class ClutchSequencer(Task):
                         self.t_drag = max(t_eng - self.tau_g, 0.0)
                     if math.isnan(self.t_contact) and self.w_base - self._w_in_mean(self.n_avg) >= cfg.contact_w_in_dip_rpm:
                         self.t_contact = max(t_eng - self.contact_delay_s, 0.0)
-                elif math.isnan(self.t_contact):
+                elif math.isnan(self.t_contact) or (self.rearm and phase == cs.PH_FILL and math.isnan(self.t_lock)):
+                    n_rel = self.cues.releases
                     self.cues.update(t_eng, w_in)
+                    self.counters.contact_releases += self.cues.releases - n_rel
                     self.t_drag, self.t_contact = self.cues.t_drag, self.cues.t_contact
                 if k == self.k_switch + self.ic_est.lag_samples and self.t_switch_abs >= 0:  # s, ds/dt at t_switch
                     self.s_sw, self.sd_sw = self.ic_est.estimate(self._slip_window(self.ic_est.n_samples, 0))
