@@ -144,3 +144,15 @@ def test_let_delayed_slip_model_is_the_narx_with_the_input_one_sample_later():
     # second computation: the NARX driven by the applied currents [u_flight, U[0], U[1], ...]
     y_ref = narx.simulate([0.9, 0.905], u_past, np.r_[u_flight, U[:-1]])
     np.testing.assert_allclose(y_model, y_ref, rtol=1e-12, atol=1e-12)
+
+
+def test_s_init_has_its_own_filter_fraction_when_set():
+    rec = EngagementRecord(0, P0, t_drag_s=0.15, t_contact_s=0.20, s_switch=0.99, s_dot_switch=-1.2)
+    both = TwoLevelLearner(TwoLevelConfig(eta_slip=0.25)).update(rec).params
+    split = TwoLevelLearner(TwoLevelConfig(eta_slip=0.25, eta_s_init=0.75)).update(rec).params
+    assert both["s_init[1]"] == pytest.approx(0.95 + 0.25 * 0.04)  # eta_s_init = 0: eta_slip for both
+    assert split["s_init[1]"] == pytest.approx(0.95 + 0.75 * 0.04)
+    assert split["s_dot_init[1/s]"] == both["s_dot_init[1/s]"] == pytest.approx(-0.2 + 0.25 * (-1.0))
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ModelError, match="eta_s_init"):
+            TwoLevelConfig(eta_s_init=bad)

@@ -141,7 +141,10 @@ class TwoLevelConfig:
 
     ``eta1`` (5.23, dimensionless, < 0) and ``eta2`` (5.24, bar/s, < 0). ``eta_slip``: the slip
     initial conditions move that fraction of the way to the values measured at t_switch
-    (1 = the thesis: "set equal to the measured values during the last trial"). A detection
+    (1 = the thesis: "set equal to the measured values during the last trial"); ``eta_s_init``,
+    if set (> 0), is s_init's own fraction, ``eta_slip`` then ṡ_init's alone (the slip at t_switch
+    is a level, read to a few 1e-3; its derivative follows the contact's offset to t_switch and
+    the pressure build-up, so it is the one that needs the filtering). A detection
     that did not happen (drag, contact) is censored at the end of the observation window, so
     the law still steps in the right direction, bounded by the ranges. An engagement with a
     sensor fault leaves every parameter unchanged.
@@ -150,6 +153,7 @@ class TwoLevelConfig:
     eta1: float = -0.12
     eta2: float = -30.0
     eta_slip: float = 1.0
+    eta_s_init: float = 0.0  # s_init's filter fraction; 0: eta_slip (both initial conditions alike)
     # (5.24) only when p_low can move contact: p_low enters (5.22) at the start of the rise,
     # p_wid + 50 ms; a contact before that instant is p_wid's doing and leaves p_low unchanged
     p_low_gate: bool = True
@@ -171,6 +175,8 @@ class TwoLevelConfig:
             raise ModelError(f"drag_error_limit_s must be >= 0, got {self.drag_error_limit_s}")
         if not 0 < self.eta_slip <= 1:
             raise ModelError(f"eta_slip must be in (0, 1], got {self.eta_slip}")
+        if not (self.eta_s_init == 0 or 0 < self.eta_s_init <= 1):
+            raise ModelError(f"eta_s_init must be 0 (= eta_slip) or in (0, 1], got {self.eta_s_init}")
 
     def specs(self) -> tuple[ParamSpec, ...]:
         return (
@@ -216,7 +222,8 @@ class TwoLevelLearner(Learner):
             out["p_low[bar]"] = p_low + cfg.eta2 * (t_contact_ideal(p_wid) - t_contact)  # (5.24)
         if math.isfinite(record.s_switch) and math.isfinite(record.s_dot_switch):
             g = cfg.eta_slip
-            out["s_init[1]"] = p["s_init[1]"] + g * (record.s_switch - p["s_init[1]"])
+            g_s = cfg.eta_s_init or g
+            out["s_init[1]"] = p["s_init[1]"] + g_s * (record.s_switch - p["s_init[1]"])
             out["s_dot_init[1/s]"] = p["s_dot_init[1/s]"] + g * (record.s_dot_switch - p["s_dot_init[1/s]"])
         else:
             notes.append("slip at t_switch not measured: slip initial conditions kept")
