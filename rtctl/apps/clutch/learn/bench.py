@@ -32,7 +32,8 @@ from rtctl.apps.clutch.metrics import JERK_WINDOW_AFTER_LOCK_S, P_NOISE_BAND_BAR
 
 TS_S = 1e-3
 T_MAX_S = 2.5  # an engagement that has not locked by then has failed (diverged)
-T_PRE_S = 0.05  # samples recorded before the command (shaft speeds at rest)
+T_PRE_S = 0.05  # samples run before the command (shaft speeds at rest)
+W_IN_BASE_S = 0.02  # the input speed is averaged over this before the command (as the sequencer's w_in_base_ms)
 SLIP_I_LOW_A, SLIP_I_HIGH_A = 0.15, 0.25  # (5.36)
 I_LOW_A, I_HIGH_A, P_HIGH_BAR = 0.0, 0.8, 14.0  # (5.34)
 
@@ -63,6 +64,7 @@ class TrialResult:
     contact_true: np.ndarray
     locked_true: np.ndarray
     w_in_rpm: np.ndarray = None  # measured input speed
+    w_in_base_rpm: float = math.nan  # input speed over the W_IN_BASE_S before the command (the cues' reference)
     max_abs_jerk: float = math.nan  # 1/s²
     engagement_time_s: float = math.nan
     t_contact_s: float = math.nan  # ground truth, for the score and the plots only
@@ -103,8 +105,10 @@ def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: W
     u = np.clip(u, I_LOW_A, I_HIGH_A)
     pl = plant or WetClutch(cond.params())
     n_pre = int(round(T_PRE_S / TS_S))
+    w_pre = []
     for k in range(n_pre):
-        pl.step(TS_S, {I_CMD: 0.0, RESET: 1.0 if k == 0 else 0.0})
+        w_pre.append(pl.step(TS_S, {I_CMD: 0.0, RESET: 1.0 if k == 0 else 0.0})[W_IN])
+    w_base = float(np.mean(w_pre[-int(round(W_IN_BASE_S / TS_S)):]))
     p = np.full(n, np.nan)
     s = np.full(n, np.nan)
     tq = np.full(n, np.nan)
@@ -123,7 +127,8 @@ def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: W
         if lock_k is not None and k >= lock_k + int(round(JERK_WINDOW_AFTER_LOCK_S / TS_S)) + 5:
             n_run = k + 1
             break
-    r = TrialResult(t[:n_run], u[:n_run], p[:n_run], s[:n_run], tq[:n_run], ct[:n_run], lk[:n_run], wi[:n_run])
+    r = TrialResult(t[:n_run], u[:n_run], p[:n_run], s[:n_run], tq[:n_run], ct[:n_run], lk[:n_run], wi[:n_run],
+                    w_in_base_rpm=w_base)
     _score(r, lock_k, slip_phase_start_s)
     return r
 

@@ -1,15 +1,22 @@
-"""The high-level cues of one trial from its measured signals (section 5.7.2, as the
-sequencer computes them online), for the trial-based learners (2L-ILC, IO).
+"""The high-level cues of one trial from its measured signals (section 5.7.2), for the
+trial-based learners (2L-ILC, IO), computed as the 2L-NMPC's sequencer computes them online
+(its defaults and the clutch-2l scenario's settings), so that the learning laws of
+:class:`rtctl.apps.clutch.learning.TwoLevelLearner` see the same cues whatever the low level:
 
-* t_drag: the slip first falls below 1 − ``drag_slip`` (drag accelerates the output shaft;
-  zero-phase 10 Hz low-pass of the encoder slip, offline between trials);
-* t_contact: the 4 ms mean of the input speed first dips ``contact_dip_rpm`` below its level
-  over the first 20 ms (the speed-controlled input shaft gives way under the plate torque);
-* s and ṡ at t_switch: a least-squares cubic through the raw slip within ±10 ms of t_switch,
-  shifted by the encoder's 2 ms delay (the sequencer's :class:`WindowPolyEstimator` setting).
+* t_drag, t_contact (``cues = "torque"``, the sequencer's default): the clutch torque estimated
+  from the speed-controlled input shaft (:class:`rtctl.apps.clutch.cues.TorqueCues`, the
+  sequencer's thresholds: contact confirmed at 300 N m and dated back to the last sample at
+  150 N m, drag at 60 N m over 15 ms), referenced to the input speed over the 20 ms before the
+  command. ``cues = "legacy"``: the earlier cues (drag: zero-phase 10 Hz low-pass of the slip
+  below 1 − ``DRAG_SLIP``; contact: the 4 ms input-speed mean ``CONTACT_DIP_RPM`` below its
+  level over the first 20 ms), kept for comparison;
+* s at t_switch: a least-squares cubic through the raw slip within ±10 ms of t_switch, shifted
+  by the encoder's 2 ms delay (the sequencer's :class:`WindowPolyEstimator` setting);
+* ṡ (``slope_anchor = "contact"``, the clutch-2l scenario's ``ic_slope_anchor``): an LS line
+  over 20 ms centred at max(t_switch, t_contact,est + 20 ms) — the slip rate the slip phase
+  starts from once the torque has built up; ``"switch"``: the cubic's slope at t_switch.
 
-Returned as an :class:`EngagementRecord` so that the learning laws of
-:class:`rtctl.apps.clutch.learning.TwoLevelLearner` apply unchanged.
+Returned as an :class:`EngagementRecord`.
 """
 
 from __future__ import annotations
@@ -19,6 +26,8 @@ import math
 import numpy as np
 from scipy import signal as sps
 
+from rtctl.apps.clutch.cues import CueConfig, InputTorqueConfig, TorqueCues
+from rtctl.apps.clutch.engagement import WindowPolyEstimator
 from rtctl.apps.clutch.learn.bench import TS_S, TrialResult
 from rtctl.apps.clutch.learning import EngagementRecord
 
@@ -28,6 +37,8 @@ CONTACT_AVG_MS = 4
 W_IN_BASE_MS = 20
 IC_HALF_WINDOW_MS = 10
 SPEED_DELAY_MS = 2
+SLOPE_AFTER_CONTACT_MS = 20
+SLOPE_WINDOW_MS = 20
 
 
 def _first(mask: np.ndarray, t: np.ndarray) -> float:
@@ -35,7 +46,7 @@ def _first(mask: np.ndarray, t: np.ndarray) -> float:
     return float(t[k[0]]) if k.size else math.nan
 
 
-def trial_record(index: int, params: dict, tr: TrialResult, t_switch_s: float) -> EngagementRecord:
+def _legacy(tr: TrialResult) -> tuple[float, float]:
     t = tr.t_s
     s = np.where(np.isfinite(tr.slip), tr.slip, 1.0)
     sos = sps.butter(2, 10.0, fs=1.0 / TS_S, output="sos")
@@ -45,14 +56,44 @@ def trial_record(index: int, params: dict, tr: TrialResult, t_switch_s: float) -
     base = float(np.mean(w[:W_IN_BASE_MS]))
     w_avg = np.convolve(w, np.ones(CONTACT_AVG_MS) / CONTACT_AVG_MS, mode="full")[: w.size]
     t_contact = _first((t >= W_IN_BASE_MS * TS_S) & (w_avg < base - CONTACT_DIP_RPM), t)
-    k0 = int(round(t_switch_s / TS_S)) + SPEED_DELAY_MS
-    lo, hi = k0 - IC_HALF_WINDOW_MS, k0 + IC_HALF_WINDOW_MS + 1
-    s_sw = sd_sw = math.nan
-    if lo >= 0 and hi <= s.size:
-        tt = (np.arange(lo, hi) - k0) * TS_S
-        c = np.polyfit(tt, tr.slip[lo:hi], 3)
-        s_sw, sd_sw = float(c[-1]), float(c[-2])
+    return t_drag, t_contact
+
+
+def _torque(tr: TrialResult) -> tuple[float, float]:
+    cues = TorqueCues(InputTorqueConfig(Ts_s=TS_S), CueConfig(speed_delay_ms=SPEED_DELAY_MS, Ts_s=TS_S))
+    base = tr.w_in_base_rpm if math.isfinite(tr.w_in_base_rpm) else float(tr.w_in_rpm[0])
+    cues.reset(base)
+    for t, w in zip(tr.t_s, tr.w_in_rpm):
+        cues.update(float(t), float(w) if math.isfinite(w) else base)
+        if math.isfinite(cues.t_contact):
+            break
+    return cues.t_drag, cues.t_contact
+
+
+def _fit(tr: TrialResult, est: WindowPolyEstimator, k_at: int) -> tuple[float, float]:
+    lo = k_at - est.before + est.delay
+    hi = lo + est.n_samples
+    if lo < 0 or hi > tr.slip.size or not np.all(np.isfinite(tr.slip[lo:hi])):
+        return math.nan, math.nan
+    return est.estimate(tr.slip[lo:hi])
+
+
+def trial_record(index: int, params: dict, tr: TrialResult, t_switch_s: float, *, cues: str = "torque",
+                 slope_anchor: str = "contact") -> EngagementRecord:
+    t_drag, t_contact = _torque(tr) if cues == "torque" else _legacy(tr)
+    n = IC_HALF_WINDOW_MS
+    k_sw = int(round(t_switch_s / TS_S))
+    s_sw, sd_sw = _fit(tr, WindowPolyEstimator(before=n, after=n, order=3, Ts_s=TS_S, delay_samples=SPEED_DELAY_MS), k_sw)
+    if slope_anchor == "contact" and math.isfinite(s_sw):
+        if math.isfinite(t_contact):
+            k_at = max(k_sw, int(round(t_contact / TS_S)) + SLOPE_AFTER_CONTACT_MS)
+            h = SLOPE_WINDOW_MS // 2
+            sd_sw = _fit(tr, WindowPolyEstimator(before=h, after=h, order=1, Ts_s=TS_S, delay_samples=SPEED_DELAY_MS),
+                         k_at)[1]
+        else:
+            sd_sw = math.nan  # as the sequencer: no contact measured, no slope after it
     lock = tr.engagement_time_s
     return EngagementRecord(index=index, params=dict(params), t_drag_s=t_drag, t_contact_s=t_contact,
                             t_switch_s=t_switch_s, t_lock_s=lock, s_switch=s_sw, s_dot_switch=sd_sw,
-                            max_abs_jerk=tr.max_abs_jerk, engagement_time_s=lock, t_observed_s=float(t[-1]))
+                            max_abs_jerk=tr.max_abs_jerk, engagement_time_s=lock, t_observed_s=float(t[-1])
+                            if (t := tr.t_s).size else math.nan)

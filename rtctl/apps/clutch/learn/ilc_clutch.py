@@ -2,8 +2,15 @@
 
 Low level, one ILC per phase (B.1), updated after every trial on that trial's error:
 
-* fill (0 .. t_switch): the valve current that makes the line pressure track p_ref (5.22);
-  linearised model (5.33) P̂ = 0.234 q⁻²/A(q⁻¹), L = α_fill P̂⁻¹, Q zero-phase low-pass;
+* fill: the valve current that makes the line pressure track p_ref (5.22) over the dip and the
+  rise, p_wid .. t_switch (the part of (5.22) that places the contact); linearised model (5.33)
+  P̂ = 0.234 q⁻²/A(q⁻¹), L = α_fill P̂⁻¹, Q zero-phase low-pass. The 12 bar pulse before p_wid
+  is the static inverse, not learned: there the valve starts from rest and the chamber fills,
+  a plant (5.33), identified on the filled chamber, does not describe — learning on it was
+  measured to diverge (pulse error 4.9 → 6.2 bar rms in 8 trials, the current swinging 0 ↔
+  0.8 A and the line pressure 14.07 bar, a (5.34) violation, while the dip and rise converged
+  2.7 → 0.12 and 0.89 → 0.05 bar). The learned correction is aligned at p_wid, so it keeps
+  its meaning when the high level moves p_wid;
 * slip (t_switch .. t_switch + ΔT + 0.2 s): the current that makes the slip track the
   bang-bang reference (5.25)-(5.32); one linearised model for all conditions,
   s(k+1) − s(k) = −κ T_s u(k − d + 1) with κ = (torque per bar) · (valve gain) / (J ω_in) at
@@ -14,9 +21,11 @@ Low level, one ILC per phase (B.1), updated after every trial on that trial's er
 Initial feedforward: the static inverse of the linearised valve (i = 0.11 A + p/90 bar/A).
 
 High level, every ``high_level_every`` (5) trials, the learning laws of the 2L-NMPC
-(:class:`TwoLevelLearner`: (5.23), (5.24), the slip initial conditions) on the cues of the
-last trial (:mod:`.cues`); the low-level corrections (u − the static inverse) are kept, aligned
-at the start of their phase, when the references change.
+(:class:`TwoLevelLearner`: (5.23), (5.24), the slip initial conditions) with the clutch-2l
+scenario's gains (:func:`scenario_two_level`) on the cues of the last trial, computed as the
+sequencer computes them (:mod:`.cues`: torque cues, ṡ after the measured contact); the
+low-level corrections (u − the static inverse) are kept, aligned at the start of their window
+(p_wid for the fill, t_switch for the slip), when the references change.
 
 Before learning starts, :meth:`ILCDesign.check` tests (B.2) for both designs — the fill
 against (5.33) and the identified ARX of ``specs/clutch_fill_model.toml``, the slip against
@@ -45,10 +54,26 @@ A533 = (1.0, -2.736, 2.515, -0.7764)
 B533 = 0.234
 VALVE_BAR_PER_A = 90.0
 VALVE_THRESHOLD_A = 0.11
+P_MAX_BAR = 14.0  # (5.34)
+# the fill current's upper clip: the static inverse of (5.34)'s 14 bar (0.266 A), inside the 0.8 A of
+# (5.34): the valve reduces to 90 bar/A above its threshold, so no learned correction can command more
+FILL_I_MAX_A = VALVE_THRESHOLD_A + P_MAX_BAR / VALVE_BAR_PER_A
 SLIP_DT_S = 1.0
 SLIP_TAIL_S = 0.2
 SLIP_DELAY = 10
 FILL_MODEL = Path(__file__).resolve().parents[4] / "specs" / "clutch_fill_model.toml"
+
+
+def scenario_two_level() -> TwoLevelConfig:
+    """The 2L-NMPC's high-level laws as the clutch-2l scenario sets them ([task.two_level] of
+    rtctl/scenarios/clutch_2l.toml: gains, (5.24) gate, late-drag limit, ranges), so that the
+    2L-ILC's high level is the 2L-NMPC's, not the learner's bare defaults."""
+    from rtctl.apps.clutch.scenarios import CLUTCH_SCENARIO
+
+    data = tomllib.loads(Path(CLUTCH_SCENARIO).read_text())
+    task = next(t for t in data["task"] if t.get("type") == "learning_supervisor")
+    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in task.get("two_level", {}).items()}
+    return TwoLevelConfig(**kw)
 
 
 def slip_gain_per_A_s(params: ClutchParams = ClutchParams()) -> float:
@@ -63,12 +88,17 @@ class ILC2LConfig:
     alpha_slip: float = 0.3
     q_slip_Hz: float = 3.0
     high_level_every: int = 5
-    two_level: TwoLevelConfig = field(default_factory=TwoLevelConfig)
+    slope_anchor: str = "switch"  # where ṡ_init is measured (see the module docstring)
+    block_cues: int = 5  # the high level takes the median cue of the block's last this many trials
+    two_level: TwoLevelConfig = field(default_factory=scenario_two_level)
 
     def __post_init__(self):
         if int(self.high_level_every) != self.high_level_every or self.high_level_every < 1:
             raise ConfigError(f"2L-ILC high_level_every must be an integer >= 1, got {self.high_level_every}",
                               key="ilc.high_level_every")
+        if self.slope_anchor not in ("switch", "contact"):
+            raise ConfigError(f"2L-ILC slope_anchor must be 'switch' or 'contact', got {self.slope_anchor!r}",
+                              key="ilc.slope_anchor")
 
     def designs(self) -> tuple[ILCDesign, ILCDesign]:
         fill = ILCDesign(b=B533, a=A533, delay=2, alpha=self.alpha_fill, q_cutoff_Hz=self.q_fill_Hz, Ts_s=TS_S,
@@ -97,8 +127,8 @@ def check_designs(cfg: ILC2LConfig) -> dict:
     # (B.3) for the initial references, on the DFT grid of the trial
     tl = cfg.two_level
     pw, pl = tl.p_wid_s[2], tl.p_low_bar[2]
-    n_f = int(round(t_switch(pw) / TS_S))
-    r_f = np.array([pressure_reference(k * TS_S, pw, pl) for k in range(n_f)])
+    r_f = _fill_ref(pw, pl)[_k_pwid(pw):]  # the learned window p_wid .. t_switch
+    n_f = r_f.size
     wf = 2 * np.pi * np.arange(1, n_f // 2) / n_f
     Ef = remaining_error(fill, fill.model_frf(wf), np.fft.fft(r_f)[1:n_f // 2], wf)
     ref = BangBangSlip(tl.s_init[2], tl.s_dot_init_per_s[2], SLIP_DT_S)
@@ -115,10 +145,16 @@ def check_designs(cfg: ILC2LConfig) -> dict:
 class ILC2LRun:
     params: list = field(default_factory=list)  # per trial: the high-level parameters it ran with
     trials: list = field(default_factory=list)  # TrialResult.summary() per trial
-    tracking_rms: list = field(default_factory=list)  # (fill [bar], slip [-]) per trial
+    tracking_rms: list = field(default_factory=list)  # (fill p_wid..t_switch [bar], slip [-]) per trial
+    tracking_rms_fill_all: list = field(default_factory=list)  # fill 0..t_switch, pulse included [bar]
     last_trial: object = None
     final_state: dict = field(default_factory=dict)
     design_check: dict = field(default_factory=dict)
+
+
+def _k_pwid(pw: float) -> int:
+    """First sample of the fill's learned window (the end of the pulse, p_wid)."""
+    return int(round(pw / TS_S))
 
 
 def _fill_ref(pw: float, pl: float) -> np.ndarray:
@@ -128,6 +164,19 @@ def _fill_ref(pw: float, pl: float) -> np.ndarray:
 
 def _inverse(p_bar: np.ndarray) -> np.ndarray:
     return VALVE_THRESHOLD_A + np.asarray(p_bar) / VALVE_BAR_PER_A
+
+
+def _block_record(recs: list):
+    """One record for the high level from the last trials of a block (same parameters): each
+    cue the median over the trials that observed it (NaN if none did)."""
+    import dataclasses
+
+    def med(name):
+        v = [getattr(r, name) for r in recs if math.isfinite(getattr(r, name))]
+        return float(np.median(v)) if v else math.nan
+
+    names = ("t_drag_s", "t_contact_s", "s_switch", "s_dot_switch")
+    return dataclasses.replace(recs[-1], **{n: med(n) for n in names})
 
 
 def _fit(x: np.ndarray, n: int) -> np.ndarray:
@@ -144,14 +193,17 @@ def run_2l_ilc(cfg: ILC2LConfig, cond: Conditions, n_trials: int, *, start: dict
     du_fill = np.array(start["du_fill"]) if start else np.zeros(0)
     du_slip = np.array(start["du_slip"]) if start else np.zeros(0)
     n_s = int(round((SLIP_DT_S + SLIP_TAIL_S) / TS_S))
+    block: list = []
     for i in range(int(n_trials)):
         pw, pl = params["p_wid[s]"], params["p_low[bar]"]
         r_f = _fill_ref(pw, pl)
-        n_f = r_f.size
+        n_f, k_w = r_f.size, _k_pwid(pw)
         ref = BangBangSlip(params["s_init[1]"], params["s_dot_init[1/s]"], SLIP_DT_S)
         r_s = ref.slip(np.arange(n_s) * TS_S)
-        du_fill, du_slip = _fit(du_fill, n_f), _fit(du_slip, n_s)
-        u_f = np.clip(_inverse(r_f) + du_fill, 0.0, 0.8)
+        du_fill, du_slip = _fit(du_fill, n_f - k_w), _fit(du_slip, n_s)
+        u_f = _inverse(r_f)
+        u_f[k_w:] += du_fill
+        u_f = np.clip(u_f, 0.0, FILL_I_MAX_A)
         u_s = np.clip(_inverse(pl) + du_slip, 0.15, 0.25)
         tr = run_trial(np.concatenate([u_f, u_s]), cond, slip_phase_start_s=n_f * TS_S)
         out.params.append(dict(params))
@@ -162,12 +214,14 @@ def run_2l_ilc(cfg: ILC2LConfig, cond: Conditions, n_trials: int, *, start: dict
         s_meas = np.concatenate([s_meas, np.zeros(n_s - s_meas.size)])  # locked: slip 0 (measured ±1 count)
         s_meas = np.where(np.isfinite(s_meas), s_meas, 0.0)
         e_f, e_s = r_f - p_meas, r_s - s_meas
-        out.tracking_rms.append((float(np.sqrt(np.mean(e_f ** 2))), float(np.sqrt(np.mean(e_s ** 2)))))
-        # (B.1) per phase, on the applied (clipped) inputs
-        du_fill = fill.update(u_f, e_f) - _inverse(r_f)
+        out.tracking_rms.append((float(np.sqrt(np.mean(e_f[k_w:] ** 2))), float(np.sqrt(np.mean(e_s ** 2)))))
+        out.tracking_rms_fill_all.append(float(np.sqrt(np.mean(e_f ** 2))))
+        # (B.1) per phase, on the applied (clipped) inputs; the fill on its window p_wid .. t_switch
+        du_fill = fill.update(u_f[k_w:], e_f[k_w:]) - _inverse(r_f[k_w:])
         du_slip = slip.update(u_s, e_s) - _inverse(pl)
+        block.append(trial_record(i, params, tr, t_switch(pw), slope_anchor=cfg.slope_anchor))
         if (i + 1) % int(cfg.high_level_every) == 0:
-            rec = trial_record(i, params, tr, t_switch(pw))
-            params = learner.update(rec).params
+            params = learner.update(_block_record(block[-int(cfg.block_cues):])).params
+            block = []
     out.final_state = {"params": dict(params), "du_fill": du_fill.tolist(), "du_slip": du_slip.tolist()}
     return out

@@ -13,8 +13,15 @@ the engagement the high level
 * rescales the first-principles piston model z̃ (which is not measured) by a rule like (5.21):
   g_z ← g_z · (K1 T_s / t_contact,est)^η_z (contact before the planned switch: the piston is
   faster than modelled);
-* learns the transition constraints: p1 moves a fraction ``eta_p1`` towards the line pressure
-  measured at the detected contact, x_trans = (s, ṡ) towards the values measured at the switch;
+* learns the transition constraints: p1 by a law like (5.24), p1 ← p1 − ``eta_p1`` (K1 T_s −
+  t_contact,est) (contact early: the fill ends at a lower pressure); x_trans = (s, ṡ) a fraction
+  ``eta_x`` towards the slip state measured at the planned switch (cubic fit at the switch:
+  the state (B.4j) constrains), only from an engagement whose contact came at most
+  ``x_trans_contact_tol_s`` before the switch. Earlier rules, measured: p1 towards the line
+  pressure at contact is self-referential (that pressure is the plan's p1) and drifted to its
+  bound; x_trans from a contact far before the switch (s 0.71, ṡ −4.5 1/s) made every later
+  (B.4) infeasible, and ṡ read 20 ms after contact (inside the planned slip phase) cycled
+  −0.85 ↔ −5 1/s. A step of (p1, x_trans) that makes (B.4) infeasible is undone;
 * reports the models' prediction error on this engagement, before the update (fig. B.8): rms
   of the pressure over the fill [bar] and of the slip over the slip phase, each the model
   simulated on the applied input.
@@ -25,6 +32,7 @@ planned fill duration K1 T_s.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -33,7 +41,7 @@ from scipy import signal as sps
 
 from rtctl.apps.clutch.learn.bench import TS_S, Conditions, run_trial
 from rtctl.apps.clutch.learn.cues import trial_record
-from rtctl.apps.clutch.learn.ilc_clutch import VALVE_BAR_PER_A, VALVE_THRESHOLD_A, slip_gain_per_A_s
+from rtctl.apps.clutch.learn.ilc_clutch import FILL_I_MAX_A, VALVE_BAR_PER_A, VALVE_THRESHOLD_A, slip_gain_per_A_s
 from rtctl.apps.clutch.learn.io_ocp import OCPConstraints, OCPModels, simulate, solve_ocp
 from rtctl.errors import ConfigError
 
@@ -49,8 +57,8 @@ class IOConfig:
     p_max_bar: float = 13.0  # (5.34)'s 14 bar with a margin for the model error
     forgetting: float = 0.9
     eta_z: float = 0.5
-    eta_p1: float = 0.5
-    eta_x: float = 1.0
+    eta_p1: float = 20.0  # bar/s, (5.24)-like law of p1 on the contact's offset to the planned switch
+    eta_x: float = 0.25
     p1_bar: float = 5.0
     z_final: float = 1.0
     eps_z: float = 20.0
@@ -58,6 +66,7 @@ class IOConfig:
     p_pre_bar: float = 1.5
     tail_ramp_A_per_s: float = 0.5
     v_end_tol_per_s: float = 1.0  # (B.4m) relaxed: |ṡ| at the end of the horizon (see io_ocp)
+    x_trans_contact_tol_s: float = 0.02  # x_trans learns only from a contact at most this before the switch
 
     def __post_init__(self):
         for k in ("eta_z", "eta_p1", "eta_x", "gamma"):
@@ -97,7 +106,8 @@ class IORun:
     trials: list = field(default_factory=list)
     prediction_error: list = field(default_factory=list)  # (fill p rms [bar], slip s rms) per engagement
     models: list = field(default_factory=list)
-    j_max_planned: list = field(default_factory=list)
+    j_max_planned: list = field(default_factory=list)  # None: (B.4) infeasible, the previous input repeated
+    undone_steps: int = 0  # high-level steps of (p1, x_trans) undone because they made (B.4) infeasible
     last_trial: object = None
     final_state: dict = field(default_factory=dict)
 
@@ -132,11 +142,21 @@ def run_io(cfg: IOConfig, cond: Conditions, n_trials: int, *, start: dict | None
     k1s = range(int(round(cfg.k1_range_s[0] / cfg.Ts_s)), int(round(cfg.k1_range_s[1] / cfg.Ts_s)) + 1)
     sos = sps.butter(2, 10.0, fs=1.0 / TS_S, output="sos")
     prev = None
+    feasible_cp = None  # the last constraint parameters (p1, x_trans) with which (B.4) was feasible
     for i in range(int(n_trials)):
-        c = OCPConstraints(N=N, Ts_s=cfg.Ts_s, gamma=cfg.gamma, u_fill=(0.0, 0.8), u_slip=(0.15, 0.25),
+        c = OCPConstraints(N=N, Ts_s=cfg.Ts_s, gamma=cfg.gamma, u_fill=(0.0, FILL_I_MAX_A), u_slip=(0.15, 0.25),
                            p_bounds=(0.0, cfg.p_max_bar), p1_bar=p1, x_trans=x_trans, z_final=cfg.z_final,
                            eps_z=cfg.eps_z, s_trans=1.0, v_end_tol=cfg.v_end_tol_per_s)
         sol = solve_ocp(m, c, k1s)
+        if sol is None and feasible_cp is not None and feasible_cp != (p1, x_trans):
+            # the high level's last step of the constraint parameters made (B.4) infeasible on these
+            # models: it is undone (the models keep their update), and the problem solved again
+            p1, x_trans = feasible_cp
+            c = dataclasses.replace(c, p1_bar=p1, x_trans=x_trans)
+            sol = solve_ocp(m, c, k1s)
+            out.undone_steps += 1
+        if sol is not None:
+            feasible_cp = (p1, x_trans)
         if sol is None and prev is not None:  # infeasible with these models: the previous optimal input again
             u, K1 = prev[0].copy(), prev[1]
             out.j_max_planned.append(None)
@@ -161,7 +181,7 @@ def run_io(cfg: IOConfig, cond: Conditions, n_trials: int, *, start: dict | None
         s_f = sps.sosfiltfilt(sos, np.where(np.isfinite(tr.slip), tr.slip, 0.0)) if tr.slip.size > 20 else tr.slip
         s_m = _down(s_f, ds)
         v_m = np.gradient(s_m, cfg.Ts_s)
-        rec = trial_record(i, {}, tr, K1 * cfg.Ts_s)
+        rec = trial_record(i, {}, tr, K1 * cfg.Ts_s, slope_anchor="switch")  # (B.4j): the state at the switch
         t_c = rec.t_contact_s if math.isfinite(rec.t_contact_s) else tr.t_s[-1]
         kc = max(2, min(int(t_c / cfg.Ts_s), K1 + 20, p_m.size - 1))
         k_lock = int(tr.engagement_time_s / cfg.Ts_s) if math.isfinite(tr.engagement_time_s) else s_m.size - 1
@@ -191,10 +211,14 @@ def run_io(cfg: IOConfig, cond: Conditions, n_trials: int, *, start: dict | None
         g_z = m.g_z * (K1 * cfg.Ts_s / max(t_c, 0.005)) ** cfg.eta_z
         m = OCPModels(a_f=float(a_f), b_f=float(b_f), c_f=float(c_f), a_s=float(a_s), b_s=float(b_s),
                       u_c=float(-c_s / b_s), g_z=float(np.clip(g_z, 0.05, 50.0)), p_pre_bar=cfg.p_pre_bar)
-        if math.isfinite(rec.t_contact_s):
-            kk = min(int(rec.t_contact_s / TS_S), tr.p_bar.size - 1)
-            p1 = float(np.clip(p1 + cfg.eta_p1 * (tr.p_bar[kk] - p1), *IO_RANGES["p1[bar]"]))
-        if math.isfinite(rec.s_switch) and math.isfinite(rec.s_dot_switch):
+        # p1 by a rule like (5.24): contact before the planned switch lowers the pressure the fill
+        # ends at, a late one (or none: censored at the end of the record) raises it
+        p1 = float(np.clip(p1 - cfg.eta_p1 * (K1 * cfg.Ts_s - t_c), *IO_RANGES["p1[bar]"]))
+        if (math.isfinite(rec.s_switch) and math.isfinite(rec.s_dot_switch) and math.isfinite(rec.t_contact_s)
+                and rec.t_contact_s >= K1 * cfg.Ts_s - cfg.x_trans_contact_tol_s):
+            # x_trans learns the slip state the planned switch produced; a contact well before the
+            # switch (the fill overshot: the piston model's rescaling above acts on it) gives the
+            # slip after an uncontrolled contact, not a transition (B.4j) can ask for
             x_trans = (float(np.clip(x_trans[0] + cfg.eta_x * (rec.s_switch - x_trans[0]), *IO_RANGES["s_trans[1]"])),
                        float(np.clip(x_trans[1] + cfg.eta_x * (rec.s_dot_switch - x_trans[1]), *IO_RANGES["v_trans[1/s]"])))
     out.final_state = {"models": {k: float(getattr(m, k)) for k in ("a_f", "b_f", "c_f", "a_s", "b_s", "u_c", "g_z", "p_pre_bar")},
