@@ -10,8 +10,11 @@ Real-coded simple GA, deterministic per seed (``numpy.random.default_rng(seed)``
   higher probability of being selected, independent of the reward's scale, which spans
   hundreds of decades here), then crossover with probability ``crossover_rate`` (single
   point between genes, fig. B.3's operator on real genes); iii) mutation of each gene with
-  probability ``mutation_rate`` by a Gaussian step of ``mutation_sigma`` × its range, clipped
-  to the range.
+  probability ``mutation_rate`` by a Gaussian step of σ_g × its range, clipped to the range,
+  σ_g = ``mutation_sigma`` · ``mutation_decay``^g (g the generation, floor ``mutation_sigma_min``):
+  a mutation step that shrinks as the population closes in (non-uniform mutation, Michalewicz).
+  With a fixed σ = 0.1 the best chromosome still moved by 3 % of h2's range per generation
+  after 15 generations (measured), so the search never settled.
 
 The GA's answer after each generation is its best-so-far chromosome; convergence (the shared
 criterion) is judged on that per generation, and trials are generations × population.
@@ -36,7 +39,9 @@ class GAConfig:
     tournament: int = 2
     crossover_rate: float = 0.8
     mutation_rate: float = 0.2
-    mutation_sigma: float = 0.1  # fraction of each parameter's range
+    mutation_sigma: float = 0.1  # fraction of each parameter's range, generation 0
+    mutation_decay: float = 0.85  # σ_g = mutation_sigma · mutation_decay^g
+    mutation_sigma_min: float = 0.005
 
     def __post_init__(self):
         if int(self.population) != self.population or self.population < 2:
@@ -52,6 +57,11 @@ class GAConfig:
                 raise ConfigError(f"GA {k} must be in [0, 1], got {getattr(self, k)}", key=f"ga.{k}")
         if not self.mutation_sigma > 0:
             raise ConfigError(f"GA mutation_sigma must be > 0, got {self.mutation_sigma}", key="ga.mutation_sigma")
+        if not 0 < self.mutation_decay <= 1:
+            raise ConfigError(f"GA mutation_decay must be in (0, 1], got {self.mutation_decay}", key="ga.mutation_decay")
+        if not 0 < self.mutation_sigma_min <= self.mutation_sigma:
+            raise ConfigError(f"GA mutation_sigma_min must be in (0, mutation_sigma], got {self.mutation_sigma_min}",
+                              key="ga.mutation_sigma_min")
 
 
 @dataclass
@@ -81,7 +91,8 @@ def run_ga(evaluate: Callable, cfg: GAConfig, seed: int, *, init: np.ndarray | N
         pop = lo + rng.random((n, d)) * (hi - lo)
         pop[0] = np.clip(init, LOW, HIGH)
     res = GAResult(pop[0].copy(), -np.inf)
-    for _gen in range(int(cfg.generations)):
+    for gen in range(int(cfg.generations)):
+        sigma = max(cfg.mutation_sigma * cfg.mutation_decay ** gen, cfg.mutation_sigma_min)
         scores = [evaluate(x) for x in pop]
         res.scores.extend(scores)
         fit = np.array([s.fitness for s in scores])
@@ -100,7 +111,7 @@ def run_ga(evaluate: Callable, cfg: GAConfig, seed: int, *, init: np.ndarray | N
                 c1[cut:], c2[cut:] = pop[b][cut:].copy(), pop[a][cut:].copy()
             for c in (c1, c2):
                 m = rng.random(d) < cfg.mutation_rate
-                c[m] += rng.normal(0.0, cfg.mutation_sigma, int(m.sum())) * span[m]
+                c[m] += rng.normal(0.0, sigma, int(m.sum())) * span[m]
                 np.clip(c, LOW, HIGH, out=c)
                 if len(nxt) < n:
                     nxt.append(c)

@@ -103,7 +103,12 @@ def _run_model_free(method: str, b: Budget, seed: int) -> dict:
         cond = Conditions(**ckw, noise_seed=seed)
         ev = ProfileEvaluator(cond, b.reward, pretest=True)
         if method == "ga":
-            cfg = b.ga if cname == "nominal" else GAConfig(**{**asdict(b.ga), "generations": b.ga_robust_generations})
+            # hot start: the population drawn within ± ga_hot_spread/2 of each range around the nominal
+            # answer, the mutation step scaled alike (a step of the full-range size would leave it)
+            cfg = b.ga if cname == "nominal" else GAConfig(**{
+                **asdict(b.ga), "generations": b.ga_robust_generations,
+                "mutation_sigma": b.ga.mutation_sigma * b.ga_hot_spread,
+                "mutation_sigma_min": min(b.ga.mutation_sigma_min, b.ga.mutation_sigma * b.ga_hot_spread)})
             res = run_ga(ev, cfg, seed, init=state, init_spread=b.ga_hot_spread if state is not None else 1.0)
             hist = [as_dict(t) for t in res.best_per_generation]
             step = cfg.population
