@@ -13,8 +13,11 @@ Real-coded simple GA, deterministic per seed (``numpy.random.default_rng(seed)``
   probability ``mutation_rate`` by a Gaussian step of σ_g × its range, clipped to the range,
   σ_g = ``mutation_sigma`` · ``mutation_decay``^g (g the generation, floor ``mutation_sigma_min``):
   a mutation step that shrinks as the population closes in (non-uniform mutation, Michalewicz).
-  With a fixed σ = 0.1 the best chromosome still moved by 3 % of h2's range per generation
-  after 15 generations (measured), so the search never settled.
+  Measured on the simulated clutch (seed 0, population 50): with a fixed σ = 0.1 and
+  tournaments of 2 the best chromosome still moved by 3 % of h2's range per generation after
+  15 generations; with decay 0.85 by 2.5 % of d2's after 27; with decay 0.7 and tournaments of
+  3 (the defaults) it settled after 9 generations at a higher fitness at generation 24 (1.0e-5
+  against 4.9e-6) and with half the unsafe trials (100 against 215 in 25 generations).
 
 The GA's answer after each generation is its best-so-far chromosome; convergence (the shared
 criterion) is judged on that per generation, and trials are generations × population.
@@ -36,11 +39,11 @@ class GAConfig:
     population: int = 50
     generations: int = 20
     elite: int = 2
-    tournament: int = 2
+    tournament: int = 3
     crossover_rate: float = 0.8
     mutation_rate: float = 0.2
     mutation_sigma: float = 0.1  # fraction of each parameter's range, generation 0
-    mutation_decay: float = 0.85  # σ_g = mutation_sigma · mutation_decay^g
+    mutation_decay: float = 0.7  # σ_g = mutation_sigma · mutation_decay^g
     mutation_sigma_min: float = 0.005
 
     def __post_init__(self):

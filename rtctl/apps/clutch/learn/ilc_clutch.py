@@ -25,7 +25,17 @@ High level, every ``high_level_every`` (5) trials, the learning laws of the 2L-N
 scenario's gains (:func:`scenario_two_level`) on the cues of the last trial, computed as the
 sequencer computes them (:mod:`.cues`: torque cues, ṡ after the measured contact); the
 low-level corrections (u − the static inverse) are kept, aligned at the start of their window
-(p_wid for the fill, t_switch for the slip), when the references change.
+(p_wid for the fill, t_switch for the slip), when the references change. Two departures from
+the 2L-NMPC's cue settings, both measured on the simulated clutch:
+
+* ṡ_init is read at t_switch (``slope_anchor = "switch"``), not 20 ms after the measured contact
+  as the clutch-2l scenario does: there the slip ILC's own feedforward (which acts from
+  t_switch + 10 ms) already tracks the reference, so the measured slope follows ṡ_init itself
+  and the law random-walks (measured: ṡ_init −2.4 → −4.6 1/s between trials 100 and 115);
+* the high level takes the median of each cue over the block's last ``block_cues`` (5) trials
+  (the thesis waits 5 trials "before we calculate the performance indices"): within a block the
+  fill ILC still moves the contact by a few ms, and the slope read at the contact kink jumps
+  with it (−0.1 to −2.9 1/s in one block).
 
 Before learning starts, :meth:`ILCDesign.check` tests (B.2) for both designs — the fill
 against (5.33) and the identified ARX of ``specs/clutch_fill_model.toml``, the slip against
