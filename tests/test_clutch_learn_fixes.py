@@ -81,3 +81,9 @@ def test_ilc_slope_anchor_refused_by_key():
     with pytest.raises(ConfigError) as e:
         ic.ILC2LConfig(slope_anchor="middle")
     assert e.value.key == "ilc.slope_anchor"
+
+
+def test_ilc_block_cues_refused_by_key():
+    with pytest.raises(ConfigError) as e:
+        ic.ILC2LConfig(block_cues=0)
+    assert e.value.key == "ilc.block_cues"

@@ -106,6 +106,9 @@ class ILC2LConfig:
         if int(self.high_level_every) != self.high_level_every or self.high_level_every < 1:
             raise ConfigError(f"2L-ILC high_level_every must be an integer >= 1, got {self.high_level_every}",
                               key="ilc.high_level_every")
+        if int(self.block_cues) != self.block_cues or self.block_cues < 1:
+            raise ConfigError(f"2L-ILC block_cues must be an integer >= 1 (at most the block is used), got {self.block_cues}",
+                              key="ilc.block_cues")
         if self.slope_anchor not in ("switch", "contact"):
             raise ConfigError(f"2L-ILC slope_anchor must be 'switch' or 'contact', got {self.slope_anchor!r}",
                               key="ilc.slope_anchor")

@@ -4,11 +4,12 @@ key (the CLI prints it and exits 2). Sections and keys::
 
     [budget]  trials_nominal, trials_robust, nmpc_engagements_nominal, nmpc_engagements_robust,
               ga_robust_generations, pgpe_robust_updates
-    [ga]      population, generations, elite, tournament, crossover_rate, mutation_rate, mutation_sigma
+    [ga]      population, generations, elite, tournament, crossover_rate, mutation_rate, mutation_sigma,
+              mutation_decay, mutation_sigma_min
     [pgpe]    updates, alpha_mu, alpha_sigma, sigma0, baseline_rate, symmetric
     [reward]  gamma, k1, k2, jerk_scale
-    [ilc]     alpha_fill, q_fill_Hz, alpha_slip, q_slip_Hz, high_level_every
-    [io]      gamma, eta_z, eta_p1, eta_x, forgetting
+    [ilc]     alpha_fill, q_fill_Hz, alpha_slip, q_slip_Hz, high_level_every, slope_anchor, block_cues
+    [io]      gamma, eta_z, eta_p1, eta_x, forgetting, x_trans_contact_tol_s, ... (every IOConfig field)
 
 The ILC designs are checked against (B.2) here (refused with the spectral radius printed).
 """
