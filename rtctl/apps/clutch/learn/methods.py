@@ -161,6 +161,7 @@ def _run_io(b: Budget, seed: int) -> dict:
         n = b.trials_nominal if cname == "nominal" else b.trials_robust
         r = run_io(b.io, Conditions(**ckw, noise_seed=seed), n, start=start)
         s = _summary(r.params, IO_RANGES, 1, r.trials)
+        s.update(infeasible_solves=sum(1 for j in r.j_max_planned if j is None), undone_steps=r.undone_steps)
         s.update(history=r.params, curve=[list(t) for t in r.prediction_error], models=r.models,
                  trial_jerk=[t["max_abs_jerk"] for t in r.trials], trial_time=[t["engagement_time_s"] for t in r.trials])
         out[cname] = s
