@@ -103,7 +103,12 @@ def _run_model_free(method: str, b: Budget, seed: int) -> dict:
         cond = Conditions(**ckw, noise_seed=seed)
         ev = ProfileEvaluator(cond, b.reward, pretest=True)
         if method == "ga":
-            cfg = b.ga if cname == "nominal" else GAConfig(**{**asdict(b.ga), "generations": b.ga_robust_generations})
+            # hot start: the population drawn within ± ga_hot_spread/2 of each range around the nominal
+            # answer, the mutation step scaled alike (a step of the full-range size would leave it)
+            cfg = b.ga if cname == "nominal" else GAConfig(**{
+                **asdict(b.ga), "generations": b.ga_robust_generations,
+                "mutation_sigma": b.ga.mutation_sigma * b.ga_hot_spread,
+                "mutation_sigma_min": min(b.ga.mutation_sigma_min, b.ga.mutation_sigma * b.ga_hot_spread)})
             res = run_ga(ev, cfg, seed, init=state, init_spread=b.ga_hot_spread if state is not None else 1.0)
             hist = [as_dict(t) for t in res.best_per_generation]
             step = cfg.population
@@ -156,6 +161,7 @@ def _run_io(b: Budget, seed: int) -> dict:
         n = b.trials_nominal if cname == "nominal" else b.trials_robust
         r = run_io(b.io, Conditions(**ckw, noise_seed=seed), n, start=start)
         s = _summary(r.params, IO_RANGES, 1, r.trials)
+        s.update(infeasible_solves=sum(1 for j in r.j_max_planned if j is None), undone_steps=r.undone_steps)
         s.update(history=r.params, curve=[list(t) for t in r.prediction_error], models=r.models,
                  trial_jerk=[t["max_abs_jerk"] for t in r.trials], trial_time=[t["engagement_time_s"] for t in r.trials])
         out[cname] = s
