@@ -110,7 +110,9 @@ class _Load:
 
 
 class _RssSampler(threading.Thread):
-    """RSS [MB] of every descendant process, by name, every ``interval_s``."""
+    """RSS [MB] of every descendant process, by name, every ``interval_s``, and its private part
+    (RSS minus the resident shared pages: the rate groups' shared logs count in the RSS of every
+    process that touched them, so a growing RSS is a leak only where the private part grows)."""
 
     def __init__(self, interval_s: float):
         super().__init__(name="bench-rig-rss", daemon=True)
@@ -118,7 +120,7 @@ class _RssSampler(threading.Thread):
 
         self.psutil = psutil
         self.interval_s = interval_s
-        self.series: dict[str, list[tuple[float, float]]] = {}
+        self.series: dict[str, list[tuple[float, float, float]]] = {}  # (t [s], rss [MB], private [MB])
         self._halt = threading.Event()
 
     def run(self) -> None:
@@ -131,9 +133,10 @@ class _RssSampler(threading.Thread):
                     if name in ("cyclictest",) or "while True" in " ".join(p.cmdline()):
                         continue
                     key = ("bench/supervisor" if p.pid == me.pid else name) + f" ({p.pid})"
-                    rss = p.memory_info().rss
-                    if rss and p.status() != self.psutil.STATUS_ZOMBIE:  # an exited process reads 0
-                        self.series.setdefault(key, []).append((now, rss / 2**20))
+                    mem = p.memory_info()
+                    if mem.rss and p.status() != self.psutil.STATUS_ZOMBIE:  # an exited process reads 0
+                        private = mem.rss - getattr(mem, "shared", 0)
+                        self.series.setdefault(key, []).append((now, mem.rss / 2**20, private / 2**20))
                 except self.psutil.Error:
                     continue
 
@@ -142,14 +145,17 @@ class _RssSampler(threading.Thread):
         self.join(5)
 
     def summary(self, t_run0: float, settle_s: float) -> dict:
+        """Per process: RSS first / after ``settle_s`` / last / max, and the growth from the
+        sample after ``settle_s`` to the last, of the RSS and of its private part [MB]."""
         out = {}
         for k, ser in self.series.items():
             ser = [x for x in ser if x[0] >= t_run0]
             if not ser:
                 continue
-            base = next((v for t, v in ser if t >= t_run0 + settle_s), ser[0][1])
-            out[k] = {"first_mb": round(ser[0][1], 1), "after_settle_mb": round(base, 1), "last_mb": round(ser[-1][1], 1),
-                      "max_mb": round(max(v for _, v in ser), 1), "growth_mb": round(ser[-1][1] - base, 2)}
+            base = next((x for x in ser if x[0] >= t_run0 + settle_s), ser[0])
+            out[k] = {"first_mb": round(ser[0][1], 1), "after_settle_mb": round(base[1], 1), "last_mb": round(ser[-1][1], 1),
+                      "max_mb": round(max(x[1] for x in ser), 1), "growth_mb": round(ser[-1][1] - base[1], 2),
+                      "private_last_mb": round(ser[-1][2], 1), "private_growth_mb": round(ser[-1][2] - base[2], 2)}
         return out
 
 
@@ -339,7 +345,8 @@ def main(argv: list[str] | None = None) -> int:
     print("  CPU per process: " + ", ".join(f"{k} {v:.0f} %" for k, v in out["cpu_percent"].items()))
     if out["background_cpu_percent"]:
         print("  not counted (load, cyclictest): " + ", ".join(f"{k} {v:.0f} %" for k, v in out["background_cpu_percent"].items()))
-    print("  RSS per process [MB, last (growth)]: " + ", ".join(f"{k} {v['last_mb']:.0f} ({v['growth_mb']:+.1f})" for k, v in out["rss"].items()))
+    print("  RSS per process [MB, last (growth; private part's growth)]: "
+          + ", ".join(f"{k} {v['last_mb']:.0f} ({v['growth_mb']:+.1f}; {v['private_growth_mb']:+.1f})" for k, v in out["rss"].items()))
     if soak:
         for k, v in out["soak"]["latency_p99_first_vs_last_10min"].items():
             print(f"  soak {k}: p99 {v['p99_first_10min_us']:.0f} -> {v['p99_last_10min_us']:.0f} us (ratio {v['ratio']:.2f}, budget 1.2)")
