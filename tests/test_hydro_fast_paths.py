@@ -19,7 +19,9 @@ from rtctl.apps.hydrostat.reduced_model import HydrostatModel
 from rtctl.apps.hydrostat.scaling import SimulationCounter
 from rtctl.control.distributed.cnmpc import CentralNEPSAC, CNMPCConfig
 from rtctl.control.distributed.dnmpc import DNMPCConfig, SequentialDNMPC
-from rtctl.control.distributed.plantwide import lm_step, lm_step_reference
+from rtctl.control.distributed.plantwide import lm_step
+
+lm_step_reference = ref.lm_step  # the plain numpy form, before the fast paths
 
 P = HydrostatParams()
 TIGHT = dict(rtol=1e-12, atol=1e-12)

@@ -186,8 +186,8 @@ def lm_step(G: np.ndarray, e: np.ndarray, lam: float, lo: np.ndarray, hi: np.nda
     ``np.linalg.solve`` to rounding, without its per-call overhead. More: ``np.linalg.solve``.
     The unconstrained optimum is returned if it is inside the box, otherwise the
     box-constrained QP by DAQP (dual active set). Returns (δ, ok); ok is False only if DAQP
-    fails (then δ = 0). :func:`lm_step_reference` is the plain numpy form the fast paths are
-    tested against.
+    fails (then δ = 0). The tests compare the fast paths with the plain numpy form
+    (``tests/hydro_reference_impl.py``).
     """
     n = G.shape[1]
     if n == 1:
@@ -220,16 +220,3 @@ def _box_qp(H: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tup
     if flag != 1 or not np.all(np.isfinite(xs)):
         return np.zeros(n), False
     return np.clip(np.asarray(xs, dtype=float), lo, hi), True
-
-
-def lm_step_reference(G: np.ndarray, e: np.ndarray, lam: float, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
-    """:func:`lm_step` in plain numpy for every size (the form before its fast paths)."""
-    n = G.shape[1]
-    H = G.T @ G + lam * np.eye(n)
-    f = G.T @ e
-    if n == 1:
-        return np.array([min(max(f[0] / H[0, 0], lo[0]), hi[0])]), True
-    x = np.linalg.solve(H, f)
-    if np.all(x >= lo) and np.all(x <= hi):
-        return x, True
-    return _box_qp(H, f, lo, hi)
