@@ -76,27 +76,56 @@ class GAResult:
     scores: list = field(default_factory=list)  # every trial, in order (ProfileScore)
 
 
-def run_ga(evaluate: Callable, cfg: GAConfig, seed: int, *, init: np.ndarray | None = None,
-           init_spread: float = 1.0) -> GAResult:
-    """Evolve ``cfg.generations`` generations; ``evaluate(theta) -> score`` with ``.fitness``.
+class GASearch:
+    """The GA as ask/tell, one chromosome at a time (the runtime's learning supervisor proposes
+    one engagement per record; :func:`run_ga` drives the same object on the trial bench).
 
-    ``init``/``init_spread``: draw the first population around ``init`` within ± spread/2 of each
-    range (the thesis's hot start "narrows down the range of the parameter's value").
+    ``ask()`` returns the next chromosome to try (the next untried member of the current
+    population); ``tell(score)`` records its score (``.fitness``). When the whole population
+    has been scored the generation is closed (best-so-far, fitness statistics) and the next
+    one is bred — the same draws from ``numpy.random.default_rng(seed)``, in the same order,
+    as the batch loop had, so both paths give the same search bit for bit.
     """
-    rng = np.random.default_rng(seed)
-    n, d = int(cfg.population), LOW.size
-    span = HIGH - LOW
-    if init is None:
-        pop = LOW + rng.random((n, d)) * span
-    else:
-        lo = np.maximum(LOW, np.asarray(init) - 0.5 * init_spread * span)
-        hi = np.minimum(HIGH, np.asarray(init) + 0.5 * init_spread * span)
-        pop = lo + rng.random((n, d)) * (hi - lo)
-        pop[0] = np.clip(init, LOW, HIGH)
-    res = GAResult(pop[0].copy(), -np.inf)
-    for gen in range(int(cfg.generations)):
-        sigma = max(cfg.mutation_sigma * cfg.mutation_decay ** gen, cfg.mutation_sigma_min)
-        scores = [evaluate(x) for x in pop]
+
+    def __init__(self, cfg: GAConfig, seed: int, *, init: np.ndarray | None = None, init_spread: float = 1.0):
+        self.cfg = cfg
+        self.rng = np.random.default_rng(seed)
+        n, d = int(cfg.population), LOW.size
+        self.span = HIGH - LOW
+        if init is None:
+            pop = LOW + self.rng.random((n, d)) * self.span
+        else:
+            lo = np.maximum(LOW, np.asarray(init) - 0.5 * init_spread * self.span)
+            hi = np.minimum(HIGH, np.asarray(init) + 0.5 * init_spread * self.span)
+            pop = lo + self.rng.random((n, d)) * (hi - lo)
+            pop[0] = np.clip(init, LOW, HIGH)
+        self.pop = pop
+        self.generation = 0
+        self.result = GAResult(pop[0].copy(), -np.inf)
+        self._gen_scores: list = []
+
+    @property
+    def done(self) -> bool:
+        """All ``cfg.generations`` generations scored (``ask`` then keeps breeding on)."""
+        return self.generation >= int(self.cfg.generations)
+
+    def ask(self) -> np.ndarray:
+        return self.pop[len(self._gen_scores)].copy()
+
+    def tell(self, score) -> bool:
+        """Record the score of the chromosome ``ask()`` gave; True when it closed a generation."""
+        self._gen_scores.append(score)
+        if len(self._gen_scores) < len(self.pop):
+            return False
+        self._close_generation()
+        return True
+
+    def _close_generation(self) -> None:
+        cfg, rng, res, pop = self.cfg, self.rng, self.result, self.pop
+        n, d = pop.shape
+        span = self.span
+        sigma = max(cfg.mutation_sigma * cfg.mutation_decay ** self.generation, cfg.mutation_sigma_min)
+        scores, self._gen_scores = self._gen_scores, []
         res.scores.extend(scores)
         fit = np.array([s.fitness for s in scores])
         k = int(np.argmax(fit))
@@ -118,8 +147,21 @@ def run_ga(evaluate: Callable, cfg: GAConfig, seed: int, *, init: np.ndarray | N
                 np.clip(c, LOW, HIGH, out=c)
                 if len(nxt) < n:
                     nxt.append(c)
-        pop = np.array(nxt)
-    return res
+        self.pop = np.array(nxt)
+        self.generation += 1
+
+
+def run_ga(evaluate: Callable, cfg: GAConfig, seed: int, *, init: np.ndarray | None = None,
+           init_spread: float = 1.0) -> GAResult:
+    """Evolve ``cfg.generations`` generations; ``evaluate(theta) -> score`` with ``.fitness``.
+
+    ``init``/``init_spread``: draw the first population around ``init`` within ± spread/2 of each
+    range (the thesis's hot start "narrows down the range of the parameter's value").
+    """
+    ga = GASearch(cfg, seed, init=init, init_spread=init_spread)
+    while not ga.done:
+        ga.tell(evaluate(ga.ask()))
+    return ga.result
 
 
 def _tournament(rng: np.random.Generator, fit: np.ndarray, size: int) -> int:

@@ -81,21 +81,56 @@ def log_return(score, log_floor: float) -> float:
     return max(float(r), float(log_floor))
 
 
-def run_pgpe(evaluate: Callable, cfg: PGPEConfig, seed: int, *, init: np.ndarray, log_floor: float,
-             sigma0: float | None = None) -> PGPEResult:
-    """``cfg.updates`` PGPE updates from μ = ``init`` (physical parameters)."""
-    rng = np.random.default_rng(seed)
-    mu = to_unit(init).clip(0.0, 1.0)
-    sigma = np.full(mu.size, float(sigma0 if sigma0 is not None else cfg.sigma0))
-    res = PGPEResult()
-    b = None
-    m = -np.inf
-    for _ in range(int(cfg.updates)):
-        eps = rng.normal(0.0, 1.0, mu.size) * sigma
+class PGPESearch:
+    """PGPE as ask/tell, one engagement at a time (the runtime's learning supervisor proposes
+    one engagement per record; :func:`run_pgpe` drives the same object on the trial bench).
+
+    ``ask()`` returns the next parameters to try: μ + ε, then (symmetric) μ − ε; ``tell(score)``
+    records that engagement's score (``.log_reward``, ``.unsafe``); after the last sample of an
+    update μ, σ and the baseline move. The draws from ``numpy.random.default_rng(seed)`` and
+    the arithmetic are the batch loop's, in the same order: both paths agree bit for bit.
+    """
+
+    def __init__(self, cfg: PGPEConfig, seed: int, *, init: np.ndarray, log_floor: float,
+                 sigma0: float | None = None):
+        self.cfg = cfg
+        self.log_floor = float(log_floor)
+        self.rng = np.random.default_rng(seed)
+        self.mu = to_unit(init).clip(0.0, 1.0)
+        self.sigma = np.full(self.mu.size, float(sigma0 if sigma0 is not None else cfg.sigma0))
+        self.result = PGPEResult()
+        self.b = None
+        self.m = -np.inf
+        self.updates = 0
+        self._eps = None
+        self._told: list = []
+
+    @property
+    def done(self) -> bool:
+        return self.updates >= int(self.cfg.updates)
+
+    def ask(self) -> np.ndarray:
+        if self._eps is None:
+            self._eps = self.rng.normal(0.0, 1.0, self.mu.size) * self.sigma
+        sign = -1.0 if self._told else 1.0  # symmetric: the pair's second sample is μ − ε
+        return from_unit(self.mu + sign * self._eps)
+
+    def tell(self, score) -> bool:
+        """Record the score of the parameters ``ask()`` gave; True when it completed an update."""
+        self._told.append(score)
+        if self.cfg.symmetric and len(self._told) < 2:
+            return False
+        self._update(self._eps, self._told)
+        self._eps, self._told = None, []
+        return True
+
+    def _update(self, eps: np.ndarray, told: list) -> None:
+        cfg, res = self.cfg, self.result
+        mu, sigma, b, m = self.mu, self.sigma, self.b, self.m
         if cfg.symmetric:
-            sp, sm = evaluate(from_unit(mu + eps)), evaluate(from_unit(mu - eps))
+            sp, sm = told
             res.scores += [sp, sm]
-            rp, rm = log_return(sp, log_floor), log_return(sm, log_floor)
+            rp, rm = log_return(sp, self.log_floor), log_return(sm, self.log_floor)
             res.rewards += [rp, rm]
             r_mean = 0.5 * (rp + rm)
             m = max(m, rp, rm)
@@ -107,9 +142,9 @@ def run_pgpe(evaluate: Callable, cfg: PGPEConfig, seed: int, *, init: np.ndarray
             if m - b > 0:
                 sigma = sigma + cfg.alpha_sigma * (r_mean - b) / (m - b) * (eps * eps - sigma * sigma) / sigma
         else:
-            s = evaluate(from_unit(mu + eps))
+            (s,) = told
             res.scores.append(s)
-            r = log_return(s, log_floor)
+            r = log_return(s, self.log_floor)
             res.rewards.append(r)
             m = max(m, r)
             if b is None:
@@ -120,8 +155,18 @@ def run_pgpe(evaluate: Callable, cfg: PGPEConfig, seed: int, *, init: np.ndarray
                 sigma = sigma + cfg.alpha_sigma * w * (eps * eps - sigma * sigma) / sigma
             r_mean = r
         b = b + cfg.baseline_rate * (r_mean - b)
-        mu = mu.clip(0.0, 1.0)
-        sigma = sigma.clip(cfg.sigma_min, cfg.sigma_max)
-        res.mu_per_update.append(from_unit(mu))
-        res.sigma_per_update.append(sigma.copy())
-    return res
+        self.mu = mu.clip(0.0, 1.0)
+        self.sigma = sigma.clip(cfg.sigma_min, cfg.sigma_max)
+        self.b, self.m = b, m
+        res.mu_per_update.append(from_unit(self.mu))
+        res.sigma_per_update.append(self.sigma.copy())
+        self.updates += 1
+
+
+def run_pgpe(evaluate: Callable, cfg: PGPEConfig, seed: int, *, init: np.ndarray, log_floor: float,
+             sigma0: float | None = None) -> PGPEResult:
+    """``cfg.updates`` PGPE updates from μ = ``init`` (physical parameters)."""
+    pg = PGPESearch(cfg, seed, init=init, log_floor=log_floor, sigma0=sigma0)
+    while not pg.done:
+        pg.tell(evaluate(pg.ask()))
+    return pg.result
