@@ -95,7 +95,9 @@ def parse_section(cls, table: Mapping[str, Any], *, file: str, key: str = ""):
             raise ConfigError("required key is missing", file=file, key=f"{prefix}{name}")
     try:
         return cls(**kwargs)
-    except ConfigError:
+    except ConfigError as exc:
+        if exc.file is None and exc.key in fields:  # the class's own check naming one of its keys
+            raise ConfigError(exc.message, file=file, key=f"{prefix}{exc.key}") from None
         raise
     except ValueError as exc:  # model/parameter validation inside the dataclass
         raise ConfigError(str(exc), file=file, key=key or cls.__name__) from None

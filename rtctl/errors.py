@@ -15,6 +15,7 @@ class ConfigError(RtctlError, ValueError):
     def __init__(self, message: str, *, file: str | None = None, key: str | None = None):
         self.file = file
         self.key = key
+        self.message = message
         where = ", ".join(p for p in (f"file {file}" if file else "", f"key '{key}'" if key else "") if p)
         super().__init__(f"{where}: {message}" if where else message)
 

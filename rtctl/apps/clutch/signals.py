@@ -65,3 +65,34 @@ NOT_OBSERVED = -1.0
 def learned(prefix: str, name: str) -> str:
     """Signal of learned parameter ``name`` ("p_wid[s]") published by supervisor ``prefix``."""
     return f"{prefix}.{name}"
+
+# open-loop current-profile engagements (GA, PGPE in the runtime: rtctl.apps.clutch.profile_task)
+PROFILE_PHASE = "clutch.profile_phase[1]"  # 0 idle, 1 pre-roll (bench reset, 0 A), 2 profile playing, 3 done
+CONTACT_TRUE = "clutch.contact_true[1]"  # plant ground truth (the trial bench's evaluator uses it too)
+LOCKED_TRUE = "clutch.locked_true[1]"
+
+
+def profile_param(name: str) -> str:
+    """The profile parameter ``name`` ("d1[s]") the current profile engagement runs with (latched)."""
+    return f"clutch.profile.{name}"
+
+
+# the profile engagement's record (-1 = not observed), published when it ends, held until the next
+PREC_PREFIX = "clutch.prec"
+PREC_FIELDS = (
+    ("count", "1"),  # engagements completed so far (the record is of engagement count-1)
+    ("t_start", "s"),  # run time of the first profile sample's command
+    ("max_jerk", "1/s2"), ("eng_time", "s"), ("t_contact", "s"),  # score of the trial bench (bench.score_trial)
+    ("diverged", "1"), ("unsafe", "1"),  # divergence (non-finite samples, no lock-up); any violation or divergence
+    ("n_i_5_34", "1"), ("n_p_5_34", "1"), ("n_i_5_36", "1"),  # samples violating (5.34) current, pressure, (5.36)
+    ("p_above_14", "bar"), ("i_outside_5_36", "A"),  # worst excess
+    ("samples", "1"),  # 1 ms samples in the scored engagement
+)
+
+
+def prec(field: str) -> str:
+    unit = dict(PREC_FIELDS)[field]
+    return f"{PREC_PREFIX}.{field}[{unit}]"
+
+
+PREC_SIGNALS = tuple(prec(f) for f, _ in PREC_FIELDS)

@@ -8,9 +8,13 @@ count of completed engagements grows it builds an :class:`~rtctl.apps.clutch.lea
 they are for (the sequencer's start handshake). Parameters the learner had to clamp to their
 physical range are counted (``clamped_parameters``) and logged (``last_fault``).
 
-Learners are registered by name in :data:`LEARNERS` (config class + factory), so the
-appendix-B baselines plug in with a table of their own: ``learner = "two_level"`` and
-``[task.two_level]`` with that learner's keys.
+Learners are registered by name in :data:`LEARNERS` (config class, factory, the record signals
+it reads and how they become its record), so the appendix-B baselines plug in with a table of
+their own: ``learner = "two_level"`` and ``[task.two_level]`` with that learner's keys (the
+sequencer's record ``clutch.rec.*``), ``learner = "ga"`` / ``"pgpe"`` with ``[task.ga]`` /
+``[task.pgpe]`` (the profile task's record ``clutch.prec.*``, :mod:`rtctl.apps.clutch.profile_learners`).
+An unknown name is refused by key (``task[i].learner``). A learner's ``diagnostics()`` (if it
+has ``diagnostic_names``) are published as ``<name>.<diagnostic>`` after every update.
 """
 
 from __future__ import annotations
@@ -19,21 +23,41 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
-from rtctl.apps.clutch.learning import EngagementRecord, Learner, TwoLevelConfig, TwoLevelLearner, fault_names
-from rtctl.errors import ModelError
+from rtctl.apps.clutch.learning import EngagementRecord, Learner, TwoLevelConfig, TwoLevelLearner
+from rtctl.apps.clutch.profile_learners import GALearner, GALearnerConfig, PGPELearner, PGPELearnerConfig, profile_record
+from rtctl.errors import ConfigError
 from rtctl.apps.clutch import signals as cs
 from rtctl.tasklib.common import TaskCommon, TaskType
 from rtctl.tasks import Task, TaskCounters
+
+
+def _two_level_record(inputs: Mapping[str, float], index: int, params: Mapping[str, float]) -> EngagementRecord:
+    def f(name: str) -> float:
+        v = float(inputs[cs.rec(name)])
+        return math.nan if v == cs.NOT_OBSERVED else v
+
+    return EngagementRecord(
+        index=index, params=params, t_drag_s=f("t_drag"),
+        t_contact_s=f("t_contact"), t_switch_s=f("t_switch"), t_lock_s=f("t_lock"), s_switch=f("s_switch"),
+        s_dot_switch=float(inputs[cs.rec("s_dot_switch")]) if f("s_switch") == f("s_switch") else math.nan,
+        max_abs_jerk=f("max_jerk"), engagement_time_s=f("eng_time"), torque_peak_Nm=f("torque_peak"),
+        t_observed_s=f("t_observed"), faults=int(inputs[cs.rec("faults")]),
+    )
 
 
 @dataclass(frozen=True)
 class LearnerType:
     config_cls: type
     build: Callable[[object], Learner]
+    record_signals: tuple[str, ...] = cs.REC_SIGNALS  # what the supervisor reads (its first: the count)
+    make_record: Callable = _two_level_record  # (inputs, index, params) -> the learner's record
+    count_signal: str = cs.rec("count")
 
 
 LEARNERS: dict[str, LearnerType] = {
     "two_level": LearnerType(TwoLevelConfig, TwoLevelLearner),
+    "ga": LearnerType(GALearnerConfig, GALearner, cs.PREC_SIGNALS, profile_record, cs.prec("count")),
+    "pgpe": LearnerType(PGPELearnerConfig, PGPELearner, cs.PREC_SIGNALS, profile_record, cs.prec("count")),
 }
 
 
@@ -41,10 +65,13 @@ LEARNERS: dict[str, LearnerType] = {
 class LearningSupervisorConfig(TaskCommon):
     learner: str = "two_level"
     two_level: TwoLevelConfig = field(default_factory=TwoLevelConfig)
+    ga: GALearnerConfig = field(default_factory=GALearnerConfig)
+    pgpe: PGPELearnerConfig = field(default_factory=PGPELearnerConfig)
 
     def __post_init__(self):
         if self.learner not in LEARNERS:
-            raise ModelError(f"task '{self.name}': unknown learner '{self.learner}' (known: {', '.join(LEARNERS)})")
+            raise ConfigError(f"task '{self.name}': unknown learner '{self.learner}' (known: {', '.join(LEARNERS)})",
+                              key="learner")
 
     def learner_config(self):
         return getattr(self, self.learner)
@@ -61,11 +88,14 @@ class SupervisorCounters(TaskCounters):
 class LearningSupervisor(Task):
     def __init__(self, cfg: LearningSupervisorConfig):
         self.cfg = cfg
-        self.learner = LEARNERS[cfg.learner].build(cfg.learner_config())
+        self.kind = LEARNERS[cfg.learner]
+        self.learner = self.kind.build(cfg.learner_config())
         self._param_out = tuple(cs.learned(cfg.name, n) for n in self.learner.names)
         self._for = cs.learned(cfg.name, "for_engagement[1]")
         self._clamped = cs.learned(cfg.name, "clamped[1]")
-        super().__init__(cfg.name, cs.REC_SIGNALS, (*self._param_out, self._for, self._clamped),
+        self._diag = tuple((n, cs.learned(cfg.name, n)) for n in getattr(self.learner, "diagnostic_names", ()))
+        super().__init__(cfg.name, self.kind.record_signals,
+                         (*self._param_out, self._for, self._clamped, *(sig for _, sig in self._diag)),
                          fault_policy=cfg.fault_policy, overrun_policy=cfg.overrun_policy)
         self.counters = SupervisorCounters()
         self.context_outputs = (self._for,)
@@ -76,24 +106,11 @@ class LearningSupervisor(Task):
         self.done = 0  # records consumed
         self.history: list[dict] = []
 
-    def _record(self, inputs: Mapping[str, float], index: int) -> EngagementRecord:
-        def f(name: str) -> float:
-            v = float(inputs[cs.rec(name)])
-            return math.nan if v == cs.NOT_OBSERVED else v
-
-        return EngagementRecord(
-            index=index, params=self.issued.get(index, self.params), t_drag_s=f("t_drag"),
-            t_contact_s=f("t_contact"), t_switch_s=f("t_switch"), t_lock_s=f("t_lock"), s_switch=f("s_switch"),
-            s_dot_switch=float(inputs[cs.rec("s_dot_switch")]) if f("s_switch") == f("s_switch") else math.nan,
-            max_abs_jerk=f("max_jerk"), engagement_time_s=f("eng_time"), torque_peak_Nm=f("torque_peak"),
-            t_observed_s=f("t_observed"), faults=int(inputs[cs.rec("faults")]),
-        )
-
     def step(self, t_s: float, inputs: Mapping[str, float]) -> dict[str, float]:
-        count = int(inputs[cs.rec("count")])
+        count = int(inputs[self.kind.count_signal])
         if count > self.done:
             index = count - 1
-            rec = self._record(inputs, index)
+            rec = self.kind.make_record(inputs, index, self.issued.get(index, self.params))
             res = self.learner.update(rec)
             c = self.counters
             c.updates += 1
@@ -106,17 +123,18 @@ class LearningSupervisor(Task):
             self.params = res.params
             self.issued[count] = dict(res.params)
             self.done = count
-            self.history.append({"engagement": index, "faults": fault_names(rec.faults), "clamped": res.clamped,
+            self.history.append({"engagement": index, "faults": rec.fault_list, "clamped": res.clamped,
                                  "note": res.note})
-        out = {sig: self.params[n] for sig, n in zip(self._param_out, self.learner.names)}
-        out[self._for] = float(self.done)
-        out[self._clamped] = float(self.counters.clamped_parameters)
-        return out
+        return self.safe_outputs()
 
     def safe_outputs(self) -> dict[str, float]:
         out = {sig: self.params[n] for sig, n in zip(self._param_out, self.learner.names)}
         out[self._for] = float(self.done)
         out[self._clamped] = float(self.counters.clamped_parameters)
+        if self._diag:
+            d = self.learner.diagnostics()
+            for n, sig in self._diag:
+                out[sig] = float(d[n])
         return out
 
 

@@ -124,16 +124,25 @@ def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: W
         s[k] = (w_in - o[W_OUT]) / w_in if w_in > 1.0 else math.nan
         if lock_k is None and lk[k] > 0.5:
             lock_k = k
-        if lock_k is not None and k >= lock_k + int(round(JERK_WINDOW_AFTER_LOCK_S / TS_S)) + 5:
+        if trial_should_stop(k, lock_k):
             n_run = k + 1
             break
     r = TrialResult(t[:n_run], u[:n_run], p[:n_run], s[:n_run], tq[:n_run], ct[:n_run], lk[:n_run], wi[:n_run],
                     w_in_base_rpm=w_base)
-    _score(r, lock_k, slip_phase_start_s)
+    score_trial(r, lock_k, slip_phase_start_s)
     return r
 
 
-def _score(r: TrialResult, lock_k: int | None, slip_start_s: float | None = None) -> None:
+def trial_should_stop(k: int, lock_k: int | None) -> bool:
+    """After sample ``k``: the trial has its last sample (lock-up + the jerk window + 5 ms)."""
+    return lock_k is not None and k >= lock_k + int(round(JERK_WINDOW_AFTER_LOCK_S / TS_S)) + 5
+
+
+def score_trial(r: TrialResult, lock_k: int | None, slip_start_s: float | None = None) -> None:
+    """Fill in the score of ``r`` from its samples (jerk, engagement time, (5.34)/(5.36), divergence).
+
+    The trial bench and the runtime's profile task (:mod:`rtctl.apps.clutch.profile_task`) both
+    score through this function, on samples taken the same way."""
     finite = np.all(np.isfinite(r.p_bar)) and np.all(np.isfinite(r.slip))
     r.diverged = (not finite) or lock_k is None
     contact = np.flatnonzero(r.contact_true > 0.5)

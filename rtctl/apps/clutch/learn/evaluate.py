@@ -72,10 +72,20 @@ class ProfileEvaluator:
         self.trials += 1
         tr = run_trial(prof, self.cond)
         self.last_trial = tr
-        r = self.reward.reward(tr.max_abs_jerk, tr.engagement_time_s)
-        lr = self.reward.log_reward(tr.max_abs_jerk, tr.engagement_time_s)
-        unsafe = tr.unsafe or not math.isfinite(lr)
-        if unsafe:
+        sc = score_engagement(th, tr.max_abs_jerk, tr.engagement_time_s, tr.unsafe, tr.worst_excess, self.reward)
+        if sc.unsafe:
             self.unsafe += 1
-        return ProfileScore(th, UNSAFE_REWARD if unsafe else r, r, unsafe, False, tr.max_abs_jerk,
-                            tr.engagement_time_s, tr.worst_excess, True, lr)
+        return sc
+
+
+def score_engagement(theta, max_abs_jerk: float, engagement_time_s: float, unsafe: bool, worst_excess: dict,
+                     reward: RewardConfig) -> ProfileScore:
+    """(B.5) of one full-load engagement of profile ``theta`` from its measured figures — the
+    trial bench's evaluator and the runtime's profile learners (:mod:`rtctl.apps.clutch.profile_learners`)
+    both score through this. An engagement that was unsafe ((5.34)/(5.36), divergence) or whose
+    reward is not finite gets the fitness UNSAFE_REWARD; its raw reward is kept."""
+    r = reward.reward(max_abs_jerk, engagement_time_s)
+    lr = reward.log_reward(max_abs_jerk, engagement_time_s)
+    unsafe = bool(unsafe) or not math.isfinite(lr)
+    return ProfileScore(np.asarray(theta, float), UNSAFE_REWARD if unsafe else r, r, unsafe, False, max_abs_jerk,
+                        engagement_time_s, dict(worst_excess), True, lr)
