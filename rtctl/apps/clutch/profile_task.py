@@ -116,6 +116,11 @@ class ClutchProfileTask(Task):
         self.rec = {f: cs.NOT_OBSERVED for f, _ in cs.PREC_FIELDS}
         self.rec["count"] = 0.0
         self.theta = np.zeros(len(NAMES))
+        # warm the scoring path (filter design, zero-phase filter) here, not in the first closing release
+        n = 200
+        warm = TrialResult(self.t_grid[:n].copy(), np.zeros(n), np.zeros(n), np.linspace(1.0, 0.0, n), np.zeros(n),
+                           np.zeros(n), (np.arange(n) > n // 2).astype(float), np.full(n, 800.0))
+        score_trial(warm, n // 2 + 1, None)
 
     def _check_inputs(self, inputs: Mapping[str, float]) -> tuple[FaultCode, str] | None:
         """Sensor readings go into the engagement's samples as they are (a non-finite one makes the
