@@ -141,6 +141,13 @@ def test_a_short_ga_run_in_the_runtime_improves_its_reward(tmp_path):
     unsafe = [rec["unsafe"] for _, _, rec in _engagements(run)]
     assert sum(unsafe[:pop]) > 0 and sum(unsafe[n:]) == 0
     assert _learner_values(run, "learn.search_steps[1]")[n + 1] == gens
+    # the run summary's review counts what the profile task counted
+    from rtctl.apps.clutch.profile_review import REVIEW
+
+    assert REVIEW.applies(run)
+    v = REVIEW.verdict(run)
+    assert v["engagements"] == run.task_counters["profile"]["engagements"] == n + 2
+    assert v["unsafe"] == run.task_counters["profile"]["unsafe_engagements"] == sum(unsafe)
 
 
 def test_a_short_pgpe_run_in_the_runtime_improves_its_reward(tmp_path):

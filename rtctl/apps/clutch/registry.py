@@ -15,4 +15,4 @@ REPRODUCE_CASES = {
 }
 BENCHES = {"clutch": "rtctl.apps.clutch.bench", "clutch-slip": "rtctl.apps.clutch.bench_slip"}
 COMMAND_MODULES = ["rtctl.apps.clutch.identify_cli"]
-RUN_REVIEWS = ["rtctl.apps.clutch.review:REVIEW"]
+RUN_REVIEWS = ["rtctl.apps.clutch.review:REVIEW", "rtctl.apps.clutch.profile_review:REVIEW"]

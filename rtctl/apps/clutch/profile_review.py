@@ -1,0 +1,91 @@
+"""What a run of open-loop profile engagements (GA, PGPE in the runtime:
+:mod:`rtctl.apps.clutch.profile_task`) adds to the run summary and the lockstep comparison
+(a :class:`rtctl.registry.RunReview`, registered in :mod:`rtctl.apps.clutch.registry`)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from rtctl.apps.clutch import signals as cs
+from rtctl.apps.clutch.learn.current_profile import NAMES
+
+
+def _group(run):
+    return next((g for g in run.signals.values() if cs.prec("count") in g.values), None)
+
+
+def profile_engagements(run) -> list[dict[str, Any]]:
+    """One dict per scored engagement: its record fields and the profile it ran with."""
+    g = _group(run)
+    if g is None:
+        return []
+    count = g[cs.prec("count")]
+    phase = g[cs.PROFILE_PHASE]
+    from rtctl.apps.clutch.profile_task import PH_PRE
+
+    starts = np.flatnonzero((phase[1:] == PH_PRE) & (phase[:-1] != PH_PRE)) + 1
+    if phase.size and phase[0] == PH_PRE:
+        starts = np.r_[0, starts]
+    out = []
+    for e in range(int(count[-1]) if count.size else 0):
+        k = int(np.flatnonzero(count >= e + 1)[0])
+        rec = {f: float(g[cs.prec(f)][k]) for f, _ in cs.PREC_FIELDS}
+        rec = {f: (None if v == cs.NOT_OBSERVED and f in ("max_jerk", "eng_time", "t_contact") else v) for f, v in rec.items()}
+        if e < starts.size:
+            rec["params"] = {n: float(g[cs.profile_param(n)][starts[e]]) for n in NAMES}
+        out.append(rec)
+    return out
+
+
+def _log_rewards(run) -> list[float]:
+    for g in run.signals.values():
+        for name in g.values:
+            if name.endswith(".last_log_reward[1]"):
+                pre = name[: -len("last_log_reward[1]")]
+                n, v = g[pre + "for_engagement[1]"], g[name]
+                by = {int(a) - 1: float(b) for a, b in zip(n, v) if a > 0}
+                return [by[e] for e in sorted(by)]
+    return []
+
+
+class ProfileReview:
+    name = "clutch-profile"
+
+    def applies(self, run) -> bool:
+        return _group(run) is not None
+
+    def summary_lines(self, run) -> list[str]:
+        engs = profile_engagements(run)
+        unsafe = sum(1 for e in engs if e["unsafe"])
+        div = sum(1 for e in engs if e["diverged"])
+        lines = [f"profile engagements: {len(engs)} scored, {unsafe} unsafe ({div} diverged)"]
+        lr = [v for v in _log_rewards(run) if math.isfinite(v)]
+        if lr:
+            m = min(5, len(lr))
+            lines.append(f"ln reward (B.5): first {m} mean {np.mean(lr[:m]):.2f}, last {m} mean {np.mean(lr[-m:]):.2f}, "
+                         f"best {max(lr):.2f}")
+        return lines
+
+    def verdict(self, run) -> dict[str, Any]:
+        engs = profile_engagements(run)
+        return {"engagements": len(engs), "unsafe": sum(1 for e in engs if e["unsafe"]),
+                "diverged": sum(1 for e in engs if e["diverged"])}
+
+    def verdict_items(self, run) -> list:
+        """Engagements were scored and no task raised (unsafe engagements are part of a
+        model-free search: scored and discarded, not a failed run)."""
+        from rtctl.rig.verdict import VerdictItem
+
+        engs = profile_engagements(run)
+        exc = sum(int(c.get("exceptions", 0)) for c in run.task_counters.values() if isinstance(c, dict))
+        return [VerdictItem("profile engagements", len(engs) > 0 and exc == 0,
+                            f"{len(engs)} scored, {sum(1 for e in engs if e['unsafe'])} unsafe, {exc} task exceptions")]
+
+    def records(self, run) -> list[dict[str, Any]]:
+        return profile_engagements(run)
+
+
+REVIEW = ProfileReview()
