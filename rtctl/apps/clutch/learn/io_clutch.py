@@ -126,39 +126,82 @@ def _down(x: np.ndarray, n: int) -> np.ndarray:
     return x[: m * n].reshape(m, n).mean(axis=1)
 
 
-def run_io(cfg: IOConfig, cond: Conditions, n_trials: int, *, start: dict | None = None) -> IORun:
-    """``n_trials`` engagements of IO at ``cond``; ``start``: a previous run's ``final_state``."""
-    out = IORun()
-    st = start or {}
-    m = OCPModels(**st["models"]) if "models" in st else _initial_models(cfg)
-    p1 = st.get("p1", cfg.p1_bar)
-    x_trans = tuple(st.get("x_trans", (1.0, 0.0)))
-    rls_f = RLS([m.a_f, m.b_f, m.c_f], p0=st.get("p0_f", 10.0), lam=cfg.forgetting)
-    rls_s = RLS([m.a_s, m.b_s, -m.b_s * m.u_c], p0=st.get("p0_s", 10.0), lam=cfg.forgetting)
-    if "P_f" in st:
-        rls_f.P, rls_s.P = np.array(st["P_f"]), np.array(st["P_s"])
-    N = int(round(cfg.horizon_s / cfg.Ts_s))
+@dataclass
+class IOTrialData:
+    """What IO's high level learns from after an engagement: 20 ms (``Ts_s``) means of the measured
+    pressure and of the zero-phase filtered slip over the whole trial, the torque cue's contact
+    (NaN: not detected), the slip state at the planned switch (cubic fit, (B.4j)), the last
+    sample's time and the engagement time. The trial bench computes it from its trial
+    (:func:`io_trial_data`); the runtime's plan task computes it in the release that closes the
+    engagement and sends it in the record."""
+
+    p_m: np.ndarray
+    s_m: np.ndarray
+    t_contact_s: float
+    s_switch: float
+    s_dot_switch: float
+    t_end_s: float
+    engagement_time_s: float
+
+
+def io_trial_data(tr, K1: int, cfg: IOConfig) -> IOTrialData:
+    """:class:`IOTrialData` of trial ``tr`` (a :class:`~rtctl.apps.clutch.learn.bench.TrialResult`)
+    run with the plan's switch at sample ``K1`` of ``cfg.Ts_s``."""
     ds = int(round(cfg.Ts_s / TS_S))
-    k1s = range(int(round(cfg.k1_range_s[0] / cfg.Ts_s)), int(round(cfg.k1_range_s[1] / cfg.Ts_s)) + 1)
     sos = sps.butter(2, 10.0, fs=1.0 / TS_S, output="sos")
-    prev = None
-    feasible_cp = None  # the last constraint parameters (p1, x_trans) with which (B.4) was feasible
-    for i in range(int(n_trials)):
+    p_m = _down(np.where(np.isfinite(tr.p_bar), tr.p_bar, 0.0), ds)
+    s_f = sps.sosfiltfilt(sos, np.where(np.isfinite(tr.slip), tr.slip, 0.0)) if tr.slip.size > 20 else tr.slip
+    s_m = _down(s_f, ds)
+    rec = trial_record(0, {}, tr, K1 * cfg.Ts_s, slope_anchor="switch")  # (B.4j): the state at the switch
+    return IOTrialData(p_m, s_m, float(rec.t_contact_s), float(rec.s_switch), float(rec.s_dot_switch),
+                       float(tr.t_s[-1]), float(tr.engagement_time_s))
+
+
+class IOCore:
+    """IO's two levels between engagements, one engagement at a time: :meth:`plan` solves (B.4)
+    for the next engagement, :meth:`learn` takes that engagement's :class:`IOTrialData`
+    (models, piston model, p1, x_trans; prediction error). :func:`run_io` drives it on the
+    trial bench, :class:`rtctl.apps.clutch.plan_learners.IOLearner` in the runtime."""
+
+    def __init__(self, cfg: IOConfig, start: dict | None = None):
+        self.cfg = cfg
+        self.out = IORun()
+        st = start or {}
+        self.m = OCPModels(**st["models"]) if "models" in st else _initial_models(cfg)
+        m = self.m
+        self.p1 = st.get("p1", cfg.p1_bar)
+        self.x_trans = tuple(st.get("x_trans", (1.0, 0.0)))
+        self.rls_f = RLS([m.a_f, m.b_f, m.c_f], p0=st.get("p0_f", 10.0), lam=cfg.forgetting)
+        self.rls_s = RLS([m.a_s, m.b_s, -m.b_s * m.u_c], p0=st.get("p0_s", 10.0), lam=cfg.forgetting)
+        if "P_f" in st:
+            self.rls_f.P, self.rls_s.P = np.array(st["P_f"]), np.array(st["P_s"])
+        self.N = int(round(cfg.horizon_s / cfg.Ts_s))
+        self.ds = int(round(cfg.Ts_s / TS_S))
+        self.k1s = range(int(round(cfg.k1_range_s[0] / cfg.Ts_s)), int(round(cfg.k1_range_s[1] / cfg.Ts_s)) + 1)
+        self.prev = None
+        self.feasible_cp = None  # the last constraint parameters (p1, x_trans) with which (B.4) was feasible
+
+    def plan(self) -> tuple[np.ndarray, int]:
+        """The next engagement's optimal input (``N`` samples of ``Ts_s``, the slip part clipped to
+        (5.36)) and the switch sample K1."""
+        cfg, out, m = self.cfg, self.out, self.m
+        p1, x_trans, N = self.p1, self.x_trans, self.N
         c = OCPConstraints(N=N, Ts_s=cfg.Ts_s, gamma=cfg.gamma, u_fill=(0.0, FILL_I_MAX_A), u_slip=(0.15, 0.25),
                            p_bounds=(0.0, cfg.p_max_bar), p1_bar=p1, x_trans=x_trans, z_final=cfg.z_final,
                            eps_z=cfg.eps_z, s_trans=1.0, v_end_tol=cfg.v_end_tol_per_s)
-        sol = solve_ocp(m, c, k1s)
-        if sol is None and feasible_cp is not None and feasible_cp != (p1, x_trans):
+        sol = solve_ocp(m, c, self.k1s)
+        if sol is None and self.feasible_cp is not None and self.feasible_cp != (p1, x_trans):
             # the high level's last step of the constraint parameters made (B.4) infeasible on these
             # models: it is undone (the models keep their update), and the problem solved again
-            p1, x_trans = feasible_cp
+            p1, x_trans = self.feasible_cp
+            self.p1, self.x_trans = p1, x_trans
             c = dataclasses.replace(c, p1_bar=p1, x_trans=x_trans)
-            sol = solve_ocp(m, c, k1s)
+            sol = solve_ocp(m, c, self.k1s)
             out.undone_steps += 1
         if sol is not None:
-            feasible_cp = (p1, x_trans)
-        if sol is None and prev is not None:  # infeasible with these models: the previous optimal input again
-            u, K1 = prev[0].copy(), prev[1]
+            self.feasible_cp = (p1, x_trans)
+        if sol is None and self.prev is not None:  # infeasible with these models: the previous optimal input again
+            u, K1 = self.prev[0].copy(), self.prev[1]
             out.j_max_planned.append(None)
         elif sol is None:  # infeasible from the start: the static inverse of a 0.1 s pulse, then u_c
             K1 = int(round(0.1 / cfg.Ts_s))
@@ -166,25 +209,35 @@ def run_io(cfg: IOConfig, cond: Conditions, n_trials: int, *, start: dict | None
             out.j_max_planned.append(None)
         else:
             u, K1 = sol.u.copy(), sol.K1
-            prev = (u.copy(), K1)
+            self.prev = (u.copy(), K1)
             out.j_max_planned.append(sol.j_max)
         u[K1:] = np.clip(u[K1:], 0.15, 0.25)
-        u1 = np.repeat(u, ds)
-        tail = np.minimum(u1[-1] + cfg.tail_ramp_A_per_s * TS_S * np.arange(1, 1001), 0.25)
-        tr = run_trial(np.r_[u1, tail], cond, slip_phase_start_s=K1 * cfg.Ts_s)
-        out.last_trial = tr
-        out.trials.append(tr.summary())
-        out.params.append({"p1[bar]": p1, "s_trans[1]": x_trans[0], "v_trans[1/s]": x_trans[1], "t_fill[s]": K1 * cfg.Ts_s})
-        out.models.append({k: float(getattr(m, k)) for k in ("a_f", "b_f", "c_f", "a_s", "b_s", "u_c", "g_z")})
-        # measured data at 10 ms
-        p_m = _down(np.where(np.isfinite(tr.p_bar), tr.p_bar, 0.0), ds)
-        s_f = sps.sosfiltfilt(sos, np.where(np.isfinite(tr.slip), tr.slip, 0.0)) if tr.slip.size > 20 else tr.slip
-        s_m = _down(s_f, ds)
+        return u, int(K1)
+
+    def current_1ms(self, u: np.ndarray, K1: int) -> np.ndarray:
+        """The applied current at 1 ms: the plan held (ZOH), then a ramp to 0.25 A (holds the locked clutch)."""
+        u1 = np.repeat(u, self.ds)
+        tail = np.minimum(u1[-1] + self.cfg.tail_ramp_A_per_s * TS_S * np.arange(1, 1001), 0.25)
+        return np.r_[u1, tail]
+
+    def param_dict(self, K1: int) -> dict:
+        return {"p1[bar]": self.p1, "s_trans[1]": self.x_trans[0], "v_trans[1/s]": self.x_trans[1],
+                "t_fill[s]": K1 * self.cfg.Ts_s}
+
+    def model_dict(self) -> dict:
+        return {k: float(getattr(self.m, k)) for k in ("a_f", "b_f", "c_f", "a_s", "b_s", "u_c", "g_z")}
+
+    def learn(self, u: np.ndarray, K1: int, d: IOTrialData) -> tuple[float, float]:
+        """The high level after the engagement run with (``u``, ``K1``): prediction error (fig. B.8),
+        recursive re-estimation, piston model, p1 and x_trans. Returns the prediction error."""
+        cfg, out, m = self.cfg, self.out, self.m
+        N, rls_f, rls_s = self.N, self.rls_f, self.rls_s
+        p1, x_trans = self.p1, self.x_trans
+        p_m, s_m = d.p_m, d.s_m
         v_m = np.gradient(s_m, cfg.Ts_s)
-        rec = trial_record(i, {}, tr, K1 * cfg.Ts_s, slope_anchor="switch")  # (B.4j): the state at the switch
-        t_c = rec.t_contact_s if math.isfinite(rec.t_contact_s) else tr.t_s[-1]
+        t_c = d.t_contact_s if math.isfinite(d.t_contact_s) else d.t_end_s
         kc = max(2, min(int(t_c / cfg.Ts_s), K1 + 20, p_m.size - 1))
-        k_lock = int(tr.engagement_time_s / cfg.Ts_s) if math.isfinite(tr.engagement_time_s) else s_m.size - 1
+        k_lock = int(d.engagement_time_s / cfg.Ts_s) if math.isfinite(d.engagement_time_s) else s_m.size - 1
         k_lock = min(k_lock, s_m.size - 1, N)
         # prediction error of the current models on this engagement (fig. B.8)
         p_pred, s_pred, _ = simulate(m, u[:N], K1, cfg.Ts_s, (s_m[K1], v_m[K1]) if K1 < s_m.size else x_trans)
@@ -209,18 +262,38 @@ def run_io(cfg: IOConfig, cond: Conditions, n_trials: int, *, start: dict | None
             a_s, b_s, c_s = m.a_s, m.b_s, -m.b_s * m.u_c
         # high level: the piston model (5.21-like), p1, x_trans
         g_z = m.g_z * (K1 * cfg.Ts_s / max(t_c, 0.005)) ** cfg.eta_z
-        m = OCPModels(a_f=float(a_f), b_f=float(b_f), c_f=float(c_f), a_s=float(a_s), b_s=float(b_s),
-                      u_c=float(-c_s / b_s), g_z=float(np.clip(g_z, 0.05, 50.0)), p_pre_bar=cfg.p_pre_bar)
+        self.m = OCPModels(a_f=float(a_f), b_f=float(b_f), c_f=float(c_f), a_s=float(a_s), b_s=float(b_s),
+                           u_c=float(-c_s / b_s), g_z=float(np.clip(g_z, 0.05, 50.0)), p_pre_bar=cfg.p_pre_bar)
         # p1 by a rule like (5.24): contact before the planned switch lowers the pressure the fill
         # ends at, a late one (or none: censored at the end of the record) raises it
-        p1 = float(np.clip(p1 - cfg.eta_p1 * (K1 * cfg.Ts_s - t_c), *IO_RANGES["p1[bar]"]))
-        if (math.isfinite(rec.s_switch) and math.isfinite(rec.s_dot_switch) and math.isfinite(rec.t_contact_s)
-                and rec.t_contact_s >= K1 * cfg.Ts_s - cfg.x_trans_contact_tol_s):
+        self.p1 = float(np.clip(p1 - cfg.eta_p1 * (K1 * cfg.Ts_s - t_c), *IO_RANGES["p1[bar]"]))
+        if (math.isfinite(d.s_switch) and math.isfinite(d.s_dot_switch) and math.isfinite(d.t_contact_s)
+                and d.t_contact_s >= K1 * cfg.Ts_s - cfg.x_trans_contact_tol_s):
             # x_trans learns the slip state the planned switch produced; a contact well before the
             # switch (the fill overshot: the piston model's rescaling above acts on it) gives the
             # slip after an uncontrolled contact, not a transition (B.4j) can ask for
-            x_trans = (float(np.clip(x_trans[0] + cfg.eta_x * (rec.s_switch - x_trans[0]), *IO_RANGES["s_trans[1]"])),
-                       float(np.clip(x_trans[1] + cfg.eta_x * (rec.s_dot_switch - x_trans[1]), *IO_RANGES["v_trans[1/s]"])))
-    out.final_state = {"models": {k: float(getattr(m, k)) for k in ("a_f", "b_f", "c_f", "a_s", "b_s", "u_c", "g_z", "p_pre_bar")},
-                       "p1": p1, "x_trans": list(x_trans), "P_f": rls_f.P.tolist(), "P_s": rls_s.P.tolist()}
+            self.x_trans = (
+                float(np.clip(x_trans[0] + cfg.eta_x * (d.s_switch - x_trans[0]), *IO_RANGES["s_trans[1]"])),
+                float(np.clip(x_trans[1] + cfg.eta_x * (d.s_dot_switch - x_trans[1]), *IO_RANGES["v_trans[1/s]"])))
+        return e_f, e_s
+
+    def final_state(self) -> dict:
+        m = self.m
+        return {"models": {k: float(getattr(m, k)) for k in ("a_f", "b_f", "c_f", "a_s", "b_s", "u_c", "g_z", "p_pre_bar")},
+                "p1": self.p1, "x_trans": list(self.x_trans), "P_f": self.rls_f.P.tolist(), "P_s": self.rls_s.P.tolist()}
+
+
+def run_io(cfg: IOConfig, cond: Conditions, n_trials: int, *, start: dict | None = None) -> IORun:
+    """``n_trials`` engagements of IO at ``cond``; ``start``: a previous run's ``final_state``."""
+    core = IOCore(cfg, start)
+    out = core.out
+    for _ in range(int(n_trials)):
+        u, K1 = core.plan()
+        tr = run_trial(core.current_1ms(u, K1), cond, slip_phase_start_s=K1 * cfg.Ts_s)
+        out.last_trial = tr
+        out.trials.append(tr.summary())
+        out.params.append(core.param_dict(K1))
+        out.models.append(core.model_dict())
+        core.learn(u, K1, io_trial_data(tr, K1, cfg))
+    out.final_state = core.final_state()
     return out
