@@ -1,5 +1,5 @@
-"""What a run of open-loop profile engagements (GA, PGPE in the runtime:
-:mod:`rtctl.apps.clutch.profile_task`) adds to the run summary and the lockstep comparison
+"""What a run of open-loop profile engagements (GA, PGPE, IO in the runtime:
+:mod:`rtctl.apps.clutch.profile_task`, :mod:`rtctl.apps.clutch.io_runtime`) adds to the run summary and the lockstep comparison
 (a :class:`rtctl.registry.RunReview`, registered in :mod:`rtctl.apps.clutch.registry`)."""
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ from typing import Any
 import numpy as np
 
 from rtctl.apps.clutch import signals as cs
-from rtctl.apps.clutch.learn.current_profile import NAMES
 
 
 def _group(run):
@@ -29,13 +28,14 @@ def profile_engagements(run) -> list[dict[str, Any]]:
     starts = np.flatnonzero((phase[1:] == PH_PRE) & (phase[:-1] != PH_PRE)) + 1
     if phase.size and phase[0] == PH_PRE:
         starts = np.r_[0, starts]
+    latched = [n for n in g.values if n.startswith(("clutch.profile.", "clutch.io."))]
     out = []
     for e in range(int(count[-1]) if count.size else 0):
         k = int(np.flatnonzero(count >= e + 1)[0])
         rec = {f: float(g[cs.prec(f)][k]) for f, _ in cs.PREC_FIELDS}
         rec = {f: (None if v == cs.NOT_OBSERVED and f in ("max_jerk", "eng_time", "t_contact") else v) for f, v in rec.items()}
-        if e < starts.size:
-            rec["params"] = {n: float(g[cs.profile_param(n)][starts[e]]) for n in NAMES}
+        if e < starts.size:  # what the engagement ran with (the task's latched signals)
+            rec["params"] = {n.split(".", 2)[2]: float(g[n][starts[e]]) for n in latched}
         out.append(rec)
     return out
 

@@ -34,14 +34,15 @@ by the learner; it never stops the task.
 from __future__ import annotations
 
 import math
+from abc import abstractmethod
 from dataclasses import dataclass
 from typing import Mapping
 
 import numpy as np
 
 from rtctl.apps.clutch import signals as cs
-from rtctl.apps.clutch.learn.bench import (I_HIGH_A, I_LOW_A, T_MAX_S, T_PRE_S, TS_S, TrialResult, score_trial,
-                                          trial_should_stop)
+from rtctl.apps.clutch.learn.bench import (T_MAX_S, T_PRE_S, TS_S, W_IN_BASE_S, TrialResult, applied_current,
+                                          score_trial, trial_should_stop)
 from rtctl.apps.clutch.learn.current_profile import HIGH, LOW, NAMES, CurrentProfile
 from rtctl.errors import ModelError
 from rtctl.tasklib.common import TaskCommon, TaskType
@@ -81,21 +82,39 @@ class ProfileCounters(TaskCounters):
         self.nonfinite_sensor_samples = 0
 
 
-class ClutchProfileTask(Task):
-    """Plays fig. B.4's current profile per engagement and publishes the trial bench's score."""
+class OpenLoopEngagementTask(Task):
+    """An open-loop current signal per engagement, scored as the trial bench scores a trial.
+
+    Subclasses say which current (``_latch``: from the learner's signals at the engagement's
+    start), which of its values to publish while it runs (``latched_signals``) and what the record
+    carries besides the score (``extra_record_signals``, ``_extra_record``)."""
 
     SENSORS = (cs.P, cs.W_IN, cs.W_OUT, cs.TORQUE, cs.CONTACT_TRUE, cs.LOCKED_TRUE)
 
-    def __init__(self, cfg: ClutchProfileConfig):
+    def __init__(self, cfg: ClutchProfileConfig, plan_inputs: tuple[str, ...], latched_signals: tuple[str, ...],
+                 extra_record_signals: tuple[str, ...] = ()):
         self.cfg = cfg
-        self._params_in = tuple(cs.learned(cfg.learner, n) for n in NAMES)
+        self._params_in = tuple(plan_inputs)
         self._for = cs.learned(cfg.learner, "for_engagement[1]")
-        self._latched = tuple(cs.profile_param(n) for n in NAMES)
-        outputs = (cs.I_CMD, cs.RESET, cs.PROFILE_PHASE, cs.T_ENG, cs.ENG_INDEX, *self._latched, *cs.PREC_SIGNALS)
+        self._latched = tuple(latched_signals)
+        self._extra = tuple(extra_record_signals)
+        outputs = (cs.I_CMD, cs.RESET, cs.PROFILE_PHASE, cs.T_ENG, cs.ENG_INDEX, *self._latched, *cs.PREC_SIGNALS,
+                   *self._extra)
         super().__init__(cfg.name, (*self.SENSORS, *self._params_in, self._for), outputs,
                          fault_policy=cfg.fault_policy, overrun_policy=cfg.overrun_policy,
                          mode_outputs=(cs.PROFILE_PHASE,))
         self.counters = ProfileCounters()
+
+    # -- the method's part ---------------------------------------------------------------
+    @abstractmethod
+    def _latch(self, inputs: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray, float | None]:
+        """(current at 1 ms as :func:`~rtctl.apps.clutch.learn.bench.applied_current` gives it, the
+        values of ``latched_signals``, where (5.36) starts: s from the command, or None = at the
+        true contact)."""
+
+    def _extra_record(self, r: TrialResult) -> np.ndarray:
+        """Values of ``extra_record_signals`` for the closed engagement ``r``."""
+        return np.zeros(0)
 
     def configure(self) -> None:
         cfg = self.cfg
@@ -115,7 +134,10 @@ class ClutchProfileTask(Task):
         self.t_start = 0.0
         self.rec = {f: cs.NOT_OBSERVED for f, _ in cs.PREC_FIELDS}
         self.rec["count"] = 0.0
-        self.theta = np.zeros(len(NAMES))
+        self.theta = np.zeros(len(self._latched))
+        self.extra = np.full(len(self._extra), cs.NOT_OBSERVED)
+        self.slip_start_s: float | None = None
+        self.w_pre: list[float] = []
         # warm the scoring path (filter design, zero-phase filter) here, not in the first closing release
         n = 200
         warm = TrialResult(self.t_grid[:n].copy(), np.zeros(n), np.zeros(n), np.linspace(1.0, 0.0, n), np.zeros(n),
@@ -136,15 +158,13 @@ class ClutchProfileTask(Task):
         self.k_phase = 0
 
     def _start(self, inputs: Mapping[str, float]) -> None:
-        """Latch the profile the supervisor published for this engagement (clipped to the ranges)."""
-        theta = np.clip(np.array([float(inputs[s]) for s in self._params_in]), LOW, HIGH)
-        self.theta = theta
-        u = np.asarray(CurrentProfile.from_vector(theta).current_A(self.t_grid), float)
-        self.u[:] = np.clip(np.where(np.isfinite(u), u, 0.0), I_LOW_A, I_HIGH_A)  # (5.34), as run_trial
+        """Latch the current the supervisor published for this engagement."""
+        self.u[:], self.theta, self.slip_start_s = self._latch(inputs)
         for b in self.buf.values():
             b.fill(np.nan)
         self.k_cmd = 0
         self.lock_k = None
+        self.w_pre = []
 
     def _store(self, k: int, inputs: Mapping[str, float]) -> None:
         b = self.buf
@@ -159,9 +179,11 @@ class ClutchProfileTask(Task):
 
     def _close(self, n: int, t_s: float) -> None:
         b = self.buf
+        w_base = float(np.mean(self.w_pre[-int(round(W_IN_BASE_S / TS_S)):])) if self.w_pre else math.nan
         r = TrialResult(self.t_grid[:n].copy(), self.u[:n].copy(), b["p"][:n].copy(), b["s"][:n].copy(),
-                        b["tq"][:n].copy(), np.nan_to_num(b["ct"][:n]), np.nan_to_num(b["lk"][:n]), b["wi"][:n].copy())
-        score_trial(r, self.lock_k, None)
+                        b["tq"][:n].copy(), np.nan_to_num(b["ct"][:n]), np.nan_to_num(b["lk"][:n]), b["wi"][:n].copy(),
+                        w_in_base_rpm=w_base)
+        score_trial(r, self.lock_k, self.slip_start_s)
         c = self.counters
         c.engagements += 1
         c.unsafe_engagements += int(r.unsafe)
@@ -182,6 +204,8 @@ class ClutchProfileTask(Task):
             "i_outside_5_36": float(r.worst_excess["i_outside_5_36_A"]), "samples": float(n),
         })
         self.last_trial = r
+        if self._extra:
+            self.extra = np.asarray(self._extra_record(r), float)
         self.eng_index += 1
 
     def step(self, t_s: float, inputs: Mapping[str, float]) -> dict[str, float]:
@@ -203,6 +227,8 @@ class ClutchProfileTask(Task):
         if self.phase == PH_PRE:
             if self.k_phase == 1:
                 reset = 1.0  # the bench's reset, with 0 A, in the pre-roll's first step
+            else:  # the reading after pre-roll step k_phase - 1 (the bench's w_pre; the last one in the
+                self.w_pre.append(float(inputs[cs.W_IN]))  # release that starts PLAY, k_phase = n_pre + 1)
             if self.k_phase > self.n_pre:
                 self._enter(PH_PLAY)
                 self.t_start = t_s
@@ -222,6 +248,8 @@ class ClutchProfileTask(Task):
             out[sig] = float(v)
         for (f, _), sig in zip(cs.PREC_FIELDS, cs.PREC_SIGNALS):
             out[sig] = float(self.rec[f])
+        for sig, v in zip(self._extra, self.extra):
+            out[sig] = float(v)
         return out
 
     def safe_outputs(self) -> dict[str, float]:
@@ -231,7 +259,22 @@ class ClutchProfileTask(Task):
                 out[sig] = float(v)
             for (f, _), sig in zip(cs.PREC_FIELDS, cs.PREC_SIGNALS):
                 out[sig] = float(self.rec[f])
+            for sig, v in zip(self._extra, self.extra):
+                out[sig] = float(v)
         return out
+
+
+class ClutchProfileTask(OpenLoopEngagementTask):
+    """Plays fig. B.4's current profile per engagement and publishes the trial bench's score."""
+
+    def __init__(self, cfg: ClutchProfileConfig):
+        super().__init__(cfg, tuple(cs.learned(cfg.learner, n) for n in NAMES), tuple(cs.profile_param(n) for n in NAMES))
+
+    def _latch(self, inputs: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray, float | None]:
+        """The profile the supervisor published, clipped to the ranges (as the bench's evaluator);
+        (5.36) from the true contact (an open-loop profile has no phases)."""
+        theta = np.clip(np.array([float(inputs[s]) for s in self._params_in]), LOW, HIGH)
+        return applied_current(CurrentProfile.from_vector(theta).current_A, self.cfg.t_max_s), theta, None
 
 
 def build_profile_task(cfg: ClutchProfileConfig) -> ClutchProfileTask:

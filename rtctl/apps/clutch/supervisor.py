@@ -12,7 +12,9 @@ Learners are registered by name in :data:`LEARNERS` (config class, factory, the 
 it reads and how they become its record), so the appendix-B baselines plug in with a table of
 their own: ``learner = "two_level"`` and ``[task.two_level]`` with that learner's keys (the
 sequencer's record ``clutch.rec.*``), ``learner = "ga"`` / ``"pgpe"`` with ``[task.ga]`` /
-``[task.pgpe]`` (the profile task's record ``clutch.prec.*``, :mod:`rtctl.apps.clutch.profile_learners`).
+``[task.pgpe]`` (the profile task's record ``clutch.prec.*``, :mod:`rtctl.apps.clutch.profile_learners`),
+``learner = "io"`` with ``[task.io]`` (the plan task's record ``clutch.prec.*`` + ``clutch.iorec.*``,
+:mod:`rtctl.apps.clutch.io_runtime`).
 An unknown name is refused by key (``task[i].learner``). A learner's ``diagnostics()`` (if it
 has ``diagnostic_names``) are published as ``<name>.<diagnostic>`` after every update.
 """
@@ -24,6 +26,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
 from rtctl.apps.clutch.learning import EngagementRecord, Learner, TwoLevelConfig, TwoLevelLearner
+from rtctl.apps.clutch.io_runtime import IOLearner, IOLearnerConfig, io_record, io_record_signals
 from rtctl.apps.clutch.profile_learners import GALearner, GALearnerConfig, PGPELearner, PGPELearnerConfig, profile_record
 from rtctl.errors import ConfigError
 from rtctl.apps.clutch import signals as cs
@@ -49,7 +52,7 @@ def _two_level_record(inputs: Mapping[str, float], index: int, params: Mapping[s
 class LearnerType:
     config_cls: type
     build: Callable[[object], Learner]
-    record_signals: tuple[str, ...] = cs.REC_SIGNALS  # what the supervisor reads (its first: the count)
+    record_signals: tuple[str, ...] | Callable = cs.REC_SIGNALS  # what the supervisor reads (or f(learner config))
     make_record: Callable = _two_level_record  # (inputs, index, params) -> the learner's record
     count_signal: str = cs.rec("count")
 
@@ -58,6 +61,7 @@ LEARNERS: dict[str, LearnerType] = {
     "two_level": LearnerType(TwoLevelConfig, TwoLevelLearner),
     "ga": LearnerType(GALearnerConfig, GALearner, cs.PREC_SIGNALS, profile_record, cs.prec("count")),
     "pgpe": LearnerType(PGPELearnerConfig, PGPELearner, cs.PREC_SIGNALS, profile_record, cs.prec("count")),
+    "io": LearnerType(IOLearnerConfig, IOLearner, io_record_signals, io_record, cs.prec("count")),
 }
 
 
@@ -67,6 +71,7 @@ class LearningSupervisorConfig(TaskCommon):
     two_level: TwoLevelConfig = field(default_factory=TwoLevelConfig)
     ga: GALearnerConfig = field(default_factory=GALearnerConfig)
     pgpe: PGPELearnerConfig = field(default_factory=PGPELearnerConfig)
+    io: IOLearnerConfig = field(default_factory=IOLearnerConfig)
 
     def __post_init__(self):
         if self.learner not in LEARNERS:
@@ -94,7 +99,8 @@ class LearningSupervisor(Task):
         self._for = cs.learned(cfg.name, "for_engagement[1]")
         self._clamped = cs.learned(cfg.name, "clamped[1]")
         self._diag = tuple((n, cs.learned(cfg.name, n)) for n in getattr(self.learner, "diagnostic_names", ()))
-        super().__init__(cfg.name, self.kind.record_signals,
+        rec = self.kind.record_signals
+        super().__init__(cfg.name, tuple(rec(cfg.learner_config()) if callable(rec) else rec),
                          (*self._param_out, self._for, self._clamped, *(sig for _, sig in self._diag)),
                          fault_policy=cfg.fault_policy, overrun_policy=cfg.overrun_policy)
         self.counters = SupervisorCounters()

@@ -96,13 +96,7 @@ def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: W
     """
     n = int(round(t_max_s / TS_S))
     t = np.arange(n) * TS_S
-    if callable(current_A):
-        u = np.asarray(current_A(t), float)
-    else:
-        u = np.asarray(current_A, float).ravel()
-        u = np.concatenate([u, np.full(max(0, n - u.size), u[-1] if u.size else 0.0)])[:n]
-    u = np.where(np.isfinite(u), u, 0.0)
-    u = np.clip(u, I_LOW_A, I_HIGH_A)
+    u = applied_current(current_A, t_max_s)
     pl = plant or WetClutch(cond.params())
     n_pre = int(round(T_PRE_S / TS_S))
     w_pre = []
@@ -131,6 +125,20 @@ def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: W
                     w_in_base_rpm=w_base)
     score_trial(r, lock_k, slip_phase_start_s)
     return r
+
+
+def applied_current(current_A, t_max_s: float = T_MAX_S) -> np.ndarray:
+    """The current a trial applies at 1 ms from the command: ``current_A`` (array, or a callable
+    i(t)), its last value held to ``t_max_s``, non-finite samples 0 A, clipped to (5.34)."""
+    n = int(round(t_max_s / TS_S))
+    t = np.arange(n) * TS_S
+    if callable(current_A):
+        u = np.asarray(current_A(t), float)
+    else:
+        u = np.asarray(current_A, float).ravel()
+        u = np.concatenate([u, np.full(max(0, n - u.size), u[-1] if u.size else 0.0)])[:n]
+    u = np.where(np.isfinite(u), u, 0.0)
+    return np.clip(u, I_LOW_A, I_HIGH_A)
 
 
 def trial_should_stop(k: int, lock_k: int | None) -> bool:

@@ -144,9 +144,17 @@ class IOTrialData:
     engagement_time_s: float
 
 
+def io_current_1ms(u: np.ndarray, Ts_s: float, tail_ramp_A_per_s: float) -> np.ndarray:
+    """The applied current at 1 ms of plan ``u`` (samples of ``Ts_s``): the plan held (ZOH), then
+    a ramp to 0.25 A for 1 s (holds the locked clutch)."""
+    u1 = np.repeat(np.asarray(u, float), int(round(Ts_s / TS_S)))
+    tail = np.minimum(u1[-1] + tail_ramp_A_per_s * TS_S * np.arange(1, 1001), 0.25)
+    return np.r_[u1, tail]
+
+
 def io_trial_data(tr, K1: int, cfg: IOConfig) -> IOTrialData:
     """:class:`IOTrialData` of trial ``tr`` (a :class:`~rtctl.apps.clutch.learn.bench.TrialResult`)
-    run with the plan's switch at sample ``K1`` of ``cfg.Ts_s``."""
+    run with the plan's switch at sample ``K1`` of ``cfg.Ts_s`` (only ``cfg.Ts_s`` is used)."""
     ds = int(round(cfg.Ts_s / TS_S))
     sos = sps.butter(2, 10.0, fs=1.0 / TS_S, output="sos")
     p_m = _down(np.where(np.isfinite(tr.p_bar), tr.p_bar, 0.0), ds)
@@ -215,10 +223,7 @@ class IOCore:
         return u, int(K1)
 
     def current_1ms(self, u: np.ndarray, K1: int) -> np.ndarray:
-        """The applied current at 1 ms: the plan held (ZOH), then a ramp to 0.25 A (holds the locked clutch)."""
-        u1 = np.repeat(u, self.ds)
-        tail = np.minimum(u1[-1] + self.cfg.tail_ramp_A_per_s * TS_S * np.arange(1, 1001), 0.25)
-        return np.r_[u1, tail]
+        return io_current_1ms(u, self.cfg.Ts_s, self.cfg.tail_ramp_A_per_s)
 
     def param_dict(self, K1: int) -> dict:
         return {"p1[bar]": self.p1, "s_trans[1]": self.x_trans[0], "v_trans[1/s]": self.x_trans[1],
