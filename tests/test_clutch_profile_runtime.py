@@ -42,7 +42,7 @@ def _scenario(name: str, **edit):
     tasks = {t["name"]: t for t in data["task"]}
     for k, v in edit.get("scenario", {}).items():
         data["scenario"][k] = v
-    tasks["profile"].update(edit.get("profile", {}))
+    data["task"][0].update(edit.get("profile", {}))  # the 1 ms task (profile / plan)
     tasks["learn"].setdefault(name, {}).update(edit.get("learner", {}))
     if "sensor_faults" in edit:
         data["plant"][0]["sensor_faults"] = edit["sensor_faults"]
@@ -191,7 +191,7 @@ def _write_bad(tmp_path, old, new):
 
 
 @pytest.mark.parametrize("old,new,key,words", [
-    ('learner = "ga"', 'learner = "gaa"', "task[1].learner", "unknown learner 'gaa' (known: two_level, ga, pgpe)"),
+    ('learner = "ga"', 'learner = "gaa"', "task[1].learner", "unknown learner 'gaa' (known: two_level, ga, pgpe, io)"),
     ("population = 8", "population = 1", "task[1].ga.population", "population must be an integer >= 2"),
     ("seed = 0", "seed = 0\ninit = [0.5, 0.2, 0.2, 0.2, 0.2]", "task[1].ga.init", "d1[s] = 0.5 outside its range"),
 ])
@@ -202,3 +202,58 @@ def test_a_bad_method_or_key_is_refused_by_key_with_exit_2(tmp_path, old, new, k
     assert r.returncode == 2, r.stderr
     assert f"key '{key}'" in r.stderr and words in r.stderr, r.stderr
     assert not (tmp_path / "run").exists()
+
+
+# -- IO (B.2.2) in the runtime --------------------------------------------------------------------
+def test_runtime_io_equals_the_bench_io_core_on_the_replayed_trials(tmp_path):
+    from rtctl.apps.clutch.learn.bench import applied_current
+    from rtctl.apps.clutch.learn.io_clutch import IOConfig, IOCore, io_trial_data
+
+    run, data = _run(tmp_path, "io", scenario={"duration_s": 10.0}, profile={"n_engagements": 5})
+    cond = _plant_conditions(data)
+    io = data["task"][1]["io"]
+    cfg = IOConfig(Ts_s=io["Ts_s"], horizon_s=io["horizon_s"])
+    _, i_cmd = run.signal(cs.I_CMD)
+    _, reset = run.signal(cs.RESET)
+    _, phase = run.signal(cs.PROFILE_PHASE)
+    starts = np.flatnonzero((phase[1:] == PH_PRE) & (phase[:-1] != PH_PRE)) + 1
+    count = run.signal(cs.prec("count"))[1]
+    diag = {n: _learner_values(run, f"learn.{n}") for n in ("p1[bar]", "v_trans[1/s]", "pred_err_p[bar]", "pred_err_s[1]")}
+    core = IOCore(cfg)  # the bench's IO, told the bench's re-run of each engagement
+    assert int(count[-1]) == 5
+    for e in range(5):
+        u, K1 = core.plan()
+        j0 = int(starts[e])
+        k = int(np.flatnonzero(count >= e + 1)[0])
+        rec = {f: float(run.signal(cs.prec(f))[1][k]) for f, _ in cs.PREC_FIELDS}
+        n = int(rec["samples"])
+        n_pre = 50
+        np.testing.assert_array_equal(i_cmd[j0 + n_pre: j0 + n_pre + n], applied_current(core.current_1ms(u, K1))[:n])
+        plant = WetClutch(cond.params())
+        for j in range(j0):
+            plant.step(1e-3, {I_CMD: float(i_cmd[j]), RESET: float(reset[j])})
+        tr = run_trial(core.current_1ms(u, K1), cond, plant=plant, slip_phase_start_s=K1 * cfg.Ts_s)
+        assert (rec["max_jerk"], rec["eng_time"], rec["samples"], rec["n_i_5_36"]) == (
+            tr.max_abs_jerk, tr.engagement_time_s, len(tr.t_s), float(tr.violations["i_5_36"]))
+        e_f, e_s = core.learn(u, K1, io_trial_data(tr, K1, cfg))
+        # the runtime learner learned the same from the record's 20 ms data as the bench from its trial
+        assert (diag["pred_err_p[bar]"][e], diag["pred_err_s[1]"][e]) == (e_f, e_s)
+        assert (diag["p1[bar]"][e], diag["v_trans[1/s]"][e]) == (core.p1, core.x_trans[1])
+
+
+def test_io_in_the_runtime_learns_its_models_and_its_constraint_parameters_converge(tmp_path):
+    from rtctl.apps.clutch import convergence
+    from rtctl.apps.clutch.learn.io_clutch import IO_RANGES
+
+    run, data = _run(tmp_path, "io")  # 12 engagements from the initial models
+    n = data["task"][0]["n_engagements"]
+    v = {k: _learner_values(run, f"learn.{k}") for k in ("pred_err_p[bar]", "pred_err_s[1]", "j_max_planned[1/s2]",
+                                                         "p1[bar]", "s_trans[1]", "v_trans[1/s]", "t_fill[s]")}
+    assert sorted(v["p1[bar]"]) == list(range(n))
+    first_p, last_p = v["pred_err_p[bar]"][0], np.mean([v["pred_err_p[bar]"][e] for e in range(n - 4, n)])
+    first_s, last_s = v["pred_err_s[1]"][0], np.mean([v["pred_err_s[1]"][e] for e in range(n - 4, n)])
+    assert last_p < 0.6 * first_p and last_s < 0.6 * first_s  # fig. B.8: the models learn the plant
+    assert all(v["j_max_planned[1/s2]"][e] > 0 for e in range(n))  # (B.4) feasible before every engagement
+    history = [{k: v[k][e] for k in IO_RANGES} for e in range(n)]
+    assert convergence.engagements_to_converge(history, IO_RANGES) is not None
+    assert run.task_counters["plan"]["unsafe_engagements"] == 0
