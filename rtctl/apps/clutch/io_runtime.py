@@ -18,8 +18,9 @@
   publishes the plan, K1, and as diagnostics the plan's sample time and tail ramp (the plan
   task checks them against its own configuration), p1, x_trans, the planned fill, the planned
   j_max (−1: infeasible, the previous input repeated), the prediction errors (fig. B.8) and
-  the unsafe-engagement count. (B.4) takes ~0.3-0.5 s per solve here: the 100 ms release that
-  solves runs late (sim clock: no effect on the sequence; the plan task waits for the handshake).
+  the unsafe-engagement count. (B.4) took up to 0.43 s per solve here (p99 0.17 s over a
+  12-engagement run): the 100 ms release that solves runs late (sim clock: no effect on the
+  sequence; the plan task waits for the handshake).
 """
 
 from __future__ import annotations

@@ -6,8 +6,9 @@ record, asks the learning law for a proposal (``_propose``, the hook a learning 
 implements), clamps every parameter to its physical range and reports what it clamped — so
 that any learning method plugs into the same supervisor task: the two-level learning laws
 of the thesis (:class:`TwoLevelLearner`, eq. 5.21, 5.23, 5.24 and the slip initial-condition
-update) here, the baselines of appendix B (2L-ILC, iterative optimisation, GA, PGPE on
-parameterised current signals) later, each with its own parameter list.
+update) here; the appendix-B baselines GA and PGPE (:mod:`rtctl.apps.clutch.profile_learners`,
+five-parameter current profiles) and iterative optimisation (:mod:`rtctl.apps.clutch.io_runtime`,
+the optimal input of (B.4)), each with its own parameter list and record.
 
 Parameters are named like signals without the owner prefix, with units: ``p_wid[s]``.
 """

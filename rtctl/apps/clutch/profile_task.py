@@ -1,6 +1,8 @@
 """Open-loop current-profile engagements in the rate-group runtime (thesis B.3, fig. B.4).
 
-The low-level task of the model-free baselines (GA, PGPE): in the plant's 1 ms group it plays
+:class:`OpenLoopEngagementTask` is the common part of the runtime's open-loop engagements (the
+IO plan task, :mod:`rtctl.apps.clutch.io_runtime`, is the other one). :class:`ClutchProfileTask`
+is the low-level task of the model-free baselines (GA, PGPE): in the plant's 1 ms group it plays
 the five-parameter current profile of :mod:`rtctl.apps.clutch.learn.current_profile` —
 clipped to the parameter ranges and, sample by sample, to the actuator limits of (5.34) —
 during each engagement, samples the plant, scores the engagement exactly as the trial bench
@@ -14,7 +16,8 @@ index, so the sim and the real clock run the same sequence.
 An engagement, as the trial bench runs one (:func:`~rtctl.apps.clutch.learn.bench.run_trial`):
 
 * PRE (1): a bench-reset pulse in the first release, then 0 A for ``T_PRE_S`` in all
-  (the bench's pre-roll);
+  (the bench's pre-roll; the input speed over its last ``W_IN_BASE_S`` is the torque cue's
+  reference, ``TrialResult.w_in_base_rpm``, as on the bench);
 * PLAY (2): the profile's sample k is commanded in the k-th release of the phase; the plant's
   reading one release later is sample k (what the bench records after its step k). The phase
   ends after the sample at lock-up + the jerk window + 5 ms (the bench's stop rule,
