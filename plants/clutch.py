@@ -81,6 +81,7 @@ X_TRUE = "clutch.x_piston_true[mm]"
 CONTACT_TRUE = "clutch.contact_true[1]"
 LOCKED_TRUE = "clutch.locked_true[1]"
 PC_TRUE = "clutch.p_chamber_true[bar]"
+P_LINE_TRUE = "clutch.p_line_true[bar]"  # noise-free line pressure: what (5.34) bounds
 
 
 @dataclass(frozen=True)
@@ -244,7 +245,7 @@ class WetClutch(Plant):
     """The wet clutch of section 5.7 (see module docstring); internal step 1 ms."""
 
     inputs = (I_CMD, RESET)
-    outputs = (P, W_IN, W_OUT, TORQUE, X_TRUE, CONTACT_TRUE, LOCKED_TRUE, PC_TRUE)
+    outputs = (P, W_IN, W_OUT, TORQUE, X_TRUE, CONTACT_TRUE, LOCKED_TRUE, PC_TRUE, P_LINE_TRUE)
     dt_s = 1e-3
 
     def __init__(self, params: ClutchParams = ClutchParams()):
@@ -539,6 +540,7 @@ class WetClutch(Plant):
             CONTACT_TRUE: 1.0 if x > p.stroke_m else 0.0,
             LOCKED_TRUE: 1.0 if self.locked else 0.0,
             PC_TRUE: self.pc / BAR,
+            P_LINE_TRUE: self.pv / BAR,
         }
 
     def output(self) -> dict[str, float]:

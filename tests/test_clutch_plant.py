@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from plants.clutch import (
-    CONTACT_TRUE, I_CMD, LOCKED_TRUE, P, PC_TRUE, RESET, TORQUE, W_IN, W_OUT, X_TRUE, ClutchParams, WetClutch,
+    CONTACT_TRUE, I_CMD, LOCKED_TRUE, P, P_LINE_TRUE, PC_TRUE, RESET, TORQUE, W_IN, W_OUT, X_TRUE, ClutchParams, WetClutch,
     friction_coefficient, oil_viscosity_Pa_s,
 )
 from plants.registry import PLANT_TYPES
@@ -232,7 +232,7 @@ def test_registry_params_are_typed_and_unknown_keys_rejected():
     plant = build({"temperature_C": 70, "J_out_kgm2": 28.6, "noise_seed": 3, "valve_gain_scale": 1.1}, "clutch")
     assert plant.params.temperature_C == 70.0 and plant.params.noise_seed == 3
     assert plant.inputs == (I_CMD, RESET)
-    assert {P, W_IN, W_OUT, TORQUE, X_TRUE, CONTACT_TRUE, LOCKED_TRUE, PC_TRUE} == set(plant.outputs)
+    assert {P, W_IN, W_OUT, TORQUE, X_TRUE, CONTACT_TRUE, LOCKED_TRUE, PC_TRUE, P_LINE_TRUE} == set(plant.outputs)
     with pytest.raises(ModelError, match="unknown parameter params.temprature_C"):
         build({"temprature_C": 70}, "clutch")
     with pytest.raises(ModelError, match="noise_seed must be an integer"):

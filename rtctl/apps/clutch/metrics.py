@@ -117,8 +117,25 @@ def engagements(run: RunData, jerk: JerkFilterConfig | None = None) -> list[Enga
     return out
 
 
+def _true_line_pressure(run: RunData, t_s: np.ndarray) -> np.ndarray | None:
+    """The plant's noise-free line pressure [bar] at the times ``t_s``, where the run recorded it
+    (in-process plants: ``clutch.p_line_true[bar]``); None over CAN, where it stays in the ECU."""
+    for grp in run.signals.values():
+        if cs.P_LINE_TRUE in grp.values and grp.t_s.shape == t_s.shape and np.array_equal(grp.t_s, t_s):
+            return grp[cs.P_LINE_TRUE]
+    return None
+
+
 def constraint_check(run: RunData) -> dict:
-    """Violations of (5.34) and (5.36) in the engagements of the run, and NaN counts."""
+    """Violations of (5.34) and (5.36) in the engagements of the run, and NaN counts.
+
+    The pressure bound of (5.34) is a bound on the plant's line pressure. Where the run recorded
+    the plant's noise-free line pressure (in-process plants), ``p_5_34`` counts the samples of it
+    strictly outside [0, 14] bar (``p_5_34_basis`` = "plant truth"). Where only the transducer
+    reading exists (a plant behind CAN), it counts the readings beyond the 3-sigma noise band
+    around [0, 14] bar (basis "measurement, 3-sigma band"). The reading's count beyond the band
+    (``p_5_34_measured``) and strictly outside (``p_5_34_strict``) are reported either way.
+    """
     g = next(g for g in run.signals.values() if cs.rec("count") in g.values)
     ph = g[cs.PHASE]
     eng = (ph == cs.PH_FILL) | (ph == cs.PH_SLIP)
@@ -126,11 +143,21 @@ def constraint_check(run: RunData) -> dict:
     i = g[cs.I_CMD]
     p = g[cs.P]
     s = g[cs.SLIP]
+    p_true = _true_line_pressure(run, g.t_s)
+    p_measured = int(np.sum(eng & ((p < -P_NOISE_BAND_BAR) | (p > 14.0 + P_NOISE_BAND_BAR))))
+    if p_true is not None:
+        p_count = int(np.sum(eng & ~((p_true >= 0.0) & (p_true <= 14.0))))
+        basis = "plant truth"
+    else:
+        p_count, basis = p_measured, "measurement, 3-sigma band"
     out = {
         "samples_in_engagements": int(np.sum(eng)),
         "i_5_34": int(np.sum(eng & ((i < 0.0) | (i > 0.8)))),
-        "p_5_34": int(np.sum(eng & ((p < -P_NOISE_BAND_BAR) | (p > 14.0 + P_NOISE_BAND_BAR)))),
+        "p_5_34": p_count,
+        "p_5_34_basis": basis,
+        "p_5_34_measured": p_measured,
         "p_5_34_strict": int(np.sum(eng & ((p < 0.0) | (p > 14.0)))),
+        "p_true_max_bar": float(np.max(p_true[eng])) if p_true is not None and eng.any() else math.nan,
         "i_5_36": int(np.sum(slip_ph & ((i < 0.15 - 1e-12) | (i > 0.25 + 1e-12)))),
         "slip_5_36": int(np.sum(slip_ph & ((s < -SLIP_BAND) | (s > 1.0 + SLIP_BAND)))),
         "p_max_bar": float(np.nanmax(np.where(eng, p, -np.inf))) if eng.any() else math.nan,
@@ -172,7 +199,8 @@ def engagement_lines(run: RunData) -> list[str]:
     c = constraint_check(run)
     lines.append(
         f"constraints in engagements ({c['samples_in_engagements']} samples): (5.34) current {c['i_5_34']}, pressure "
-        f"{c['p_5_34']} beyond the {P_NOISE_BAND_BAR} bar noise band ({c['p_5_34_strict']} strictly outside [0, 14], "
-        f"max {c['p_max_bar']:.2f} bar); (5.36) current {c['i_5_36']}, slip {c['slip_5_36']}; NaN samples {c['nan_samples']}"
+        f"{c['p_5_34']} on the {c['p_5_34_basis']} (readings: {c['p_5_34_measured']} beyond the {P_NOISE_BAND_BAR} bar "
+        f"noise band, {c['p_5_34_strict']} strictly outside [0, 14], max {c['p_max_bar']:.2f} bar); "
+        f"(5.36) current {c['i_5_36']}, slip {c['slip_5_36']}; NaN samples {c['nan_samples']}"
     )
     return lines

@@ -28,7 +28,9 @@ Keys (definitions):
 * ``uncertified_fill_steps``: fill-phase steps whose parameter vector was outside the
   certified set (all three runs; each was handled by the monitor's policy, online QP).
 * ``constraint_violations``: samples violating (5.34) or (5.36) in the engagements of the
-  three runs (:func:`rtctl.apps.clutch.metrics.constraint_check`).
+  three runs (:func:`rtctl.apps.clutch.metrics.constraint_check`): the pressure bound on the
+  plant's noise-free line pressure, which an in-process run records; readings beyond the
+  transducer's 3-sigma band are reported beside it (``pressure_readings_beyond_noise_band``).
 
 Plots: fig5_13_parameters.png, fig5_14_engagements.png, fig5_15_robustness.png; details.json
 holds every engagement and the table-vs-online comparison.
@@ -248,4 +250,5 @@ def run(out_dir: Path, progress: Callable[[str], None]) -> dict:
         "slip_task_exec_p99_us": _stats(slip).get("p99_us"),
         "uncertified_fill_steps": int(sum(uncert.values())),
         "constraint_violations": int(sum(c["violations"] for c in checks.values())),
+        "pressure_readings_beyond_noise_band": int(sum(c["p_5_34_measured"] for c in checks.values())),
     }

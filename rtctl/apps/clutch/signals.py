@@ -13,6 +13,7 @@ P = "clutch.p[bar]"
 W_IN = "clutch.w_in[rpm]"
 W_OUT = "clutch.w_out[rpm]"
 TORQUE = "clutch.torque[Nm]"
+P_LINE_TRUE = "clutch.p_line_true[bar]"  # noise-free line pressure: in-process plants only (stays in a CAN ECU)
 
 # engagement phase (clutch.phase[1]) — also the mode of the valve-current selection
 PH_IDLE = 0  # between engagements: safe current, bench reset, rest, wait for parameters
