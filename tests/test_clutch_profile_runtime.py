@@ -169,7 +169,7 @@ def test_a_short_pgpe_run_in_the_runtime_improves_its_reward(tmp_path):
 def test_an_unsafe_engagement_is_scored_recorded_and_discarded_and_the_run_goes_on(tmp_path):
     # the output-speed sensor reads NaN during the second engagement (started ~1.39 s): diverged
     faults = [{"signal": "clutch.w_out[rpm]", "t_s": 1.6, "duration_s": 0.02}]
-    run, data = _run(tmp_path, "ga", scenario={"duration_s": 5.0}, profile={"n_engagements": 4}, sensor_faults=faults)
+    run, _ = _run(tmp_path, "ga", scenario={"duration_s": 5.0}, profile={"n_engagements": 4}, sensor_faults=faults)
     engs = _engagements(run)
     assert len(engs) == 4
     hit = [e for e, (j0, _, rec) in enumerate(engs) if rec["diverged"] == 1.0]
@@ -198,7 +198,7 @@ def _write_bad(tmp_path, old, new):
 def test_a_bad_method_or_key_is_refused_by_key_with_exit_2(tmp_path, old, new, key, words):
     bad = _write_bad(tmp_path, old, new)
     r = subprocess.run([sys.executable, "-m", "rtctl", "run", str(bad), "--out", str(tmp_path / "run")],
-                       capture_output=True, text=True, cwd=REPO, timeout=120)
+                       capture_output=True, text=True, cwd=REPO, timeout=120, check=False)
     assert r.returncode == 2, r.stderr
     assert f"key '{key}'" in r.stderr and words in r.stderr, r.stderr
     assert not (tmp_path / "run").exists()

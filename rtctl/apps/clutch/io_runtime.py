@@ -26,16 +26,16 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Mapping
 
 import numpy as np
 
 from rtctl.apps.clutch import signals as cs
 from rtctl.apps.clutch.learn.bench import T_MAX_S, TS_S, TrialResult, applied_current
-from rtctl.apps.clutch.learn.io_clutch import IO_RANGES, IOConfig, IOCore, IOTrialData, io_current_1ms, io_trial_data
+from rtctl.apps.clutch.learn.io_clutch import IOConfig, IOCore, IOTrialData, io_current_1ms, io_trial_data
 from rtctl.apps.clutch.learning import Learner, ParamSpec
-from rtctl.apps.clutch.profile_learners import ProfileRecord, _rekey, profile_record
+from rtctl.apps.clutch.profile_learners import ProfileRecord, profile_record, rekey_config_error
 from rtctl.apps.clutch.profile_task import ClutchProfileConfig, OpenLoopEngagementTask
 from rtctl.errors import ConfigError, ModelError
 from rtctl.tasklib.common import TaskType
@@ -166,7 +166,7 @@ class IOLearnerConfig(IOConfig):
         try:
             super().__post_init__()
         except ConfigError as e:
-            raise _rekey(e, "io") from None
+            raise rekey_config_error(e, "io") from None
 
     def core_config(self) -> IOConfig:
         return IOConfig(**{f: getattr(self, f) for f in IOConfig.__dataclass_fields__})
@@ -230,6 +230,3 @@ def io_record_signals(cfg: IOLearnerConfig | None = None) -> tuple[str, ...]:
     c = cfg or IOLearnerConfig()
     return (*cs.PREC_SIGNALS, *record_signals(n_record(T_MAX_S, c.Ts_s)))
 
-
-__all__ = ["ClutchIOPlanTask", "ClutchIOPlanConfig", "IOLearner", "IOLearnerConfig", "IORecord", "io_record",
-           "io_record_signals", "IO_RANGES"]

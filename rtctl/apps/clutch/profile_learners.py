@@ -81,7 +81,7 @@ def profile_record(inputs: Mapping[str, float], index: int, params: Mapping[str,
     )
 
 
-def _rekey(exc: ConfigError, section: str) -> ConfigError:
+def rekey_config_error(exc: ConfigError, section: str) -> ConfigError:
     """A search config's error keyed ``ga.population`` -> ``population`` (the scenario's parser
     then names it ``task[i].ga.population``)."""
     key = exc.key[len(section) + 1:] if exc.key and exc.key.startswith(section + ".") else exc.key
@@ -102,7 +102,7 @@ class GALearnerConfig(GAConfig):
         try:
             super().__post_init__()
         except ConfigError as e:
-            raise _rekey(e, "ga") from None
+            raise rekey_config_error(e, "ga") from None
         _check_init(self.init, self.init_spread)
 
     def search_config(self) -> GAConfig:
@@ -123,7 +123,7 @@ class PGPELearnerConfig(PGPEConfig):
         try:
             super().__post_init__()
         except ConfigError as e:
-            raise _rekey(e, "pgpe") from None
+            raise rekey_config_error(e, "pgpe") from None
         _check_init(self.init, 1.0)
 
     def search_config(self) -> PGPEConfig:

@@ -62,6 +62,13 @@ class ProfileReview:
         unsafe = sum(1 for e in engs if e["unsafe"])
         div = sum(1 for e in engs if e["diverged"])
         lines = [f"profile engagements: {len(engs)} scored, {unsafe} unsafe ({div} diverged)"]
+        jerk = [e["max_jerk"] for e in engs if e["max_jerk"] is not None]
+        ent = [e["eng_time"] for e in engs if e["eng_time"] is not None]
+        if jerk and ent:
+            m = min(5, len(jerk), len(ent))
+            lines.append(f"max |jerk| [1/s²]: first {m} median {np.median(jerk[:m]):.1f}, last {m} median "
+                         f"{np.median(jerk[-m:]):.1f}; engagement time [s]: first {np.median(ent[:m]):.3f}, "
+                         f"last {np.median(ent[-m:]):.3f}")
         lr = [v for v in _log_rewards(run) if math.isfinite(v)]
         if lr:
             m = min(5, len(lr))
