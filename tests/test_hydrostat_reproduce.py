@@ -57,7 +57,10 @@ def test_dnmpc_reproduction_keys_plots_and_guarantees(tmp_path):
                       "cnmpc_step_ms_max", "global_cost_increases", "drls_damping_final", "drls_seconds_to_5pct",
                       "scaling", "dnmpc_settling_s_5pct", "dnmpc_sweeps3_settling_s", "cnmpc_one_iteration_settling_s",
                       "m2_cnmpc_over_dnmpc_mean", "m2_cnmpc_over_dnmpc_max", "freeze_count", "shared_cost_increases",
-                      "m2_cnmpc_over_dnmpc_traj_states"}
+                      "m2_cnmpc_over_dnmpc_traj_states", "m2_thesis_cnmpc_over_dnmpc_mean",
+                      "m2_thesis_cnmpc_over_dnmpc_max", "m2_thesis_cnmpc_iterations_mean", "m2_thesis_cnmpc_iterations_max",
+                      "m2_thesis_cnmpc_cap_hits", "m2_thesis_cnmpc_traj_states", "m2_thesis_cnmpc_traj_states_max",
+                      "thesis_cnmpc_settling_s", "thesis_cnmpc_vs_cnmpc_rms_speed_diff"}
     # the shared-context counts are real counts: bounded by the samples, tracking-only ≤ with penalty
     assert 0 <= r["global_cost_increases"] <= r["shared_cost_increases"] <= 1200
     assert r["dnmpc_settling_s_5pct"] <= r["dnmpc_settling_s"]  # a wider band settles no later
@@ -76,6 +79,13 @@ def test_dnmpc_reproduction_keys_plots_and_guarantees(tmp_path):
     side = d["timing_side_by_side_ms"]
     assert r["m2_cnmpc_over_dnmpc_traj_states"] == pytest.approx(side["cnmpc_traj_states"] / side["dnmpc_traj_states"])
     assert side["dnmpc_traj_states_max"] == 2 * 3 * (1 + 2 * 5 + 5)  # two agents: advance, base + G column, candidate
+    # the thesis-reading CNMPC: same run's figures, iterated past the LM cap, within its safety cap
+    th = side["thesis_cnmpc"]
+    assert r["m2_thesis_cnmpc_over_dnmpc_mean"] == pytest.approx(th["cpu"]["mean_ms"] / side["dnmpc_work"]["mean_ms"])
+    assert r["m2_thesis_cnmpc_iterations_max"] <= th["config"]["safety_cap_iterations"]
+    assert r["m2_thesis_cnmpc_iterations_mean"] > side["cnmpc_iterations"]["mean"]
+    assert r["m2_thesis_cnmpc_traj_states"] >= 18 + 30 * r["m2_thesis_cnmpc_iterations_mean"]
+    assert d["thesis_cnmpc"]["samples"] == 1200 and 0 <= r["thesis_cnmpc_vs_cnmpc_rms_speed_diff"] < 1
     prof = d["timing_profile_m2_us"]
     rk4_ratio = prof["cnmpc"]["rk4_kernel_us"] / prof["dnmpc"]["rk4_kernel_us"]
     assert 0.6 < rk4_ratio / r["m2_cnmpc_over_dnmpc_traj_states"] < 1.4

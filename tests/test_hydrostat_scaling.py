@@ -58,3 +58,21 @@ def test_drivetrain_repeats_are_identical_runs_and_the_minimum_is_below_each():
     assert r["dnmpc_traj_states_max"] == 2 * 3 * (1 + 2 * 5 + 5)
     assert r["cnmpc_bases_reused"] > 0 and r["cnmpc_traj_states_if_base_resimulated"] > r["cnmpc_traj_states"]
     assert "min_over_repeats" not in measure_drivetrain(5)
+
+
+def test_drivetrain_thesis_cnmpc_is_a_third_controller_that_leaves_the_two_unchanged():
+    from rtctl.apps.hydrostat.scaling import measure_drivetrain
+
+    with_t = measure_drivetrain(25)
+    without = measure_drivetrain(25, with_thesis=False)
+    assert "thesis_cnmpc" not in without
+    for k in ("dnmpc_traj_states", "cnmpc_traj_states", "cnmpc_traj_states_max", "cnmpc_bases_reused", "cnmpc_iterations"):
+        assert with_t[k] == without[k], k
+    t = with_t["thesis_cnmpc"]
+    it = t["iterations"]
+    assert t["cap_hits"] == 0 and it["max"] < t["config"]["safety_cap_iterations"]
+    assert it["mean"] > with_t["cnmpc_iterations"]["mean"]  # iterated to tol_u, past the LM cap of 10
+    # per sample: advance (3) + first base (15) + per iteration 2 G columns (30) + 0..1+lam_retries candidates (15 each)
+    assert 18 + 30 * it["mean"] <= t["traj_states"] <= 18 + (30 + 5 * 15) * it["mean"]
+    assert t["over_dnmpc_mean"] == pytest.approx(t["cpu"]["mean_ms"] / with_t["dnmpc_work"]["mean_ms"])
+    assert t["over_dnmpc_traj_states"] == pytest.approx(t["traj_states"] / with_t["dnmpc_traj_states"])

@@ -19,6 +19,10 @@ settings, same noise seed), so all controllers see the same set-points, loads an
 * ``hydrom`` — DNMPC with the distributed RLS in its coupled form (``rls_regressor =
   "model"``: the plant-wide model's one-sample prediction, the neighbour's damping inside,
   φ_{i−} ≠ 0), beside ``hydrol``'s decoupled torque regression (φ_{i−} = 0);
+* ``hydroq`` — the thesis-reading CNMPC (``cnmpc_variant = "thesis"``: NEPSAC iterated until
+  the step is below ``tol_u`` = 1e-3 %, every step a QP by DAQP, a safety cap of 1000
+  iterations; section 6.2.1's "until δu converges to 0" and "can only be solved by quadratic
+  programming"), reported beside the headline CNMPC, not instead of it;
 * ``hydrot`` / ``hydroct`` — one sweep and CNMPC with one iteration, both with Λ = ``TUNED_LAM``
   (a tuning inside algorithm 9, details only; ``one_sweep_analysis`` in details says why the
   thesis's Λ = 10 settles slowly in a 2 % band).
@@ -56,6 +60,15 @@ the code the campaign kind ``hydrostat_events`` uses:
   drivetrain, alternating sample by sample in one run), ratio of the means / of the maxima;
   ``m2_cnmpc_over_dnmpc_traj_states``: the same run's ratio of simulated trajectory samples ×
   states, independent of the hardware (its derivation is in ``measure_drivetrain``'s docstring).
+  ``m2_thesis_cnmpc_over_dnmpc_mean`` / ``_max``: the same ratios, same run, for the
+  thesis-reading CNMPC (``hydroq``'s controller, a third drivetrain alternating with the two);
+  ``m2_thesis_cnmpc_iterations_mean`` / ``_max``, ``m2_thesis_cnmpc_cap_hits`` (samples the
+  safety cap stopped) and ``m2_thesis_cnmpc_traj_states`` / ``_max`` (trajectory samples ×
+  states per sample) of that run. Not like for like (algorithm 9 takes one step per agent): the
+  test of the hypothesis that the thesis's 10× comes from iterating to convergence with a QP.
+  ``thesis_cnmpc_settling_s``: ±2 % worst settling of ``hydroq``;
+  ``thesis_cnmpc_vs_cnmpc_rms_speed_diff``: RMS speed difference of ``hydroq`` to ``hydroc``
+  (the headline CNMPC), divided by the set-point range.
   Where each controller's time goes (RK4, model calls, prediction, Jacobian assembly, cost,
   LM/QP solve, bookkeeping): details ``timing_profile_m2_us``
   (:func:`rtctl.apps.hydrostat.scaling.profile_drivetrain`).
@@ -115,7 +128,7 @@ SCALING_KEYS = ("M", "dnmpc_ms", "cnmpc_ms", "dnmpc_work_ms", "dnmpc_slowest_age
                 "dnmpc_traj_states_max", "cnmpc_traj_states_max")
 TUNED_LAM = 1.0  # Λ of the tuned one-sweep loop (details only; the headline keeps the thesis's Λ = 10)
 LOOPS = ("hydro", "hydroc", "hydroc1", "hydroc3", "hydrop", "hydrol", "hydrom", "hydrox", "hydros", "hydrot",
-         "hydroct")
+         "hydroct", "hydroq")
 
 
 # ---------------------------------------------------------------------------------------
@@ -192,6 +205,8 @@ def scenario_dict(gains: dict) -> dict:
         {"name": "cnmpc1", "type": "hydro_cnmpc", "period_ms": 100.0, "plant": "hydroc1", "setpoints": sp, "max_iter": 1},
         {"name": "cnmpc3", "type": "hydro_cnmpc", "period_ms": 100.0, "plant": "hydroc3", "setpoints": sp,
          "max_iter": SWEEPS},
+        {"name": "cnmpcq", "type": "hydro_cnmpc", "period_ms": 100.0, "plant": "hydroq", "setpoints": sp,
+         "cnmpc_variant": "thesis"},
         {"name": "pid", "type": "hydro_pid", "period_ms": 100.0, "plant": "hydrop", "setpoints": sp,
          "sum_gains": {"Kp": gains["sum"].Kp, "Ti_s": gains["sum"].Ti_s, "Td_s": gains["sum"].Td_s},
          "ratio_gains": {"Kp": gains["ratio"].Kp, "Ti_s": gains["ratio"].Ti_s, "Td_s": gains["ratio"].Td_s}},
@@ -377,9 +392,17 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
                  "dnmpc_1sweep_vs_cnmpc_10iter": rms, f"dnmpc_{SWEEPS}sweeps_vs_cnmpc_10iter": rms_sweeps,
                  "cnmpc_1iter_vs_cnmpc_10iter": rms_of("hydroc1", "hydroc"),
                  "note": "RMS over time and both motors of the speed difference / set-point range"}
+    its_q = data.signal("cnmpcq.iterations[1]")[1]
+    thesis_loop = {"settling_worst_s": m["hydroq"]["settling_worst_s"],
+                   "rms_speed_diff_vs_cnmpc": rms_of("hydroq", "hydroc"),
+                   "rms_speed_diff_vs_dnmpc": rms_of("hydroq", "hydro"),
+                   "iterations": {"mean": float(np.mean(its_q)), "max": float(np.max(its_q))},
+                   "cap_hits": int(np.sum(data.signal("cnmpcq.cap_hit[1]")[1])),
+                   "converged_samples": int(np.sum(data.signal("cnmpcq.converged[1]")[1])), "samples": int(its_q.size)}
     group = next(iter(data.raw))
     t_dn = _task_exec_ms(data, group, ["dnmpc1", "dnmpc2"])
     t_cn = _task_exec_ms(data, group, ["cnmpc"])
+    t_q = _task_exec_ms(data, group, ["cnmpcq"])
     t_pid = _task_exec_ms(data, group, ["pid"])
     t_lrn = _task_exec_ms(data, group, ["learn1", "learn2"])
     t_sw = _task_exec_ms(data, group, ["dnmpc_it"])
@@ -454,7 +477,7 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
         "metrics": m, "pid_gains": {k: vars(v) for k, v in gains.items() if k in ("sum", "ratio")},
         "pid_relay": gains["relay"], "setpoint_range_rpm": sp_range,
         "timing_ms": {"dnmpc_two_agents": _pc(t_dn), "dnmpc_agent1": _pc(_task_exec_ms(data, group, ["dnmpc1"])),
-                      "dnmpc_agent2": _pc(_task_exec_ms(data, group, ["dnmpc2"])), "cnmpc": _pc(t_cn), "pid": _pc(t_pid),
+                      "dnmpc_agent2": _pc(_task_exec_ms(data, group, ["dnmpc2"])), "cnmpc": _pc(t_cn), "thesis_cnmpc": _pc(t_q), "pid": _pc(t_pid),
                       "dnmpc_with_drls": _pc(t_lrn), f"dnmpc_{SWEEPS}_sweeps": _pc(t_sw),
                       "note": "simulated clock, perf_counter_ns per task release, on a shared machine (noisy)"},
         "cnmpc_iterations": {"mean": float(np.mean(data.signal("cnmpc.iterations[1]")[1])),
@@ -469,7 +492,9 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
                                      "units; one sweep per sample as algorithm 9, only the penalty changed")},
         "cnmpc_iterations_by_loop": {lp: {"mean": float(np.mean(data.signal(f"{n}.iterations[1]")[1])),
                                           "max": float(np.max(data.signal(f"{n}.iterations[1]")[1]))}
-                                     for lp, n in (("hydroc", "cnmpc"), ("hydroc1", "cnmpc1"), ("hydroc3", "cnmpc3"))},
+                                     for lp, n in (("hydroc", "cnmpc"), ("hydroc1", "cnmpc1"), ("hydroc3", "cnmpc3"),
+                                                   ("hydroq", "cnmpcq"))},
+        "thesis_cnmpc": thesis_loop,
         "dnmpc_sweeps": {"sweeps": SWEEPS, "rms_speed_diff_vs_cnmpc": rms_sweeps,
                          "sweeps_used_mean": float(np.mean(data.signal("dnmpc_it.sweeps[1]")[1]))},
         "drls": {"true_damping": float(true_B[-1]), "final": theta[-1].tolist(), "seconds_to_5pct": t_5,
@@ -519,6 +544,15 @@ def run(out_dir: pathlib.Path, progress: Callable[[str], None]) -> dict:
         "m2_cnmpc_over_dnmpc_mean": float(side["cnmpc_over_dnmpc_mean"]),
         "m2_cnmpc_over_dnmpc_max": float(side["cnmpc_over_dnmpc_max"]),
         "m2_cnmpc_over_dnmpc_traj_states": float(side["cnmpc_over_dnmpc_traj_states"]),
+        "m2_thesis_cnmpc_over_dnmpc_mean": float(side["thesis_cnmpc"]["over_dnmpc_mean"]),
+        "m2_thesis_cnmpc_over_dnmpc_max": float(side["thesis_cnmpc"]["over_dnmpc_max"]),
+        "m2_thesis_cnmpc_iterations_mean": float(side["thesis_cnmpc"]["iterations"]["mean"]),
+        "m2_thesis_cnmpc_iterations_max": int(side["thesis_cnmpc"]["iterations"]["max"]),
+        "m2_thesis_cnmpc_cap_hits": int(side["thesis_cnmpc"]["cap_hits"]),
+        "m2_thesis_cnmpc_traj_states": float(side["thesis_cnmpc"]["traj_states"]),
+        "m2_thesis_cnmpc_traj_states_max": float(side["thesis_cnmpc"]["traj_states_max"]),
+        "thesis_cnmpc_settling_s": _finite_or_none(m["hydroq"]["settling_worst_s"]["0.02"]),
+        "thesis_cnmpc_vs_cnmpc_rms_speed_diff": float(thesis_loop["rms_speed_diff_vs_cnmpc"]),
         "freeze_count": int(freeze_count),
         "shared_cost_increases": int(shared_inc),
         "global_cost_increases": int(tracking_inc),

@@ -36,6 +36,7 @@ from rtctl.control.distributed.cnmpc import CentralNEPSAC, CNMPCConfig
 from rtctl.control.distributed.dnmpc import DNMPCConfig, SequentialDNMPC
 
 DEFAULT_M = (2, 4, 8, 16, 32)
+THESIS_CNMPC = CNMPCConfig(variant="thesis")  # tol_u 1e-3 %, safety cap 1000 iterations, DAQP
 CAN_HOP_MS = 0.25  # one 8-byte frame at 500 kbit/s on the wire (DESIGN.md)
 
 
@@ -135,7 +136,7 @@ def measure(M: int, samples: int = 30, hop_ms: float = 0.0) -> dict:
     }
 
 
-def measure_drivetrain(samples: int = 300, repeats: int = 1) -> dict:
+def measure_drivetrain(samples: int = 300, repeats: int = 1, with_thesis: bool = True) -> dict:
     """DNMPC (both agents, one exchange) vs CNMPC on two instances of the drivetrain, alternating
     sample by sample, set-points (105, 105) -> (130, 110) -> (100, 120) rpm every 10 s.
 
@@ -157,27 +158,38 @@ def measure_drivetrain(samples: int = 300, repeats: int = 1) -> dict:
     (1 × 5 × 3) and, at the first iterate only, the base (1 × 5 × 3; later bases are the
     accepted candidates, ``cnmpc_bases_reused``); ``cnmpc_traj_states_if_base_resimulated``
     is the count of the implementation before that reuse.
+
+    A third controller alternates with the two, on its own drivetrain, in the same run:
+    ``THESIS_CNMPC``, the CNMPC as section 6.2.1 describes it (NEPSAC iterated until the step is
+    below ``tol_u``, each step a QP by DAQP; ``thesis_max_iter`` a safety cap, its hits counted).
+    Its figures are in ``thesis_cnmpc``: not a like-for-like comparator of algorithm 9's one step
+    per agent, but the test of whether the thesis's 10× comes from iterating to convergence with
+    a QP solver. The first two controllers' figures are computed exactly as before it was added
+    (``with_thesis=False`` leaves it out; the two controllers' counts do not change).
     """
     from plants.hydrostat import BAR_TO_PA, Hydrostat, HydrostatParams
     from rtctl.apps.hydrostat.reduced_model import HydrostatModel
 
     def once():
         p = HydrostatParams()
-        plants = [Hydrostat(p, noise_seed=7), Hydrostat(p, noise_seed=7)]
-        models = [HydrostatModel(p), HydrostatModel(p)]
+        plants = [Hydrostat(p, noise_seed=7) for _ in range(3)]
+        models = [HydrostatModel(p) for _ in range(3)]
         counters = [SimulationCounter(m) for m in models]
         dn = SequentialDNMPC(models[0], DNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0], param_owner=(0, 1))
         cn = CentralNEPSAC(models[1], CNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
+        th = CentralNEPSAC(models[2], THESIS_CNMPC, u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
         outs = [pl.output() for pl in plants]
         work, slowest, t_cn, it_cn = [], [], [], []
-        traj = [[], []]
+        t_th, it_th, cap_th, guard_th = [], [], [], []
+        traj = [[], [], []]
         reused = []  # CNMPC iterates whose base was the accepted candidate (not simulated again)
         profile = ((105.0, 105.0), (130.0, 110.0), (100.0, 120.0))
         per_traj = models[1].n_states * DNMPCConfig().horizons.N2
+        n_ctrl = 3 if with_thesis else 2
         for k in range(samples):
             w = profile[(k // 100) % 3]
             us = []
-            for c in range(2):
+            for c in range(n_ctrl):
                 o, pl = outs[c], plants[c]
                 y = [o[f"{pl.prefix}.w1[rpm]"], o[f"{pl.prefix}.w2[rpm]"]]
                 d = [o[f"{pl.prefix}.load1_meas[Nm]"], o[f"{pl.prefix}.load2_meas[Nm]"], o[f"{pl.prefix}.p_lp[bar]"] * BAR_TO_PA]
@@ -190,23 +202,31 @@ def measure_drivetrain(samples: int = 300, repeats: int = 1) -> dict:
                     work.append(sum(ts) / 1e6)
                     slowest.append(max(ts) / 1e6)
                     u = [dn.agents[0].u_cur[0], dn.agents[1].u_cur[1]]
-                else:
+                elif c == 1:
                     c0 = time.thread_time_ns()
                     res = cn.step(k, y, w, d)
                     t_cn.append((time.thread_time_ns() - c0) / 1e6)
                     it_cn.append(res.iterations)
                     reused.append(min(len(res.cost_trace) - 1, res.iterations - 1))
                     u = res.u
+                else:
+                    c0 = time.thread_time_ns()
+                    res = th.step(k, y, w, d)
+                    t_th.append((time.thread_time_ns() - c0) / 1e6)
+                    it_th.append(res.iterations)
+                    cap_th.append(res.cap_hit)
+                    guard_th.append(res.guard_fired)
+                    u = res.u
                 us.append(u)
                 traj[c].append(counters[c].take()[0])
-            for c in range(2):
+            for c in range(n_ctrl):
                 pl = plants[c]
                 outs[c] = pl.step(0.1, {pl.in_stroke1: us[c][0], pl.in_stroke2: us[c][1], pl.in_load1: 20.0, pl.in_load2: 20.0})
 
-        return work, slowest, t_cn, it_cn, traj, reused, per_traj
+        return work, slowest, t_cn, it_cn, traj, reused, per_traj, (t_th, it_th, cap_th, guard_th)
 
     runs = [once() for _ in range(repeats)]
-    work, slowest, t_cn, it_cn, traj, reused, per_traj = runs[0]
+    work, slowest, t_cn, it_cn, traj, reused, per_traj, _ = runs[0]
 
     def st(v):
         a = np.asarray(v, dtype=float)
@@ -214,6 +234,7 @@ def measure_drivetrain(samples: int = 300, repeats: int = 1) -> dict:
                 "max_ms": float(a.max())}
 
     dw, cw = st(work), st(t_cn)
+    thesis = _thesis_figures(runs, dw, cw, traj, st) if with_thesis else None
     return {"samples": samples, "clock": "thread CPU time", "dnmpc_work": dw, "dnmpc_slowest_agent": st(slowest),
             "cnmpc": cw, "cnmpc_over_dnmpc_mean": cw["mean_ms"] / dw["mean_ms"],
             "cnmpc_over_dnmpc_max": cw["max_ms"] / dw["max_ms"], "cnmpc_over_dnmpc_median": cw["p50_ms"] / dw["p50_ms"],
@@ -224,7 +245,32 @@ def measure_drivetrain(samples: int = 300, repeats: int = 1) -> dict:
             "cnmpc_bases_reused": float(np.mean(reused)),
             "cnmpc_traj_states_if_base_resimulated": float(np.mean(np.array(traj[1]) + per_traj * np.array(reused))),
             "cnmpc_iterations": {"mean": float(np.mean(it_cn)), "max": int(np.max(it_cn))},
+            **({"thesis_cnmpc": thesis} if with_thesis else {}),
             **({"min_over_repeats": _min_over(runs)} if repeats > 1 else {})}
+
+
+def _thesis_figures(runs, dw: dict, cw: dict, traj, st) -> dict:
+    """The thesis-reading CNMPC's figures of :func:`measure_drivetrain` (first run; per-sample
+    minimum over the repeats in ``min_over_repeats``)."""
+    t_th, it_th, cap_th, guard_th = runs[0][7]
+    tw = st(t_th)
+    thesis = {"config": {"variant": THESIS_CNMPC.variant, "tol_u_pct": THESIS_CNMPC.tol_u,
+                         "safety_cap_iterations": THESIS_CNMPC.thesis_max_iter, "qp_solver": THESIS_CNMPC.qp_solver},
+              "cpu": tw, "over_dnmpc_mean": tw["mean_ms"] / dw["mean_ms"], "over_dnmpc_max": tw["max_ms"] / dw["max_ms"],
+              "over_dnmpc_median": tw["p50_ms"] / dw["p50_ms"],
+              "over_lm_cnmpc_mean": tw["mean_ms"] / cw["mean_ms"], "over_lm_cnmpc_max": tw["max_ms"] / cw["max_ms"],
+              "iterations": {"mean": float(np.mean(it_th)), "p50": float(np.median(it_th)), "max": int(np.max(it_th))},
+              "cap_hits": int(np.sum(cap_th)), "guard_fired": int(np.sum(guard_th)),
+              "traj_states": float(np.mean(traj[2])), "traj_states_max": float(np.max(traj[2])),
+              "over_dnmpc_traj_states": float(np.mean(traj[2]) / np.mean(traj[0])),
+              "over_dnmpc_traj_states_max": float(np.max(traj[2]) / np.max(traj[0]))}
+    if len(runs) > 1:
+        tmin = np.min(np.array([r[7][0] for r in runs]), axis=0)
+        dmin = np.min(np.array([r[0] for r in runs]), axis=0)
+        thesis["min_over_repeats"] = {"mean_ms": float(tmin.mean()), "max_ms": float(tmin.max()),
+                                      "over_dnmpc_mean": float(tmin.mean() / dmin.mean()),
+                                      "over_dnmpc_max": float(tmin.max() / dmin.max())}
+    return thesis
 
 
 def _min_over(runs) -> dict:

@@ -522,6 +522,9 @@ class HydroCNMPCConfig(HydroModelCommon):
     max_iter: int = 10
     tol_u: float = 1e-3  # [%]
     lam_retries: int = 4
+    cnmpc_variant: str = "lm"  # "thesis": NEPSAC to tol_u, every step a QP (cnmpc module docstring)
+    thesis_max_iter: int = 1000  # the "thesis" variant's safety cap
+    qp_solver: str = "daqp"
 
     def __post_init__(self):
         super().__post_init__()
@@ -529,7 +532,8 @@ class HydroCNMPCConfig(HydroModelCommon):
 
     def cnmpc_config(self) -> CNMPCConfig:
         return CNMPCConfig(horizons=self.horizons, lam=self.lam, lam_up=self.lam_up, lam_retries=self.lam_retries,
-                           max_iter=self.max_iter, tol_u=self.tol_u, ref_alpha=self.ref_alpha)
+                           max_iter=self.max_iter, tol_u=self.tol_u, ref_alpha=self.ref_alpha,
+                           variant=self.cnmpc_variant, thesis_max_iter=self.thesis_max_iter, qp_solver=self.qp_solver)
 
 
 class HydroCNMPCTask(Task):
@@ -538,7 +542,8 @@ class HydroCNMPCTask(Task):
         n = cfg.name
         self.y_sigs = (cfg.signal("w1[rpm]"), cfg.signal("w2[rpm]"))
         self.u_sigs = (cfg.signal("stroke1[%]"), cfg.signal("stroke2[%]"))
-        self.diag = {k: f"{n}.{k}" for k in ("V0[rpm^2]", "V[rpm^2]", "iterations[1]", "converged[1]", "sp_feasible[1]")}
+        self.diag = {k: f"{n}.{k}" for k in ("V0[rpm^2]", "V[rpm^2]", "iterations[1]", "converged[1]", "sp_feasible[1]",
+                                             "cap_hit[1]")}
         ins = (*self.y_sigs, *cfg.setpoints, cfg.signal("load1_meas[Nm]"), cfg.signal("load2_meas[Nm]"),
                cfg.signal("p_lp[bar]"))
         super().__init__(n, ins, (*self.u_sigs, *self.diag.values()), fault_policy=cfg.fault_policy,
@@ -566,7 +571,8 @@ class HydroCNMPCTask(Task):
         dg = self.diag
         return {self.u_sigs[0]: float(res.u[0]), self.u_sigs[1]: float(res.u[1]), dg["V0[rpm^2]"]: float(res.cost_trace[0]),
                 dg["V[rpm^2]"]: float(res.cost_trace[-1]), dg["iterations[1]"]: float(res.iterations),
-                dg["converged[1]"]: float(res.converged), dg["sp_feasible[1]"]: float(ok)}
+                dg["converged[1]"]: float(res.converged), dg["sp_feasible[1]"]: float(ok),
+                dg["cap_hit[1]"]: float(res.cap_hit)}
 
     def after_fault(self, t_s: float, applied: Mapping[str, float]) -> None:
         if self.ctrl is not None and self.ctrl.k == _sample_index(t_s, self.cfg.period_s):

@@ -10,6 +10,18 @@ cost rise (remark 5.2.1) and the previous iterate kept when ``lam_retries`` rais
 help (infinite penalty). Iterates until the step is below ``tol_u`` (a stationary point of V
 within the bounds) or ``max_iter``.
 
+Two variants (``variant``), the same cost, model, λ guard and stopping test |δ|∞ ≤ ``tol_u``:
+
+* ``"lm"`` (the default, the comparator of the headline keys): at most ``max_iter`` iterations
+  per sample; the step is :func:`~rtctl.control.distributed.plantwide.lm_step` (scalar division
+  or 2×2 Cramer's rule, DAQP only when the closed form leaves the box);
+* ``"thesis"``: the CNMPC as section 6.2.1 describes it — NEPSAC's recursion of (6.10)
+  "within the same sampling period, until δu converges to 0", with constraints on
+  [U_1 × U_2] that "can only be solved by quadratic programming": iterations until
+  |δ|∞ ≤ ``tol_u``, with ``thesis_max_iter`` only as a safety cap (``CNMPCStep.cap_hit`` says
+  when it stopped the recursion), and every step a QP solved by ``qp_solver``
+  (:func:`~rtctl.control.distributed.qp_step.qp_lm_step`), active bound or not.
+
 The disturbance model and references are those of the agents (n_i = y_i − ŷ_i through an
 integrator, eq. 6.5), with one difference in information: CNMPC measures every output itself.
 """
@@ -25,7 +37,11 @@ from rtctl.control.distributed.config_checks import require_plantwide_nepsac
 from rtctl.control.linear.epsac import Horizons
 from rtctl.control.models.mimo_model import MIMOModel
 from rtctl.control.distributed.plantwide import PlantwidePredictor, SampleContext, lm_step, references
+from rtctl.control.distributed.qp_step import QP_SOLVERS, qp_lm_step
 from rtctl.errors import ModelError
+
+
+CNMPC_VARIANTS = ("lm", "thesis")
 
 
 @dataclass(frozen=True)
@@ -42,9 +58,22 @@ class CNMPCConfig:
     fd_step: float = 1e-4
     fd_scale: float = 1.0
     reuse_candidate: bool = True  # an accepted candidate's Ȳ is the next iterate's base (not re-simulated)
+    variant: str = "lm"  # "lm": ≤ max_iter closed-form steps; "thesis": to tol_u, QP steps (module docstring)
+    thesis_max_iter: int = 1000  # safety cap of the "thesis" variant's recursion (reported when hit)
+    qp_solver: str = "daqp"  # the "thesis" variant's QP solver (qp_step.QP_SOLVERS)
 
     def __post_init__(self):
-        require_plantwide_nepsac(self, ("lam", "tol_u", "fd_step", "fd_scale"), (("max_iter", 1),))
+        require_plantwide_nepsac(self, ("lam", "tol_u", "fd_step", "fd_scale"),
+                                 (("max_iter", 1), ("thesis_max_iter", 1)))
+        if self.variant not in CNMPC_VARIANTS:
+            raise ModelError(f"variant must be one of {', '.join(CNMPC_VARIANTS)}, got {self.variant!r}")
+        if self.qp_solver not in QP_SOLVERS:
+            raise ModelError(f"qp_solver must be one of {', '.join(QP_SOLVERS)}, got {self.qp_solver!r}")
+
+    @property
+    def iteration_limit(self) -> int:
+        """Iterations per sample at most: ``max_iter`` ("lm") or the safety cap ("thesis")."""
+        return self.thesis_max_iter if self.variant == "thesis" else self.max_iter
 
 
 @dataclass
@@ -59,11 +88,12 @@ class CNMPCStep:
     qp_failures: int
     n: np.ndarray  # disturbance estimates n(t)
     yhat: np.ndarray
+    cap_hit: bool = False  # the iteration limit stopped the recursion before |δ| ≤ tol_u (nor the guard)
 
 
 class CentralNEPSAC:
     """Multivariable NEPSAC (the CNMPC of section 6.3.3). Real-time safe after construction:
-    at most ``max_iter`` × (1 + lam_retries) candidate simulations per sample."""
+    at most ``iteration_limit`` × (1 + lam_retries) candidate simulations per sample."""
 
     def __init__(self, model: MIMOModel, config: CNMPCConfig, *, u_min, u_max, u0, x0=None, theta0=None):
         if not isinstance(config, CNMPCConfig):
@@ -126,7 +156,9 @@ class CentralNEPSAC:
         lo_all = pred.u_min[:, None]
         hi_all = pred.u_max[:, None]
         known = None  # (Ȳ, V) of the accepted candidate: the next iterate's base, not simulated again
-        while it < cfg.max_iter:
+        limit = cfg.iteration_limit
+        thesis = cfg.variant == "thesis"
+        while it < limit:
             base, V0, G = pred.base_and_jacobian(ctx, moves, inputs, known if cfg.reuse_candidate else None)
             sims += 1
             if not costs:
@@ -141,7 +173,10 @@ class CentralNEPSAC:
             lam = cfg.lam
             accepted = False
             for _ in range(cfg.lam_retries + 1):
-                delta, qp_ok = lm_step(G, e, lam, lo, hi)
+                if thesis:
+                    delta, qp_ok = qp_lm_step(G, e, lam, lo, hi, cfg.qp_solver)
+                else:
+                    delta, qp_ok = lm_step(G, e, lam, lo, hi)
                 qp_fail += not qp_ok
                 step = float(np.abs(delta).max()) if delta.size else 0.0
                 if step <= cfg.tol_u:
@@ -166,5 +201,6 @@ class CentralNEPSAC:
         self.moves = moves
         self.u_prev = moves[:, 0].copy()
         self.d_prev = d.copy()
+        cap_hit = not converged and not guard and it >= limit
         return CNMPCStep(moves[:, 0].copy(), moves.copy(), np.array(costs), it, sims, converged, guard, qp_fail,
-                         self.noise.copy(), yhat)
+                         self.noise.copy(), yhat, cap_hit)
