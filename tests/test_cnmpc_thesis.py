@@ -143,3 +143,41 @@ def test_thesis_cnmpc_tracks_in_closed_loop_without_hitting_its_cap():
 def test_bad_options_are_refused_naming_the_key(key, value):
     with pytest.raises(ModelError, match=key):
         CNMPCConfig(**{key: value})
+
+
+def _cnmpc_scenario(**task_kw) -> dict:
+    sp = [{"name": f"sp{i}", "type": "profile", "period_ms": 100.0, "output": f"sp.w{i}[rpm]", "times_s": [0.0, 1.0],
+           "values": [105.0, v]} for i, v in ((1, 130.0), (2, 110.0))]
+    loads = [{"name": f"l{i}", "type": "profile", "period_ms": 100.0, "output": f"hq.load{i}[Nm]", "times_s": [0.0],
+              "values": [20.0]} for i in (1, 2)]
+    task = {"name": "cq", "type": "hydro_cnmpc", "period_ms": 100.0, "plant": "hq",
+            "setpoints": ["sp.w1[rpm]", "sp.w2[rpm]"], **task_kw}
+    return {"scenario": {"name": "t", "duration_s": 4.0, "clock": "sim", "tick_ms": 100.0},
+            "plant": [{"name": "hq", "model": "hydrostat", "period_ms": 100.0,
+                       "params": {"signal_prefix": "hq", "noise_seed": 1}}],
+            "task": [*sp, *loads, task]}
+
+
+def test_thesis_cnmpc_task_runs_and_records_iterations_and_cap_hits(tmp_path):
+    from rtctl.rig.run import run_scenario
+    from rtctl.rig.scenario import parse_scenario
+    from rtctl.runtime.recorder import load_run
+
+    res = run_scenario(parse_scenario(_cnmpc_scenario(cnmpc_variant="thesis", thesis_max_iter=12), "t.toml"), clock="sim",
+                       run_dir=tmp_path / "run")
+    assert res.ok
+    data = load_run(res.result.run_dir)
+    its = data.signal("cq.iterations[1]")[1]
+    cap = data.signal("cq.cap_hit[1]")[1]
+    conv = data.signal("cq.converged[1]")[1]
+    assert np.all(its <= 12) and its.max() == 12
+    assert np.array_equal(cap == 1, (its == 12) & (conv == 0))  # a cap hit is exactly a stop at the cap unconverged
+
+
+@pytest.mark.parametrize("key,value", [("cnmpc_variant", "exact"), ("qp_solver", "quadprog")])
+def test_bad_thesis_cnmpc_task_settings_are_config_errors_naming_the_key(key, value):
+    from rtctl.errors import ConfigError
+    from rtctl.rig.scenario import parse_scenario
+
+    with pytest.raises(ConfigError, match=key):
+        parse_scenario(_cnmpc_scenario(**{key: value}), "bad.toml")

@@ -38,7 +38,7 @@ import numpy as np
 from plants.hydrostat import BAR_TO_PA, RPM_TO_RAD_S, HydrostatParams
 
 from rtctl.apps.hydrostat.reduced_model import HydrostatModel, hydrostat_generic_model, setpoint_strokes
-from rtctl.control.distributed.cnmpc import CentralNEPSAC, CNMPCConfig
+from rtctl.control.distributed.cnmpc import CNMPC_VARIANTS, CentralNEPSAC, CNMPCConfig
 from rtctl.control.distributed.dnmpc import DNMPCAgent, DNMPCConfig, Message, SharedCostMonitor
 from rtctl.control.distributed.drls import RLS, RLSConfig, one_step_regressor
 from rtctl.control.linear.epsac import Horizons
@@ -528,6 +528,8 @@ class HydroCNMPCConfig(HydroModelCommon):
 
     def __post_init__(self):
         super().__post_init__()
+        if self.cnmpc_variant not in CNMPC_VARIANTS:
+            raise ModelError(f"cnmpc_variant must be one of {', '.join(CNMPC_VARIANTS)}, got {self.cnmpc_variant!r}")
         self.cnmpc_config()  # validate at load time
 
     def cnmpc_config(self) -> CNMPCConfig:
