@@ -360,7 +360,8 @@ def profile_drivetrain(samples: int = 300) -> dict:
     * ``jacobian_assembly``: the perturbed batch and G from finite differences (its simulation
       is counted above);
     * ``cost_eval``: (6.11) on predictions;
-    * ``lm_solve``: the LM / QP step (scalar division for an agent, 2×2 solve or DAQP for CNMPC);
+    * ``lm_solve``: the LM / QP step (scalar division for an agent, 2×2 solve or DAQP for CNMPC,
+      a QP at every step for the thesis-reading CNMPC ``THESIS_CNMPC``, the third controller);
     * ``bookkeeping``: everything else — messages, model-copy state, disturbance estimates,
       references, contexts, the freeze / LM acceptance logic.
 
@@ -373,47 +374,53 @@ def profile_drivetrain(samples: int = 300) -> dict:
     from rtctl.apps.hydrostat.reduced_model import HydrostatModel
 
     p = HydrostatParams()
-    plants = [Hydrostat(p, noise_seed=7), Hydrostat(p, noise_seed=7)]
-    models = [HydrostatModel(p), HydrostatModel(p)]
+    plants = [Hydrostat(p, noise_seed=7) for _ in range(3)]
+    models = [HydrostatModel(p) for _ in range(3)]
     dn = SequentialDNMPC(models[0], DNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0], param_owner=(0, 1))
     cn = CentralNEPSAC(models[1], CNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
-    timers = [_ExclusiveTimer(), _ExclusiveTimer()]
+    th = CentralNEPSAC(models[2], THESIS_CNMPC, u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
+    timers = [_ExclusiveTimer(), _ExclusiveTimer(), _ExclusiveTimer()]
     _instrument(timers[0], models[0], [a.pred for a in dn.agents])
     _instrument(timers[1], models[1], [cn.pred])
-    saved = (dnmpc_mod.lm_step, cnmpc_mod.lm_step)
-    sums = [dict.fromkeys(PROFILE_PARTS, 0) for _ in range(2)]
-    totals = [0, 0]
+    _instrument(timers[2], models[2], [th.pred])
+    saved = (dnmpc_mod.lm_step, cnmpc_mod.lm_step, cnmpc_mod.qp_lm_step)
+    sums = [dict.fromkeys(PROFILE_PARTS, 0) for _ in range(3)]
+    totals = [0, 0, 0]
     outs = [pl.output() for pl in plants]
     profile = ((105.0, 105.0), (130.0, 110.0), (100.0, 120.0))
     try:
         for k in range(samples):
             w = profile[(k // 100) % 3]
-            for c in range(2):
+            for c in range(3):
                 o, pl = outs[c], plants[c]
                 y = [o[f"{pl.prefix}.w1[rpm]"], o[f"{pl.prefix}.w2[rpm]"]]
                 d = [o[f"{pl.prefix}.load1_meas[Nm]"], o[f"{pl.prefix}.load2_meas[Nm]"], o[f"{pl.prefix}.p_lp[bar]"] * BAR_TO_PA]
-                lm = timers[c].wrap("lm_solve", saved[c])
+                lm = timers[c].wrap("lm_solve", saved[min(c, 1)])
                 dnmpc_mod.lm_step, cnmpc_mod.lm_step = lm, lm
+                cnmpc_mod.qp_lm_step = timers[c].wrap("lm_solve", saved[2])
                 c0 = time.thread_time_ns()
                 if c == 0:
                     for a in dn.order:
                         dn.run_agent(a, k, float(y[a]), w, d)
                     u = [dn.agents[0].u_cur[0], dn.agents[1].u_cur[1]]
-                else:
+                elif c == 1:
                     u = cn.step(k, y, w, d).u
+                else:
+                    u = th.step(k, y, w, d).u
                 totals[c] += time.thread_time_ns() - c0
                 parts = timers[c].take()
                 for key in PROFILE_PARTS:
                     sums[c][key] += parts[key]
                 outs[c] = pl.step(0.1, {pl.in_stroke1: u[0], pl.in_stroke2: u[1], pl.in_load1: 20.0, pl.in_load2: 20.0})
     finally:
-        dnmpc_mod.lm_step, cnmpc_mod.lm_step = saved
+        dnmpc_mod.lm_step, cnmpc_mod.lm_step, cnmpc_mod.qp_lm_step = saved
     out = {"samples": samples, "clock": "thread CPU time, exclusive per part", "unit": "us per sample"}
-    for c, name in enumerate(("dnmpc", "cnmpc")):
+    for c, name in enumerate(("dnmpc", "cnmpc", "thesis_cnmpc")):
         parts = {k: sums[c][k] / samples / 1e3 for k in PROFILE_PARTS if k != "bookkeeping"}
         total = totals[c] / samples / 1e3
         parts["bookkeeping"] = total - sum(parts.values())
         out[name] = {"total_us": total, **{f"{k}_us": v for k, v in parts.items()}}
-    out["cnmpc_over_dnmpc"] = {k: out["cnmpc"][k] / out["dnmpc"][k] if out["dnmpc"][k] > 0 else None
-                               for k in out["dnmpc"]}
+    for name in ("cnmpc", "thesis_cnmpc"):
+        out[f"{name}_over_dnmpc"] = {k: out[name][k] / out["dnmpc"][k] if out["dnmpc"][k] > 0 else None
+                                     for k in out["dnmpc"]}
     return out
