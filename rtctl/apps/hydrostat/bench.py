@@ -49,6 +49,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  per-sample minimum over {mo['repeats']} identical runs: DNMPC mean {mo['dnmpc_work_mean_ms']:.3f} max "
           f"{mo['dnmpc_work_max_ms']:.3f}, CNMPC mean {mo['cnmpc_mean_ms']:.3f} max {mo['cnmpc_max_ms']:.3f} ms; "
           f"CNMPC/DNMPC mean {mo['cnmpc_over_dnmpc_mean']:.2f}, max {mo['cnmpc_over_dnmpc_max']:.2f}")
+    th = side["thesis_cnmpc"]
+    print(f"  thesis-reading CNMPC (to |du| <= {th['config']['tol_u_pct']:g} %, {th['config']['qp_solver']} QP, not like for "
+          f"like): mean {th['cpu']['mean_ms']:.2f} max {th['cpu']['max_ms']:.2f} ms, /DNMPC mean {th['over_dnmpc_mean']:.2f} "
+          f"max {th['over_dnmpc_max']:.2f}, iterations mean {th['iterations']['mean']:.1f} max {th['iterations']['max']}, "
+          f"safety-cap hits {th['cap_hits']}, traj x states {th['traj_states']:.0f}")
     print("drivetrain, where the time goes (exclusive CPU per sample, us, profiled run):")
     print("  part                   DNMPC    CNMPC   CNMPC/DNMPC")
     for k in ("total", *PROFILE_PARTS):
