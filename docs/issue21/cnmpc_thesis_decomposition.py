@@ -1,10 +1,15 @@
 """One-off: which part of the thesis CNMPC's cost is the iteration to convergence and which the QP solver.
 Drivetrain of measure_drivetrain, 300 samples, 4 controllers alternating sample by sample, thread CPU."""
-import time, json, numpy as np
+import json
+import time
+
+import numpy as np
+
 from plants.hydrostat import BAR_TO_PA, Hydrostat, HydrostatParams
 from rtctl.apps.hydrostat.reduced_model import HydrostatModel
 from rtctl.control.distributed.cnmpc import CentralNEPSAC, CNMPCConfig
 from rtctl.control.distributed.dnmpc import DNMPCConfig, SequentialDNMPC
+
 p = HydrostatParams()
 names = ["dnmpc", "lm_cap10_cramer", "lm_uncapped_cramer", "thesis_daqp", "thesis_osqp"]
 cfgs = [None, CNMPCConfig(), CNMPCConfig(max_iter=1000), CNMPCConfig(variant="thesis"), CNMPCConfig(variant="thesis", qp_solver="osqp")]
