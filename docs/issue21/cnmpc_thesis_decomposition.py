@@ -1,5 +1,6 @@
 """One-off: which part of the thesis CNMPC's cost is the iteration to convergence and which the QP solver.
-Drivetrain of measure_drivetrain, 300 samples, 4 controllers alternating sample by sample, thread CPU."""
+Drivetrain of measure_drivetrain, 300 samples, 5 controllers alternating sample by sample, thread CPU.
+Run: cd <repo> && PYTHONPATH=. python docs/issue21/cnmpc_thesis_decomposition.py"""
 import json
 import time
 
