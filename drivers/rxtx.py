@@ -234,9 +234,21 @@ class TxFrame:
     sent: int = 0
     failed: int = 0
     saturated: int = 0
+    last_step: int | None = None  # the step of the previous due() call (None: none since reset)
+    overdue_sent: int = 0  # transmissions of a due step that the caller had skipped (sent late, at once)
 
 
 class Transmitter:
+    """The tx frames of one node and their cyclic schedule.
+
+    A frame of cycle ``c`` steps is due at every step ``k`` with ``k % c == 0``, and also at the
+    first step after a skip that jumped over such a step (``k // c > last // c``): a sender that
+    overran and skipped releases (the free-running ECU, :func:`plants.ecu.run_free`; a rate
+    group with ``overrun_policy = "skip"``) sends the overdue transmission at once instead of
+    waiting for the next multiple of ``c``. Without it a 10 ms frame's gap was the stall plus up to
+    9 ms more, so a 16 ms host stall left the clutch torque (25 ms time-out) stale while the 1 ms
+    frames of the same ECU were fresh again (the 1-hour soak's 62 NaN torque reads)."""
+
     def __init__(self, frames: FrameSet, tx: Sequence[FrameSpec], period_s: float):
         self.frames = frames
         self.all = [TxFrame(f, f.cycle_steps(period_s)) for f in tx]
@@ -244,9 +256,21 @@ class Transmitter:
     def reset(self) -> None:
         for tf in self.all:
             tf.counter = 0
+            tf.last_step = None
 
     def due(self, step: int) -> list[TxFrame]:
-        return [tf for tf in self.all if step % tf.cycle_steps == 0]
+        """The frames due at ``step`` (class docstring: the cyclic grid, and overdue ones after a skip)."""
+        out = []
+        for tf in self.all:
+            c = tf.cycle_steps
+            last = tf.last_step
+            tf.last_step = step
+            if step % c == 0:
+                out.append(tf)
+            elif last is not None and last < step and step // c > last // c:
+                tf.overdue_sent += 1
+                out.append(tf)
+        return out
 
     def message(self, tf: TxFrame, values: Mapping[str, float]) -> can.Message:
         """The next frame of ``tf`` with ``values`` (counter advanced)."""
@@ -256,5 +280,6 @@ class Transmitter:
         return can.Message(arbitration_id=tf.spec.frame_id, data=payload, is_extended_id=False)
 
     def details(self) -> dict:
-        return {f"0x{tf.spec.frame_id:03X}": {"name": tf.spec.name, "sent": tf.sent, "failed": tf.failed, "saturated": tf.saturated}
+        return {f"0x{tf.spec.frame_id:03X}": {"name": tf.spec.name, "sent": tf.sent, "failed": tf.failed, "saturated": tf.saturated,
+                                             "overdue_sent": tf.overdue_sent}
                 for tf in self.all}

@@ -303,10 +303,13 @@ def main(argv: list[str] | None = None) -> int:
     out = {
         "scenario": scen.scenario.name, "duration_s": args.duration, "load": args.load, "status": res.result.status,
         "run_dir": str(run_dir), "loadavg_before": load_before, "bus": can.get("bus"), "cpu_plan": can.get("cpu_plan_line"),
-        "engagements": {"started": seq.get("engagements"), "aborted": seq.get("aborted_engagements", 0),
+        "engagements": {"started": seq.get("engagements_started", seq.get("engagements")),
+                        "closed": seq.get("engagements"), "aborted": seq.get("aborted_engagements", 0),
                         "completed": (seq.get("engagements") or 0) - seq.get("aborted_engagements", 0),
-                        "stale_aborts": seq.get("stale_aborts", 0)},
-        "nan_samples": cons.get("nan_samples"), "constraint_samples_outside": cons.get("violations"),
+                        "stale_aborts": seq.get("stale_aborts", 0), "stale_reads": seq.get("stale_reads", 0)},
+        "nan_samples": cons.get("nan_samples"), "stale_sensor_samples": cons.get("stale_sensor_samples"),
+        "stale_sensor_samples_by_signal": cons.get("stale_sensor_samples_by_signal"),
+        "constraint_samples_outside": cons.get("violations"),
         "frames": frames, "groups": groups, "cyclictest": ct,
         "cpu_percent": {k: v["cpu_percent"] for k, v in sorted(cpu.items(), key=lambda kv: -kv[1]["cpu_s"])},
         "background_cpu_percent": {k: v["cpu_percent"] for k, v in background.items()},
@@ -326,8 +329,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"rig bench: {args.duration:g} s, load {'busy loop per CPU' if args.load else 'none added'} "
           f"(loadavg before {' '.join(load_before)}), status {out['status']}, bus {out['bus']}")
     print(f"  {out['cpu_plan']}")
-    print(f"  engagements {e['completed']} of {e['started']} completed, {e['stale_aborts']} stale aborts; "
-          f"NaN samples {out['nan_samples']}; samples outside (5.34)/(5.36) {out['constraint_samples_outside']}")
+    print(f"  engagements {e['completed']} of {e['started']} started completed ({e['closed']} closed, {e['aborted']} aborted, "
+          f"{e['stale_aborts']} stale aborts); NaN samples {out['nan_samples']}; stale sensor reads "
+          f"{out['stale_sensor_samples']} {out['stale_sensor_samples_by_signal'] or ''}; "
+          f"samples outside (5.34)/(5.36) {out['constraint_samples_outside']}")
     for k, f in frames.items():
         if any(n in k for n in ("CLUTCH_CMD", "CLUTCH_SENSORS", "HYDRO", "DNMPC")):
             print(f"  {k:40s} {f['accepted']:6d} accepted, {f['lost']} lost, {f['late']} late; one-way p99/max "

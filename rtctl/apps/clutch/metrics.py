@@ -118,7 +118,12 @@ def engagements(run: RunData, jerk: JerkFilterConfig | None = None) -> list[Enga
 
 
 def constraint_check(run: RunData) -> dict:
-    """Violations of (5.34) and (5.36) in the engagements of the run, and NaN counts."""
+    """Violations of (5.34) and (5.36) in the engagements of the run, and NaN counts.
+
+    ``nan_samples``: non-finite values of every recorded signal except the CAN latencies (NaN
+    when no new frame came) and the clutch driver's sensor readings (NaN = stale by the driver's
+    contract, :data:`rtctl.apps.clutch.signals.SENSOR_READINGS`), which are counted apart as
+    ``stale_sensor_samples`` (they equal the driver's ``stale_reads`` of those signals)."""
     g = next(g for g in run.signals.values() if cs.rec("count") in g.values)
     ph = g[cs.PHASE]
     eng = (ph == cs.PH_FILL) | (ph == cs.PH_SLIP)
@@ -137,12 +142,20 @@ def constraint_check(run: RunData) -> dict:
         "i_range_slip_A": [float(np.min(i[slip_ph])), float(np.max(i[slip_ph]))] if slip_ph.any() else None,
     }
     nans = 0
+    stale = {}
     for grp in run.signals.values():
         for name, v in grp.values.items():
             if ".latency_" in name:  # CAN transport latency: NaN by definition when no new frame came
                 continue
-            nans += int(np.sum(~np.isfinite(v)))
-    out["nan_samples"] = nans
+            n = int(np.sum(~np.isfinite(v)))
+            if name in cs.SENSOR_READINGS:  # the driver's stale marker (cs.SENSOR_READINGS): counted apart
+                if n:
+                    stale[name] = n
+                continue
+            nans += n
+    out["nan_samples"] = nans  # non-finite values in every other recorded signal: a fault, must be 0
+    out["stale_sensor_samples"] = sum(stale.values())
+    out["stale_sensor_samples_by_signal"] = stale
     out["violations"] = out["i_5_34"] + out["p_5_34"] + out["i_5_36"] + out["slip_5_36"]
     return out
 
@@ -173,6 +186,7 @@ def engagement_lines(run: RunData) -> list[str]:
     lines.append(
         f"constraints in engagements ({c['samples_in_engagements']} samples): (5.34) current {c['i_5_34']}, pressure "
         f"{c['p_5_34']} beyond the {P_NOISE_BAND_BAR} bar noise band ({c['p_5_34_strict']} strictly outside [0, 14], "
-        f"max {c['p_max_bar']:.2f} bar); (5.36) current {c['i_5_36']}, slip {c['slip_5_36']}; NaN samples {c['nan_samples']}"
+        f"max {c['p_max_bar']:.2f} bar); (5.36) current {c['i_5_36']}, slip {c['slip_5_36']}; NaN samples {c['nan_samples']}; "
+        f"stale sensor reads {c['stale_sensor_samples']}"
     )
     return lines

@@ -21,11 +21,13 @@ class ClutchReview:
         """Engagements completed/aborted, the sequencer's stale-input counts, (5.34)/(5.36) violations."""
         engs = engagements(run)
         seq = next((c for c in run.task_counters.values() if "stale_reads" in c), {})
+        c = constraint_check(run)
         return {"completed": sum(not e.faults for e in engs), "aborted": sum(bool(e.faults) for e in engs),
                 "faults": [e.faults for e in engs], "stale_reads": seq.get("stale_reads", 0),
                 "stale_releases": seq.get("stale_releases", 0), "stale_max_ms": seq.get("stale_max_ms", 0.0),
-                "stale_aborts": seq.get("stale_aborts", 0), "violations": constraint_check(run)["violations"],
-                "nan_samples": constraint_check(run)["nan_samples"]}
+                "stale_aborts": seq.get("stale_aborts", 0), "violations": c["violations"],
+                "nan_samples": c["nan_samples"], "stale_sensor_samples": c["stale_sensor_samples"],
+                "stale_sensor_samples_by_signal": c["stale_sensor_samples_by_signal"]}
 
     def verdict_items(self, run) -> list:
         """Engagements completed out of started (no stale abort), and (5.34)/(5.36) kept."""
@@ -35,15 +37,19 @@ class ClutchReview:
         seq = next((c for c in run.task_counters.values()
                     if isinstance(c, dict) and "engagements" in c and "stale_aborts" in c), None)
         if seq is not None:
-            started = int(seq.get("engagements", 0))
+            closed = int(seq.get("engagements", 0))
+            started = int(seq.get("engagements_started", closed))
             aborted = int(seq.get("aborted_engagements", 0))
             stale = int(seq.get("stale_aborts", 0))
-            items.append(VerdictItem("engagements", started > 0 and aborted == 0 and stale == 0,
-                                     f"{started - aborted} of {started} completed, {aborted} aborted ({stale} stale aborts)"))
+            # an engagement still running when the run ended is started, not closed: not a failure
+            items.append(VerdictItem("engagements", closed > 0 and aborted == 0 and stale == 0,
+                                     f"{closed - aborted} of {started} started completed, {aborted} aborted "
+                                     f"({stale} stale aborts)" + (f", {started - closed} running at the end" if started > closed else "")))
         c = constraint_check(run)
         items.append(VerdictItem("constraints", c["violations"] == 0 and c["nan_samples"] == 0,
                                  f"{c['violations']} samples outside (5.34)/(5.36) beyond the noise band "
-                                 f"(pressure max {c['p_max_bar']:.2f} bar), {c['nan_samples']} NaN samples"))
+                                 f"(pressure max {c['p_max_bar']:.2f} bar), {c['nan_samples']} NaN samples, "
+                                 f"{c['stale_sensor_samples']} stale sensor reads (held or aborted by the sequencer)"))
         return items
 
     def records(self, run) -> list[dict[str, Any]]:

@@ -69,6 +69,12 @@ read). Held readings do not count as a frozen pressure. The pressure the sequenc
 published as ``clutch.p_held[bar]`` (equal to ``clutch.p[bar]`` whenever that is valid), so
 the fill task in the same release can read it and ride through the same gaps.
 
+Soak mode (``repeat_every_s`` > 0): the block of ``n_engagements`` starts again every
+``repeat_every_s`` of run time, so a run of any duration repeats the engagement cycle (the
+default rig: 4 engagements per 10 s; a 10 s run is one block). ``engagements_started`` counts
+the starts, ``engagements`` the closed ones. Nothing of the sequencer grows with the number of
+engagements (fixed ring buffers, the record of the last engagement only).
+
 The engagement record (``clutch.rec.*``, see :mod:`rtctl.apps.clutch.signals`; -1 = not
 observed) is published in the release that closes an engagement and held until the next.
 Jerk is the causal estimate of :class:`rtctl.apps.clutch.engagement.SlipDifferentiator` (max over
@@ -149,6 +155,10 @@ class ClutchSequencerConfig(TaskCommon):
     jerk_cutoff_Hz: float = 10.0
     jerk_order: int = 2
     n_engagements: int = 0  # 0: keep engaging until the run ends
+    # soak mode: the block of n_engagements starts again every repeat_every_s of run time (block b's
+    # first engagement no earlier than b * repeat_every_s + first_start_s), so a run longer than one
+    # block repeats the engagement cycle for its whole duration; 0: one block (the run idles after it)
+    repeat_every_s: float = 0.0
     fault_policy: FaultPolicy = FaultPolicy.HOLD
 
     def __post_init__(self):
@@ -165,6 +175,11 @@ class ClutchSequencerConfig(TaskCommon):
                 raise ModelError(f"task '{self.name}': {k} must be >= 0, got {getattr(self, k)}")
         if self.n_engagements < 0:
             raise ModelError(f"task '{self.name}': n_engagements must be >= 0")
+        if not (isinstance(self.repeat_every_s, (int, float)) and math.isfinite(self.repeat_every_s)
+                and self.repeat_every_s >= 0):
+            raise ModelError(f"task '{self.name}': repeat_every_s must be >= 0, got {self.repeat_every_s!r}")
+        if self.repeat_every_s > 0 and self.n_engagements == 0:
+            raise ModelError(f"task '{self.name}': repeat_every_s needs n_engagements > 0 (the block it repeats)")
         JerkFilterConfig(self.jerk_cutoff_Hz, self.jerk_order, self.period_s)  # validates
         if self.cues not in ("torque", "legacy"):
             raise ModelError(f"task '{self.name}': cues must be 'torque' or 'legacy', got {self.cues!r}")
@@ -207,7 +222,8 @@ class SequencerCounters(TaskCounters):
 
     def __init__(self):
         super().__init__()
-        self.engagements = 0
+        self.engagements = 0  # closed (completed or aborted)
+        self.engagements_started = 0
         self.aborted_engagements = 0
         self.sensor_faults = 0
         self.contact_timeouts = 0
@@ -253,6 +269,7 @@ class ClutchSequencer(Task):
         self.n_reset = cfg.samples(cfg.reset_pulse_ms)
         self.n_rest = max(self.n_reset + 1, round(cfg.rest_s / self.Ts))
         self.n_first = round(cfg.first_start_s / self.Ts)
+        self.n_repeat = round(cfg.repeat_every_s / self.Ts)  # releases per block (0: no repeat)
         self.n_lock = cfg.samples(cfg.lock_confirm_ms)
         self.n_hold = round(cfg.hold_after_lock_s / self.Ts)
         self.n_abort = round(cfg.abort_hold_s / self.Ts)
@@ -351,6 +368,12 @@ class ClutchSequencer(Task):
             return f"pressure frozen at {p} bar for {self.n_same} samples"
         return None
 
+    def _block_start(self) -> int:
+        """Release at which the block of the next engagement begins (``repeat_every_s``; 0 without)."""
+        if self.n_repeat == 0:
+            return 0
+        return (self.eng_index // self.cfg.n_engagements) * self.n_repeat
+
     def _w_in_mean(self, n: int) -> float:
         """Mean of the last n input-speed readings (this release's included)."""
         m = len(self.w_hist)
@@ -426,12 +449,13 @@ class ClutchSequencer(Task):
             if self.k_phase <= self.n_reset and self.k_total > 1:
                 reset = 1.0
             ready = (
-                self.k_phase > self.n_rest and self.k_total > self.n_first
+                self.k_phase > self.n_rest and self.k_total > self.n_first + self._block_start()
                 and int(inputs[self._for]) == self.eng_index
-                and (cfg.n_engagements == 0 or self.eng_index < cfg.n_engagements)
+                and (cfg.n_engagements == 0 or self.n_repeat > 0 or self.eng_index < cfg.n_engagements)
                 and self._sensor_fault(p, w_in, w_out) is None
             )
             if ready:
+                self.counters.engagements_started += 1
                 self.params = [float(inputs[s]) for s in self._learn_in]
                 self._start_engagement_state()
                 self.t_start = t_s

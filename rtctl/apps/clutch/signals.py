@@ -13,6 +13,12 @@ P = "clutch.p[bar]"
 W_IN = "clutch.w_in[rpm]"
 W_OUT = "clutch.w_out[rpm]"
 TORQUE = "clutch.torque[Nm]"
+# the clutch driver's sensor readings: NaN by definition when stale (the frame older than its DBC
+# time-out, or never received; drivers/can_driver.py), each such read counted by the driver
+# (``stale_reads``) and handled by the sequencer's stale-input policy (pressure and speeds held and
+# counted, the engagement aborted beyond stale_timeout_ms; the torque, illustration only, left out
+# of the torque peak). The recording keeps the raw reading, NaN included: it is the evidence.
+SENSOR_READINGS = (P, W_IN, W_OUT, TORQUE)
 
 # engagement phase (clutch.phase[1]) — also the mode of the valve-current selection
 PH_IDLE = 0  # between engagements: safe current, bench reset, rest, wait for parameters

@@ -16,6 +16,7 @@ appendix-B baselines plug in with a table of their own: ``learner = "two_level"`
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
@@ -24,6 +25,9 @@ from rtctl.errors import ModelError
 from rtctl.apps.clutch import signals as cs
 from rtctl.tasklib.common import TaskCommon, TaskType
 from rtctl.tasks import Task, TaskCounters
+
+
+HISTORY_LEN = 64  # learning updates kept in LearningSupervisor.history
 
 
 @dataclass(frozen=True)
@@ -72,9 +76,12 @@ class LearningSupervisor(Task):
 
     def configure(self) -> None:
         self.params = self.learner.initial()
+        # the parameters issued for the engagement not yet recorded (only that one is ever looked
+        # up: the record of engagement `done` comes next), so the dict stays one entry long
         self.issued: dict[int, dict[str, float]] = {0: dict(self.params)}
         self.done = 0  # records consumed
-        self.history: list[dict] = []
+        # the last HISTORY_LEN learning updates, for inspection: bounded, a soak runs thousands
+        self.history: deque[dict] = deque(maxlen=HISTORY_LEN)
 
     def _record(self, inputs: Mapping[str, float], index: int) -> EngagementRecord:
         def f(name: str) -> float:
@@ -104,7 +111,7 @@ class LearningSupervisor(Task):
                 c.last_fault = (f"t={t_s:.3f}s after engagement {index}: clamped {', '.join(res.clamped)} "
                                 f"(proposed {', '.join(f'{k}={res.proposal[k]:.4g}' for k in res.clamped)})")
             self.params = res.params
-            self.issued[count] = dict(res.params)
+            self.issued = {count: dict(res.params)}
             self.done = count
             self.history.append({"engagement": index, "faults": fault_names(rec.faults), "clamped": res.clamped,
                                  "note": res.note})
