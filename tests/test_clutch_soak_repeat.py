@@ -99,3 +99,19 @@ def test_supervisor_state_per_engagement_is_bounded():
     assert sup.counters.updates == 1000
     assert len(sup.issued) == 1 and 1000 in sup.issued
     assert len(sup.history) == HISTORY_LEN and sup.history[-1]["engagement"] == 999
+
+
+def test_summary_table_of_a_long_run_lists_its_first_and_last_engagements(soak_runs, monkeypatch):
+    from rtctl.apps.clutch import metrics
+
+    _, rep = soak_runs
+    full = metrics.engagement_lines(rep)
+    monkeypatch.setattr(metrics, "TABLE_HEAD", 3)
+    monkeypatch.setattr(metrics, "TABLE_TAIL", 2)
+    short = metrics.engagement_lines(rep)
+    n = N_PER_BLOCK * N_BLOCKS
+    assert len(full) == 2 + n + 1
+    assert any(f"{n - 5} engagements not listed" in ln for ln in short)
+    assert any(ln.startswith(f"over all {n} engagements: 0 with faults") for ln in short)
+    rows = [ln for ln in short if ln[:4].strip().isdigit()]
+    assert [int(r.split()[0]) for r in rows] == [0, 1, 2, n - 2, n - 1]

@@ -25,6 +25,8 @@ from rtctl.apps.clutch import signals as cs
 
 JERK_WINDOW_AFTER_LOCK_S = 0.1
 P_NOISE_BAND_BAR = 0.06  # 3 sigma of the pressure sensor noise (SIGNALS.md plant: 0.02 bar)
+TABLE_HEAD = 12  # engagements listed at the start of the summary table ...
+TABLE_TAIL = 4  # ... and at its end (the rest elided; a soak closes thousands)
 SLIP_BAND = 0.004  # ~ four encoder counts of slip at 800 rpm (0.75 rpm steps): a locked clutch reads +-3
 
 
@@ -171,17 +173,27 @@ def engagement_lines(run: RunData) -> list[str]:
         "engagements (times from the command; jerk = max |d2 slip/dt2|, zero-phase low-pass, 10 Hz -3 dB; online causal beside it):",
         "   #  p_wid[s]  p_low[bar]  s_init  ds_init[1/s]  eng_time[s]  slip_phase[s]  max|jerk|[1/s2] (online)  torque_pk[Nm]  uncert_fill  faults",
     ]
-    for e in engs:
+    # a soak closes thousands of engagements: the table lists the first and the last ones
+    listed = engs if len(engs) <= TABLE_HEAD + TABLE_TAIL else engs[:TABLE_HEAD] + engs[-TABLE_TAIL:]
+    for j, e in enumerate(listed):
         p = e.params
 
         def f(x, fmt):
             return format(x, fmt) if math.isfinite(x) else "-"
 
+        if len(listed) < len(engs) and j == TABLE_HEAD:
+            lines.append(f"  ... {len(engs) - len(listed)} engagements not listed (every one is in the run's records)")
         lines.append(
             f"  {e.index:2d}  {p['p_wid[s]']:8.3f}  {p['p_low[bar]']:10.2f}  {p['s_init[1]']:6.3f}  {p['s_dot_init[1/s]']:+12.3f}"
             f"  {f(e.engagement_time_s, '11.3f')}  {f(e.slip_phase_s, '13.3f')}  {f(e.max_abs_jerk, '10.1f')} ({f(e.max_abs_jerk_online, '6.1f')})"
             f"  {e.torque_peak_Nm:13.0f}  {e.uncertified_fill_steps:5d}/{e.fill_steps:<5d}  {','.join(e.faults) or '-'}"
         )
+    if len(listed) < len(engs):
+        t_eng = np.array([e.engagement_time_s for e in engs], dtype=float)
+        ok = np.isfinite(t_eng)
+        lines.append(f"over all {len(engs)} engagements: {sum(bool(e.faults) for e in engs)} with faults; engagement time "
+                     f"median {np.median(t_eng[ok]):.3f} s, max {np.max(t_eng[ok]):.3f} s" if ok.any() else
+                     f"over all {len(engs)} engagements: {sum(bool(e.faults) for e in engs)} with faults")
     c = constraint_check(run)
     lines.append(
         f"constraints in engagements ({c['samples_in_engagements']} samples): (5.34) current {c['i_5_34']}, pressure "
