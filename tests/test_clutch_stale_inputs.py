@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtctl.apps.clutch.metrics import engagements
+from rtctl.apps.clutch.metrics import constraint_check, engagements
 from rtctl.apps.clutch.scenarios import clutch_scenario
 from rtctl.errors import ModelError
 from rtctl.rig.run import run_scenario
@@ -147,6 +147,11 @@ def test_closed_loop_a_brief_gap_is_ridden_through_and_a_persistent_one_aborts(t
     k = int(np.searchsorted(g.t_s, t0 + 0.06))
     assert np.all(np.isnan(g[cs.P][k:k + 5])) and np.all(g[cs.P_HELD][k:k + 5] == g[cs.P][k - 1])
     assert np.all(g[cs.PHASE][k:k + 5] == cs.PH_FILL) and np.all(g[cs.I_CMD][k:k + 5] > 0.0)
+    # the metric: the 8 NaN pressure readings are the driver's stale marker, counted apart; no other
+    # recorded signal (held pressure, slip, current, ...) carries a NaN
+    c = constraint_check(data)
+    assert c["stale_sensor_samples"] == 8 and c["stale_sensor_samples_by_signal"] == {cs.P: 8}
+    assert c["nan_samples"] == 0
     # persistent: 30 ms of NaN aborts 10 ms into the gap; engagement 1 runs normally
     data = _run(tmp_path, "persistent", [{"signal": cs.P, "t_s": t0 + 0.06, "duration_s": 0.03}])
     engs = engagements(data)
