@@ -115,7 +115,7 @@ def test_learned_parameters_at_the_end_are_the_next_engagements(runs):
 
 def test_an_aborted_engagement_is_counted_and_ranks_worst(runs, tmp_path):
     """NaN pressure 60 ms into engagement 0's fill: the sequencer aborts it (safe current), the
-    next one runs; engagement time inf (never locked up), NaN samples counted."""
+    next one runs; engagement time inf (never locked up), the NaN readings counted as stale sensor samples."""
     t0 = engagements(runs[2])[0].t_start_s  # deterministic up to the fault
     faults = [{"signal": cs.P, "t_s": t0 + 0.06, "duration_s": 0.02}]
     run_scenario(case_scenario(2, 2, faults), clock="sim", run_dir=tmp_path / "fault")
@@ -128,7 +128,10 @@ def test_an_aborted_engagement_is_counted_and_ranks_worst(runs, tmp_path):
     assert got["engagement_time_last[s]"] == engs[1].engagement_time_s < 2.0
     assert got["max_abs_jerk_worst[1/s2]"] == max(e.max_abs_jerk for e in engs)
     nans = sum(int(np.sum(~np.isfinite(v))) for grp in run.signals.values() for v in grp.values.values())
-    assert got["nan_samples[1]"] == nans >= 20
+    # every NaN of this run is an injected pressure reading: a stale sensor sample, handled by the
+    # sequencer (held, then the abort), none in another signal
+    assert got["stale_sensor_samples[1]"] == nans >= 20
+    assert got["nan_samples[1]"] == 0
     assert extract_clutch(run, ClutchEngagementMetric(skip_first=1))["engagement_time_worst[s]"] == engs[1].engagement_time_s
 
 

@@ -20,7 +20,10 @@ reduced to one row per case:
   phases), ``violations_5_36[1]`` (slip phase: current outside [0.15, 0.25] A or slip outside
   [0, 1] beyond one encoder band), ``uncertified_fill_steps[1]`` (fill-phase steps whose table
   parameter vector was outside the certified set; each was handled by the fill task's
-  ``outside_policy``) and ``nan_samples[1]`` (non-finite samples in any recorded signal).
+  ``outside_policy``), ``nan_samples[1]`` (non-finite samples in any recorded signal but the
+  clutch driver's sensor readings and the CAN latencies: a fault) and
+  ``stale_sensor_samples[1]`` (sensor readings NaN because stale or faulty: handled by the
+  sequencer's stale-input policy, :func:`rtctl.apps.clutch.metrics.constraint_check`).
 * learning: ``engagements_to_converge[1]`` (:func:`rtctl.apps.clutch.convergence.engagements_to_converge`
   on the parameters the engagements ran with, ranges = the shipped scenario's learner bounds;
   NaN = not converged) and ``on_clamp_after_convergence[1]`` (how many parameters rest on a
@@ -47,6 +50,7 @@ PER_ENGAGEMENT = (  # column stem, Engagement attribute, unit
     ("torque_peak", "torque_peak_Nm", "Nm"),
 )
 COUNTS = ("engagements", "aborted", "violations_5_34", "violations_5_36", "uncertified_fill_steps", "nan_samples",
+          "stale_sensor_samples",
           "engagements_to_converge", "on_clamp_after_convergence")
 
 
@@ -117,6 +121,7 @@ def extract_clutch(run, cfg: ClutchEngagementMetric) -> dict[str, float]:
         "uncertified_fill_steps": (math.nan if any(e.uncertified_fill_steps < 0 for e in engs)
                                    else sum(e.uncertified_fill_steps for e in engs)),
         "nan_samples": c["nan_samples"],
+        "stale_sensor_samples": c["stale_sensor_samples"],
     }
     hist = [e.params for e in engs]
     rg = learner_ranges()
