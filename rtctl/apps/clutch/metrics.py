@@ -25,6 +25,8 @@ from rtctl.apps.clutch import signals as cs
 
 JERK_WINDOW_AFTER_LOCK_S = 0.1
 P_NOISE_BAND_BAR = 0.06  # 3 sigma of the pressure sensor noise (SIGNALS.md plant: 0.02 bar)
+TABLE_HEAD = 12  # engagements listed at the start of the summary table ...
+TABLE_TAIL = 4  # ... and at its end (the rest elided; a soak closes thousands)
 SLIP_BAND = 0.004  # ~ four encoder counts of slip at 800 rpm (0.75 rpm steps): a locked clutch reads +-3
 
 
@@ -135,7 +137,11 @@ def constraint_check(run: RunData) -> dict:
     reading exists (a plant behind CAN), it counts the readings beyond the 3-sigma noise band
     around [0, 14] bar (basis "measurement, 3-sigma band"). The reading's count beyond the band
     (``p_5_34_measured``) and strictly outside (``p_5_34_strict``) are reported either way.
-    """
+
+    ``nan_samples``: non-finite values of every recorded signal except the CAN latencies (NaN
+    when no new frame came) and the clutch driver's sensor readings (NaN = stale by the driver's
+    contract, :data:`rtctl.apps.clutch.signals.SENSOR_READINGS`), which are counted apart as
+    ``stale_sensor_samples`` (they equal the driver's ``stale_reads`` of those signals)."""
     g = next(g for g in run.signals.values() if cs.rec("count") in g.values)
     ph = g[cs.PHASE]
     eng = (ph == cs.PH_FILL) | (ph == cs.PH_SLIP)
@@ -164,12 +170,20 @@ def constraint_check(run: RunData) -> dict:
         "i_range_slip_A": [float(np.min(i[slip_ph])), float(np.max(i[slip_ph]))] if slip_ph.any() else None,
     }
     nans = 0
+    stale = {}
     for grp in run.signals.values():
         for name, v in grp.values.items():
             if ".latency_" in name:  # CAN transport latency: NaN by definition when no new frame came
                 continue
-            nans += int(np.sum(~np.isfinite(v)))
-    out["nan_samples"] = nans
+            n = int(np.sum(~np.isfinite(v)))
+            if name in cs.SENSOR_READINGS:  # the driver's stale marker (cs.SENSOR_READINGS): counted apart
+                if n:
+                    stale[name] = n
+                continue
+            nans += n
+    out["nan_samples"] = nans  # non-finite values in every other recorded signal: a fault, must be 0
+    out["stale_sensor_samples"] = sum(stale.values())
+    out["stale_sensor_samples_by_signal"] = stale
     out["violations"] = out["i_5_34"] + out["p_5_34"] + out["i_5_36"] + out["slip_5_36"]
     return out
 
@@ -185,22 +199,33 @@ def engagement_lines(run: RunData) -> list[str]:
         "engagements (times from the command; jerk = max |d2 slip/dt2|, zero-phase low-pass, 10 Hz -3 dB; online causal beside it):",
         "   #  p_wid[s]  p_low[bar]  s_init  ds_init[1/s]  eng_time[s]  slip_phase[s]  max|jerk|[1/s2] (online)  torque_pk[Nm]  uncert_fill  faults",
     ]
-    for e in engs:
+    # a soak closes thousands of engagements: the table lists the first and the last ones
+    listed = engs if len(engs) <= TABLE_HEAD + TABLE_TAIL else engs[:TABLE_HEAD] + engs[-TABLE_TAIL:]
+    for j, e in enumerate(listed):
         p = e.params
 
         def f(x, fmt):
             return format(x, fmt) if math.isfinite(x) else "-"
 
+        if len(listed) < len(engs) and j == TABLE_HEAD:
+            lines.append(f"  ... {len(engs) - len(listed)} engagements not listed (every one is in the run's records)")
         lines.append(
             f"  {e.index:2d}  {p['p_wid[s]']:8.3f}  {p['p_low[bar]']:10.2f}  {p['s_init[1]']:6.3f}  {p['s_dot_init[1/s]']:+12.3f}"
             f"  {f(e.engagement_time_s, '11.3f')}  {f(e.slip_phase_s, '13.3f')}  {f(e.max_abs_jerk, '10.1f')} ({f(e.max_abs_jerk_online, '6.1f')})"
             f"  {e.torque_peak_Nm:13.0f}  {e.uncertified_fill_steps:5d}/{e.fill_steps:<5d}  {','.join(e.faults) or '-'}"
         )
+    if len(listed) < len(engs):
+        t_eng = np.array([e.engagement_time_s for e in engs], dtype=float)
+        ok = np.isfinite(t_eng)
+        lines.append(f"over all {len(engs)} engagements: {sum(bool(e.faults) for e in engs)} with faults; engagement time "
+                     f"median {np.median(t_eng[ok]):.3f} s, max {np.max(t_eng[ok]):.3f} s" if ok.any() else
+                     f"over all {len(engs)} engagements: {sum(bool(e.faults) for e in engs)} with faults")
     c = constraint_check(run)
     lines.append(
         f"constraints in engagements ({c['samples_in_engagements']} samples): (5.34) current {c['i_5_34']}, pressure "
         f"{c['p_5_34']} on the {c['p_5_34_basis']} (readings: {c['p_5_34_measured']} beyond the {P_NOISE_BAND_BAR} bar "
         f"noise band, {c['p_5_34_strict']} strictly outside [0, 14], max {c['p_max_bar']:.2f} bar); "
-        f"(5.36) current {c['i_5_36']}, slip {c['slip_5_36']}; NaN samples {c['nan_samples']}"
+        f"(5.36) current {c['i_5_36']}, slip {c['slip_5_36']}; NaN samples {c['nan_samples']}; "
+        f"stale sensor reads {c['stale_sensor_samples']}"
     )
     return lines

@@ -22,6 +22,7 @@ has ``diagnostic_names``) are published as ``<name>.<diagnostic>`` after every u
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
@@ -46,6 +47,9 @@ def _two_level_record(inputs: Mapping[str, float], index: int, params: Mapping[s
         max_abs_jerk=f("max_jerk"), engagement_time_s=f("eng_time"), torque_peak_Nm=f("torque_peak"),
         t_observed_s=f("t_observed"), faults=int(inputs[cs.rec("faults")]),
     )
+
+
+HISTORY_LEN = 64  # learning updates kept in LearningSupervisor.history
 
 
 @dataclass(frozen=True)
@@ -108,9 +112,12 @@ class LearningSupervisor(Task):
 
     def configure(self) -> None:
         self.params = self.learner.initial()
+        # the parameters issued for the engagement not yet recorded (only that one is ever looked
+        # up: the record of engagement `done` comes next), so the dict stays one entry long
         self.issued: dict[int, dict[str, float]] = {0: dict(self.params)}
         self.done = 0  # records consumed
-        self.history: list[dict] = []
+        # the last HISTORY_LEN learning updates, for inspection: bounded, a soak runs thousands
+        self.history: deque[dict] = deque(maxlen=HISTORY_LEN)
 
     def step(self, t_s: float, inputs: Mapping[str, float]) -> dict[str, float]:
         count = int(inputs[self.kind.count_signal])
@@ -127,7 +134,7 @@ class LearningSupervisor(Task):
                 c.last_fault = (f"t={t_s:.3f}s after engagement {index}: clamped {', '.join(res.clamped)} "
                                 f"(proposed {', '.join(f'{k}={res.proposal[k]:.4g}' for k in res.clamped)})")
             self.params = res.params
-            self.issued[count] = dict(res.params)
+            self.issued = {count: dict(res.params)}
             self.done = count
             self.history.append({"engagement": index, "faults": rec.fault_list, "clamped": res.clamped,
                                  "note": res.note})
