@@ -19,7 +19,7 @@ from rtctl.campaign.metrics import evaluate_metrics
 from rtctl.apps.clutch.campaign_metrics import ClutchEngagementMetric, extract_clutch
 from rtctl.campaign.spec import load_campaign
 from rtctl.campaign.store import read_table
-from rtctl.apps.clutch.metrics import P_NOISE_BAND_BAR, SLIP_BAND, engagements
+from rtctl.apps.clutch.metrics import SLIP_BAND, engagements
 from rtctl.errors import ConfigError
 from rtctl.rig.run import run_scenario
 from rtctl.runtime.recorder import load_run
@@ -90,9 +90,9 @@ def test_figures_agree_with_raw_signals_counters_and_ground_truth(runs):
     assert got["aborted[1]"] == counters["seq"]["aborted_engagements"] == 0
     assert got["uncertified_fill_steps[1]"] == counters["fill"]["uncertified_steps"] > 0
     # (5.34)/(5.36) by brute force over the recorded samples
-    i, p, s = g[cs.I_CMD], g[cs.P], g[cs.SLIP]
-    v534 = sum(1 for k in np.flatnonzero(in_eng)
-               if not (0.0 <= i[k] <= 0.8) or not (-P_NOISE_BAND_BAR <= p[k] <= 14.0 + P_NOISE_BAND_BAR))
+    # (5.34)'s pressure on the plant's noise-free line pressure, which an in-process run records
+    i, p_true, s = g[cs.I_CMD], g[cs.P_LINE_TRUE], g[cs.SLIP]
+    v534 = sum(1 for k in np.flatnonzero(in_eng) if not (0.0 <= i[k] <= 0.8) or not (0.0 <= p_true[k] <= 14.0))
     v536 = sum(1 for k in np.flatnonzero(ph == cs.PH_SLIP)
                if not (0.15 - 1e-12 <= i[k] <= 0.25 + 1e-12) or not (-SLIP_BAND <= s[k] <= 1.0 + SLIP_BAND))
     assert got["violations_5_34[1]"] == v534 > 0  # this case's fill overshoots 14 bar
