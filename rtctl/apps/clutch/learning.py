@@ -163,6 +163,20 @@ class TwoLevelConfig:
     # later, into the rise (a discontinuity at the law's own equilibrium). The limit bounds the
     # step and keeps its direction; an early drag (overfilling: continuous in p_wid) is not limited.
     drag_error_limit_s: float = 0.015
+    # (5.23) on the drag cue's jump. Once a late and an early drag have been seen, the p_wid of
+    # the longest pulse with a late drag (lo) and of the shortest with an early one (hi) bracket
+    # (5.23)'s equilibrium, which no p_wid attains: a pulse that brings the piston to the drag
+    # threshold in the dip gives an early drag (~18 ms), one a fraction of a ms shorter a drag
+    # ~40 ms late, in the rise, and the contact and the slip at t_switch jump with it (measured
+    # on the 2L-ILC: 0.07 ms of p_wid moved the contact 5 ms and ṡ at t_switch 1.5 1/s). With
+    # ``drag_bracket`` p_wid bisects the bracket and, once it is narrower than one limited step
+    # (|eta1| drag_error_limit_s), stays at lo: the late side, where the piston does not reach the
+    # plates in the dip. An early drag at or below lo, or a late one at or above hi, reopens that
+    # side; after the first crossing an early drag is limited like a late one. Without it (False) the
+    # one-sided limit makes a limit cycle: p_wid creeps up eta1 * limit per update until the drag
+    # comes in the dip, drops eta1 * 18 ms in one step, and the contact moves ~15 ms with it
+    # (2L-ILC: a 6 ms sawtooth every ~10 updates).
+    drag_bracket: bool = False
     p_wid_s: tuple[float, float, float] = (0.02, 0.60, 0.20)  # low, high, initial
     p_low_bar: tuple[float, float, float] = (3.0, 12.0, 6.0)  # >= the plates' contact pressure
     s_init: tuple[float, float, float] = (0.5, 1.0, 1.0)
@@ -173,6 +187,8 @@ class TwoLevelConfig:
             raise ModelError(f"eta1 and eta2 must be negative (thesis 5.7.2.1), got {self.eta1}, {self.eta2}")
         if not self.drag_error_limit_s >= 0:
             raise ModelError(f"drag_error_limit_s must be >= 0, got {self.drag_error_limit_s}")
+        if not isinstance(self.drag_bracket, bool):
+            raise ModelError(f"drag_bracket must be true or false, got {self.drag_bracket!r}")
         if not 0 < self.eta_slip <= 1:
             raise ModelError(f"eta_slip must be in (0, 1], got {self.eta_slip}")
         if not (self.eta_s_init == 0 or 0 < self.eta_s_init <= 1):
@@ -193,6 +209,29 @@ class TwoLevelLearner(Learner):
     def __init__(self, config: TwoLevelConfig | None = None):
         self.config = config or TwoLevelConfig()
         super().__init__(self.config.specs())
+        self.drag_lo_s = math.nan  # drag_bracket: longest p_wid with a late drag (the bracket's low end)
+        self.drag_hi_s = math.nan  # shortest p_wid with an early drag (its high end)
+        self.drag_crossed = False  # a late and an early drag have both been seen
+
+    def _bracket(self, p_wid: float, e_drag: float) -> float | None:
+        """``drag_bracket``: the next p_wid from the bracket, or None (no bracket yet: (5.23))."""
+        if e_drag < 0:  # late
+            if p_wid >= self.drag_hi_s:
+                self.drag_hi_s = math.nan
+            if not p_wid <= self.drag_lo_s:
+                self.drag_lo_s = p_wid
+        elif e_drag > 0:  # early
+            if p_wid <= self.drag_lo_s:
+                self.drag_lo_s = math.nan
+            if not p_wid >= self.drag_hi_s:
+                self.drag_hi_s = p_wid
+        lo, hi = self.drag_lo_s, self.drag_hi_s
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            return None
+        self.drag_crossed = True
+        if hi - lo <= abs(self.config.eta1) * self.config.drag_error_limit_s:
+            return lo
+        return 0.5 * (lo + hi)
 
     def _propose(self, record: EngagementRecord) -> tuple[dict[str, float], str]:
         cfg = self.config
@@ -215,7 +254,15 @@ class TwoLevelLearner(Learner):
         if lim > 0 and e_drag < -lim:
             notes.append(f"late drag: error {e_drag * 1e3:+.1f} ms limited to {-lim * 1e3:+.1f} ms")
             e_drag = -lim
+        elif lim > 0 and e_drag > lim and cfg.drag_bracket and self.drag_crossed:
+            notes.append(f"early drag after the crossing: error {e_drag * 1e3:+.1f} ms limited to {lim * 1e3:+.1f} ms")
+            e_drag = lim
         out = {"p_wid[s]": p_wid + cfg.eta1 * e_drag}  # (5.23)
+        if cfg.drag_bracket and lim > 0:
+            nxt = self._bracket(p_wid, e_drag)
+            if nxt is not None:
+                out["p_wid[s]"] = nxt
+                notes.append(f"p_wid from the drag bracket [{self.drag_lo_s:.4f}, {self.drag_hi_s:.4f}] s")
         if cfg.p_low_gate and t_contact < t_drag_ideal(p_wid):
             notes.append(f"contact at {t_contact:.3f} s, before p_low enters the profile ({t_drag_ideal(p_wid):.3f} s): p_low kept")
         else:

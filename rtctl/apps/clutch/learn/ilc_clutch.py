@@ -45,6 +45,7 @@ remaining-error prediction (rms over the reference spectrum) are reported.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -100,6 +101,8 @@ class ILC2LConfig:
     high_level_every: int = 5
     slope_anchor: str = "switch"  # where ṡ_init is measured (see the module docstring)
     block_cues: int = 5  # the high level takes the median cue of the block's last this many trials
+    # (5.23) bisects the bracket of the drag cue's jump and holds its late side (TwoLevelConfig.drag_bracket)
+    drag_bracket: bool = True
     two_level: TwoLevelConfig = field(default_factory=scenario_two_level)
 
     def __post_init__(self):
@@ -109,6 +112,9 @@ class ILC2LConfig:
         if int(self.block_cues) != self.block_cues or self.block_cues < 1:
             raise ConfigError(f"2L-ILC block_cues must be an integer >= 1 (at most the block is used), got {self.block_cues}",
                               key="ilc.block_cues")
+        if not isinstance(self.drag_bracket, bool):
+            raise ConfigError(f"2L-ILC drag_bracket must be true or false, got {self.drag_bracket!r}",
+                              key="ilc.drag_bracket")
         if self.slope_anchor not in ("switch", "contact"):
             raise ConfigError(f"2L-ILC slope_anchor must be 'switch' or 'contact', got {self.slope_anchor!r}",
                               key="ilc.slope_anchor")
@@ -201,7 +207,7 @@ def run_2l_ilc(cfg: ILC2LConfig, cond: Conditions, n_trials: int, *, start: dict
     ``final_state`` (hot start: high-level parameters and the learned low-level corrections)."""
     out = ILC2LRun(design_check=check_designs(cfg))
     fill, slip = cfg.designs()
-    learner = TwoLevelLearner(cfg.two_level)
+    learner = TwoLevelLearner(dataclasses.replace(cfg.two_level, drag_bracket=cfg.drag_bracket))
     params = dict(start["params"]) if start else learner.initial()
     du_fill = np.array(start["du_fill"]) if start else np.zeros(0)
     du_slip = np.array(start["du_slip"]) if start else np.zeros(0)
