@@ -172,7 +172,10 @@ class TwoLevelConfig:
     # ``drag_bracket`` p_wid bisects the bracket and, once it is narrower than one limited step
     # (|eta1| drag_error_limit_s), stays at lo: the late side, where the piston does not reach the
     # plates in the dip. An early drag at or below lo, or a late one at or above hi, reopens that
-    # side; after the first crossing an early drag is limited like a late one. Without it (False) the
+    # side; after the first crossing an early drag is limited like a late one. A jump that moves up
+    # while p_wid is held is not followed within the run (a late drag, ~40 ms whatever the
+    # distance, does not say how far below the jump p_wid is); each 2L-ILC run starts a new
+    # bracket. Without it (False) the
     # one-sided limit makes a limit cycle: p_wid creeps up eta1 * limit per update until the drag
     # comes in the dip, drops eta1 * 18 ms in one step, and the contact moves ~15 ms with it
     # (2L-ILC: a 6 ms sawtooth every ~10 updates).
