@@ -25,8 +25,18 @@ High level, every ``high_level_every`` (5) trials, the learning laws of the 2L-N
 scenario's gains (:func:`scenario_two_level`) on the cues of the last trial, computed as the
 sequencer computes them (:mod:`.cues`: torque cues, ṡ after the measured contact); the
 low-level corrections (u − the static inverse) are kept, aligned at the start of their window
-(p_wid for the fill, t_switch for the slip), when the references change. Two departures from
-the 2L-NMPC's cue settings, both measured on the simulated clutch:
+(p_wid for the fill, t_switch for the slip), when the references change. Three departures from
+the 2L-NMPC's settings, all measured on the simulated clutch:
+
+* (5.23) with ``drag_bracket`` (:class:`TwoLevelConfig`): the drag cue jumps across
+  t_drag,ideal — a pulse that brings the piston to the drag threshold in the dip gives an early
+  drag (~18 ms), one 0.07 ms shorter a drag ~40 ms late, in the rise, and the contact (5 ms)
+  and ṡ at t_switch (1.5 1/s) jump with it. The law has no fixed point there; with the one-sided
+  late-drag limit it limit-cycled (p_wid 0.088-0.094 s: up η1·2 ms per update, down η1·18 ms
+  when the drag came in the dip; each drop moved the contact ~13 ms, and ṡ_init stepped up to
+  5× the criterion's 2 % of its range). The bracket bisects between the longest pulse with a
+  late drag and the shortest with an early one and holds the late side (measured: nominal
+  converges on seeds 0-5 in 60-90 trials, against 2 of 5 seeds, 140 trials, before);
 
 * ṡ_init is read at t_switch (``slope_anchor = "switch"``), not 20 ms after the measured contact
   as the clutch-2l scenario does: there the slip ILC's own feedforward (which acts from
