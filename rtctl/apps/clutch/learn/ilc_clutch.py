@@ -25,8 +25,18 @@ High level, every ``high_level_every`` (5) trials, the learning laws of the 2L-N
 scenario's gains (:func:`scenario_two_level`) on the cues of the last trial, computed as the
 sequencer computes them (:mod:`.cues`: torque cues, ṡ after the measured contact); the
 low-level corrections (u − the static inverse) are kept, aligned at the start of their window
-(p_wid for the fill, t_switch for the slip), when the references change. Two departures from
-the 2L-NMPC's cue settings, both measured on the simulated clutch:
+(p_wid for the fill, t_switch for the slip), when the references change. Three departures from
+the 2L-NMPC's settings, all measured on the simulated clutch:
+
+* (5.23) with ``drag_bracket`` (:class:`TwoLevelConfig`): the drag cue jumps across
+  t_drag,ideal — a pulse that brings the piston to the drag threshold in the dip gives an early
+  drag (~18 ms), one 0.07 ms shorter a drag ~40 ms late, in the rise, and the contact (5 ms)
+  and ṡ at t_switch (1.5 1/s) jump with it. The law has no fixed point there; with the one-sided
+  late-drag limit it limit-cycled (p_wid 0.088-0.094 s: up η1·2 ms per update, down η1·18 ms
+  when the drag came in the dip; each drop moved the contact ~13 ms, and ṡ_init stepped up to
+  5× the criterion's 2 % of its range). The bracket bisects between the longest pulse with a
+  late drag and the shortest with an early one and holds the late side (measured: nominal
+  converges on seeds 0-5 in 60-90 trials, against 2 of 5 seeds, 140 trials, before);
 
 * ṡ_init is read at t_switch (``slope_anchor = "switch"``), not 20 ms after the measured contact
   as the clutch-2l scenario does: there the slip ILC's own feedforward (which acts from
@@ -45,6 +55,7 @@ remaining-error prediction (rms over the reference spectrum) are reported.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -100,6 +111,8 @@ class ILC2LConfig:
     high_level_every: int = 5
     slope_anchor: str = "switch"  # where ṡ_init is measured (see the module docstring)
     block_cues: int = 5  # the high level takes the median cue of the block's last this many trials
+    # (5.23) bisects the bracket of the drag cue's jump and holds its late side (TwoLevelConfig.drag_bracket)
+    drag_bracket: bool = True
     two_level: TwoLevelConfig = field(default_factory=scenario_two_level)
 
     def __post_init__(self):
@@ -109,6 +122,9 @@ class ILC2LConfig:
         if int(self.block_cues) != self.block_cues or self.block_cues < 1:
             raise ConfigError(f"2L-ILC block_cues must be an integer >= 1 (at most the block is used), got {self.block_cues}",
                               key="ilc.block_cues")
+        if not isinstance(self.drag_bracket, bool):
+            raise ConfigError(f"2L-ILC drag_bracket must be true or false, got {self.drag_bracket!r}",
+                              key="ilc.drag_bracket")
         if self.slope_anchor not in ("switch", "contact"):
             raise ConfigError(f"2L-ILC slope_anchor must be 'switch' or 'contact', got {self.slope_anchor!r}",
                               key="ilc.slope_anchor")
@@ -201,7 +217,7 @@ def run_2l_ilc(cfg: ILC2LConfig, cond: Conditions, n_trials: int, *, start: dict
     ``final_state`` (hot start: high-level parameters and the learned low-level corrections)."""
     out = ILC2LRun(design_check=check_designs(cfg))
     fill, slip = cfg.designs()
-    learner = TwoLevelLearner(cfg.two_level)
+    learner = TwoLevelLearner(dataclasses.replace(cfg.two_level, drag_bracket=cfg.drag_bracket))
     params = dict(start["params"]) if start else learner.initial()
     du_fill = np.array(start["du_fill"]) if start else np.zeros(0)
     du_slip = np.array(start["du_slip"]) if start else np.zeros(0)
