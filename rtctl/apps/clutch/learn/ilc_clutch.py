@@ -212,45 +212,117 @@ def _fit(x: np.ndarray, n: int) -> np.ndarray:
     return x[:n] if x.size >= n else np.concatenate([x, np.zeros(n - x.size)])
 
 
-def run_2l_ilc(cfg: ILC2LConfig, cond: Conditions, n_trials: int, *, start: dict | None = None) -> ILC2LRun:
-    """``n_trials`` engagements of the 2L-ILC at ``cond``; ``start``: a previous run's
-    ``final_state`` (hot start: high-level parameters and the learned low-level corrections)."""
-    out = ILC2LRun(design_check=check_designs(cfg))
-    fill, slip = cfg.designs()
-    learner = TwoLevelLearner(dataclasses.replace(cfg.two_level, drag_bracket=cfg.drag_bracket))
-    params = dict(start["params"]) if start else learner.initial()
-    du_fill = np.array(start["du_fill"]) if start else np.zeros(0)
-    du_slip = np.array(start["du_slip"]) if start else np.zeros(0)
-    n_s = int(round((SLIP_DT_S + SLIP_TAIL_S) / TS_S))
-    block: list = []
-    for i in range(int(n_trials)):
+@dataclass
+class ILCCurrent:
+    """One trial's feedforward from :class:`ILCLowLevel` (the references it was built for)."""
+
+    params: dict
+    r_f: np.ndarray  # fill pressure reference 0 .. t_switch [bar]
+    r_s: np.ndarray  # slip reference t_switch .. t_switch + ΔT + 0.2 s [-]
+    u_f: np.ndarray  # fill current as applied (clipped to FILL_I_MAX_A) [A]
+    u_s: np.ndarray  # slip current as applied (clipped to (5.36)) [A]
+    k_w: int  # first sample of the fill's learned window (p_wid)
+
+    @property
+    def n_f(self) -> int:
+        return self.r_f.size
+
+    @property
+    def current_A(self) -> np.ndarray:
+        return np.concatenate([self.u_f, self.u_s])
+
+    @property
+    def slip_phase_start_s(self) -> float:
+        return self.n_f * TS_S
+
+
+class ILCLowLevel:
+    """The 2L-ILC's low level: (B.1) per phase, the learned corrections (u − the static inverse)
+    kept between trials, aligned at p_wid (fill) and t_switch (slip). :meth:`current` gives a
+    trial's feedforward for the high-level parameters, :meth:`learn` updates the corrections
+    from that trial (the 1 ms task of the runtime, :mod:`rtctl.apps.clutch.ilc_runtime`, holds
+    one; :func:`run_2l_ilc` another)."""
+
+    def __init__(self, cfg: ILC2LConfig, start: dict | None = None):
+        self.fill, self.slip = cfg.designs()
+        self.du_fill = np.array(start["du_fill"]) if start else np.zeros(0)
+        self.du_slip = np.array(start["du_slip"]) if start else np.zeros(0)
+        self.n_s = int(round((SLIP_DT_S + SLIP_TAIL_S) / TS_S))
+
+    def current(self, params: dict) -> ILCCurrent:
         pw, pl = params["p_wid[s]"], params["p_low[bar]"]
         r_f = _fill_ref(pw, pl)
         n_f, k_w = r_f.size, _k_pwid(pw)
         ref = BangBangSlip(params["s_init[1]"], params["s_dot_init[1/s]"], SLIP_DT_S)
-        r_s = ref.slip(np.arange(n_s) * TS_S)
-        du_fill, du_slip = _fit(du_fill, n_f - k_w), _fit(du_slip, n_s)
+        r_s = ref.slip(np.arange(self.n_s) * TS_S)
+        self.du_fill, self.du_slip = _fit(self.du_fill, n_f - k_w), _fit(self.du_slip, self.n_s)
         u_f = _inverse(r_f)
-        u_f[k_w:] += du_fill
+        u_f[k_w:] += self.du_fill
         u_f = np.clip(u_f, 0.0, FILL_I_MAX_A)
-        u_s = np.clip(_inverse(pl) + du_slip, 0.15, 0.25)
-        tr = run_trial(np.concatenate([u_f, u_s]), cond, slip_phase_start_s=n_f * TS_S)
-        out.params.append(dict(params))
-        out.trials.append(tr.summary())
-        out.last_trial = tr
+        u_s = np.clip(_inverse(pl) + self.du_slip, 0.15, 0.25)
+        return ILCCurrent(dict(params), r_f, r_s, u_f, u_s, k_w)
+
+    def learn(self, cur: ILCCurrent, tr) -> tuple[float, float, float]:
+        """(B.1) on trial ``tr`` (run with ``cur``); returns its tracking rms (fill p_wid..t_switch
+        [bar], slip [-], fill 0..t_switch [bar])."""
+        n_f, n_s, k_w = cur.n_f, self.n_s, cur.k_w
         p_meas = _fit(np.where(np.isfinite(tr.p_bar), tr.p_bar, 0.0), n_f)
         s_meas = tr.slip[n_f:n_f + n_s]
         s_meas = np.concatenate([s_meas, np.zeros(n_s - s_meas.size)])  # locked: slip 0 (measured ±1 count)
         s_meas = np.where(np.isfinite(s_meas), s_meas, 0.0)
-        e_f, e_s = r_f - p_meas, r_s - s_meas
-        out.tracking_rms.append((float(np.sqrt(np.mean(e_f[k_w:] ** 2))), float(np.sqrt(np.mean(e_s ** 2)))))
-        out.tracking_rms_fill_all.append(float(np.sqrt(np.mean(e_f ** 2))))
+        e_f, e_s = cur.r_f - p_meas, cur.r_s - s_meas
+        rms = (float(np.sqrt(np.mean(e_f[k_w:] ** 2))), float(np.sqrt(np.mean(e_s ** 2))),
+               float(np.sqrt(np.mean(e_f ** 2))))
         # (B.1) per phase, on the applied (clipped) inputs; the fill on its window p_wid .. t_switch
-        du_fill = fill.update(u_f[k_w:], e_f[k_w:]) - _inverse(r_f[k_w:])
-        du_slip = slip.update(u_s, e_s) - _inverse(pl)
-        block.append(trial_record(i, params, tr, t_switch(pw), slope_anchor=cfg.slope_anchor))
-        if (i + 1) % int(cfg.high_level_every) == 0:
-            params = learner.update(_block_record(block[-int(cfg.block_cues):])).params
-            block = []
-    out.final_state = {"params": dict(params), "du_fill": du_fill.tolist(), "du_slip": du_slip.tolist()}
+        self.du_fill = self.fill.update(cur.u_f[k_w:], e_f[k_w:]) - _inverse(cur.r_f[k_w:])
+        self.du_slip = self.slip.update(cur.u_s, e_s) - _inverse(cur.params["p_low[bar]"])
+        return rms
+
+    def state(self) -> dict:
+        return {"du_fill": self.du_fill.tolist(), "du_slip": self.du_slip.tolist()}
+
+
+class ILCHighLevel:
+    """The 2L-ILC's high level: the :class:`TwoLevelLearner` laws (with ``drag_bracket``) on the
+    block record (:func:`_block_record`) every ``high_level_every`` trials. :meth:`observe`
+    takes one trial's record (:func:`~rtctl.apps.clutch.learn.cues.trial_record`) and returns
+    True when the parameters changed (the runtime's ``2l_ilc`` learner holds one)."""
+
+    def __init__(self, cfg: ILC2LConfig, params: dict | None = None):
+        self.cfg = cfg
+        self.learner = TwoLevelLearner(dataclasses.replace(cfg.two_level, drag_bracket=cfg.drag_bracket))
+        self.params = dict(params) if params else self.learner.initial()
+        self.block: list = []
+        self.trials = 0
+        self.updates = 0
+
+    def observe(self, rec) -> bool:
+        self.block.append(rec)
+        self.trials += 1
+        if self.trials % int(self.cfg.high_level_every) == 0:
+            self.params = self.learner.update(_block_record(self.block[-int(self.cfg.block_cues):])).params
+            self.block = []
+            self.updates += 1
+            return True
+        return False
+
+
+def run_2l_ilc(cfg: ILC2LConfig, cond: Conditions, n_trials: int, *, start: dict | None = None) -> ILC2LRun:
+    """``n_trials`` engagements of the 2L-ILC at ``cond``; ``start``: a previous run's
+    ``final_state`` (hot start: high-level parameters and the learned low-level corrections)."""
+    out = ILC2LRun(design_check=check_designs(cfg))
+    low = ILCLowLevel(cfg, start)
+    high = ILCHighLevel(cfg, start["params"] if start else None)
+    for i in range(int(n_trials)):
+        params = high.params
+        cur = low.current(params)
+        tr = run_trial(cur.current_A, cond, slip_phase_start_s=cur.slip_phase_start_s)
+        out.params.append(dict(params))
+        out.trials.append(tr.summary())
+        out.last_trial = tr
+        rf, rs, rf_all = low.learn(cur, tr)
+        out.tracking_rms.append((rf, rs))
+        out.tracking_rms_fill_all.append(rf_all)
+        high.observe(trial_record(i, params, tr, t_switch(params["p_wid[s]"]), slope_anchor=cfg.slope_anchor))
+    out.final_state = {"params": dict(high.params), **low.state()}
     return out
