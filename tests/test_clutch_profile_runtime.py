@@ -191,7 +191,7 @@ def _write_bad(tmp_path, old, new):
 
 
 @pytest.mark.parametrize("old,new,key,words", [
-    ('learner = "ga"', 'learner = "gaa"', "task[1].learner", "unknown learner 'gaa' (known: two_level, ga, pgpe, io)"),
+    ('learner = "ga"', 'learner = "gaa"', "task[1].learner", "unknown learner 'gaa' (known: two_level, ga, pgpe, io, 2l_ilc)"),
     ("population = 8", "population = 1", "task[1].ga.population", "population must be an integer >= 2"),
     ("seed = 0", "seed = 0\ninit = [0.5, 0.2, 0.2, 0.2, 0.2]", "task[1].ga.init", "d1[s] = 0.5 outside its range"),
 ])

@@ -7,6 +7,7 @@ TASK_TYPES = {
     "learning_supervisor": "rtctl.apps.clutch.supervisor:TASK_TYPE",
     "clutch_profile": "rtctl.apps.clutch.profile_task:TASK_TYPE",
     "clutch_io_plan": "rtctl.apps.clutch.io_runtime:TASK_TYPE",
+    "clutch_ilc": "rtctl.apps.clutch.ilc_runtime:TASK_TYPE",
 }
 METRIC_KINDS = {"clutch_engagements": "rtctl.apps.clutch.campaign_metrics:KIND"}
 REPRODUCE_CASES = {

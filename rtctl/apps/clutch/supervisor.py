@@ -14,7 +14,8 @@ their own: ``learner = "two_level"`` and ``[task.two_level]`` with that learner'
 sequencer's record ``clutch.rec.*``), ``learner = "ga"`` / ``"pgpe"`` with ``[task.ga]`` /
 ``[task.pgpe]`` (the profile task's record ``clutch.prec.*``, :mod:`rtctl.apps.clutch.profile_learners`),
 ``learner = "io"`` with ``[task.io]`` (the plan task's record ``clutch.prec.*`` + ``clutch.iorec.*``,
-:mod:`rtctl.apps.clutch.io_runtime`).
+:mod:`rtctl.apps.clutch.io_runtime`), ``learner = "2l_ilc"`` with ``[task.ilc]`` (the ILC task's record
+``clutch.prec.*`` + ``clutch.ilcrec.*``, :mod:`rtctl.apps.clutch.ilc_runtime`).
 An unknown name is refused by key (``task[i].learner``). A learner's ``diagnostics()`` (if it
 has ``diagnostic_names``) are published as ``<name>.<diagnostic>`` after every update.
 """
@@ -27,6 +28,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
 from rtctl.apps.clutch.learning import EngagementRecord, Learner, TwoLevelConfig, TwoLevelLearner
+from rtctl.apps.clutch.ilc_runtime import ILC_RECORD_SIGNALS, ILC2LLearner, ILC2LLearnerConfig, ilc_record
 from rtctl.apps.clutch.io_runtime import IOLearner, IOLearnerConfig, io_record, io_record_signals
 from rtctl.apps.clutch.profile_learners import GALearner, GALearnerConfig, PGPELearner, PGPELearnerConfig, profile_record
 from rtctl.errors import ConfigError
@@ -59,6 +61,7 @@ class LearnerType:
     record_signals: tuple[str, ...] | Callable = cs.REC_SIGNALS  # what the supervisor reads (or f(learner config))
     make_record: Callable = _two_level_record  # (inputs, index, params) -> the learner's record
     count_signal: str = cs.rec("count")
+    section: str = ""  # the config table's name under [task], if not the learner's name
 
 
 LEARNERS: dict[str, LearnerType] = {
@@ -66,6 +69,7 @@ LEARNERS: dict[str, LearnerType] = {
     "ga": LearnerType(GALearnerConfig, GALearner, cs.PREC_SIGNALS, profile_record, cs.prec("count")),
     "pgpe": LearnerType(PGPELearnerConfig, PGPELearner, cs.PREC_SIGNALS, profile_record, cs.prec("count")),
     "io": LearnerType(IOLearnerConfig, IOLearner, io_record_signals, io_record, cs.prec("count")),
+    "2l_ilc": LearnerType(ILC2LLearnerConfig, ILC2LLearner, ILC_RECORD_SIGNALS, ilc_record, cs.prec("count"), "ilc"),
 }
 
 
@@ -76,6 +80,7 @@ class LearningSupervisorConfig(TaskCommon):
     ga: GALearnerConfig = field(default_factory=GALearnerConfig)
     pgpe: PGPELearnerConfig = field(default_factory=PGPELearnerConfig)
     io: IOLearnerConfig = field(default_factory=IOLearnerConfig)
+    ilc: ILC2LLearnerConfig = field(default_factory=ILC2LLearnerConfig)
 
     def __post_init__(self):
         if self.learner not in LEARNERS:
@@ -83,7 +88,7 @@ class LearningSupervisorConfig(TaskCommon):
                               key="learner")
 
     def learner_config(self):
-        return getattr(self, self.learner)
+        return getattr(self, LEARNERS[self.learner].section or self.learner)
 
 
 class SupervisorCounters(TaskCounters):
