@@ -127,6 +127,15 @@ def test_a_short_2l_ilc_run_in_the_runtime_reduces_the_tracking_error(tmp_path):
     assert np.mean(s[-every:]) < 0.3 * np.mean(s[:every]), s
     assert _by_engagement(run, "learn.high_level_updates[1]")[n - 1] == n // every
     assert run.task_counters["ilc"]["unsafe_engagements"] == 0
+    # the run summary's review: the engagements, what each ran with, the tracking rms
+    from rtctl.apps.clutch.profile_review import REVIEW, profile_engagements
+
+    engs = profile_engagements(run)
+    assert len(engs) == n
+    p_wid = _by_engagement(run, "learn.p_wid[s]")
+    assert [e["params"]["p_wid[s]"] for e in engs[1:]] == [p_wid[e] for e in range(n - 1)]
+    line = next(ln for ln in REVIEW.summary_lines(run) if ln.startswith("2L-ILC tracking rms"))
+    assert f"slip first {every} mean {np.mean(s[:every]):.3f}, last {every} mean {np.mean(s[-every:]):.3f}" in line
 
 
 def _write_bad(tmp_path, old, new):

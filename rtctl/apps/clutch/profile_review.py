@@ -1,4 +1,4 @@
-"""What a run of open-loop profile engagements (GA, PGPE, IO in the runtime:
+"""What a run of open-loop profile engagements (GA, PGPE, IO, 2L-ILC in the runtime:
 :mod:`rtctl.apps.clutch.profile_task`, :mod:`rtctl.apps.clutch.io_runtime`) adds to the run summary and the lockstep comparison
 (a :class:`rtctl.registry.RunReview`, registered in :mod:`rtctl.apps.clutch.registry`)."""
 
@@ -28,7 +28,7 @@ def profile_engagements(run) -> list[dict[str, Any]]:
     starts = np.flatnonzero((phase[1:] == PH_PRE) & (phase[:-1] != PH_PRE)) + 1
     if phase.size and phase[0] == PH_PRE:
         starts = np.r_[0, starts]
-    latched = [n for n in g.values if n.startswith(("clutch.profile.", "clutch.io."))]
+    latched = [n for n in g.values if n.startswith(("clutch.profile.", "clutch.io.", "clutch.ilc."))]
     out = []
     for e in range(int(count[-1]) if count.size else 0):
         k = int(np.flatnonzero(count >= e + 1)[0])
@@ -40,11 +40,12 @@ def profile_engagements(run) -> list[dict[str, Any]]:
     return out
 
 
-def _log_rewards(run) -> list[float]:
+def _log_rewards(run, diagnostic: str = "last_log_reward[1]") -> list[float]:
+    """The learner's ``diagnostic`` after each engagement (ln reward; the 2L-ILC's tracking rms)."""
     for g in run.signals.values():
         for name in g.values:
-            if name.endswith(".last_log_reward[1]"):
-                pre = name[: -len("last_log_reward[1]")]
+            pre = name[: -len(diagnostic)]
+            if name.endswith("." + diagnostic) and pre + "for_engagement[1]" in g.values:  # a learner's
                 n, v = g[pre + "for_engagement[1]"], g[name]
                 by = {int(a) - 1: float(b) for a, b in zip(n, v) if a > 0}
                 return [by[e] for e in sorted(by)]
@@ -74,6 +75,12 @@ class ProfileReview:
             m = min(5, len(lr))
             lines.append(f"ln reward (B.5): first {m} mean {np.mean(lr[:m]):.2f}, last {m} mean {np.mean(lr[-m:]):.2f}, "
                          f"best {max(lr):.2f}")
+        rf = [v for v in _log_rewards(run, "rms_fill[bar]") if math.isfinite(v)]
+        rs = [v for v in _log_rewards(run, "rms_slip[1]") if math.isfinite(v)]
+        if rf and rs:
+            m = min(5, len(rf), len(rs))
+            lines.append(f"2L-ILC tracking rms: fill [bar] first {rf[0]:.3f}, last {m} median {np.median(rf[-m:]):.3f}; "
+                         f"slip first {m} mean {np.mean(rs[:m]):.3f}, last {m} mean {np.mean(rs[-m:]):.3f}")
         return lines
 
     def verdict(self, run) -> dict[str, Any]:
