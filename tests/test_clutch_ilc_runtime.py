@@ -10,8 +10,6 @@ run_2l_ilc is made of) as the second computation:
 * a bad method name or key exits 2 naming the key.
 """
 
-import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
@@ -29,8 +27,8 @@ from rtctl.apps.clutch.reference import t_switch
 from rtctl.rig.run import run_scenario
 from rtctl.rig.scenario import parse_scenario, scenario_path
 from rtctl.runtime.recorder import load_run
+from tests.scenario_edits import run_edited_scenario
 
-REPO = Path(__file__).resolve().parents[1]
 SCENARIO = "clutch_2l_ilc.toml"
 
 
@@ -138,14 +136,6 @@ def test_a_short_2l_ilc_run_in_the_runtime_reduces_the_tracking_error(tmp_path):
     assert f"slip first {every} mean {np.mean(s[:every]):.3f}, last {every} mean {np.mean(s[-every:]):.3f}" in line
 
 
-def _write_bad(tmp_path, old, new):
-    text = Path(scenario_path(SCENARIO)).read_text()
-    assert old in text
-    p = tmp_path / "bad.toml"
-    p.write_text(text.replace(old, new))
-    return p
-
-
 @pytest.mark.parametrize("old,new,key,words", [
     ('learner = "2l_ilc"', 'learner = "2l_ilcc"', "task[1].learner", "unknown learner '2l_ilcc'"),
     ("alpha_fill = 0.5", "alpha_fill = 3.0", "task[0].alpha_fill", "fails the monotonic-convergence condition (B.2)"),
@@ -153,9 +143,7 @@ def _write_bad(tmp_path, old, new):
     ('slope_anchor = "switch"', 'slope_anchor = "later"', "task[0].slope_anchor", "slope_anchor must be 'switch' or"),
 ])
 def test_a_bad_2l_ilc_method_or_key_is_refused_by_key_with_exit_2(tmp_path, old, new, key, words):
-    bad = _write_bad(tmp_path, old, new)
-    r = subprocess.run([sys.executable, "-m", "rtctl", "run", str(bad), "--out", str(tmp_path / "run")],
-                       capture_output=True, text=True, cwd=REPO, timeout=120, check=False)
+    r = run_edited_scenario(tmp_path, SCENARIO, old, new)
     assert r.returncode == 2, r.stderr
     assert f"key '{key}'" in r.stderr and words in r.stderr, r.stderr
     assert not (tmp_path / "run").exists()

@@ -12,8 +12,6 @@ against the trial bench (rtctl.apps.clutch.learn.bench) as the second computatio
   is scored, recorded and discarded, and the run goes on; a bad method name exits 2 naming the key.
 """
 
-import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
@@ -32,8 +30,8 @@ from rtctl.apps.clutch.profile_task import PH_PRE
 from rtctl.rig.run import run_scenario
 from rtctl.rig.scenario import parse_scenario, scenario_path
 from rtctl.runtime.recorder import load_run
+from tests.scenario_edits import run_edited_scenario
 
-REPO = Path(__file__).resolve().parents[1]
 
 
 def _scenario(name: str, **edit):
@@ -182,23 +180,13 @@ def test_an_unsafe_engagement_is_scored_recorded_and_discarded_and_the_run_goes_
     assert engs[2][2]["samples"] > 0 and engs[2][2]["diverged"] == 0.0
 
 
-def _write_bad(tmp_path, old, new):
-    text = Path(scenario_path("clutch_ga.toml")).read_text()
-    assert old in text
-    p = tmp_path / "bad.toml"
-    p.write_text(text.replace(old, new))
-    return p
-
-
 @pytest.mark.parametrize("old,new,key,words", [
     ('learner = "ga"', 'learner = "gaa"', "task[1].learner", "unknown learner 'gaa' (known: two_level, ga, pgpe, io, 2l_ilc)"),
     ("population = 8", "population = 1", "task[1].ga.population", "population must be an integer >= 2"),
     ("seed = 0", "seed = 0\ninit = [0.5, 0.2, 0.2, 0.2, 0.2]", "task[1].ga.init", "d1[s] = 0.5 outside its range"),
 ])
 def test_a_bad_method_or_key_is_refused_by_key_with_exit_2(tmp_path, old, new, key, words):
-    bad = _write_bad(tmp_path, old, new)
-    r = subprocess.run([sys.executable, "-m", "rtctl", "run", str(bad), "--out", str(tmp_path / "run")],
-                       capture_output=True, text=True, cwd=REPO, timeout=120, check=False)
+    r = run_edited_scenario(tmp_path, "clutch_ga.toml", old, new)
     assert r.returncode == 2, r.stderr
     assert f"key '{key}'" in r.stderr and words in r.stderr, r.stderr
     assert not (tmp_path / "run").exists()

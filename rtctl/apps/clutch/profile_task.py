@@ -247,6 +247,10 @@ class OpenLoopEngagementTask(Task):
                 self.k_cmd += 1
         out = {cs.I_CMD: i_cmd, cs.RESET: reset, cs.PROFILE_PHASE: float(self.phase),
                cs.T_ENG: self.k_cmd * TS_S if self.phase == PH_PLAY else 0.0, cs.ENG_INDEX: float(self.eng_index)}
+        return self._with_record(out)
+
+    def _with_record(self, out: dict[str, float]) -> dict[str, float]:
+        """``out`` plus the latched parameters, the last engagement's record and the extra record signals."""
         for sig, v in zip(self._latched, self.theta):
             out[sig] = float(v)
         for (f, _), sig in zip(cs.PREC_FIELDS, cs.PREC_SIGNALS):
@@ -257,14 +261,7 @@ class OpenLoopEngagementTask(Task):
 
     def safe_outputs(self) -> dict[str, float]:
         out = {s: 0.0 for s in self.outputs}
-        if hasattr(self, "rec"):
-            for sig, v in zip(self._latched, self.theta):
-                out[sig] = float(v)
-            for (f, _), sig in zip(cs.PREC_FIELDS, cs.PREC_SIGNALS):
-                out[sig] = float(self.rec[f])
-            for sig, v in zip(self._extra, self.extra):
-                out[sig] = float(v)
-        return out
+        return self._with_record(out) if hasattr(self, "rec") else out
 
 
 class ClutchProfileTask(OpenLoopEngagementTask):
