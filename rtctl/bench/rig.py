@@ -144,19 +144,30 @@ class _RssSampler(threading.Thread):
         self._halt.set()
         self.join(5)
 
-    def summary(self, t_run0: float, settle_s: float) -> dict:
-        """Per process: RSS first / after ``settle_s`` / last / max, and the growth from the
-        sample after ``settle_s`` to the last, of the RSS and of its private part [MB]."""
+    def summary(self, t_run0: float, settle_s: float, t_run1: float) -> dict:
+        """Per process: RSS first / after ``settle_s`` / last in the run / max, and the growth from
+        the sample after ``settle_s`` to the last sample of the run (``t_run1``), of the RSS and of
+        its private part [MB]. The supervisor writes the run directory after ``t_run1``, copying
+        the recorded logs: that peak is reported apart (``write_peak_mb``, ``write_peak_private_mb``),
+        not as growth during the run."""
         out = {}
         for k, ser in self.series.items():
-            ser = [x for x in ser if x[0] >= t_run0]
-            if not ser:
+            during = [x for x in ser if t_run0 <= x[0] <= t_run1]
+            after = [x for x in ser if x[0] > t_run1]
+            if not during:
                 continue
-            base = next((x for x in ser if x[0] >= t_run0 + settle_s), ser[0])
-            out[k] = {"first_mb": round(ser[0][1], 1), "after_settle_mb": round(base[1], 1), "last_mb": round(ser[-1][1], 1),
-                      "max_mb": round(max(x[1] for x in ser), 1), "growth_mb": round(ser[-1][1] - base[1], 2),
-                      "private_last_mb": round(ser[-1][2], 1), "private_growth_mb": round(ser[-1][2] - base[2], 2)}
+            base = next((x for x in during if x[0] >= t_run0 + settle_s), during[0])
+            last = during[-1]
+            out[k] = {"first_mb": round(during[0][1], 1), "after_settle_mb": round(base[1], 1), "last_mb": round(last[1], 1),
+                      "max_mb": round(max(x[1] for x in during), 1), "growth_mb": round(last[1] - base[1], 2),
+                      "private_last_mb": round(last[2], 1), "private_growth_mb": round(last[2] - base[2], 2),
+                      "write_peak_mb": round(max(x[1] for x in after), 1) if after else None,
+                      "write_peak_private_mb": round(max(x[2] for x in after), 1) if after else None}
         return out
+
+    def series_json(self, t_run0: float) -> dict:
+        """The sampled series, per process: [t from the run's t0 [s], RSS [MB], private [MB]]."""
+        return {k: [[round(t - t_run0, 1), round(r, 1), round(p, 1)] for t, r, p in ser] for k, ser in self.series.items()}
 
 
 def _frame_figures(d) -> dict:
@@ -314,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
         "cpu_percent": {k: v["cpu_percent"] for k, v in sorted(cpu.items(), key=lambda kv: -kv[1]["cpu_s"])},
         "background_cpu_percent": {k: v["cpu_percent"] for k, v in background.items()},
         "rig_cpu_percent": rig_cpu, "transport_cpu": _transport_cpu(run_dir, can, max(args.duration, 1e-9)),
-        "rss": rss.summary(t0, 60.0 if soak else 2.0), "ended_during_run": can.get("ended_during_run"),
+        "rss": rss.summary(t0, 60.0 if soak else 2.0, t0 + args.duration), "rss_series": rss.series_json(t0), "ended_during_run": can.get("ended_during_run"),
         "verdict": verdict_dict(d),
     }
     if soak:
@@ -350,8 +361,11 @@ def main(argv: list[str] | None = None) -> int:
     print("  CPU per process: " + ", ".join(f"{k} {v:.0f} %" for k, v in out["cpu_percent"].items()))
     if out["background_cpu_percent"]:
         print("  not counted (load, cyclictest): " + ", ".join(f"{k} {v:.0f} %" for k, v in out["background_cpu_percent"].items()))
-    print("  RSS per process [MB, last (growth; private part's growth)]: "
-          + ", ".join(f"{k} {v['last_mb']:.0f} ({v['growth_mb']:+.1f}; {v['private_growth_mb']:+.1f})" for k, v in out["rss"].items()))
+    print("  RSS per process [MB, last in the run (growth; private part's growth) and, where the run directory's write "
+          "raised it after the run, that peak's private part]: "
+          + ", ".join(f"{k} {v['last_mb']:.0f} ({v['growth_mb']:+.1f}; {v['private_growth_mb']:+.1f})"
+                      + (f" write peak {v['write_peak_private_mb']:.0f}" if (v['write_peak_private_mb'] or 0) > v['private_last_mb'] + 1 else "")
+                      for k, v in out["rss"].items()))
     if soak:
         for k, v in out["soak"]["latency_p99_first_vs_last_10min"].items():
             print(f"  soak {k}: p99 {v['p99_first_10min_us']:.0f} -> {v['p99_last_10min_us']:.0f} us (ratio {v['ratio']:.2f}, budget 1.2)")
