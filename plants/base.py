@@ -21,6 +21,9 @@ class Plant(ABC):
     inputs: tuple[str, ...] = ()
     outputs: tuple[str, ...] = ()
     dt_s: float = 1e-3
+    # inputs a caller may leave out (the plant uses the value given here): a scenario holds
+    # them at it unless a task produces them (rtctl.rig.scenario, ``held_inputs``)
+    input_defaults: Mapping[str, float] = {}
 
     def n_substeps(self, dt_s: float) -> int:
         """Number of internal steps in ``dt_s``; the period must be a multiple of ``dt_s``."""
@@ -44,7 +47,7 @@ class Plant(ABC):
         """One internal step of length ``dt_s`` with constant inputs."""
 
     def step(self, dt_s: float, inputs: Mapping[str, float]) -> dict[str, float]:
-        missing = [s for s in self.inputs if s not in inputs]
+        missing = [s for s in self.inputs if s not in inputs and s not in self.input_defaults]
         if missing:
             raise ModelError(f"{type(self).__name__}: missing input signal(s) {missing}")
         for _ in range(self.n_substeps(dt_s)):

@@ -52,6 +52,16 @@ per internal step (so :meth:`output` is pure: reading twice gives the same value
 at 0 A, chamber drained, piston retracted, output shaft braked to ``w_out0_rpm``, unlocked)
 before the step is integrated with that step's current; the input shaft, its speed loop and
 the noise stream carry on.
+
+``clutch.load_scale[1]`` is the bench's load selection (a reduced-load safety pre-test, thesis
+B.4.2: "each set of control signal parameters were first tested under conditions with a reduced
+load"): at a bench reset the output inertia of the coming engagement becomes
+J_out = ``J_out_kgm2`` × load_scale, 0 < load_scale <= 1 (1: the full load). It is read at a
+reset only, never mid-engagement: the flywheel is selected while the output shaft is braked at
+rest. An invalid value (non-finite, <= 0 or > 1) at a reset keeps the full load and is counted
+(``invalid_load_commands``). A caller that does not give the input (the trial bench's
+:func:`~rtctl.apps.clutch.learn.bench.run_trial` of old, identification scripts) gets the full
+load (:attr:`WetClutch.input_defaults`); a scenario holds it at 1 unless a task produces it.
 """
 
 from __future__ import annotations
@@ -82,6 +92,7 @@ CONTACT_TRUE = "clutch.contact_true[1]"
 LOCKED_TRUE = "clutch.locked_true[1]"
 PC_TRUE = "clutch.p_chamber_true[bar]"
 P_LINE_TRUE = "clutch.p_line_true[bar]"  # noise-free line pressure: what (5.34) bounds
+LOAD_SCALE = "clutch.load_scale[1]"  # output-inertia factor of the next engagement, read at a bench reset
 
 
 @dataclass(frozen=True)
@@ -244,7 +255,8 @@ def _feed_flow(dp: float, r_lam: float, k_t: float) -> tuple[float, float]:
 class WetClutch(Plant):
     """The wet clutch of section 5.7 (see module docstring); internal step 1 ms."""
 
-    inputs = (I_CMD, RESET)
+    inputs = (I_CMD, RESET, LOAD_SCALE)
+    input_defaults = {LOAD_SCALE: 1.0}  # the full load when no one selects another
     outputs = (P, W_IN, W_OUT, TORQUE, X_TRUE, CONTACT_TRUE, LOCKED_TRUE, PC_TRUE, P_LINE_TRUE)
     dt_s = 1e-3
 
@@ -296,6 +308,7 @@ class WetClutch(Plant):
         self.dtheta = 2.0 * math.pi / p.encoder_counts_per_rev
         self.n_win = max(1, round(p.speed_window_s / self.dt_s))
         self.nonfinite_inputs = 0
+        self.invalid_load_commands = 0
         self.reset()
 
     # -- state ------------------------------------------------------------------------------
@@ -313,7 +326,10 @@ class WetClutch(Plant):
         self._k = 0
         self._sample(0.0)
 
-    def _reset_engagement(self) -> None:
+    def _reset_engagement(self, load_scale: float = 1.0) -> None:
+        """The initial engagement state; the coming engagement's output inertia is
+        ``J_out_kgm2`` × ``load_scale`` (the bench's load selection)."""
+        self.J_out = self.params.J_out_kgm2 * load_scale  # kg m^2, until the next reset
         z_F = self.G_Pa_per_A * (0.0 - self.params.valve_threshold_A)
         self.z = [z_F, z_F, 0.0]  # valve at rest at 0 A
         self.pv = 0.0
@@ -426,11 +442,14 @@ class WetClutch(Plant):
         i_cmd = min(max(i_cmd, 0.0), p.current_max_A)
         rst = float(inputs[RESET])
         if math.isfinite(rst) and rst > 0.5:
-            self._reset_engagement()
+            scale = float(inputs.get(LOAD_SCALE, 1.0))
+            if not (math.isfinite(scale) and 0.0 < scale <= 1.0):
+                self.invalid_load_commands += 1
+                scale = 1.0  # an invalid selection keeps the full load
+            self._reset_engagement(scale)
         u = i_cmd - p.valve_threshold_A
         h = self.h
         Phi, Gam = self._Phi, self._Gam
-        J_in, J_out = p.J_in_kgm2, p.J_out_kgm2
         for _ in range(p.n_substeps):
             # pilot stage (exact ZOH)
             z0, z1, z2 = self.z
@@ -468,7 +487,7 @@ class WetClutch(Plant):
 
     def _step_slipping(self, t_motor: float, f_n: float, dw: float, h: float) -> None:
         p = self.params
-        J_in, J_out = p.J_in_kgm2, p.J_out_kgm2
+        J_in, J_out = p.J_in_kgm2, self.J_out
         t_drag = self.drag_torque_Nm(dw, self.pc)
         t_fric = math.copysign(self.fric_gain * friction_coefficient(dw, p) * f_n, dw) if dw != 0.0 else 0.0
         t_c = t_fric + t_drag
@@ -495,8 +514,8 @@ class WetClutch(Plant):
     def _locked_torque(self, t_motor: float, w: float) -> float:
         """Torque the clutch must carry to keep both shafts at one speed."""
         p = self.params
-        acc = (t_motor - self._load_torque(w)) / (p.J_in_kgm2 + p.J_out_kgm2)
-        return p.J_out_kgm2 * acc + self._load_torque(w)
+        acc = (t_motor - self._load_torque(w)) / (p.J_in_kgm2 + self.J_out)
+        return self.J_out * acc + self._load_torque(w)
 
     def _step_locked(self, t_motor: float, f_n: float, h: float) -> None:
         p = self.params
@@ -506,10 +525,10 @@ class WetClutch(Plant):
             self.locked = False  # breaks away: slips with the sign of the needed torque
             t_c = math.copysign(self.fric_gain * p.mu_static * f_n, t_req)
             self.w_in = w + h * (t_motor - t_c) / p.J_in_kgm2
-            self.w_out = w + h * (t_c - self._load_torque(w)) / p.J_out_kgm2
+            self.w_out = w + h * (t_c - self._load_torque(w)) / self.J_out
             self.t_clutch, self.t_drag = t_c, 0.0
             return
-        acc = (t_motor - self._load_torque(w)) / (p.J_in_kgm2 + p.J_out_kgm2)
+        acc = (t_motor - self._load_torque(w)) / (p.J_in_kgm2 + self.J_out)
         self.w_in = self.w_out = w + h * acc
         self.t_clutch, self.t_drag = t_req, 0.0
 
@@ -553,5 +572,5 @@ class WetClutch(Plant):
             "p_line_bar": self.pv / BAR, "p_chamber_bar": self.pc / BAR, "p_cmd_bar": self.z[1] / BAR,
             "x_piston_m": self.piston_position_m(), "w_in_rad_s": self.w_in, "w_out_rad_s": self.w_out,
             "t_clutch_Nm": self.t_clutch, "t_drag_Nm": self.t_drag, "normal_force_N": self.normal_force_N(),
-            "locked": float(self.locked),
+            "locked": float(self.locked), "J_out_kgm2": self.J_out,
         }

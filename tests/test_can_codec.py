@@ -148,9 +148,10 @@ def test_saturation_and_nan_are_counted_as_before():
     payload, sat = fs.encode(f, {"clutch.i_cmd[A]": math.nan, "clutch.bench_reset[1]": 7.0}, 3)
     values, counter, ok = fs.decode(f, payload)
     assert (sat, counter, ok) == (2, 3, True)
-    assert values == {"clutch.i_cmd[A]": 0.0, "clutch.bench_reset[1]": 1.0}
+    assert values == {"clutch.i_cmd[A]": 0.0, "clutch.bench_reset[1]": 1.0, "clutch.load_scale[1]": 1.0}
     payload, sat = fs.encode(f, {}, 0)  # missing signals: start values, not counted
-    assert sat == 0 and fs.decode(f, payload)[0] == {"clutch.i_cmd[A]": 0.0, "clutch.bench_reset[1]": 0.0}
+    assert sat == 0 and fs.decode(f, payload)[0] == {"clutch.i_cmd[A]": 0.0, "clutch.bench_reset[1]": 0.0,
+                                                     "clutch.load_scale[1]": 1.0}
     payload[0] ^= 1
     assert fs.decode(f, payload)[2] is False
 

@@ -78,8 +78,8 @@ def test_every_shipped_dbc_loads_with_unique_ids_and_e2e_fields():
 def test_dbcs_carry_the_agreed_signal_names():
     """SIGNALS.md: the clutch and hydrostat contracts are carried by their ECU frames."""
     clutch = load_dbc("clutch_ecu.dbc")
-    assert set(clutch.signals) == {"clutch.i_cmd[A]", "clutch.bench_reset[1]", "clutch.p[bar]", "clutch.w_in[rpm]",
-                                   "clutch.w_out[rpm]", "clutch.torque[Nm]"}
+    assert set(clutch.signals) == {"clutch.i_cmd[A]", "clutch.bench_reset[1]", "clutch.load_scale[1]", "clutch.p[bar]",
+                                   "clutch.w_in[rpm]", "clutch.w_out[rpm]", "clutch.torque[Nm]"}
     hydro = load_dbc("hydrostat_ecu.dbc")
     assert set(hydro.signals) == {"hydro.stroke1[%]", "hydro.stroke2[%]", "hydro.load1[Nm]", "hydro.load2[Nm]",
                                   "hydro.w1[rpm]", "hydro.w2[rpm]", "hydro.p_hp[bar]", "hydro.p_lp[bar]",

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from plants.clutch import (
-    CONTACT_TRUE, I_CMD, LOCKED_TRUE, P, P_LINE_TRUE, PC_TRUE, RESET, TORQUE, W_IN, W_OUT, X_TRUE, ClutchParams, WetClutch,
+    CONTACT_TRUE, I_CMD, LOAD_SCALE, LOCKED_TRUE, P, P_LINE_TRUE, PC_TRUE, RESET, TORQUE, W_IN, W_OUT, X_TRUE, ClutchParams, WetClutch,
     friction_coefficient, oil_viscosity_Pa_s,
 )
 from plants.registry import PLANT_TYPES
@@ -231,7 +231,7 @@ def test_registry_params_are_typed_and_unknown_keys_rejected():
     build = PLANT_TYPES["wet_clutch"].build
     plant = build({"temperature_C": 70, "J_out_kgm2": 28.6, "noise_seed": 3, "valve_gain_scale": 1.1}, "clutch")
     assert plant.params.temperature_C == 70.0 and plant.params.noise_seed == 3
-    assert plant.inputs == (I_CMD, RESET)
+    assert plant.inputs == (I_CMD, RESET, LOAD_SCALE) and plant.input_defaults == {LOAD_SCALE: 1.0}
     assert {P, W_IN, W_OUT, TORQUE, X_TRUE, CONTACT_TRUE, LOCKED_TRUE, PC_TRUE, P_LINE_TRUE} == set(plant.outputs)
     with pytest.raises(ModelError, match="unknown parameter params.temprature_C"):
         build({"temprature_C": 70}, "clutch")
@@ -243,3 +243,44 @@ def test_registry_params_are_typed_and_unknown_keys_rejected():
         build({"J_out_kgm2": 0.0}, "clutch")
     with pytest.raises(ModelError, match="temperature_C must be in"):
         build({"temperature_C": 400.0}, "clutch")
+
+
+def _engagements_with_loads(plant: WetClutch, loads, switch_mid=None, n=1500):
+    """Engagements of a 0.22 A step, each after a bench reset with load_scale = loads[e]
+    (``switch_mid``: another load_scale commanded from sample 300 of each engagement on)."""
+    rows = []
+    for f in loads:
+        plant.step(DT, {I_CMD: 0.0, RESET: 1.0, LOAD_SCALE: f})
+        for k in range(n):
+            g = f if switch_mid is None or k < 300 else switch_mid
+            rows.append(plant.step(DT, {I_CMD: 0.22, RESET: 0.0, LOAD_SCALE: g}))
+    return rows
+
+
+def test_load_selection_at_a_reset_equals_a_plant_built_with_that_output_inertia():
+    """The runtime's reduced-load pre-test (clutch.load_scale[1] at a bench reset) is the trial
+    bench's (a plant with J_out x f, learn.bench.Conditions.reduced_load): bit for bit."""
+    f = 0.5
+    a = _engagements_with_loads(WetClutch(ClutchParams(J_out_kgm2=8.4, noise_seed=2)), [f])
+    b = _engagements_with_loads(WetClutch(ClutchParams(J_out_kgm2=8.4 * f, noise_seed=2)), [1.0])
+    assert a == b
+    full = _engagements_with_loads(WetClutch(ClutchParams(J_out_kgm2=8.4, noise_seed=2)), [1.0])
+    lock = [next(k for k, r in enumerate(rows) if r[LOCKED_TRUE] > 0.5) for rows in (a, full)]
+    assert lock[0] < lock[1]  # half the output inertia locks up sooner on the same current
+
+
+def test_load_selection_is_read_at_a_reset_only_and_a_missing_input_is_the_full_load():
+    p = ClutchParams(noise_seed=4)
+    ref = _engagements_with_loads(WetClutch(p), [0.5, 1.0])
+    mid = _engagements_with_loads(WetClutch(p), [0.5, 1.0], switch_mid=0.25)  # changed mid-engagement: ignored
+    assert mid == ref
+    plain = WetClutch(p)  # no load input at all (callers of old): the full load
+    rows = []
+    plain.step(DT, {I_CMD: 0.0, RESET: 1.0})
+    rows += [plain.step(DT, {I_CMD: 0.22, RESET: 0.0}) for _ in range(1500)]
+    assert rows == _engagements_with_loads(WetClutch(p), [1.0])
+    bad = WetClutch(p)
+    for v in (math.nan, 0.0, -0.5, 1.5):
+        bad.step(DT, {I_CMD: 0.0, RESET: 1.0, LOAD_SCALE: v})
+        assert bad.truth()["J_out_kgm2"] == p.J_out_kgm2  # refused: the full load kept
+    assert bad.invalid_load_commands == 4

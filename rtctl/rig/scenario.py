@@ -19,6 +19,7 @@ raises ``ConfigError`` naming the file and key.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from importlib import resources
@@ -328,6 +329,7 @@ def parse_scenario(data: dict, file: str) -> Scenario:
     nodes = [parse_section(NodeSection, n, file=file, key=f"node[{i}]") for i, n in enumerate(nodes_raw)]
     if len({n.name for n in nodes}) != len(nodes):
         raise ConfigError("node names must be unique", file=file, key="node")
+    plants = _hold_defaulted_inputs(plants, tasks)
     scen = Scenario(file, sc, plants, tasks, can=can, nodes=nodes, selects=selects)
     _check_names_and_signals(scen)
     if nodes:
@@ -339,6 +341,33 @@ def parse_scenario(data: dict, file: str) -> Scenario:
             raise ConfigError("nodes are processes: they need a real bus, not \"simtime\"", file=file, key="can.bus")
         plan_processes(scen)  # validates the routing of every cross-process signal
     return scen
+
+
+def _hold_defaulted_inputs(plants: list[PlantSection], tasks: list) -> list[PlantSection]:
+    """A plant input with a default (``Plant.input_defaults``, e.g. the clutch's load selection
+    ``clutch.load_scale[1]``) that no task produces is held at its default, as if the scenario
+    had listed it under ``held_inputs``; one a task produces (or the scenario holds) is left alone.
+    A plant or task that does not build is left to the signal check, which reports it by key."""
+    defaults = {}
+    for ps in plants:
+        try:
+            d = dict(getattr(build_plant(ps), "input_defaults", {}))
+        except Exception:  # noqa: BLE001 - reported, keyed, by _check_names_and_signals
+            d = {}
+        defaults[ps.name] = {k: v for k, v in d.items() if k not in ps.held_inputs}
+    if not any(defaults.values()):
+        return plants
+    produced: set[str] = set()
+    for cfg in tasks:
+        try:
+            produced.update(build_task(cfg).outputs)
+        except Exception:  # noqa: BLE001 - as above
+            pass
+    out = []
+    for ps in plants:
+        add = {k: v for k, v in defaults[ps.name].items() if k not in produced}
+        out.append(dataclasses.replace(ps, held_inputs={**ps.held_inputs, **add}) if add else ps)
+    return out
 
 
 def _check_period(period_ms: float, sc: ScenarioSection, file: str, key: str) -> None:
