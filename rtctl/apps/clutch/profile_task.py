@@ -83,6 +83,8 @@ class ProfileCounters(TaskCounters):
         self.unsafe_engagements = 0
         self.diverged_engagements = 0
         self.nonfinite_sensor_samples = 0
+        self.reduced_load_engagements = 0  # profile task: engagements at load_scale < 1 (safety pre-tests)
+        self.unsafe_reduced_load_engagements = 0
 
 
 class OpenLoopEngagementTask(Task):
@@ -265,16 +267,37 @@ class OpenLoopEngagementTask(Task):
 
 
 class ClutchProfileTask(OpenLoopEngagementTask):
-    """Plays fig. B.4's current profile per engagement and publishes the trial bench's score."""
+    """Plays fig. B.4's current profile per engagement and publishes the trial bench's score.
+
+    The load: the learner's ``<learner>.load_scale[1]`` is latched with the profile at the
+    engagement's start and commanded as the plant's load selection ``clutch.load_scale[1]``
+    from that release on (the plant reads it at the pre-roll's bench reset only: the output
+    inertia of this engagement is J_out × load_scale). Below 1 the engagement is the
+    reduced-load safety pre-test of thesis B.4.2; the record says which load it ran at
+    (``clutch.prec.load_scale[1]``), and the task counts such engagements apart
+    (``reduced_load_engagements``, ``unsafe_reduced_load_engagements``)."""
 
     def __init__(self, cfg: ClutchProfileConfig):
-        super().__init__(cfg, tuple(cs.learned(cfg.learner, n) for n in NAMES), tuple(cs.profile_param(n) for n in NAMES))
+        super().__init__(cfg, (*(cs.learned(cfg.learner, n) for n in NAMES), cs.learned(cfg.learner, cs.LEARNER_LOAD)),
+                         (*(cs.profile_param(n) for n in NAMES), cs.LOAD_SCALE), (cs.PREC_LOAD_SCALE,))
+
+    def configure(self) -> None:
+        super().configure()
+        self.theta = np.r_[np.zeros(len(NAMES)), 1.0]  # the full load until the first engagement latches one
 
     def _latch(self, inputs: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray, float | None]:
-        """The profile the supervisor published, clipped to the ranges (as the bench's evaluator);
-        (5.36) from the true contact (an open-loop profile has no phases)."""
-        theta = np.clip(np.array([float(inputs[s]) for s in self._params_in]), LOW, HIGH)
-        return applied_current(CurrentProfile.from_vector(theta).current_A, self.cfg.t_max_s), theta, None
+        """The profile the supervisor published, clipped to the ranges (as the bench's evaluator),
+        and its load; (5.36) from the true contact (an open-loop profile has no phases)."""
+        theta = np.clip(np.array([float(inputs[s]) for s in self._params_in[:len(NAMES)]]), LOW, HIGH)
+        load = float(inputs[self._params_in[-1]])
+        return applied_current(CurrentProfile.from_vector(theta).current_A, self.cfg.t_max_s), np.r_[theta, load], None
+
+    def _extra_record(self, r: TrialResult) -> np.ndarray:
+        load = float(self.theta[-1])
+        if load < 1.0:
+            self.counters.reduced_load_engagements += 1
+            self.counters.unsafe_reduced_load_engagements += int(r.unsafe)
+        return np.array([load])
 
 
 def build_profile_task(cfg: ClutchProfileConfig) -> ClutchProfileTask:

@@ -13,6 +13,7 @@ P = "clutch.p[bar]"
 W_IN = "clutch.w_in[rpm]"
 W_OUT = "clutch.w_out[rpm]"
 TORQUE = "clutch.torque[Nm]"
+LOAD_SCALE = "clutch.load_scale[1]"  # the bench's load selection: output inertia factor, read at a bench reset
 P_LINE_TRUE = "clutch.p_line_true[bar]"  # noise-free line pressure: in-process plants only (stays in a CAN ECU)
 # the clutch driver's sensor readings: NaN by definition when stale (the frame older than its DBC
 # time-out, or never received; drivers/can_driver.py), each such read counted by the driver
@@ -103,3 +104,9 @@ def prec(field: str) -> str:
 
 
 PREC_SIGNALS = tuple(prec(f) for f, _ in PREC_FIELDS)
+
+
+# the load the profile engagement of the record ran at (clutch.load_scale[1] at its bench reset:
+# < 1 a reduced-load safety pre-test); published by the profile task beside clutch.prec.*
+PREC_LOAD_SCALE = f"{PREC_PREFIX}.load_scale[1]"
+LEARNER_LOAD = "load_scale[1]"  # the profile learner's load selection for the engagement it issues (<learner>.load_scale[1])

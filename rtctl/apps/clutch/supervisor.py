@@ -17,7 +17,10 @@ sequencer's record ``clutch.rec.*``), ``learner = "ga"`` / ``"pgpe"`` with ``[ta
 :mod:`rtctl.apps.clutch.io_runtime`), ``learner = "2l_ilc"`` with ``[task.ilc]`` (the ILC task's record
 ``clutch.prec.*`` + ``clutch.ilcrec.*``, :mod:`rtctl.apps.clutch.ilc_runtime`).
 An unknown name is refused by key (``task[i].learner``). A learner's ``diagnostics()`` (if it
-has ``diagnostic_names``) are published as ``<name>.<diagnostic>`` after every update.
+has ``diagnostic_names``) are published as ``<name>.<diagnostic>`` after every update; its
+``commands()`` (if it has ``command_names``: a setting of the engagement it issues besides its
+parameters, such as the profile learners' load selection ``load_scale[1]`` for the reduced-load
+pre-test) as ``<name>.<command>``, with the parameters.
 """
 
 from __future__ import annotations
@@ -66,8 +69,9 @@ class LearnerType:
 
 LEARNERS: dict[str, LearnerType] = {
     "two_level": LearnerType(TwoLevelConfig, TwoLevelLearner),
-    "ga": LearnerType(GALearnerConfig, GALearner, cs.PREC_SIGNALS, profile_record, cs.prec("count")),
-    "pgpe": LearnerType(PGPELearnerConfig, PGPELearner, cs.PREC_SIGNALS, profile_record, cs.prec("count")),
+    "ga": LearnerType(GALearnerConfig, GALearner, (*cs.PREC_SIGNALS, cs.PREC_LOAD_SCALE), profile_record, cs.prec("count")),
+    "pgpe": LearnerType(PGPELearnerConfig, PGPELearner, (*cs.PREC_SIGNALS, cs.PREC_LOAD_SCALE), profile_record,
+                        cs.prec("count")),
     "io": LearnerType(IOLearnerConfig, IOLearner, io_record_signals, io_record, cs.prec("count")),
     "2l_ilc": LearnerType(ILC2LLearnerConfig, ILC2LLearner, ILC_RECORD_SIGNALS, ilc_record, cs.prec("count"), "ilc"),
 }
@@ -108,9 +112,11 @@ class LearningSupervisor(Task):
         self._for = cs.learned(cfg.name, "for_engagement[1]")
         self._clamped = cs.learned(cfg.name, "clamped[1]")
         self._diag = tuple((n, cs.learned(cfg.name, n)) for n in getattr(self.learner, "diagnostic_names", ()))
+        self._cmd = tuple((n, cs.learned(cfg.name, n)) for n in getattr(self.learner, "command_names", ()))
         rec = self.kind.record_signals
         super().__init__(cfg.name, tuple(rec(cfg.learner_config()) if callable(rec) else rec),
-                         (*self._param_out, self._for, self._clamped, *(sig for _, sig in self._diag)),
+                         (*self._param_out, self._for, self._clamped, *(sig for _, sig in self._cmd),
+                          *(sig for _, sig in self._diag)),
                          fault_policy=cfg.fault_policy, overrun_policy=cfg.overrun_policy)
         self.counters = SupervisorCounters()
         self.context_outputs = (self._for,)
@@ -149,6 +155,10 @@ class LearningSupervisor(Task):
         out = {sig: self.params[n] for sig, n in zip(self._param_out, self.learner.names)}
         out[self._for] = float(self.done)
         out[self._clamped] = float(self.counters.clamped_parameters)
+        if self._cmd:
+            c = self.learner.commands()
+            for n, sig in self._cmd:
+                out[sig] = float(c[n])
         if self._diag:
             d = self.learner.diagnostics()
             for n, sig in self._diag:

@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from plants.clutch import (CONTACT_TRUE, I_CMD, LOCKED_TRUE, P, RESET, TORQUE, W_IN, W_OUT, ClutchParams,
-                           WetClutch)
+from plants.clutch import (CONTACT_TRUE, I_CMD, LOAD_SCALE, LOCKED_TRUE, P, RESET, TORQUE, W_IN, W_OUT,
+                           ClutchParams, WetClutch)
 from rtctl.apps.clutch.engagement import jerk_offline
 from rtctl.apps.clutch.metrics import JERK_WINDOW_AFTER_LOCK_S, P_NOISE_BAND_BAR, offline_jerk_filter
 
@@ -84,7 +84,7 @@ class TrialResult:
 
 
 def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: WetClutch | None = None,
-              slip_phase_start_s: float | None = None) -> TrialResult:
+              slip_phase_start_s: float | None = None, load_scale: float = 1.0) -> TrialResult:
     """Apply ``current_A`` (array at 1 ms from the command, or a callable i(t)) and score it.
 
     ``slip_phase_start_s``: where (5.36) starts to apply — a two-level method's t_switch (its
@@ -93,6 +93,10 @@ def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: W
 
     The current is clipped to (5.34) sample by sample; after its last sample the last value
     is held. ``plant``: a plant to reuse (bench-reset at the start), else a new one.
+    ``load_scale``: the plant's load selection at that reset (``clutch.load_scale[1]``: output
+    inertia ``cond.J_out_kgm2`` × load_scale for this trial; the runtime's reduced-load pre-test
+    on a plant that carries on across engagements). A fresh plant of ``cond.reduced_load(f)``
+    gives the same trial bit for bit as ``load_scale = f`` on a fresh plant of ``cond``.
     """
     n = int(round(t_max_s / TS_S))
     t = np.arange(n) * TS_S
@@ -101,7 +105,7 @@ def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: W
     n_pre = int(round(T_PRE_S / TS_S))
     w_pre = []
     for k in range(n_pre):
-        w_pre.append(pl.step(TS_S, {I_CMD: 0.0, RESET: 1.0 if k == 0 else 0.0})[W_IN])
+        w_pre.append(pl.step(TS_S, {I_CMD: 0.0, RESET: 1.0 if k == 0 else 0.0, LOAD_SCALE: load_scale})[W_IN])
     w_base = float(np.mean(w_pre[-int(round(W_IN_BASE_S / TS_S)):]))
     p = np.full(n, np.nan)
     s = np.full(n, np.nan)
@@ -112,7 +116,7 @@ def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: W
     n_run = n
     lock_k = None
     for k in range(n):
-        o = pl.step(TS_S, {I_CMD: float(u[k]), RESET: 0.0})
+        o = pl.step(TS_S, {I_CMD: float(u[k]), RESET: 0.0, LOAD_SCALE: load_scale})
         p[k], tq[k], ct[k], lk[k] = o[P], o[TORQUE], o[CONTACT_TRUE], o[LOCKED_TRUE]
         w_in = wi[k] = o[W_IN]
         s[k] = (w_in - o[W_OUT]) / w_in if w_in > 1.0 else math.nan

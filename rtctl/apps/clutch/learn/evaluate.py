@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -45,12 +46,21 @@ class ProfileScore:
 
 
 class ProfileEvaluator:
-    """Trials of current profiles at ``cond``; counts trials, pre-tests and unsafe trials."""
+    """Trials of current profiles at ``cond``; counts trials, pre-tests and unsafe trials.
 
-    def __init__(self, cond: Conditions, reward: RewardConfig, *, pretest: bool = True):
+    ``pretest_load_factor``: the pre-test's output inertia, × ``cond.J_out_kgm2``. ``trial``:
+    what runs one engagement, ``trial(current_A, conditions) -> TrialResult`` (default
+    :func:`~rtctl.apps.clutch.learn.bench.run_trial` on a fresh plant; a test replays a run's
+    plant into it)."""
+
+    def __init__(self, cond: Conditions, reward: RewardConfig, *, pretest: bool = True,
+                 pretest_load_factor: float = REDUCED_LOAD_FACTOR,
+                 trial: Callable[[np.ndarray, Conditions], TrialResult] = run_trial):
         self.cond = cond
         self.reward = reward
         self.pretest = pretest
+        self.pretest_load_factor = pretest_load_factor
+        self.trial = trial
         self.trials = 0  # engagements at the real load (what "trials to converge" counts)
         self.pretests = 0
         self.unsafe = 0
@@ -63,19 +73,28 @@ class ProfileEvaluator:
         prof = CurrentProfile.from_vector(th).current_A
         if self.pretest:
             self.pretests += 1
-            pre = run_trial(prof, self.cond.reduced_load(REDUCED_LOAD_FACTOR))
+            pre = self.trial(prof, self.cond.reduced_load(self.pretest_load_factor))
             if pre.unsafe:
                 self.unsafe += 1
-                r = self.reward.reward(pre.max_abs_jerk, pre.engagement_time_s)
-                return ProfileScore(th, UNSAFE_REWARD, r, True, True, pre.max_abs_jerk, pre.engagement_time_s,
-                                    pre.worst_excess, False, self.reward.log_reward(pre.max_abs_jerk, pre.engagement_time_s))
+                return score_unsafe_pretest(th, pre.max_abs_jerk, pre.engagement_time_s, pre.worst_excess, self.reward)
         self.trials += 1
-        tr = run_trial(prof, self.cond)
+        tr = self.trial(prof, self.cond)
         self.last_trial = tr
         sc = score_engagement(th, tr.max_abs_jerk, tr.engagement_time_s, tr.unsafe, tr.worst_excess, self.reward)
         if sc.unsafe:
             self.unsafe += 1
         return sc
+
+
+def score_unsafe_pretest(theta, max_abs_jerk: float, engagement_time_s: float, worst_excess: dict,
+                         reward: RewardConfig) -> ProfileScore:
+    """The score of a candidate whose reduced-load pre-test was unsafe (thesis B.4.2): fitness
+    UNSAFE_REWARD, ``unsafe`` and ``pretest_unsafe`` set, not run at the full load; the raw
+    (B.5) of the pre-test kept for the record. The trial bench's evaluator and the runtime's
+    profile learners (:mod:`rtctl.apps.clutch.profile_learners`) both score through this."""
+    return ProfileScore(np.asarray(theta, float), UNSAFE_REWARD, reward.reward(max_abs_jerk, engagement_time_s), True,
+                        True, max_abs_jerk, engagement_time_s, dict(worst_excess), False,
+                        reward.log_reward(max_abs_jerk, engagement_time_s))
 
 
 def score_engagement(theta, max_abs_jerk: float, engagement_time_s: float, unsafe: bool, worst_excess: dict,
