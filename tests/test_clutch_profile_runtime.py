@@ -8,9 +8,16 @@ against the trial bench (rtctl.apps.clutch.learn.bench) as the second computatio
   engagements in one run), within 1 % in jerk and 1 ms in engagement time;
 * the learner's reward is (B.5) of the bench's score, and the runtime GA proposes what the
   bench's GA search proposes on the same scores;
+* with the reduced-load safety pre-test on (thesis B.4.2; the GA scenario's default), the
+  runtime's candidates, pre-test verdicts and scores equal the bench's
+  ``ProfileEvaluator(pretest=True)`` driving the same search, each engagement replayed at its
+  load (the run's recorded commands and load selections) into a fresh plant; a candidate unsafe
+  at the reduced load is never played at the full load;
 * a short GA and a short PGPE run improve their reward; an unsafe engagement (a NaN sensor)
-  is scored, recorded and discarded, and the run goes on; a bad method name exits 2 naming the key.
+  is scored, recorded and discarded, and the run goes on; a bad method name or key exits 2 naming the key.
 """
+
+import copy
 
 import tomllib
 from pathlib import Path
@@ -18,14 +25,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plants.clutch import I_CMD, RESET, WetClutch
+from plants.clutch import I_CMD, LOAD_SCALE, RESET, WetClutch
 from rtctl.apps.clutch import signals as cs
 from rtctl.apps.clutch.learn.bench import Conditions, run_trial
 from rtctl.apps.clutch.learn.current_profile import NAMES, CurrentProfile
 from rtctl.apps.clutch.learn.evaluate import ProfileEvaluator, score_engagement
 from rtctl.apps.clutch.learn.ga import GASearch
 from rtctl.apps.clutch.learn.reward import RewardConfig
-from rtctl.apps.clutch.profile_learners import GALearnerConfig
+from rtctl.apps.clutch.profile_learners import GALearner, GALearnerConfig, PGPELearner, PGPELearnerConfig
 from rtctl.apps.clutch.profile_task import PH_PRE
 from rtctl.rig.run import run_scenario
 from rtctl.rig.scenario import parse_scenario, scenario_path
@@ -82,7 +89,8 @@ def _plant_conditions(data):
 
 
 def test_runtime_engagements_score_as_the_trial_bench_and_the_ga_proposes_as_the_bench_search(tmp_path):
-    run, data = _run(tmp_path, "ga", scenario={"duration_s": 9.0}, profile={"n_engagements": 8})
+    run, data = _run(tmp_path, "ga", scenario={"duration_s": 9.0}, profile={"n_engagements": 8},
+                     learner={"pretest": False})
     cond = _plant_conditions(data)
     _, i_cmd = run.signal(cs.I_CMD)
     _, reset = run.signal(cs.RESET)
@@ -119,33 +127,192 @@ def test_runtime_engagements_score_as_the_trial_bench_and_the_ga_proposes_as_the
     assert search.generation == 1  # population 8: the first generation closed, the second started
 
 
+def _loads(run, engs):
+    """Per engagement: the load selection the profile task commanded at its bench reset (the
+    recorded clutch.load_scale[1] in the release that started its pre-roll) and its record's."""
+    _, cmd = run.signal(cs.LOAD_SCALE)
+    _, rec = run.signal(cs.PREC_LOAD_SCALE)
+    count = run.signal(cs.prec("count"))[1]
+    out = []
+    for e, (j0, _, _) in enumerate(engs):
+        k = int(np.flatnonzero(count >= e + 1)[0])
+        out.append((float(cmd[j0]), float(rec[k])))
+    return out
+
+
+def _candidate_scores(run, engs):
+    """The learner's ln reward of each candidate, in order, at the engagement that closed it: an
+    unsafe pre-test (reduced load) or a full-load engagement (a trial, or the answer played)."""
+    log_r = _learner_values(run, "learn.last_log_reward[1]")
+    loads = [rec for _, rec in _loads(run, engs)]
+    return [log_r[e] for e, (_, _, rec) in enumerate(engs) if loads[e] >= 1.0 or rec["unsafe"]]
+
+
 def _by_generation(values, population):
     n = len(values) // population * population
     return np.array(values[:n]).reshape(-1, population)
 
 
 def test_a_short_ga_run_in_the_runtime_improves_its_reward(tmp_path):
-    run, data = _run(tmp_path, "ga")  # 8 x 4 generations, then the best chromosome twice
+    run, data = _run(tmp_path, "ga")  # 8 x 4 generations, each candidate pre-tested, then the best twice
     ga = data["task"][1]["ga"]
+    assert ga["pretest"] is True
     pop, gens = ga["population"], ga["generations"]
-    log_r = _learner_values(run, "learn.last_log_reward[1]")
     n = pop * gens
-    assert sorted(log_r) == list(range(n + 2))
-    per_gen = _by_generation([log_r[e] for e in range(n)], pop)
-    played = [log_r[n], log_r[n + 1]]
-    first = per_gen[0]
+    engs = _engagements(run)
+    assert len(engs) == data["task"][0]["n_engagements"]
+    scores = _candidate_scores(run, engs)
+    assert len(scores) == n + 2  # every candidate scored once, then the answer twice
+    per_gen = _by_generation(scores[:n], pop)
+    played, first = scores[n:], per_gen[0]
     assert np.median(per_gen[-1]) > np.median(first) + 10.0  # the population moved to better profiles
     assert min(played) > first.max()  # the answer beats every chromosome of generation 0
-    unsafe = [rec["unsafe"] for _, _, rec in _engagements(run)]
-    assert sum(unsafe[:pop]) > 0 and sum(unsafe[n:]) == 0
-    assert _learner_values(run, "learn.search_steps[1]")[n + 1] == gens
+    loads = [rec for _, rec in _loads(run, engs)]
+    unsafe = [rec["unsafe"] for _, _, rec in engs]
+    pre = [e for e in range(len(engs)) if loads[e] < 1.0]
+    pre_unsafe = [e for e in pre if unsafe[e]]
+    full = [e for e in range(len(engs)) if loads[e] >= 1.0]
+    # one pre-test per candidate; a full-load trial for each safe one; the answer (already safe) without one
+    assert len(pre) == n and len(full) == n - len(pre_unsafe) + 2
+    assert sum(unsafe[e] for e in full[-2:]) == 0
+    last = {k: _learner_values(run, f"learn.{k}")[len(engs) - 1]
+            for k in ("pretests[1]", "pretest_unsafe[1]", "trials[1]", "unsafe_trials[1]", "unsafe_engagements[1]",
+                      "search_steps[1]")}
+    assert (last["pretests[1]"], last["pretest_unsafe[1]"]) == (len(pre), len(pre_unsafe))
+    assert last["trials[1]"] == n - len(pre_unsafe) and last["unsafe_trials[1]"] == sum(unsafe[e] for e in full[:-2])
+    assert last["unsafe_engagements[1]"] == sum(unsafe) and last["search_steps[1]"] == gens
+    assert 0 < len(pre_unsafe) < n  # the pre-test caught some candidates and passed others
     # the run summary's review counts what the profile task counted
     from rtctl.apps.clutch.profile_review import REVIEW
 
     assert REVIEW.applies(run)
     v = REVIEW.verdict(run)
-    assert v["engagements"] == run.task_counters["profile"]["engagements"] == n + 2
-    assert v["unsafe"] == run.task_counters["profile"]["unsafe_engagements"] == sum(unsafe)
+    c = run.task_counters["profile"]
+    assert v["engagements"] == c["engagements"] == len(engs)
+    assert v["unsafe"] == c["unsafe_engagements"] == sum(unsafe)
+    assert v["pretests"] == c["reduced_load_engagements"] == len(pre)
+    assert v["pretest_unsafe"] == c["unsafe_reduced_load_engagements"] == len(pre_unsafe)
+    assert v["full_load_unsafe"] == sum(unsafe[e] for e in full)
+
+
+class _OutOfRun(Exception):
+    pass
+
+
+def _bench_replaying(run, data, engs, factor):
+    """A ``trial`` for the bench's ProfileEvaluator that runs the run's next engagement on a fresh
+    plant into which the run's recorded commands and load selections were replayed up to that
+    engagement's pre-roll, at the load the evaluator asks for (its full conditions or
+    ``cond.reduced_load(factor)``). Returns (trial, the list of (conditions, TrialResult) it ran)."""
+    from rtctl.apps.clutch.learn.bench import run_trial as bench_trial
+
+    cond = _plant_conditions(data)
+    _, i_cmd = run.signal(cs.I_CMD)
+    _, reset = run.signal(cs.RESET)
+    _, load = run.signal(cs.LOAD_SCALE)
+    replay = WetClutch(cond.params())
+    state = {"j": 0, "e": 0}
+    ran = []
+
+    def trial(current_A, c):
+        e = state["e"]
+        if e >= len(engs):
+            raise _OutOfRun
+        j0 = engs[e][0]
+        for j in range(state["j"], j0):
+            replay.step(1e-3, {I_CMD: float(i_cmd[j]), RESET: float(reset[j]), LOAD_SCALE: float(load[j])})
+        state["j"], state["e"] = j0, e + 1
+        assert c in (cond, cond.reduced_load(factor))
+        f = 1.0 if c == cond else factor
+        tr = bench_trial(current_A, cond, plant=copy.deepcopy(replay), load_scale=f)
+        ran.append((c, tr))
+        return tr
+
+    return trial, ran
+
+
+@pytest.mark.parametrize("method,edit", [
+    ("ga", {"scenario": {"duration_s": 17.0}, "profile": {"n_engagements": 20}}),
+    ("pgpe", {"scenario": {"duration_s": 14.0}, "profile": {"n_engagements": 14},
+              "learner": {"pretest": True, "init": [0.15, 0.15, 0.30, 0.20, 0.20]}}),
+])
+def test_with_the_pretest_the_runtime_equals_the_bench_evaluator_on_replayed_plants(tmp_path, method, edit):
+    run, data = _run(tmp_path, method, **edit)
+    engs = _engagements(run)
+    assert len(engs) == data["task"][0]["n_engagements"]
+    raw = data["task"][1][method]
+    learner = (GALearner(GALearnerConfig(**raw)) if method == "ga" else
+               PGPELearner(PGPELearnerConfig(**{**raw, "init": tuple(raw["init"])})))
+    cfg = learner.config
+    assert cfg.pretest and cfg.pretest_load_factor == 0.5
+    search = learner.search  # the bench's search object, built as the runtime learner builds its own
+    trial, ran = _bench_replaying(run, data, engs, cfg.pretest_load_factor)
+    cond = _plant_conditions(data)
+    ev = ProfileEvaluator(cond, cfg.reward, pretest=True, pretest_load_factor=cfg.pretest_load_factor, trial=trial)
+    log_r = _learner_values(run, "learn.last_log_reward[1]")
+    diag = {k: _learner_values(run, f"learn.{k}") for k in ("pretests[1]", "pretest_unsafe[1]", "trials[1]")}
+    issued_load = _learner_values(run, f"learn.{cs.LEARNER_LOAD}")  # after engagement e: the load of e + 1
+    loads = _loads(run, engs)
+    verdicts = []
+    while True:
+        theta = search.ask()
+        e0 = len(ran)
+        try:
+            sc = ev(theta)
+        except _OutOfRun:
+            break
+        # the runtime ran the candidate the bench's search asks for: first at the reduced load, ...
+        np.testing.assert_array_equal(engs[e0][1], theta)
+        assert ran[e0][0] == cond.reduced_load(0.5) and loads[e0] == (0.5, 0.5)
+        assert (issued_load[e0 - 1] if e0 else None) in (0.5, None)
+        assert engs[e0][2]["unsafe"] == float(ran[e0][1].unsafe) == float(sc.pretest_unsafe)  # the pre-test's verdict
+        verdicts.append(sc.pretest_unsafe)
+        for e, (c, tr) in enumerate(ran[e0:], e0):  # each engagement scored as the bench's replayed trial
+            rec = engs[e][2]
+            seen = [x if np.isfinite(x) else cs.NOT_OBSERVED for x in (tr.max_abs_jerk, tr.engagement_time_s)]
+            assert (rec["max_jerk"], rec["eng_time"], rec["samples"], rec["unsafe"]) == (*seen, len(tr.t_s),
+                                                                                        float(tr.unsafe))
+        if sc.pretest_unsafe:  # ... discarded, never at the full load
+            assert len(ran) == e0 + 1 and not sc.ran_full_load
+        else:  # ... then, safe, the same candidate at the full load: the trial
+            assert len(ran) == e0 + 2 and ran[e0 + 1][0] == cond and loads[e0 + 1] == (1.0, 1.0)
+            np.testing.assert_array_equal(engs[e0 + 1][1], theta)
+        e_close = len(ran) - 1
+        assert log_r[e_close] == sc.log_reward  # the learner's score of the candidate is the bench's
+        assert (diag["pretests[1]"][e_close], diag["pretest_unsafe[1]"][e_close], diag["trials[1]"][e_close]) == (
+            ev.pretests, sum(verdicts), ev.trials)
+        search.tell(sc)
+    assert len(verdicts) >= 6 and any(verdicts) and not all(verdicts)  # both verdicts occurred
+
+
+def test_a_candidate_unsafe_at_the_reduced_load_is_never_run_at_the_full_load(tmp_path):
+    """The output-speed sensor reads NaN during the pre-test of the GA's second candidate (the
+    engagement from ~1.08 s; safe without the fault, tests above): that pre-test diverged, so
+    the candidate is discarded and the next engagement is the third candidate's pre-test."""
+    edit = {"scenario": {"duration_s": 6.0}, "profile": {"n_engagements": 5}}
+    ref, _ = _run(tmp_path / "ref", "ga", **edit)
+    faults = [{"signal": "clutch.w_out[rpm]", "t_s": 1.3, "duration_s": 0.02}]
+    run, _ = _run(tmp_path / "fault", "ga", sensor_faults=faults, **edit)
+    e_ref, e_run = _engagements(ref), _engagements(run)
+    l_ref, l_run = _loads(ref, e_ref), _loads(run, e_run)
+    # without the fault: candidate 1 pre-tested (engagement 1), safe, then played at the full load (2)
+    np.testing.assert_array_equal(e_ref[1][1], e_ref[2][1])
+    assert l_ref[1] == (0.5, 0.5) and e_ref[1][2]["unsafe"] == 0.0 and l_ref[2] == (1.0, 1.0)
+    # with it: the same candidate's pre-test diverged; it never runs at the full load
+    np.testing.assert_array_equal(e_run[1][1], e_ref[1][1])
+    assert l_run[1] == (0.5, 0.5) and e_run[1][2]["diverged"] == 1.0 and e_run[1][2]["unsafe"] == 1.0
+    assert l_run[2] == (0.5, 0.5) and not np.array_equal(e_run[2][1], e_run[1][1])
+    assert not any(np.array_equal(th, e_run[1][1]) and l_run[e][0] == 1.0 for e, (_, th, _) in enumerate(e_run))
+    np.testing.assert_array_equal(e_run[2][1], e_ref[3][1])  # the third candidate, as in the reference
+    # the plant ran each engagement at the selected load: the load signal never left 0.5 from the
+    # faulted pre-test's reset to the next full-load engagement's reset
+    _, cmd = run.signal(cs.LOAD_SCALE)
+    full_starts = [j0 for e, (j0, _, _) in enumerate(e_run) if l_run[e][0] == 1.0]
+    assert np.all(cmd[e_run[1][0]: full_starts[0]] == 0.5)
+    c = run.task_counters["profile"]
+    assert c["unsafe_reduced_load_engagements"] >= 1 and c["exceptions"] == 0
+    assert _learner_values(run, "learn.pretest_unsafe[1]")[1] == _learner_values(ref, "learn.pretest_unsafe[1]")[1] + 1
+    assert _learner_values(run, "learn.trials[1]")[1] == _learner_values(ref, "learn.trials[1]")[1] == 0
 
 
 def test_a_short_pgpe_run_in_the_runtime_improves_its_reward(tmp_path):
@@ -167,7 +334,8 @@ def test_a_short_pgpe_run_in_the_runtime_improves_its_reward(tmp_path):
 def test_an_unsafe_engagement_is_scored_recorded_and_discarded_and_the_run_goes_on(tmp_path):
     # the output-speed sensor reads NaN during the second engagement (started ~1.39 s): diverged
     faults = [{"signal": "clutch.w_out[rpm]", "t_s": 1.6, "duration_s": 0.02}]
-    run, _ = _run(tmp_path, "ga", scenario={"duration_s": 5.0}, profile={"n_engagements": 4}, sensor_faults=faults)
+    run, _ = _run(tmp_path, "ga", scenario={"duration_s": 5.0}, profile={"n_engagements": 4}, sensor_faults=faults,
+                  learner={"pretest": False})
     engs = _engagements(run)
     assert len(engs) == 4
     hit = [e for e, (j0, _, rec) in enumerate(engs) if rec["diverged"] == 1.0]
@@ -184,11 +352,25 @@ def test_an_unsafe_engagement_is_scored_recorded_and_discarded_and_the_run_goes_
     ('learner = "ga"', 'learner = "gaa"', "task[1].learner", "unknown learner 'gaa' (known: two_level, ga, pgpe, io, 2l_ilc)"),
     ("population = 8", "population = 1", "task[1].ga.population", "population must be an integer >= 2"),
     ("seed = 0", "seed = 0\ninit = [0.5, 0.2, 0.2, 0.2, 0.2]", "task[1].ga.init", "d1[s] = 0.5 outside its range"),
+    ("pretest_load_factor = 0.5", "pretest_load_factor = 0.0", "task[1].ga.pretest_load_factor",
+     "factor must be in (0, 1], got 0.0"),
+    ("pretest_load_factor = 0.5", "pretest_load_factor = 1.5", "task[1].ga.pretest_load_factor",
+     "factor must be in (0, 1], got 1.5"),
+    ("pretest_load_factor = 0.5", "pretest_load_factor = nan", "task[1].ga.pretest_load_factor",
+     "factor must be in (0, 1], got nan"),
+    ("pretest = true", 'pretest = "yes"', "task[1].ga.pretest", "expected true or false, got 'yes'"),
 ])
 def test_a_bad_method_or_key_is_refused_by_key_with_exit_2(tmp_path, old, new, key, words):
     r = run_edited_scenario(tmp_path, "clutch_ga.toml", old, new)
     assert r.returncode == 2, r.stderr
     assert f"key '{key}'" in r.stderr and words in r.stderr, r.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_bad_pgpe_pretest_factor_is_refused_by_key_with_exit_2(tmp_path):
+    r = run_edited_scenario(tmp_path, "clutch_pgpe.toml", "pretest = false", "pretest = true\npretest_load_factor = -0.5")
+    assert r.returncode == 2, r.stderr
+    assert "key 'task[1].pgpe.pretest_load_factor'" in r.stderr and "got -0.5" in r.stderr, r.stderr
     assert not (tmp_path / "run").exists()
 
 

@@ -1,6 +1,8 @@
 """What a run of open-loop profile engagements (GA, PGPE, IO, 2L-ILC in the runtime:
 :mod:`rtctl.apps.clutch.profile_task`, :mod:`rtctl.apps.clutch.io_runtime`) adds to the run summary and the lockstep comparison
-(a :class:`rtctl.registry.RunReview`, registered in :mod:`rtctl.apps.clutch.registry`)."""
+(a :class:`rtctl.registry.RunReview`, registered in :mod:`rtctl.apps.clutch.registry`). Reduced-load
+safety pre-tests (the record's ``clutch.prec.load_scale[1]`` < 1) are counted apart from the
+full-load engagements."""
 
 from __future__ import annotations
 
@@ -34,6 +36,8 @@ def profile_engagements(run) -> list[dict[str, Any]]:
         k = int(np.flatnonzero(count >= e + 1)[0])
         rec = {f: float(g[cs.prec(f)][k]) for f, _ in cs.PREC_FIELDS}
         rec = {f: (None if v == cs.NOT_OBSERVED and f in ("max_jerk", "eng_time", "t_contact") else v) for f, v in rec.items()}
+        # the load it ran at (< 1: a reduced-load safety pre-test); 1 where the task does not select one
+        rec["load_scale"] = float(g[cs.PREC_LOAD_SCALE][k]) if cs.PREC_LOAD_SCALE in g.values else 1.0
         if e < starts.size:  # what the engagement ran with (the task's latched signals)
             rec["params"] = {n.split(".", 2)[2]: float(g[n][starts[e]]) for n in latched}
         out.append(rec)
@@ -63,6 +67,12 @@ class ProfileReview:
         unsafe = sum(1 for e in engs if e["unsafe"])
         div = sum(1 for e in engs if e["diverged"])
         lines = [f"profile engagements: {len(engs)} scored, {unsafe} unsafe ({div} diverged)"]
+        pre = [e for e in engs if e["load_scale"] < 1.0]
+        if pre:
+            full = [e for e in engs if e["load_scale"] >= 1.0]
+            lines.append(f"reduced-load pre-tests (load {pre[0]['load_scale']:g}, not trials): {len(pre)} run, "
+                         f"{sum(1 for e in pre if e['unsafe'])} unsafe; full-load engagements: {len(full)}, "
+                         f"{sum(1 for e in full if e['unsafe'])} unsafe")
         jerk = [e["max_jerk"] for e in engs if e["max_jerk"] is not None]
         ent = [e["eng_time"] for e in engs if e["eng_time"] is not None]
         if jerk and ent:
@@ -85,8 +95,11 @@ class ProfileReview:
 
     def verdict(self, run) -> dict[str, Any]:
         engs = profile_engagements(run)
+        pre = [e for e in engs if e["load_scale"] < 1.0]
         return {"engagements": len(engs), "unsafe": sum(1 for e in engs if e["unsafe"]),
-                "diverged": sum(1 for e in engs if e["diverged"])}
+                "diverged": sum(1 for e in engs if e["diverged"]), "pretests": len(pre),
+                "pretest_unsafe": sum(1 for e in pre if e["unsafe"]),
+                "full_load_unsafe": sum(1 for e in engs if e["unsafe"] and e["load_scale"] >= 1.0)}
 
     def verdict_items(self, run) -> list:
         """Engagements were scored and no task raised (unsafe engagements are part of a
