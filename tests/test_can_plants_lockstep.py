@@ -64,6 +64,29 @@ def test_a_clutch_engagement_over_the_hub_equals_in_process_with_the_same_quanti
     assert h["frames_rx"] == h["frames_accepted"] == 1000 + 100 and h["lockstep_timeouts"] == 0
 
 
+def test_the_load_selection_travels_in_the_clutch_command_frame_and_equals_in_process(tmp_path, no_leftovers):
+    """clutch.load_scale[1] (the reduced-load pre-test's selection) carried by CLUTCH_CMD: a
+    reduced-load engagement over the hub equals in-process with the same quantisation, and its
+    output shaft speeds up faster than the full-load one (half the output inertia)."""
+    runs = {}
+    for f in (0.5, 1.0):
+        data = clutch_engagement(0.4)
+        data["can"].update(cpu_plan="manual", ecu_rt_priority=0, hub_rt_priority=0, emulator_cpus="all")
+        data["task"].append({"name": "load", "type": "profile", "period_ms": 10.0, "output": "clutch.load_scale[1]",
+                             "times_s": [0.0], "values": [f]})
+        scen = parse_scenario(data, f"clutch-load-{f}.toml")
+        dist = run_scenario(scen, run_dir=tmp_path / f"lockstep{f}")
+        ref = run_scenario(inprocess_reference(scen), run_dir=tmp_path / f"inprocess{f}")
+        a, r = load_run(dist.result.run_dir), load_run(ref.result.run_dir)
+        assert a.status == r.status == "completed"
+        for s in ("clutch.w_out[rpm]", "clutch.w_in[rpm]", "clutch.p[bar]", "clutch.load_scale[1]"):
+            assert np.array_equal(a.signal(s)[1], r.signal(s)[1], equal_nan=True), s
+        runs[f] = a
+    assert np.all(runs[0.5].signal("clutch.load_scale[1]")[1] == 0.5)
+    w_half, w_full = (runs[f].signal("clutch.w_out[rpm]")[1] for f in (0.5, 1.0))
+    assert w_half.max() > 1.5 * w_full.max() > 0  # the same torque on half the inertia
+
+
 def _raw(data: dict) -> dict:
     data = {**data, "plant": [{**p, "driver": "inprocess"} for p in data["plant"]]}
     data.pop("can")
