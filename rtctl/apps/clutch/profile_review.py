@@ -80,7 +80,10 @@ class ProfileReview:
             lines.append(f"max |jerk| [1/s²]: first {m} median {np.median(jerk[:m]):.1f}, last {m} median "
                          f"{np.median(jerk[-m:]):.1f}; engagement time [s]: first {np.median(ent[:m]):.3f}, "
                          f"last {np.median(ent[-m:]):.3f}")
-        lr = [v for v in _log_rewards(run) if math.isfinite(v)]
+        lr = _log_rewards(run)
+        if pre and len(lr) == len(engs):  # a safe pre-test scores nothing: the candidate's score comes with its trial
+            lr = [v for v, e in zip(lr, engs) if e["load_scale"] >= 1.0 or e["unsafe"]]
+        lr = [v for v in lr if math.isfinite(v)]
         if lr:
             m = min(5, len(lr))
             lines.append(f"ln reward (B.5): first {m} mean {np.mean(lr[:m]):.2f}, last {m} mean {np.mean(lr[-m:]):.2f}, "
