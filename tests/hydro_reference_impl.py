@@ -26,7 +26,9 @@ class ReferenceHydrostatModel(HydrostatModel):
     """:class:`HydrostatModel` with its RK4 as it was (and the numpy error state in force)."""
 
     numpy_arithmetic = True
-    simulate = MIMOModel.simulate
+    simulate = MIMOModel.simulate  # the public methods as they were (HydrostatModel's fast ones bypass _simulate)
+    advance = MIMOModel.advance
+    output = MIMOModel.output
 
     def _simulate(self, x, U, d, TH):
         B, N, _ = U.shape

@@ -168,39 +168,56 @@ class HydrostatModel(MIMOModel):
         return np.array([sol.x[0] * w_g, sol.x[1] * w_g, d[2] + sol.x[2] * dP_g])
 
     def simulate(self, x, U, d=None, theta=None) -> np.ndarray:
-        """:meth:`MIMOModel.simulate` with the same checks; one θ for all members is copied into
-        its (B, 2) rows directly instead of through ``np.broadcast_to`` (same values, a few µs
-        less per call — the controllers call it 2–4 times per update)."""
+        """:meth:`MIMOModel.simulate` with the same checks; one θ for all members goes to the
+        kernel as one row per member directly, without a (B, 2) array (same values, less per-call
+        work — the controllers call it 2–4 times per update)."""
         th = self.theta0 if theta is None else np.asarray(theta, dtype=float)
         if th.ndim == 2 and th.shape[0] != 1:
             return super().simulate(x, U, d, th)
         U = np.asarray(U, dtype=float)
         if U.ndim != 3 or U.shape[2] != 2:
             raise ModelError(f"U must have shape (B, N, 2), got {U.shape}")
+        B, N, _ = U.shape
         x = np.asarray(x, dtype=float).reshape(3)
         d = self.d0 if d is None else np.asarray(d, dtype=float).reshape(3)
-        TH = np.empty((U.shape[0], 2))
-        TH[:] = th.reshape(2)
-        return self._simulate(x, U, d, TH)
+        out = self._rk4(x.tolist(), U.tolist(), d.tolist(), [th.reshape(2).tolist()] * B)
+        return np.array(out).reshape(B, N, 2)
+
+    def advance(self, x, u, d=None, theta=None) -> np.ndarray:
+        """:meth:`MIMOModel.advance` (same checks): one sample of the kernel, its final state."""
+        x = np.asarray(x, dtype=float).reshape(3)
+        u = np.asarray(u, dtype=float).reshape(2)
+        d = self.d0 if d is None else np.asarray(d, dtype=float).reshape(3)
+        th = self.theta0 if theta is None else np.asarray(theta, dtype=float).reshape(2)
+        self._rk4(x.tolist(), [[u.tolist()]], d.tolist(), [th.tolist()])
+        return np.array(self._last_state)
+
+    def output(self, x) -> np.ndarray:
+        """:meth:`MIMOModel.output`: the speeds [rpm] of x (same product, no (3, 1) round trip)."""
+        return np.asarray(x, dtype=float).reshape(3)[:2] * RAD_S_TO_RPM
 
     def _simulate(self, x, U, d, TH):
         B, N, _ = U.shape
+        return np.array(self._rk4(x.tolist(), U.tolist(), d.tolist(), TH.tolist())).reshape(B, N, 2)
+
+    def _rk4(self, xl: list, Ul: list, dl: list, THl: list) -> list:
+        """The RK4 kernel on Python floats: x (3,), U (B, N, 2), d (3,) and θ (B, 2) as nested
+        lists; returns y(t+1..t+N) [rpm] of every member, flat (B·N·2, member by member), and
+        leaves the last member's final state in ``_last_state``."""
         c = self.c
         h = self.Ts_s / self.n_substeps
         h2, h6 = 0.5 * h, h / 6.0
         ks, bV, J, Qp, Ci, Ce, cfS, wf = c.k_s, c.bV, c.J, c.Qp, c.Ci, c.Ce, c.cfS, c.wf
-        T1, T2, P2 = float(d[0]), float(d[1]), float(d[2])
+        T1, T2, P2 = dl
         Q0 = Qp + Ci * P2  # loop invariants, hoisted out of the sample loop (same values)
         Cs = Ci + Ce
         tanh = math.tanh
         ns = self.n_substeps
         rpm = RAD_S_TO_RPM
-        Ul = U.tolist()
-        THl = TH.tolist()
-        x0, x1, x2 = (float(v) for v in x)
+        x0, x1, x2 = xl
         out = []
         push = out.append
-        for b in range(B):
+        for b in range(len(Ul)):
             w1, w2, P1 = x0, x1, x2
             B1, B2 = THl[b]
             for uk in Ul[b]:
@@ -240,10 +257,10 @@ class HydrostatModel(MIMOModel):
                 push(w1 * rpm)
                 push(w2 * rpm)
             self._last_state = (w1, w2, P1)
-        return np.array(out).reshape(B, N, 2)
+        return out
 
     def _advance(self, x, u, d, th):
-        self._simulate(x, u.reshape(1, 1, 2), d, th.reshape(1, 2))
+        self._rk4(x.tolist(), [[u.tolist()]], d.tolist(), [th.tolist()])
         return np.array(self._last_state)
 
     def _output(self, X):

@@ -339,7 +339,8 @@ class _ExclusiveTimer:
 
 
 def _instrument(timer: _ExclusiveTimer, model, preds) -> None:
-    object.__setattr__(model, "_simulate", timer.wrap("rk4_kernel", model._simulate))
+    kernel = "_rk4" if hasattr(model, "_rk4") else "_simulate"  # HydrostatModel: the scalar kernel proper
+    object.__setattr__(model, kernel, timer.wrap("rk4_kernel", getattr(model, kernel)))
     object.__setattr__(model, "simulate", timer.wrap("model_call", model.simulate))
     object.__setattr__(model, "advance", timer.wrap("model_call", model.advance))
     for p in preds:
