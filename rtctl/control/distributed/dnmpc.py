@@ -121,6 +121,8 @@ def _advance_quiet(model: MIMOModel, pred: PlantwidePredictor, x, u, d, th) -> n
 
 def coordinate_step(pred: PlantwidePredictor, ctx: SampleContext, moves: np.ndarray, j: int, cfg: DNMPCConfig) -> CoordinateStep:
     """Update ``moves[j]`` in place: the LM step of eq. 6.10 with the freeze of theorem 6.2.1."""
+    if moves.shape[1] == 1:
+        return _coordinate_step_held(pred, ctx, moves, j, cfg)
     base, V0, G = pred.base_and_jacobian(ctx, moves, [j])
     if not math.isfinite(V0) or not np.isfinite(G).all():
         return CoordinateStep(j, V0, V0, np.zeros_like(moves[j]), math.inf, 0, True, False)
@@ -144,6 +146,36 @@ def coordinate_step(pred: PlantwidePredictor, ctx: SampleContext, moves: np.ndar
             return CoordinateStep(j, V0, Vc, delta, lam, trials, False, qp_ok)
         lam *= cfg.lam_up
     return CoordinateStep(j, V0, V0, np.zeros_like(moves[j]), math.inf, trials, True, qp_ok)
+
+
+def _coordinate_step_held(pred: PlantwidePredictor, ctx: SampleContext, moves: np.ndarray, j: int,
+                          cfg: DNMPCConfig) -> CoordinateStep:
+    """:func:`coordinate_step` for Nu = 1 (one variable, remark 5.2.2): the same G, LM step
+    (:func:`lm_step`'s scalar division), candidate and freeze, with the bounds and the step
+    size on scalars instead of one-element arrays (the same numbers, bit for bit)."""
+    base, V0, G = pred.base_and_jacobian(ctx, moves, [j])
+    if not math.isfinite(V0) or not np.isfinite(G).all():
+        return CoordinateStep(j, V0, V0, np.zeros(1), math.inf, 0, True, False)
+    e = (ctx.R - base).ravel()
+    m = moves[j, 0]
+    lo = (pred.u_min[j] - m,)
+    hi = (pred.u_max[j] - m,)
+    lam = cfg.lam
+    trials = 0
+    for _ in range(cfg.lam_retries + 1):
+        delta, _ok = lm_step(G, e, lam, lo, hi)  # one variable: always ok (no QP)
+        dv = delta[0]
+        if abs(dv) <= 1e-12:
+            return CoordinateStep(j, V0, V0, np.zeros(1), lam, trials, False, True)
+        cand = moves.copy()
+        cand[j, 0] = m + dv
+        trials += 1
+        Vc = float(pred.cost(ctx, pred.predict(ctx, cand[None]))[0])
+        if Vc <= V0 + cfg.cost_rtol * abs(V0):
+            moves[j, 0] = cand[j, 0]
+            return CoordinateStep(j, V0, Vc, delta, lam, trials, False, True)
+        lam *= cfg.lam_up
+    return CoordinateStep(j, V0, V0, np.zeros(1), math.inf, trials, True, True)
 
 
 @dataclass
@@ -277,7 +309,7 @@ class DNMPCAgent:
         if self.k >= 0:
             for _ in range(k - self.k):
                 xn = _advance_quiet(self.model, self.pred, self.x, self.u_cur, self.d_cur, self.theta_cur)
-                if np.isfinite(xn).all():
+                if all(map(math.isfinite, xn.tolist())):  # np.isfinite(xn).all() on the few states
                     self.x = xn
         else:
             for _ in range(k):  # first sample later than t = 0: the plant held u0 until now
@@ -286,7 +318,8 @@ class DNMPCAgent:
         yhat_k = self.model.output(self.x)
         self._yhat_received = yhat_k  # ŷ(t) of the copy, reused by observe() (the state does not change in between)
         # what sample k brings: earlier agents' fresh trajectories, everyone else shifted
-        moves = np.empty_like(self.traj)
+        held = self.traj.shape[1] == 1  # Nu = 1: shifting a held move repeats it, as at startup
+        moves = self.traj.copy() if held else np.empty_like(self.traj)
         for j in range(self.model.n_inputs):
             st = "own" if j == self.i else status[j]
             if st == "fresh" and self.pos[j] < self.pos[self.i]:
@@ -295,6 +328,8 @@ class DNMPCAgent:
                 self.u_cur[j] = float(msg.U[0])
                 self.noise[j] = self._rebased(msg, yhat_k[j])
                 self._store_theta(j, msg, self.theta)
+            elif held:
+                continue  # the copy above is the shifted (and the startup) trajectory
             elif st == "startup":
                 moves[j] = self.traj[j]
             else:
@@ -315,7 +350,13 @@ class DNMPCAgent:
         if not owned:
             return
         th = np.asarray(msg.theta, dtype=float).reshape(-1)
-        if th.size == len(owned) and np.isfinite(th).all():
+        if th.size != len(owned):
+            return
+        if th.size == 1:  # one parameter per agent (the drivetrain's damping): scalar test and store
+            v = float(th[0])
+            if math.isfinite(v):
+                target[owned[0]] = v
+        elif np.isfinite(th).all():
             target[owned] = th
 
     def observe(self, y_own: float, w, d, theta_own=None) -> SampleContext:
@@ -343,7 +384,7 @@ class DNMPCAgent:
         # x and d_cur are replaced, never written in place, so the context may hold them; θ is
         # written in place (received and learned parameters), so the context gets a copy
         return SampleContext(self.x, self.d_cur, self.theta.copy(),
-                             np.repeat(n[:, None], hz.N2, axis=1), references(y_now, w, hz, self.cfg.ref_alpha))
+                             n[:, None].repeat(hz.N2, axis=1), references(y_now, w, hz, self.cfg.ref_alpha))
 
     def optimise(self) -> AgentStep:
         """Estimates of lost earlier neighbours, own update, estimates of lost later ones."""
@@ -381,7 +422,8 @@ class DNMPCAgent:
         # inputs of this sample as known now: own, received or estimated; later agents' entries
         # are placeholders until their messages arrive at the next receive()
         self.u_cur = self.moves[:, 0].copy()
-        return Message(self.k + 1, self.moves[self.i].copy(), float(self.noise[self.i]), self.theta[self.own_params].copy(),
+        return Message(self.k + 1, self.moves[self.i].copy(), float(self.noise[self.i]),
+                       self.theta[self.own_params],  # a list index: already a copy
                        float(self.yhat[self.i]))
 
     def hold(self, k: int, u_applied: float) -> None:

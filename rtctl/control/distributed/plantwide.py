@@ -57,7 +57,7 @@ def references(y_now: np.ndarray, w: np.ndarray, horizons: Horizons, alpha: floa
         raise ModelError(f"references: {y.size} outputs but {w.size} set-points")
     if alpha == 0.0 and np.isfinite(y).all():
         # 0·r + 1·w = w exactly for finite r: the step to the set-point without the recursion
-        return np.repeat(w[:, None], horizons.N2 - horizons.N1 + 1, axis=1)
+        return w[:, None].repeat(horizons.N2 - horizons.N1 + 1, axis=1)  # the method: np.repeat's result
     r = np.empty((w.size, horizons.N2))
     prev = y
     for k in range(horizons.N2):
@@ -102,7 +102,7 @@ class PlantwidePredictor:
         """(B, n_u, Nu) moves -> (B, N2, n_u) input trajectories, last move held."""
         hz = self.hz
         if hz.Nu == 1:
-            return np.repeat(moves.transpose(0, 2, 1), hz.N2, axis=1)
+            return moves.transpose(0, 2, 1).repeat(hz.N2, axis=1)  # ndarray.repeat: np.repeat without its wrapper
         B = moves.shape[0]
         U = np.empty((B, hz.N2, moves.shape[1]))
         U[:, : hz.Nu, :] = moves.transpose(0, 2, 1)
@@ -124,6 +124,8 @@ class PlantwidePredictor:
         """Global tracking cost (6.11) of each member of Ȳ (B, n_y, n_pred); inf if not finite."""
         E = ctx.R[None, :, :] - Ybar
         V = np.einsum("bij,bij->b", E, E)
+        if V.shape[0] == 1 and math.isfinite(V[0]):  # one member (a candidate): a scalar test
+            return V
         if np.isfinite(V).all():
             return V
         return np.where(np.isfinite(V), V, np.inf)
@@ -149,10 +151,14 @@ class PlantwidePredictor:
         """
         Nu = self.hz.Nu
         inputs = list(inputs)
+        if Nu == 1:
+            held = self._held_steps(moves, inputs)
+            if held is not None:
+                return self._base_and_jacobian_held(ctx, moves, inputs, known, held)
         eps = self.fd_steps(moves, inputs)
         n_col = len(inputs) * Nu
         off = 1 if known is None else 0
-        batch = np.repeat(moves[None, :, :], off + n_col, axis=0)
+        batch = moves[None, :, :].repeat(off + n_col, axis=0)
         col = off - 1
         for a, j in enumerate(inputs):
             for m in range(Nu):
@@ -170,6 +176,38 @@ class PlantwidePredictor:
             base, V = known
             Yp = Y
         G = (Yp - base[None]).reshape(n_col, -1).T / eps.reshape(-1)[None, :]
+        return base, V, G
+
+    def _held_steps(self, moves: np.ndarray, inputs: list) -> list | None:
+        """:meth:`fd_steps` for Nu = 1 on Python floats (same products and comparison, so the
+        same steps), or None if a move is not finite (then the numpy form, NaN semantics)."""
+        eps = []
+        fd_step, fd_scale = self.fd_step, self.fd_scale
+        for j in inputs:
+            m = float(moves[j, 0])
+            if not math.isfinite(m):
+                return None
+            e = fd_step * max(fd_scale, abs(m))  # np.maximum of two finite numbers: the larger one
+            eps.append(-e if m + e > self.u_max[j] else e)
+        return eps
+
+    def _base_and_jacobian_held(self, ctx: SampleContext, moves: np.ndarray, inputs: list, known, eps: list):
+        """:meth:`base_and_jacobian` for Nu = 1 (every perturbation a step of the held move):
+        the same batch, simulation and G, without the per-move loop of the general form."""
+        n_col = len(inputs)
+        off = 1 if known is None else 0
+        batch = moves[None, :, :].repeat(off + n_col, axis=0)
+        for a, j in enumerate(inputs):
+            batch[off + a, j, 0] += eps[a]
+        Y = self.predict(ctx, batch)
+        if known is None:
+            base = Y[0]
+            V = float(self.cost(ctx, base[None])[0])
+            Yp = Y[1:]
+        else:
+            base, V = known
+            Yp = Y
+        G = (Yp - base[None]).reshape(n_col, -1).T / np.array(eps)[None, :]
         return base, V, G
 
     def clip_moves(self, moves: np.ndarray) -> np.ndarray:
