@@ -760,3 +760,112 @@ class SequentialDNMPC:
             steps[a].U = self.agents[a].moves[a].copy()
         u = np.array([self.agents[a].u_cur[a] for a in range(len(self.agents))])
         return CoordinatedStep(u, steps, sweeps, refinements)
+
+
+# ---- main at 89da1fa (before issue 21's per-sample overhead removal, branch dnmpcfast21) ----
+# The plant-wide predictor's methods and the references as they were then, copied verbatim, on
+# the current class (constructor and clip_moves unchanged since). With ReferenceHydrostatModel
+# (MIMOModel's public simulate/advance/output and the RK4 as it was) under it, a controller
+# built on this predictor computes what main's did.
+
+from rtctl.control.distributed import plantwide as _plantwide  # noqa: E402
+
+
+def references_main(y_now: np.ndarray, w: np.ndarray, horizons: Horizons, alpha: float) -> np.ndarray:
+    """(n_y, n_pred): r_i(t+k|t) = α r_i(t+k−1|t) + (1 − α) w_i, r_i(t|t) = y_i(t) (eq. 2.5).
+
+    The recursion of :func:`rtctl.control.linear.epsac.reference_trajectory` run on all outputs at
+    once (same operations in the same order, so bit-identical to it): O(n_y) numpy work per
+    call instead of n_y Python calls, which made M agents' contexts cost O(M²).
+    """
+    y = np.asarray(y_now, dtype=float).reshape(-1)
+    w = np.asarray(w, dtype=float).reshape(-1)
+    if y.shape != w.shape:
+        raise ModelError(f"references: {y.size} outputs but {w.size} set-points")
+    if alpha == 0.0 and np.isfinite(y).all():
+        # 0·r + 1·w = w exactly for finite r: the step to the set-point without the recursion
+        return np.repeat(w[:, None], horizons.N2 - horizons.N1 + 1, axis=1)
+    r = np.empty((w.size, horizons.N2))
+    prev = y
+    for k in range(horizons.N2):
+        prev = alpha * prev + (1.0 - alpha) * w
+        r[:, k] = prev
+    return r[:, horizons.N1 - 1 : horizons.N2]
+
+
+class MainPlantwidePredictor(_plantwide.PlantwidePredictor):
+    """:class:`PlantwidePredictor` with main's (89da1fa) predict, cost, fd steps and Jacobian."""
+
+    def expand(self, moves: np.ndarray) -> np.ndarray:
+        """(B, n_u, Nu) moves -> (B, N2, n_u) input trajectories, last move held."""
+        hz = self.hz
+        if hz.Nu == 1:
+            return np.repeat(moves.transpose(0, 2, 1), hz.N2, axis=1)
+        B = moves.shape[0]
+        U = np.empty((B, hz.N2, moves.shape[1]))
+        U[:, : hz.Nu, :] = moves.transpose(0, 2, 1)
+        U[:, hz.Nu :, :] = moves[:, None, :, -1]
+        return U
+
+    def predict(self, ctx: SampleContext, moves: np.ndarray) -> np.ndarray:
+        """Ȳ (B, n_y, n_pred) of a batch of moves (B, n_u, Nu): model + disturbance."""
+        hz = self.hz
+        if self.numpy_arithmetic:
+            with np.errstate(all="ignore"):
+                Y = self.model.simulate(ctx.x, self.expand(moves), ctx.d, ctx.theta)  # (B, N2, n_y)
+        else:  # scalar-arithmetic model: numpy's error state does not apply (saves its enter/exit)
+            Y = self.model.simulate(ctx.x, self.expand(moves), ctx.d, ctx.theta)
+        Y = Y.transpose(0, 2, 1) + ctx.noise[None, :, :]
+        return Y[:, :, hz.N1 - 1 : hz.N2]
+
+    def cost(self, ctx: SampleContext, Ybar: np.ndarray) -> np.ndarray:
+        """Global tracking cost (6.11) of each member of Ȳ (B, n_y, n_pred); inf if not finite."""
+        E = ctx.R[None, :, :] - Ybar
+        V = np.einsum("bij,bij->b", E, E)
+        if np.isfinite(V).all():
+            return V
+        return np.where(np.isfinite(V), V, np.inf)
+
+    def fd_steps(self, moves: np.ndarray, inputs) -> np.ndarray:
+        """Finite-difference step per (input, move), into the admissible side of the bounds."""
+        inputs = list(inputs)
+        sub = moves[inputs]
+        eps = self.fd_step * np.maximum(self.fd_scale, np.abs(sub))
+        hi = self.u_max[inputs][:, None]
+        return np.where(sub + eps > hi, -eps, eps)
+
+    def base_and_jacobian(self, ctx: SampleContext, moves: np.ndarray, inputs,
+                          known: tuple[np.ndarray, float] | None = None) -> tuple[np.ndarray, float, np.ndarray]:
+        """(Ȳ (n_y, n_pred), V, G) at the base ``moves`` (n_u, Nu).
+
+        G has one column per (input in ``inputs``, move m), in that order, and rows ordered
+        output by output (Ȳ.ravel() order): the G_ij blocks of eq. 6.7 for the listed inputs.
+        One batched simulation of 1 + len(inputs)·Nu trajectories; with ``known`` = (Ȳ, V) of
+        these very ``moves`` in this very context (an LM iterate whose candidate was just
+        simulated and accepted), the base is not simulated again: len(inputs)·Nu trajectories,
+        and the same Ȳ, V and G (the model is deterministic per batch member).
+        """
+        Nu = self.hz.Nu
+        inputs = list(inputs)
+        eps = self.fd_steps(moves, inputs)
+        n_col = len(inputs) * Nu
+        off = 1 if known is None else 0
+        batch = np.repeat(moves[None, :, :], off + n_col, axis=0)
+        col = off - 1
+        for a, j in enumerate(inputs):
+            for m in range(Nu):
+                col += 1
+                if m < Nu - 1:
+                    batch[col, j, m] += eps[a, m]  # pulse: δu_j(t+m) only
+                else:
+                    batch[col, j, m:] += eps[a, m]  # step: the last move is held
+        Y = self.predict(ctx, batch)
+        if known is None:
+            base = Y[0]
+            V = float(self.cost(ctx, base[None])[0])
+            Yp = Y[1:]
+        else:
+            base, V = known
+            Yp = Y
+        G = (Yp - base[None]).reshape(n_col, -1).T / eps.reshape(-1)[None, :]
+        return base, V, G

@@ -167,3 +167,138 @@ def test_lm_step_fast_paths_equal_the_numpy_form():
             np.testing.assert_allclose(x, xr, rtol=1e-9, atol=1e-10)
             hits["box" if np.any((xr <= lo + 1e-12) | (xr >= hi - 1e-12)) else "inside"] += 1
     assert min(hits.values()) > 50  # both the clipped/QP and the interior branches were compared
+
+
+# ---------------------------------------------------------------------------------------
+# issue 21, per-sample overhead (branch dnmpcfast21): the closed loops stay bit-identical
+# ---------------------------------------------------------------------------------------
+
+PROFILE_RPM = ((105.0, 105.0), (130.0, 110.0), (100.0, 120.0))  # measure_drivetrain's set-points
+
+
+def _profile_setpoints(k):
+    if k >= 270:
+        return (100.0, 300.0)  # unreachable: the stroke saturates, the clipped LM step is exercised
+    return PROFILE_RPM[(k // 100) % 3]
+
+
+def _own_closed_loop(n, step, offset=0):
+    """A controller on its own drivetrain (measure_drivetrain's plant and set-points from sample
+    ``offset`` of its profile on, a load step at profile sample 150): applied inputs and true
+    speeds, sample by sample."""
+    plant = Hydrostat(P, noise_seed=7)
+    o = plant.output()
+    us, ws = [], []
+    for k in range(n):
+        y = [o["hydro.w1[rpm]"], o["hydro.w2[rpm]"]]
+        d = [o["hydro.load1_meas[Nm]"], o["hydro.load2_meas[Nm]"], o["hydro.p_lp[bar]"] * BAR_TO_PA]
+        u = [float(v) for v in step(k, y, _profile_setpoints(k + offset), d)]
+        us.append(u)
+        o = plant.step(0.1, {plant.in_stroke1: u[0], plant.in_stroke2: u[1], plant.in_load1: 30.0 if k + offset >= 150 else 20.0,
+                             plant.in_load2: 20.0})
+        ws.append([o["hydro.w1_true[rpm]"], o["hydro.w2_true[rpm]"]])
+    return np.array(us), np.array(ws)
+
+
+@pytest.mark.parametrize("drop_window", [(0, 0), (120, 135)])
+def test_dnmpc_closed_loop_is_bit_identical_to_the_previous_implementation(drop_window):
+    """Two drivetrains, one run by the current agents (measure_drivetrain's per-agent path,
+    ``run_agent`` in order), one by the verbatim previous implementation (whose closed loop main
+    at 89da1fa reproduced to the last bit): same inputs, speeds and agent costs, exactly."""
+    new = SequentialDNMPC(HydrostatModel(P), DNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0], param_owner=(0, 1))
+    old = ref.SequentialDNMPC(ref.ReferenceHydrostatModel(P), ref.DNMPCConfig(), u_min=12.0, u_max=100.0,
+                              u0=[40.0, 40.0], param_owner=(0, 1))
+    lost = drop_window[0] < drop_window[1]
+    log = {"new": [], "old": []}
+
+    def stepper(ctl, name):
+        def step(k, y, w, d):
+            if lost:  # the coordinator with dropped messages: every agent estimates the other
+                r = ctl.step(k, y, w, d, drop=(0, 1) if drop_window[0] <= k < drop_window[1] else ())
+                steps, u = r.steps, r.u
+            else:
+                steps = [ctl.run_agent(a, k, float(y[a]), w, d) for a in ctl.order]
+                u = [ctl.agents[a].u_cur[a] for a in range(2)]
+            log[name].append([(s.own.V_before, s.own.V_after, float(s.own.frozen), s.n, len(s.lost)) for s in steps])
+            return u
+        return step
+
+    u_new, w_new = _own_closed_loop(300, stepper(new, "new"))
+    u_old, w_old = _own_closed_loop(300, stepper(old, "old"))
+    np.testing.assert_array_equal(u_new, u_old)
+    np.testing.assert_array_equal(w_new, w_old)
+    np.testing.assert_array_equal(np.array(log["new"]), np.array(log["old"]))
+    # the comparison covered what the fast paths special-case
+    assert np.any((u_new <= 12.0) | (u_new >= 100.0)) and np.ptp(u_new[:, 1]) > 10.0  # clipped steps, large moves
+    assert (np.array(log["new"])[:, :, 4] > 0).any() == lost  # the estimates of lost neighbours ran
+
+
+def _main_cnmpc(cfg):
+    """CNMPC as main (89da1fa) computed it: the unchanged controller on main's predictor and the
+    reference model (MIMOModel's public methods, the RK4 as it was)."""
+    model = ref.ReferenceHydrostatModel(P)
+    cn = CentralNEPSAC(model, cfg, u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
+    cn.pred = ref.MainPlantwidePredictor(model, cfg.horizons, u_min=12.0, u_max=100.0, fd_step=cfg.fd_step,
+                                         fd_scale=cfg.fd_scale)
+    return cn
+
+
+@pytest.mark.parametrize("cfg,n,offset", [(CNMPCConfig(), 300, 0), (CNMPCConfig(max_iter=1), 300, 0),
+                                          (CNMPCConfig(variant="thesis"), 60, 90)])  # across a set-point change
+def test_cnmpc_closed_loop_is_bit_identical_to_main(monkeypatch, cfg, n, offset):
+    """The shared primitives the DNMPC speed-up touched (model wrappers, held-move Jacobian,
+    cost) leave CNMPC's closed loop as main computed it, to the last bit."""
+    import rtctl.control.distributed.cnmpc as cnmpc_mod
+
+    new, old = CentralNEPSAC(HydrostatModel(P), cfg, u_min=12.0, u_max=100.0, u0=[40.0, 40.0]), _main_cnmpc(cfg)
+    log = {"new": [], "old": []}
+
+    def stepper(ctl, name, refs):
+        def step(k, y, w, d):
+            with monkeypatch.context() as mp:
+                mp.setattr(cnmpc_mod, "references", refs)
+                r = ctl.step(k, y, w, d)
+            log[name].append(np.concatenate([r.cost_trace, [r.iterations, r.simulations, r.converged, r.guard_fired]]))
+            return r.u
+        return step
+
+    u_new, w_new = _own_closed_loop(n, stepper(new, "new", cnmpc_mod.references), offset)
+    u_old, w_old = _own_closed_loop(n, stepper(old, "old", ref.references_main), offset)
+    np.testing.assert_array_equal(u_new, u_old)
+    np.testing.assert_array_equal(w_new, w_old)
+    assert len(log["new"]) == len(log["old"]) == n
+    for a, b in zip(log["new"], log["old"]):
+        np.testing.assert_array_equal(a, b)
+    assert np.ptp(u_new[:, 0]) > 10.0
+
+
+def test_chain_controllers_are_bit_identical_to_main():
+    """The vectorised numpy model (the scaling study's chain, M = 4): DNMPC against the previous
+    implementation, CNMPC against main's predictor, exactly."""
+    M = 4
+    p = ChainParams(M)
+    plant = chain_model(p, n_substeps=16)
+    dn = [SequentialDNMPC(chain_model(p), DNMPCConfig(), u_min=12.0, u_max=100.0, u0=40.0),
+          ref.SequentialDNMPC(chain_model(p), ref.DNMPCConfig(), u_min=12.0, u_max=100.0, u0=40.0)]
+    cn_new = CentralNEPSAC(chain_model(p), CNMPCConfig(), u_min=12.0, u_max=100.0, u0=40.0)
+    cn_old = CentralNEPSAC(chain_model(p), CNMPCConfig(), u_min=12.0, u_max=100.0, u0=40.0)
+    cn_old.pred = ref.MainPlantwidePredictor(cn_old.model, CNMPCConfig().horizons, u_min=12.0, u_max=100.0)
+    xs = [plant.x0.copy() for _ in range(4)]
+    d = plant.d0
+    y0 = plant.output(plant.x0)
+    step_w = np.where(np.arange(M) % 2 == 0, 10.0, -10.0)
+    for k in range(25):
+        w = y0 + (step_w if k >= 3 else 0.0)
+        us = [c.step(k, plant.output(xs[i]), w, d).u for i, c in enumerate(dn)]
+        us += [cn_new.step(k, plant.output(xs[2]), w, d).u]
+        import rtctl.control.distributed.cnmpc as cnmpc_mod
+        real = cnmpc_mod.references
+        cnmpc_mod.references = ref.references_main
+        try:
+            us.append(cn_old.step(k, plant.output(xs[3]), w, d).u)
+        finally:
+            cnmpc_mod.references = real
+        np.testing.assert_array_equal(us[0], us[1])
+        np.testing.assert_array_equal(us[2], us[3])
+        xs = [plant.advance(x, u, d) for x, u in zip(xs, us)]
+    assert np.ptp([x[0] for x in xs]) >= 0.0 and not np.array_equal(xs[0], plant.x0)
