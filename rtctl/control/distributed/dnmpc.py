@@ -284,9 +284,10 @@ class DNMPCAgent:
             raise ModelError(f"agent {self.i}: sample index must increase (got {k} after {self.k})")
         k = int(k)
         status = {}
+        me = self.pos[self.i]
         for j in self.neighbours:
             msg = inbox.get(j)
-            exp = self._expected_seq(j, k)
+            exp = k + 1 if self.pos[j] < me else k  # _expected_seq, inlined
             if exp == 0:
                 status[j] = "startup"  # a later agent has not run yet at t = 0
             elif msg is not None and int(msg.seq) == exp:
@@ -296,15 +297,14 @@ class DNMPCAgent:
         prev_noise = self.noise.copy()
         # inputs and parameters of sample k−1 (= self.k), as far as the messages tell
         for j in self.neighbours:
-            if self.pos[j] > self.pos[self.i] and status[j] == "fresh":
+            if self.pos[j] > me and status[j] == "fresh":
                 msg = inbox[j]
                 self.u_cur[j] = float(msg.U[0])
                 self.traj[j] = np.asarray(msg.U, dtype=float)
                 nj = self._rebased(msg, self.yhat[j])
                 prev_noise[j] = nj
                 self.noise[j] = nj
-                self._store_theta(j, msg, self.theta_cur)
-                self._store_theta(j, msg, self.theta)
+                self._store_theta(j, msg, self.theta_cur, self.theta)
         prev = PreviousSample(self.u_cur.copy(), self.yhat + prev_noise, self.d_cur.copy(), self.theta_cur.copy())
         if self.k >= 0:
             for _ in range(k - self.k):
@@ -322,7 +322,7 @@ class DNMPCAgent:
         moves = self.traj.copy() if held else np.empty_like(self.traj)
         for j in range(self.model.n_inputs):
             st = "own" if j == self.i else status[j]
-            if st == "fresh" and self.pos[j] < self.pos[self.i]:
+            if st == "fresh" and self.pos[j] < me:
                 msg = inbox[j]
                 moves[j] = np.asarray(msg.U, dtype=float)
                 self.u_cur[j] = float(msg.U[0])
@@ -345,7 +345,8 @@ class DNMPCAgent:
             return float(msg.yhat + msg.n - own_yhat)
         return float(msg.n)
 
-    def _store_theta(self, j: int, msg: Message, target: np.ndarray) -> None:
+    def _store_theta(self, j: int, msg: Message, *targets: np.ndarray) -> None:
+        """Agent j's parameters from its message into each of ``targets`` (if all finite)."""
         owned = self._owned[j]  # precomputed: a scan of param_owner here made M agents cost O(M³)
         if not owned:
             return
@@ -355,9 +356,11 @@ class DNMPCAgent:
         if th.size == 1:  # one parameter per agent (the drivetrain's damping): scalar test and store
             v = float(th[0])
             if math.isfinite(v):
-                target[owned[0]] = v
+                for target in targets:
+                    target[owned[0]] = v
         elif np.isfinite(th).all():
-            target[owned] = th
+            for target in targets:
+                target[owned] = th
 
     def observe(self, y_own: float, w, d, theta_own=None) -> SampleContext:
         """Own measurement y_i(t), all set-points, measured disturbances, own learned θ."""

@@ -86,6 +86,7 @@ class PlantwidePredictor:
         self.model = model
         self.hz = horizons
         self.u_min, self.u_max = lo, hi
+        self._lo_col, self._hi_col = lo[:, None], hi[:, None]  # clip_moves' bounds as columns, made once
         self.fd_step = float(fd_step)
         self.fd_scale = float(fd_scale)
         self.numpy_arithmetic = bool(getattr(model, "numpy_arithmetic", True))
@@ -212,7 +213,7 @@ class PlantwidePredictor:
 
     def clip_moves(self, moves: np.ndarray) -> np.ndarray:
         # np.minimum(np.maximum()) is np.clip's arithmetic (NaN propagates) at half its call cost
-        return np.minimum(np.maximum(moves, self.u_min[:, None]), self.u_max[:, None])
+        return np.minimum(np.maximum(moves, self._lo_col), self._hi_col)
 
 
 def lm_step(G: np.ndarray, e: np.ndarray, lam: float, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, bool]:
