@@ -272,10 +272,13 @@ def test_cnmpc_closed_loop_is_bit_identical_to_main(monkeypatch, cfg, n, offset)
     assert np.ptp(u_new[:, 0]) > 10.0
 
 
-def test_chain_controllers_are_bit_identical_to_main():
-    """The vectorised numpy model (the scaling study's chain, M = 4): DNMPC against the previous
+@pytest.mark.parametrize("M", [4, 10])  # 10: CNMPC's Jacobian above HELD_SCALAR_INPUTS (the numpy steps)
+def test_chain_controllers_are_bit_identical_to_main(M):
+    """The vectorised numpy model (the scaling study's chain): DNMPC against the previous
     implementation, CNMPC against main's predictor, exactly."""
-    M = 4
+    from rtctl.control.distributed.plantwide import HELD_SCALAR_INPUTS
+
+    assert (M > HELD_SCALAR_INPUTS) == (M == 10)
     p = ChainParams(M)
     plant = chain_model(p, n_substeps=16)
     dn = [SequentialDNMPC(chain_model(p), DNMPCConfig(), u_min=12.0, u_max=100.0, u0=40.0),

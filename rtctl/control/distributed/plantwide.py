@@ -66,6 +66,12 @@ def references(y_now: np.ndarray, w: np.ndarray, horizons: Horizons, alpha: floa
     return r[:, horizons.N1 - 1 : horizons.N2]
 
 
+# Up to this many perturbed inputs, the Nu = 1 Jacobian takes its steps on Python floats and
+# perturbs the batch entry by entry (cheaper than numpy's calls on a few numbers); more (CNMPC on
+# a long chain) the numpy form: measured crossover about 16 inputs (branch dnmpcfast21).
+HELD_SCALAR_INPUTS = 8
+
+
 class PlantwidePredictor:
     """Predictions, the global cost and G columns of a plant-wide :class:`MIMOModel`."""
 
@@ -153,6 +159,8 @@ class PlantwidePredictor:
         Nu = self.hz.Nu
         inputs = list(inputs)
         if Nu == 1:
+            if len(inputs) > HELD_SCALAR_INPUTS:
+                return self._base_and_jacobian_held(ctx, moves, inputs, known, self.fd_steps(moves, inputs)[:, 0])
             held = self._held_steps(moves, inputs)
             if held is not None:
                 return self._base_and_jacobian_held(ctx, moves, inputs, known, held)
@@ -192,14 +200,18 @@ class PlantwidePredictor:
             eps.append(-e if m + e > self.u_max[j] else e)
         return eps
 
-    def _base_and_jacobian_held(self, ctx: SampleContext, moves: np.ndarray, inputs: list, known, eps: list):
+    def _base_and_jacobian_held(self, ctx: SampleContext, moves: np.ndarray, inputs: list, known, eps):
         """:meth:`base_and_jacobian` for Nu = 1 (every perturbation a step of the held move):
-        the same batch, simulation and G, without the per-move loop of the general form."""
+        the same batch, simulation and G, without the per-move loop of the general form (each
+        perturbed entry gets its one addition, so the batch is the same)."""
         n_col = len(inputs)
         off = 1 if known is None else 0
         batch = moves[None, :, :].repeat(off + n_col, axis=0)
-        for a, j in enumerate(inputs):
-            batch[off + a, j, 0] += eps[a]
+        if n_col > HELD_SCALAR_INPUTS:
+            batch[np.arange(off, off + n_col), inputs, 0] += eps
+        else:
+            for a, j in enumerate(inputs):
+                batch[off + a, j, 0] += eps[a]
         Y = self.predict(ctx, batch)
         if known is None:
             base = Y[0]
