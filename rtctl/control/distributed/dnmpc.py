@@ -278,8 +278,11 @@ class DNMPCAgent:
         return k + 1 if self.pos[j] < self.pos[self.i] else k
 
     # -- per sample ------------------------------------------------------------------------
-    def receive(self, k: int, inbox: Mapping[int, Message]) -> PreviousSample:
-        """Classify the neighbours' messages, complete the inputs of t−1, advance the copy to t."""
+    def receive(self, k: int, inbox: Mapping[int, Message], *, previous: bool = True) -> PreviousSample | None:
+        """Classify the neighbours' messages, complete the inputs of t−1, advance the copy to t.
+
+        Returns sample t−1 as now known (for a learner); ``previous=False`` (a caller without a
+        learner, :meth:`SequentialDNMPC.run_agent`) skips assembling it and returns None."""
         if int(k) != k or k < 0 or k <= self.k:
             raise ModelError(f"agent {self.i}: sample index must increase (got {k} after {self.k})")
         k = int(k)
@@ -294,7 +297,7 @@ class DNMPCAgent:
                 status[j] = "fresh"
             else:
                 status[j] = "lost"
-        prev_noise = self.noise.copy()
+        prev_noise = self.noise.copy() if previous else None  # n(t−1) for the learner's sample t−1
         # inputs and parameters of sample k−1 (= self.k), as far as the messages tell
         for j in self.neighbours:
             if self.pos[j] > me and status[j] == "fresh":
@@ -302,10 +305,12 @@ class DNMPCAgent:
                 self.u_cur[j] = float(msg.U[0])
                 self.traj[j] = np.asarray(msg.U, dtype=float)
                 nj = self._rebased(msg, self.yhat[j])
-                prev_noise[j] = nj
+                if previous:
+                    prev_noise[j] = nj
                 self.noise[j] = nj
                 self._store_theta(j, msg, self.theta_cur, self.theta)
-        prev = PreviousSample(self.u_cur.copy(), self.yhat + prev_noise, self.d_cur.copy(), self.theta_cur.copy())
+        prev = (PreviousSample(self.u_cur.copy(), self.yhat + prev_noise, self.d_cur.copy(), self.theta_cur.copy())
+                if previous else None)
         if self.k >= 0:
             for _ in range(k - self.k):
                 xn = _advance_quiet(self.model, self.pred, self.x, self.u_cur, self.d_cur, self.theta_cur)
@@ -470,7 +475,7 @@ class SequentialDNMPC:
         cost (the scaling study times every agent separately) calls it itself, in ``order``.
         """
         ag = self.agents[a]
-        ag.receive(k, self.messages)  # an agent reads only its neighbours' entries
+        ag.receive(k, self.messages, previous=False)  # reads only its neighbours' entries; no learner here
         ag.observe(y_a, w, d)
         res = ag.optimise()
         msg = ag.commit()
