@@ -154,7 +154,8 @@ def _coordinate_step_held(pred: PlantwidePredictor, ctx: SampleContext, moves: n
     (:func:`lm_step`'s scalar division), candidate and freeze, with the bounds and the step
     size on scalars instead of one-element arrays (the same numbers, bit for bit)."""
     base, V0, G = pred.base_and_jacobian(ctx, moves, [j])
-    if not math.isfinite(V0) or not np.isfinite(G).all():
+    # np.isfinite(G).all(): a finite sum says so at once; otherwise the elementwise test decides
+    if not math.isfinite(V0) or not (math.isfinite(np.add.reduce(G, axis=None)) or np.isfinite(G).all()):
         return CoordinateStep(j, V0, V0, np.zeros(1), math.inf, 0, True, False)
     e = (ctx.R - base).ravel()
     m = moves[j, 0]

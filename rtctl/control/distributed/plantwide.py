@@ -55,7 +55,7 @@ def references(y_now: np.ndarray, w: np.ndarray, horizons: Horizons, alpha: floa
     w = np.asarray(w, dtype=float).reshape(-1)
     if y.shape != w.shape:
         raise ModelError(f"references: {y.size} outputs but {w.size} set-points")
-    if alpha == 0.0 and np.isfinite(y).all():
+    if alpha == 0.0 and all(map(math.isfinite, y.tolist())):  # np.isfinite(y).all() without numpy's call chain
         # 0·r + 1·w = w exactly for finite r: the step to the set-point without the recursion
         return w[:, None].repeat(horizons.N2 - horizons.N1 + 1, axis=1)  # the method: np.repeat's result
     r = np.empty((w.size, horizons.N2))
