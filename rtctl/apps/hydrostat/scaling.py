@@ -355,8 +355,11 @@ def profile_drivetrain(samples: int = 300) -> dict:
     Same scenario as :func:`measure_drivetrain`, both controllers alternating in one run, every
     call of the model, the predictor and the LM step timed on thread CPU time, exclusive:
 
-    * ``rk4_kernel``: the model's RK4 (scalar arithmetic, the simulation proper);
-    * ``model_call``: the model's public ``simulate`` / ``advance`` (argument checks, θ rows);
+    * ``rk4_kernel``: the model's RK4 (scalar arithmetic, the simulation proper:
+      ``HydrostatModel._rk4`` on Python floats; before branch dnmpcfast21 the timed kernel was
+      ``_simulate``, which also converted its arrays to lists and back);
+    * ``model_call``: the model's public ``simulate`` / ``advance`` (argument checks, θ rows, the
+      array ↔ list conversions around the kernel);
     * ``prediction_wrapper``: input trajectories from moves, disturbance added, window cut;
     * ``jacobian_assembly``: the perturbed batch and G from finite differences (its simulation
       is counted above);
