@@ -9,8 +9,9 @@ small parts read high; ``uninstrumented_us`` is the same loop without the timers
 runs of the per-sample time, mean over samples).
 
 The machine is shared, so main's code and this branch's are profiled in one process, by turns
-(``REPEATS`` rounds, each part's minimum over the rounds): main's as a renamed copy of its package,
-made with
+sample by sample (each on its own drivetrain; the uninstrumented figure is the per-sample minimum
+over ``REPEATS`` such runs, the parts are one instrumented run): main's as a renamed copy of its
+package, made with
 
     cp -r /work/main/rtctl /tmp/mainpkg/rtctl_main
     grep -rl rtctl /tmp/mainpkg/rtctl_main --include=*.py | xargs sed -i -E \
@@ -55,69 +56,78 @@ class Exclusive:
         return timed
 
 
-def _loop(samples: int, dnmpc_mod, HydrostatModel) -> np.ndarray:
-    p = HydrostatParams()
-    plant = Hydrostat(p, noise_seed=7)
-    dn = dnmpc_mod.SequentialDNMPC(HydrostatModel(p), dnmpc_mod.DNMPCConfig(), u_min=12.0, u_max=100.0,
-                                   u0=[40.0, 40.0], param_owner=(0, 1))
-    o = plant.output()
-    t = []
-    for k in range(samples):
+class _Version:
+    """One package's DNMPC on its own drivetrain, stepped one sample at a time."""
+
+    def __init__(self, pkg: str):
+        self.dnmpc = importlib.import_module(f"{pkg}.control.distributed.dnmpc")
+        self.pw = importlib.import_module(f"{pkg}.control.distributed.plantwide")
+        self.Model = importlib.import_module(f"{pkg}.apps.hydrostat.reduced_model").HydrostatModel
+        self.timer = Exclusive()
+        self.saved: list = []
+
+    def start(self) -> None:
+        p = HydrostatParams()
+        self.plant = Hydrostat(p, noise_seed=7)
+        self.dn = self.dnmpc.SequentialDNMPC(self.Model(p), self.dnmpc.DNMPCConfig(), u_min=12.0, u_max=100.0,
+                                             u0=[40.0, 40.0], param_owner=(0, 1))
+        self.o = self.plant.output()
+        self.t: list[int] = []
+
+    def sample(self, k: int) -> None:
+        o, pl, dn = self.o, self.plant, self.dn
         w = PROFILE_RPM[(k // 100) % 3]
         y = [o["hydro.w1[rpm]"], o["hydro.w2[rpm]"]]
         d = [o["hydro.load1_meas[Nm]"], o["hydro.load2_meas[Nm]"], o["hydro.p_lp[bar]"] * BAR_TO_PA]
         c0 = time.thread_time_ns()
         for a in dn.order:
             dn.run_agent(a, k, float(y[a]), w, d)
-        t.append(time.thread_time_ns() - c0)
+        self.t.append(time.thread_time_ns() - c0)
         u = [dn.agents[0].u_cur[0], dn.agents[1].u_cur[1]]
-        o = plant.step(0.1, {plant.in_stroke1: u[0], plant.in_stroke2: u[1], plant.in_load1: 20.0, plant.in_load2: 20.0})
-    return np.array(t, dtype=float) / 1e3
+        self.o = pl.step(0.1, {pl.in_stroke1: u[0], pl.in_stroke2: u[1], pl.in_load1: 20.0, pl.in_load2: 20.0})
+
+    def instrument(self) -> None:
+        D, pw, M, tm = self.dnmpc, self.pw, self.Model, self.timer
+        kernel = "_rk4" if hasattr(M, "_rk4") else "_simulate"
+        parts = [
+            (D.SequentialDNMPC, "run_agent", "run_agent (message hand-over)"),
+            (D.DNMPCAgent, "receive", "receive: messages, inputs of t-1, shifted trajectories"),
+            (D.DNMPCAgent, "observe", "observe: measurement, disturbance estimate, context"),
+            (D.DNMPCAgent, "optimise", "optimise: lost-neighbour logic, AgentStep"),
+            (D.DNMPCAgent, "commit", "commit: the message"),
+            (M, kernel, "RK4 kernel (scalar arithmetic, the simulation proper)"),
+            (M, "simulate", "model.simulate wrapper (checks, list/array conversion)"),
+            (M, "advance", "model.advance wrapper (the copy's one-sample advance)"),
+            (M, "output", "model.output"),
+            (pw.PlantwidePredictor, "predict", "predict: input trajectories, + n(t), window"),
+            (pw.PlantwidePredictor, "cost", "cost (6.11)"),
+            (pw.PlantwidePredictor, "base_and_jacobian", "base_and_jacobian: fd steps, batch, G"),
+        ]
+        for name in ("_base_and_jacobian_held", "_held_steps", "fd_steps"):
+            if hasattr(pw.PlantwidePredictor, name):
+                parts.append((pw.PlantwidePredictor, name, "base_and_jacobian: fd steps, batch, G"))
+        for cls, name, label in parts:
+            self.saved.append((cls, name, getattr(cls, name)))
+            setattr(cls, name, tm.wrap(label, getattr(cls, name)))
+        step = "coordinate step: bounds, LM acceptance, freeze"
+        for name, label in (("coordinate_step", step), ("_coordinate_step_held", step), ("lm_step", "lm_step (scalar division)")):
+            if hasattr(D, name):
+                self.saved.append((D, name, getattr(D, name)))
+                setattr(D, name, tm.wrap(label, getattr(D, name)))
+
+    def restore(self) -> None:
+        for obj, name, fn in reversed(self.saved):
+            setattr(obj, name, fn)
+        self.saved = []
 
 
-def profile(pkg: str) -> tuple[np.ndarray, dict]:
-    """One uninstrumented and one instrumented run of package ``pkg``'s DNMPC."""
-    dnmpc_mod = importlib.import_module(f"{pkg}.control.distributed.dnmpc")
-    pw = importlib.import_module(f"{pkg}.control.distributed.plantwide")
-    HydrostatModel = importlib.import_module(f"{pkg}.apps.hydrostat.reduced_model").HydrostatModel
-    plain = _loop(SAMPLES, dnmpc_mod, HydrostatModel)
-    tm = Exclusive()
-    kernel = "_rk4" if hasattr(HydrostatModel, "_rk4") else "_simulate"
-    parts = [
-        (dnmpc_mod.SequentialDNMPC, "run_agent", "run_agent (message hand-over)"),
-        (dnmpc_mod.DNMPCAgent, "receive", "receive: messages, inputs of t-1, shifted trajectories"),
-        (dnmpc_mod.DNMPCAgent, "observe", "observe: measurement, disturbance estimate, context"),
-        (dnmpc_mod.DNMPCAgent, "optimise", "optimise: lost-neighbour logic, AgentStep"),
-        (dnmpc_mod.DNMPCAgent, "commit", "commit: the message"),
-        (HydrostatModel, kernel, "RK4 kernel (scalar arithmetic, the simulation proper)"),
-        (HydrostatModel, "simulate", "model.simulate wrapper (checks, list/array conversion)"),
-        (HydrostatModel, "advance", "model.advance wrapper (the copy's one-sample advance)"),
-        (HydrostatModel, "output", "model.output"),
-        (pw.PlantwidePredictor, "predict", "predict: input trajectories, + n(t), window"),
-        (pw.PlantwidePredictor, "cost", "cost (6.11)"),
-        (pw.PlantwidePredictor, "base_and_jacobian", "base_and_jacobian: fd steps, batch, G"),
-    ]
-    for name in ("_base_and_jacobian_held", "_held_steps", "fd_steps"):
-        if hasattr(pw.PlantwidePredictor, name):
-            parts.append((pw.PlantwidePredictor, name, "base_and_jacobian: fd steps, batch, G"))
-    saved = []
-    for cls, name, label in parts:
-        saved.append((cls, name, getattr(cls, name)))
-        setattr(cls, name, tm.wrap(label, getattr(cls, name)))
-    mod_saved = (dnmpc_mod.coordinate_step, dnmpc_mod.lm_step, getattr(dnmpc_mod, "_coordinate_step_held", None))
-    dnmpc_mod.coordinate_step = tm.wrap("coordinate step: bounds, LM acceptance, freeze", dnmpc_mod.coordinate_step)
-    dnmpc_mod.lm_step = tm.wrap("lm_step (scalar division)", dnmpc_mod.lm_step)
-    if mod_saved[2] is not None:
-        dnmpc_mod._coordinate_step_held = tm.wrap("coordinate step: bounds, LM acceptance, freeze", mod_saved[2])
-    try:
-        inst = _loop(SAMPLES, dnmpc_mod, HydrostatModel)
-    finally:
-        for cls, name, fn in saved:
-            setattr(cls, name, fn)
-        dnmpc_mod.coordinate_step, dnmpc_mod.lm_step = mod_saved[:2]
-        if mod_saved[2] is not None:
-            dnmpc_mod._coordinate_step_held = mod_saved[2]
-    return plain, {k: v / 1e3 / SAMPLES for k, v in tm.t.items()}
+def _interleaved(versions: dict, samples: int) -> None:
+    for v in versions.values():
+        v.start()
+    names = list(versions)
+    for k in range(samples):  # by turns, the order alternating, so that both see the same machine load
+        for n in (names if k % 2 == 0 else names[::-1]):
+            versions[n].sample(k)
 
 
 def main(main_copy: str | None) -> dict:
@@ -125,18 +135,28 @@ def main(main_copy: str | None) -> dict:
     if main_copy:
         sys.path.insert(0, main_copy)
         pkgs = {"main": "rtctl_main", **pkgs}
-    runs = {n: [] for n in pkgs}
+    versions = {n: _Version(p) for n, p in pkgs.items()}
+    plain = {n: [] for n in pkgs}
     for _ in range(REPEATS):
-        for name, pkg in pkgs.items():
-            runs[name].append(profile(pkg))
-    out = {"samples": SAMPLES, "repeats": REPEATS, "clock": "thread CPU time, min over the rounds"}
-    for name, rs in runs.items():
-        plain = np.min([r[0] for r in rs], axis=0)
-        parts = {k: min(r[1][k] for r in rs) for k in rs[0][1]}
+        _interleaved(versions, SAMPLES)
+        for n, v in versions.items():
+            plain[n].append(np.array(v.t, dtype=float) / 1e3)
+    for v in versions.values():
+        v.instrument()
+    try:
+        _interleaved(versions, SAMPLES)
+    finally:
+        for v in versions.values():
+            v.restore()
+    out = {"samples": SAMPLES, "repeats": REPEATS,
+           "clock": "thread CPU time; versions by turns sample by sample; uninstrumented: per-sample min over repeats"}
+    for n, v in versions.items():
+        parts = {k: t / 1e3 / SAMPLES for k, t in v.timer.t.items()}
         total = sum(parts.values())
-        out[name] = {"uninstrumented_us": float(plain.mean()), "instrumented_parts_sum_us": total,
-                     "parts": [{"part": k, "us_per_sample": v, "percent": 100.0 * v / total}
-                               for k, v in sorted(parts.items(), key=lambda kv: -kv[1])]}
+        out[n] = {"uninstrumented_us": float(np.min(plain[n], axis=0).mean()), "instrumented_parts_sum_us": total,
+                  "instrumented_total_us": float(np.mean(v.t)) / 1e3,
+                  "parts": [{"part": k, "us_per_sample": t, "percent": 100.0 * t / total}
+                            for k, t in sorted(parts.items(), key=lambda kv: -kv[1])]}
     if "main" in out:
         out["branch_over_main_uninstrumented"] = out["branch"]["uninstrumented_us"] / out["main"]["uninstrumented_us"]
     return out
