@@ -121,6 +121,8 @@ def _advance_quiet(model: MIMOModel, pred: PlantwidePredictor, x, u, d, th) -> n
 
 def coordinate_step(pred: PlantwidePredictor, ctx: SampleContext, moves: np.ndarray, j: int, cfg: DNMPCConfig) -> CoordinateStep:
     """Update ``moves[j]`` in place: the LM step of eq. 6.10 with the freeze of theorem 6.2.1."""
+    if moves.shape[1] == 1:
+        return _coordinate_step_held(pred, ctx, moves, j, cfg)
     base, V0, G = pred.base_and_jacobian(ctx, moves, [j])
     if not math.isfinite(V0) or not np.isfinite(G).all():
         return CoordinateStep(j, V0, V0, np.zeros_like(moves[j]), math.inf, 0, True, False)
@@ -144,6 +146,37 @@ def coordinate_step(pred: PlantwidePredictor, ctx: SampleContext, moves: np.ndar
             return CoordinateStep(j, V0, Vc, delta, lam, trials, False, qp_ok)
         lam *= cfg.lam_up
     return CoordinateStep(j, V0, V0, np.zeros_like(moves[j]), math.inf, trials, True, qp_ok)
+
+
+def _coordinate_step_held(pred: PlantwidePredictor, ctx: SampleContext, moves: np.ndarray, j: int,
+                          cfg: DNMPCConfig) -> CoordinateStep:
+    """:func:`coordinate_step` for Nu = 1 (one variable, remark 5.2.2): the same G, LM step
+    (:func:`lm_step`'s scalar division), candidate and freeze, with the bounds and the step
+    size on scalars instead of one-element arrays (the same numbers, bit for bit)."""
+    base, V0, G = pred.base_and_jacobian(ctx, moves, [j])
+    # np.isfinite(G).all(): a finite sum says so at once; otherwise the elementwise test decides
+    if not math.isfinite(V0) or not (math.isfinite(np.add.reduce(G, axis=None)) or np.isfinite(G).all()):
+        return CoordinateStep(j, V0, V0, np.zeros(1), math.inf, 0, True, False)
+    e = (ctx.R - base).ravel()
+    m = moves[j, 0]
+    lo = (pred.u_min[j] - m,)
+    hi = (pred.u_max[j] - m,)
+    lam = cfg.lam
+    trials = 0
+    for _ in range(cfg.lam_retries + 1):
+        delta, _ok = lm_step(G, e, lam, lo, hi)  # one variable: always ok (no QP)
+        dv = delta[0]
+        if abs(dv) <= 1e-12:
+            return CoordinateStep(j, V0, V0, np.zeros(1), lam, trials, False, True)
+        cand = moves.copy()
+        cand[j, 0] = m + dv
+        trials += 1
+        Vc = float(pred.cost(ctx, pred.predict(ctx, cand[None]))[0])
+        if Vc <= V0 + cfg.cost_rtol * abs(V0):
+            moves[j, 0] = cand[j, 0]
+            return CoordinateStep(j, V0, Vc, delta, lam, trials, False, True)
+        lam *= cfg.lam_up
+    return CoordinateStep(j, V0, V0, np.zeros(1), math.inf, trials, True, True)
 
 
 @dataclass
@@ -246,38 +279,43 @@ class DNMPCAgent:
         return k + 1 if self.pos[j] < self.pos[self.i] else k
 
     # -- per sample ------------------------------------------------------------------------
-    def receive(self, k: int, inbox: Mapping[int, Message]) -> PreviousSample:
-        """Classify the neighbours' messages, complete the inputs of t−1, advance the copy to t."""
+    def receive(self, k: int, inbox: Mapping[int, Message], *, previous: bool = True) -> PreviousSample | None:
+        """Classify the neighbours' messages, complete the inputs of t−1, advance the copy to t.
+
+        Returns sample t−1 as now known (for a learner); ``previous=False`` (a caller without a
+        learner, :meth:`SequentialDNMPC.run_agent`) skips assembling it and returns None."""
         if int(k) != k or k < 0 or k <= self.k:
             raise ModelError(f"agent {self.i}: sample index must increase (got {k} after {self.k})")
         k = int(k)
         status = {}
+        me = self.pos[self.i]
         for j in self.neighbours:
             msg = inbox.get(j)
-            exp = self._expected_seq(j, k)
+            exp = k + 1 if self.pos[j] < me else k  # _expected_seq, inlined
             if exp == 0:
                 status[j] = "startup"  # a later agent has not run yet at t = 0
             elif msg is not None and int(msg.seq) == exp:
                 status[j] = "fresh"
             else:
                 status[j] = "lost"
-        prev_noise = self.noise.copy()
+        prev_noise = self.noise.copy() if previous else None  # n(t−1) for the learner's sample t−1
         # inputs and parameters of sample k−1 (= self.k), as far as the messages tell
         for j in self.neighbours:
-            if self.pos[j] > self.pos[self.i] and status[j] == "fresh":
+            if self.pos[j] > me and status[j] == "fresh":
                 msg = inbox[j]
                 self.u_cur[j] = float(msg.U[0])
                 self.traj[j] = np.asarray(msg.U, dtype=float)
                 nj = self._rebased(msg, self.yhat[j])
-                prev_noise[j] = nj
+                if previous:
+                    prev_noise[j] = nj
                 self.noise[j] = nj
-                self._store_theta(j, msg, self.theta_cur)
-                self._store_theta(j, msg, self.theta)
-        prev = PreviousSample(self.u_cur.copy(), self.yhat + prev_noise, self.d_cur.copy(), self.theta_cur.copy())
+                self._store_theta(j, msg, self.theta_cur, self.theta)
+        prev = (PreviousSample(self.u_cur.copy(), self.yhat + prev_noise, self.d_cur.copy(), self.theta_cur.copy())
+                if previous else None)
         if self.k >= 0:
             for _ in range(k - self.k):
                 xn = _advance_quiet(self.model, self.pred, self.x, self.u_cur, self.d_cur, self.theta_cur)
-                if np.isfinite(xn).all():
+                if all(map(math.isfinite, xn.tolist())):  # np.isfinite(xn).all() on the few states
                     self.x = xn
         else:
             for _ in range(k):  # first sample later than t = 0: the plant held u0 until now
@@ -286,15 +324,18 @@ class DNMPCAgent:
         yhat_k = self.model.output(self.x)
         self._yhat_received = yhat_k  # ŷ(t) of the copy, reused by observe() (the state does not change in between)
         # what sample k brings: earlier agents' fresh trajectories, everyone else shifted
-        moves = np.empty_like(self.traj)
+        held = self.traj.shape[1] == 1  # Nu = 1: shifting a held move repeats it, as at startup
+        moves = self.traj.copy() if held else np.empty_like(self.traj)
         for j in range(self.model.n_inputs):
             st = "own" if j == self.i else status[j]
-            if st == "fresh" and self.pos[j] < self.pos[self.i]:
+            if st == "fresh" and self.pos[j] < me:
                 msg = inbox[j]
                 moves[j] = np.asarray(msg.U, dtype=float)
                 self.u_cur[j] = float(msg.U[0])
                 self.noise[j] = self._rebased(msg, yhat_k[j])
                 self._store_theta(j, msg, self.theta)
+            elif held:
+                continue  # the copy above is the shifted (and the startup) trajectory
             elif st == "startup":
                 moves[j] = self.traj[j]
             else:
@@ -310,13 +351,22 @@ class DNMPCAgent:
             return float(msg.yhat + msg.n - own_yhat)
         return float(msg.n)
 
-    def _store_theta(self, j: int, msg: Message, target: np.ndarray) -> None:
+    def _store_theta(self, j: int, msg: Message, *targets: np.ndarray) -> None:
+        """Agent j's parameters from its message into each of ``targets`` (if all finite)."""
         owned = self._owned[j]  # precomputed: a scan of param_owner here made M agents cost O(M³)
         if not owned:
             return
         th = np.asarray(msg.theta, dtype=float).reshape(-1)
-        if th.size == len(owned) and np.isfinite(th).all():
-            target[owned] = th
+        if th.size != len(owned):
+            return
+        if th.size == 1:  # one parameter per agent (the drivetrain's damping): scalar test and store
+            v = float(th[0])
+            if math.isfinite(v):
+                for target in targets:
+                    target[owned[0]] = v
+        elif np.isfinite(th).all():
+            for target in targets:
+                target[owned] = th
 
     def observe(self, y_own: float, w, d, theta_own=None) -> SampleContext:
         """Own measurement y_i(t), all set-points, measured disturbances, own learned θ."""
@@ -343,7 +393,7 @@ class DNMPCAgent:
         # x and d_cur are replaced, never written in place, so the context may hold them; θ is
         # written in place (received and learned parameters), so the context gets a copy
         return SampleContext(self.x, self.d_cur, self.theta.copy(),
-                             np.repeat(n[:, None], hz.N2, axis=1), references(y_now, w, hz, self.cfg.ref_alpha))
+                             n[:, None].repeat(hz.N2, axis=1), references(y_now, w, hz, self.cfg.ref_alpha))
 
     def optimise(self) -> AgentStep:
         """Estimates of lost earlier neighbours, own update, estimates of lost later ones."""
@@ -381,7 +431,8 @@ class DNMPCAgent:
         # inputs of this sample as known now: own, received or estimated; later agents' entries
         # are placeholders until their messages arrive at the next receive()
         self.u_cur = self.moves[:, 0].copy()
-        return Message(self.k + 1, self.moves[self.i].copy(), float(self.noise[self.i]), self.theta[self.own_params].copy(),
+        return Message(self.k + 1, self.moves[self.i].copy(), float(self.noise[self.i]),
+                       self.theta[self.own_params],  # a list index: already a copy
                        float(self.yhat[self.i]))
 
     def hold(self, k: int, u_applied: float) -> None:
@@ -425,7 +476,7 @@ class SequentialDNMPC:
         cost (the scaling study times every agent separately) calls it itself, in ``order``.
         """
         ag = self.agents[a]
-        ag.receive(k, self.messages)  # an agent reads only its neighbours' entries
+        ag.receive(k, self.messages, previous=False)  # reads only its neighbours' entries; no learner here
         ag.observe(y_a, w, d)
         res = ag.optimise()
         msg = ag.commit()
