@@ -8,7 +8,7 @@ convergence criterion (:mod:`rtctl.apps.clutch.convergence`) on the parameters i
 * ``2l_ilc``: :mod:`.ilc_clutch`, the same four high-level parameters per trial;
 * ``io``: :mod:`.io_clutch`, p1, s_trans, v_trans and the planned fill duration per trial;
 * ``ga``: :mod:`.ga`, the best-so-far profile per generation (trials = generations × population);
-* ``pgpe``: :mod:`.pgpe`, μ per update (trials = 2 per symmetric update).
+* ``pgpe``: :mod:`.pgpe`, μ per update (trials = 2 × pairs_per_update per symmetric update).
 
 The figures of an engagement after convergence (``max_abs_jerk``, ``engagement_time_s``) are the
 medians over the last ``FINAL_WINDOW`` engagements of the run, safe or not (``final_unsafe`` says
@@ -120,7 +120,7 @@ def _run_model_free(method: str, b: Budget, seed: int) -> dict:
             res = run_pgpe(ev, cfg, seed, init=init, log_floor=b.reward.log_reward(1000.0, 2.5),
                            sigma0=b.pgpe_hot_sigma if state is not None else None)
             hist = [as_dict(t) for t in res.mu_per_update]
-            step = 2 if cfg.symmetric else 1
+            step = (2 if cfg.symmetric else 1) * int(cfg.pairs_per_update)
             final = res.final_theta
             curve = [float(r) for r in res.rewards]
         trials = [dict(s.as_dict(), unsafe=s.unsafe, worst_excess=s.worst_excess) for s in res.scores]

@@ -6,7 +6,8 @@ key (the CLI prints it and exits 2). Sections and keys::
               ga_robust_generations, pgpe_robust_updates
     [ga]      population, generations, elite, tournament, crossover_rate, mutation_rate, mutation_sigma,
               mutation_decay, mutation_sigma_min
-    [pgpe]    updates, alpha_mu, alpha_sigma, sigma0, baseline_rate, symmetric
+    [pgpe]    updates, alpha_mu, alpha_sigma, sigma0, baseline_rate, symmetric, pairs_per_update,
+              alpha_decay_updates
     [reward]  gamma, k1, k2, jerk_scale
     [ilc]     alpha_fill, q_fill_Hz, alpha_slip, q_slip_Hz, high_level_every, slope_anchor, block_cues
     [io]      gamma, eta_z, eta_p1, eta_x, forgetting, x_trans_contact_tol_s, ... (every IOConfig field)
