@@ -128,6 +128,39 @@ def _true_line_pressure(run: RunData, t_s: np.ndarray) -> np.ndarray | None:
     return None
 
 
+P_LOW_BAR, P_HIGH_BAR = 0.0, 14.0  # (5.34)'s line-pressure bounds
+BASIS_TRUTH, BASIS_READING = "plant truth", "measurement, 3-sigma band"
+
+
+def pressure_5_34(p_reading_bar: np.ndarray, p_true_bar: np.ndarray | None = None,
+                  mask: np.ndarray | None = None) -> dict:
+    """(5.34)'s line-pressure bound on the samples ``mask`` selects (all when None): the one rule
+    every clutch metric counts it by (runs, campaigns, the appendix-B trial bench).
+
+    ``count``: with the plant's noise-free line pressure (``p_true_bar``, where it is known), its
+    samples strictly outside [0, 14] bar (basis "plant truth"); without it, the readings beyond
+    the 3-sigma noise band around [0, 14] bar (basis "measurement, 3-sigma band"). Reported
+    either way: ``measured`` (readings beyond the band), ``strict`` (readings strictly outside),
+    ``true_max_bar`` (NaN without the truth) and ``worst_above_14_bar``, the largest excess over
+    14 bar of the signal ``count`` judges (the truth, else the reading). A non-finite sample is not counted here: a stale reading is
+    counted by the run's ``stale_sensor_samples``, a NaN elsewhere by ``nan_samples``, and on the
+    trial bench a non-finite trial is ``diverged``."""
+    p = np.asarray(p_reading_bar, float)
+    m = np.ones(p.shape, bool) if mask is None else np.asarray(mask, bool)
+    measured = int(np.sum(m & ((p < P_LOW_BAR - P_NOISE_BAND_BAR) | (p > P_HIGH_BAR + P_NOISE_BAND_BAR))))
+    strict = int(np.sum(m & ((p < P_LOW_BAR) | (p > P_HIGH_BAR))))
+    if p_true_bar is not None:
+        pt = np.asarray(p_true_bar, float)
+        count, basis, judged = int(np.sum(m & ((pt < P_LOW_BAR) | (pt > P_HIGH_BAR)))), BASIS_TRUTH, pt
+        true_max = float(np.max(pt[m & np.isfinite(pt)])) if (m & np.isfinite(pt)).any() else math.nan
+    else:
+        count, basis, judged, true_max = measured, BASIS_READING, p, math.nan
+    finite = m & np.isfinite(judged)
+    worst = float(max(0.0, np.max(judged[finite]) - P_HIGH_BAR)) if finite.any() else 0.0
+    return {"count": count, "basis": basis, "measured": measured, "strict": strict, "true_max_bar": true_max,
+            "worst_above_14_bar": worst}
+
+
 def constraint_check(run: RunData) -> dict:
     """Violations of (5.34) and (5.36) in the engagements of the run, and NaN counts.
 
@@ -150,20 +183,15 @@ def constraint_check(run: RunData) -> dict:
     p = g[cs.P]
     s = g[cs.SLIP]
     p_true = _true_line_pressure(run, g.t_s)
-    p_measured = int(np.sum(eng & ((p < -P_NOISE_BAND_BAR) | (p > 14.0 + P_NOISE_BAND_BAR))))
-    if p_true is not None:
-        p_count = int(np.sum(eng & ~((p_true >= 0.0) & (p_true <= 14.0))))
-        basis = "plant truth"
-    else:
-        p_count, basis = p_measured, "measurement, 3-sigma band"
+    p_rule = pressure_5_34(p, p_true, eng)
     out = {
         "samples_in_engagements": int(np.sum(eng)),
         "i_5_34": int(np.sum(eng & ((i < 0.0) | (i > 0.8)))),
-        "p_5_34": p_count,
-        "p_5_34_basis": basis,
-        "p_5_34_measured": p_measured,
-        "p_5_34_strict": int(np.sum(eng & ((p < 0.0) | (p > 14.0)))),
-        "p_true_max_bar": float(np.max(p_true[eng])) if p_true is not None and eng.any() else math.nan,
+        "p_5_34": p_rule["count"],
+        "p_5_34_basis": p_rule["basis"],
+        "p_5_34_measured": p_rule["measured"],
+        "p_5_34_strict": p_rule["strict"],
+        "p_true_max_bar": p_rule["true_max_bar"],
         "i_5_36": int(np.sum(slip_ph & ((i < 0.15 - 1e-12) | (i > 0.25 + 1e-12)))),
         "slip_5_36": int(np.sum(slip_ph & ((s < -SLIP_BAND) | (s > 1.0 + SLIP_BAND)))),
         "p_max_bar": float(np.nanmax(np.where(eng, p, -np.inf))) if eng.any() else math.nan,

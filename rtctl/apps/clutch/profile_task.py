@@ -28,7 +28,7 @@ An engagement, as the trial bench runs one (:func:`~rtctl.apps.clutch.learn.benc
   is published; then IDLE (0): 0 A for at least ``rest_s``, until the handshake.
 
 Contact (where (5.36) starts) and lock-up come from the plant's ground truth
-(``clutch.contact_true[1]``, ``clutch.locked_true[1]``), as on the trial bench: the score is the
+(``clutch.contact_true[1]``, ``clutch.locked_true[1]``, and ``clutch.p_line_true[bar]`` for (5.34)), as on the trial bench: the score is the
 evaluator's, not a measurement a learner could make on the rig. A non-finite sensor reading
 is stored as it is: the engagement is then scored as diverged (unsafe), recorded and discarded
 by the learner; it never stops the task.
@@ -94,7 +94,7 @@ class OpenLoopEngagementTask(Task):
     start), which of its values to publish while it runs (``latched_signals``) and what the record
     carries besides the score (``extra_record_signals``, ``_extra_record``)."""
 
-    SENSORS = (cs.P, cs.W_IN, cs.W_OUT, cs.TORQUE, cs.CONTACT_TRUE, cs.LOCKED_TRUE)
+    SENSORS = (cs.P, cs.W_IN, cs.W_OUT, cs.TORQUE, cs.CONTACT_TRUE, cs.LOCKED_TRUE, cs.P_LINE_TRUE)
 
     def __init__(self, cfg: ClutchProfileConfig, plan_inputs: tuple[str, ...], latched_signals: tuple[str, ...],
                  extra_record_signals: tuple[str, ...] = ()):
@@ -129,7 +129,7 @@ class OpenLoopEngagementTask(Task):
         self.n_rest = max(1, int(round(cfg.rest_s / TS_S)))
         self.t_grid = np.arange(self.n_max) * TS_S
         self.u = np.zeros(self.n_max)
-        self.buf = {k: np.full(self.n_max, np.nan) for k in ("p", "s", "tq", "ct", "lk", "wi")}
+        self.buf = {k: np.full(self.n_max, np.nan) for k in ("p", "pt", "s", "tq", "ct", "lk", "wi")}
         self.phase = PH_IDLE
         self.k_phase = 0
         self.k_total = 0
@@ -174,7 +174,7 @@ class OpenLoopEngagementTask(Task):
     def _store(self, k: int, inputs: Mapping[str, float]) -> None:
         b = self.buf
         w_in = inputs[cs.W_IN]
-        b["p"][k], b["tq"][k], b["wi"][k] = inputs[cs.P], inputs[cs.TORQUE], w_in
+        b["p"][k], b["pt"][k], b["tq"][k], b["wi"][k] = inputs[cs.P], inputs[cs.P_LINE_TRUE], inputs[cs.TORQUE], w_in
         b["ct"][k], b["lk"][k] = inputs[cs.CONTACT_TRUE], inputs[cs.LOCKED_TRUE]
         b["s"][k] = (w_in - inputs[cs.W_OUT]) / w_in if w_in > 1.0 else math.nan  # as run_trial
         if not all(math.isfinite(inputs[s]) for s in (cs.P, cs.W_IN, cs.W_OUT)):
@@ -187,7 +187,7 @@ class OpenLoopEngagementTask(Task):
         w_base = float(np.mean(self.w_pre[-int(round(W_IN_BASE_S / TS_S)):])) if self.w_pre else math.nan
         r = TrialResult(self.t_grid[:n].copy(), self.u[:n].copy(), b["p"][:n].copy(), b["s"][:n].copy(),
                         b["tq"][:n].copy(), np.nan_to_num(b["ct"][:n]), np.nan_to_num(b["lk"][:n]), b["wi"][:n].copy(),
-                        w_in_base_rpm=w_base)
+                        w_in_base_rpm=w_base, p_true_bar=b["pt"][:n].copy())
         score_trial(r, self.lock_k, self.slip_start_s)
         c = self.counters
         c.engagements += 1

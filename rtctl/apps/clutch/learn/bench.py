@@ -9,8 +9,9 @@ rate-group runtime (no feedback task runs during such a trial), and returns:
 * the measured signals (pressure, encoder slip, torque) at 1 ms — what a learner may use;
 * the score: max |jerk| (1/s², :func:`rtctl.apps.clutch.engagement.jerk_offline` with the
   offline filter of :mod:`rtctl.apps.clutch.metrics`, command .. lock-up + 0.1 s), engagement
-  time (command to lock-up), the checks of (5.34) (0 ≤ i ≤ 0.8 A, p ≤ 14 bar up to the sensor
-  noise band) and (5.36) (0.15 ≤ i ≤ 0.25 A from contact to lock-up) with the worst excess,
+  time (command to lock-up), the checks of (5.34) (0 ≤ i ≤ 0.8 A; 0 ≤ p ≤ 14 bar by the rule
+  of every clutch metric, :func:`rtctl.apps.clutch.metrics.pressure_5_34`: on the plant's true
+  line pressure, the readings beyond the noise band reported beside it) and (5.36) (0.15 ≤ i ≤ 0.25 A from contact to lock-up) with the worst excess,
   and divergence (non-finite signals, or no lock-up within ``t_max_s``). Contact and lock-up
   for the score come from the plant's ground truth (the evaluator, not the learner, sees them).
 
@@ -25,17 +26,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from plants.clutch import (CONTACT_TRUE, I_CMD, LOAD_SCALE, LOCKED_TRUE, P, RESET, TORQUE, W_IN, W_OUT,
+from plants.clutch import (CONTACT_TRUE, I_CMD, LOAD_SCALE, LOCKED_TRUE, P, P_LINE_TRUE, RESET, TORQUE, W_IN, W_OUT,
                            ClutchParams, WetClutch)
 from rtctl.apps.clutch.engagement import jerk_offline
-from rtctl.apps.clutch.metrics import JERK_WINDOW_AFTER_LOCK_S, P_NOISE_BAND_BAR, offline_jerk_filter
+from rtctl.apps.clutch.metrics import JERK_WINDOW_AFTER_LOCK_S, offline_jerk_filter, pressure_5_34
 
 TS_S = 1e-3
 T_MAX_S = 2.5  # an engagement that has not locked by then has failed (diverged)
 T_PRE_S = 0.05  # samples run before the command (shaft speeds at rest)
 W_IN_BASE_S = 0.02  # the input speed is averaged over this before the command (as the sequencer's w_in_base_ms)
 SLIP_I_LOW_A, SLIP_I_HIGH_A = 0.15, 0.25  # (5.36)
-I_LOW_A, I_HIGH_A, P_HIGH_BAR = 0.0, 0.8, 14.0  # (5.34)
+I_LOW_A, I_HIGH_A = 0.0, 0.8  # (5.34)'s current bounds (its pressure bound: metrics.pressure_5_34)
 
 
 @dataclass(frozen=True)
@@ -65,12 +66,14 @@ class TrialResult:
     locked_true: np.ndarray
     w_in_rpm: np.ndarray = None  # measured input speed
     w_in_base_rpm: float = math.nan  # input speed over the W_IN_BASE_S before the command (the cues' reference)
+    p_true_bar: np.ndarray | None = None  # the plant's noise-free line pressure (what (5.34) bounds); None: unknown
     max_abs_jerk: float = math.nan  # 1/s²
     engagement_time_s: float = math.nan
     t_contact_s: float = math.nan  # ground truth, for the score and the plots only
     diverged: bool = False
     violations: dict = field(default_factory=dict)
     worst_excess: dict = field(default_factory=dict)
+    p_readings_beyond_band: int = 0  # (5.34): readings beyond the 3-sigma band (reported, not judged on)
 
     @property
     def unsafe(self) -> bool:
@@ -80,7 +83,8 @@ class TrialResult:
         f = lambda x: float(x) if math.isfinite(x) else None  # noqa: E731
         return {"max_abs_jerk": f(self.max_abs_jerk), "engagement_time_s": f(self.engagement_time_s),
                 "t_contact_s": f(self.t_contact_s), "diverged": self.diverged, "unsafe": self.unsafe,
-                "violations": dict(self.violations), "worst_excess": dict(self.worst_excess)}
+                "violations": dict(self.violations), "worst_excess": dict(self.worst_excess),
+                "p_readings_beyond_band": int(self.p_readings_beyond_band)}
 
 
 def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: WetClutch | None = None,
@@ -108,6 +112,7 @@ def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: W
         w_pre.append(pl.step(TS_S, {I_CMD: 0.0, RESET: 1.0 if k == 0 else 0.0, LOAD_SCALE: load_scale})[W_IN])
     w_base = float(np.mean(w_pre[-int(round(W_IN_BASE_S / TS_S)):]))
     p = np.full(n, np.nan)
+    pt = np.full(n, np.nan)
     s = np.full(n, np.nan)
     tq = np.full(n, np.nan)
     wi = np.full(n, np.nan)
@@ -117,7 +122,7 @@ def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: W
     lock_k = None
     for k in range(n):
         o = pl.step(TS_S, {I_CMD: float(u[k]), RESET: 0.0, LOAD_SCALE: load_scale})
-        p[k], tq[k], ct[k], lk[k] = o[P], o[TORQUE], o[CONTACT_TRUE], o[LOCKED_TRUE]
+        p[k], pt[k], tq[k], ct[k], lk[k] = o[P], o[P_LINE_TRUE], o[TORQUE], o[CONTACT_TRUE], o[LOCKED_TRUE]
         w_in = wi[k] = o[W_IN]
         s[k] = (w_in - o[W_OUT]) / w_in if w_in > 1.0 else math.nan
         if lock_k is None and lk[k] > 0.5:
@@ -126,7 +131,7 @@ def run_trial(current_A, cond: Conditions, *, t_max_s: float = T_MAX_S, plant: W
             n_run = k + 1
             break
     r = TrialResult(t[:n_run], u[:n_run], p[:n_run], s[:n_run], tq[:n_run], ct[:n_run], lk[:n_run], wi[:n_run],
-                    w_in_base_rpm=w_base)
+                    w_in_base_rpm=w_base, p_true_bar=pt[:n_run])
     score_trial(r, lock_k, slip_phase_start_s)
     return r
 
@@ -173,15 +178,16 @@ def score_trial(r: TrialResult, lock_k: int | None, slip_start_s: float | None =
     if start_k is not None:
         end_k = lock_k if lock_k is not None else r.t_s.size
         slip_phase[start_k:end_k] = True
-    i, p = r.i_A, r.p_bar
-    pf = np.where(np.isfinite(p), p, 0.0)
+    i = r.i_A
+    p_rule = pressure_5_34(r.p_bar, r.p_true_bar)
+    r.p_readings_beyond_band = p_rule["measured"]
     r.violations = {
         "i_5_34": int(np.sum((i < I_LOW_A) | (i > I_HIGH_A))),
-        "p_5_34": int(np.sum(pf > P_HIGH_BAR + P_NOISE_BAND_BAR)),
+        "p_5_34": p_rule["count"],
         "i_5_36": int(np.sum(slip_phase & ((i < SLIP_I_LOW_A - 1e-12) | (i > SLIP_I_HIGH_A + 1e-12)))),
     }
     r.worst_excess = {
-        "p_above_14_bar": float(max(0.0, np.max(pf) - P_HIGH_BAR)) if pf.size else 0.0,
+        "p_above_14_bar": p_rule["worst_above_14_bar"],
         "i_outside_5_36_A": float(max(0.0, np.max(np.where(slip_phase, np.maximum(SLIP_I_LOW_A - i, i - SLIP_I_HIGH_A), 0.0))))
         if slip_phase.any() else 0.0,
     }
