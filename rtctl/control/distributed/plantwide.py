@@ -176,16 +176,7 @@ class PlantwidePredictor:
                     batch[col, j, m] += eps[a, m]  # pulse: δu_j(t+m) only
                 else:
                     batch[col, j, m:] += eps[a, m]  # step: the last move is held
-        Y = self.predict(ctx, batch)
-        if known is None:
-            base = Y[0]
-            V = float(self.cost(ctx, base[None])[0])
-            Yp = Y[1:]
-        else:
-            base, V = known
-            Yp = Y
-        G = (Yp - base[None]).reshape(n_col, -1).T / eps.reshape(-1)[None, :]
-        return base, V, G
+        return self._simulate_batch(ctx, batch, known, n_col, eps.reshape(-1))
 
     def _held_steps(self, moves: np.ndarray, inputs: list) -> list | None:
         """:meth:`fd_steps` for Nu = 1 on Python floats (same products and comparison, so the
@@ -212,6 +203,11 @@ class PlantwidePredictor:
         else:
             for a, j in enumerate(inputs):
                 batch[off + a, j, 0] += eps[a]
+        return self._simulate_batch(ctx, batch, known, n_col, np.array(eps))
+
+    def _simulate_batch(self, ctx: SampleContext, batch: np.ndarray, known, n_col: int, eps_cols: np.ndarray):
+        """Simulate the batch (the base first unless ``known`` = (base, V)) and return (base, V, G),
+        G the finite differences of the ``n_col`` perturbed trajectories by their steps ``eps_cols``."""
         Y = self.predict(ctx, batch)
         if known is None:
             base = Y[0]
@@ -220,7 +216,7 @@ class PlantwidePredictor:
         else:
             base, V = known
             Yp = Y
-        G = (Yp - base[None]).reshape(n_col, -1).T / np.array(eps)[None, :]
+        G = (Yp - base[None]).reshape(n_col, -1).T / eps_cols[None, :]
         return base, V, G
 
     def clip_moves(self, moves: np.ndarray) -> np.ndarray:
