@@ -25,10 +25,11 @@ update above, bit for bit. N > 1 cuts the step's noise by √N at the same expec
 update k (k = 0, 1, …) is α_μ / (1 + k/τ), a Robbins–Monro schedule (Σ α_k = ∞, Σ α_k² < ∞),
 the project's choice (the thesis and Sehnke et al. give a constant gain). The returns are noisy
 (the plant's sensor noise enters the jerk), and with a constant gain μ's steps stay at the noise
-level. Measured on the trial bench at nominal conditions (updates, seeds 0-9): the constant gain
-met the shared convergence criterion on 5 of 10 seeds in 80 updates (0 of 6 more seeds, 8-13);
-τ = 40 on 10 of 10 in 120 (median 62 updates), τ = 20 on 14 of 14 in 80. The price: μ stops
-nearer its start, median final ln (B.5) about −80 against −68 (jerk ≈ 105 against 88 1/s²).
+level. Measured on the trial bench at nominal conditions: the constant gain met the shared
+convergence criterion on 5 of seeds 0-9 in 80 updates, and on none of seeds 8-13; τ = 40 on
+10 of 10 (seeds 0-9) in 120 (median 62 updates); τ = 20 on 14 of 14 (seeds 0-13) in 80. The
+price: μ stops nearer its start. Final μ (median over seeds 0-9): ln (B.5) −79.8, jerk 105.9
+1/s² (τ = 40, 120 updates) against −66.8, 89.7 1/s² (constant gain, 80 updates).
 
 The return is ln r of (B.5) — a monotone transform, which the thesis allows ("the important
 thing is just that this reward function monotonically decreases in the objective"): on this
