@@ -29,31 +29,11 @@ import time
 import numpy as np
 
 from plants.hydrostat import BAR_TO_PA, Hydrostat, HydrostatParams
+from rtctl.apps.hydrostat.scaling import ExclusiveTimer
 
 SAMPLES = 300
 REPEATS = 3
 PROFILE_RPM = ((105.0, 105.0), (130.0, 110.0), (100.0, 120.0))
-
-
-class Exclusive:
-    def __init__(self):
-        self.t: dict[str, int] = {}
-        self.stack: list[list[int]] = []
-
-    def wrap(self, part: str, fn):
-        def timed(*a, **kw):
-            frame = [0]
-            self.stack.append(frame)
-            c0 = time.thread_time_ns()
-            try:
-                return fn(*a, **kw)
-            finally:
-                dt = time.thread_time_ns() - c0
-                self.stack.pop()
-                self.t[part] = self.t.get(part, 0) + dt - frame[0]
-                if self.stack:
-                    self.stack[-1][0] += dt
-        return timed
 
 
 class _Version:
@@ -63,7 +43,7 @@ class _Version:
         self.dnmpc = importlib.import_module(f"{pkg}.control.distributed.dnmpc")
         self.pw = importlib.import_module(f"{pkg}.control.distributed.plantwide")
         self.Model = importlib.import_module(f"{pkg}.apps.hydrostat.reduced_model").HydrostatModel
-        self.timer = Exclusive()
+        self.timer = ExclusiveTimer(parts=())
         self.saved: list = []
 
     def start(self) -> None:

@@ -310,12 +310,14 @@ PROFILE_PARTS = ("rk4_kernel", "model_call", "prediction_wrapper", "jacobian_ass
                  "bookkeeping")
 
 
-class _ExclusiveTimer:
+class ExclusiveTimer:
     """Exclusive thread-CPU time per named part: a wrapped call's time minus that of the wrapped
-    calls inside it (a stack), so the parts add up to the total."""
+    calls inside it (a stack), so the parts add up to the total. ``parts``: the names reported
+    even when never called (a part not named there is added at its first call)."""
 
-    def __init__(self):
-        self.t = dict.fromkeys(PROFILE_PARTS, 0)
+    def __init__(self, parts: tuple = PROFILE_PARTS):
+        self.parts = tuple(parts)
+        self.t = dict.fromkeys(self.parts, 0)
         self.stack: list[list] = []
 
     def wrap(self, part: str, fn):
@@ -328,17 +330,17 @@ class _ExclusiveTimer:
             finally:
                 dt = time.thread_time_ns() - c0
                 self.stack.pop()
-                self.t[part] += dt - frame[0]
+                self.t[part] = self.t.get(part, 0) + dt - frame[0]
                 if self.stack:
                     self.stack[-1][0] += dt
         return timed
 
     def take(self) -> dict:
-        t, self.t = self.t, dict.fromkeys(PROFILE_PARTS, 0)
+        t, self.t = self.t, dict.fromkeys(self.parts, 0)
         return t
 
 
-def _instrument(timer: _ExclusiveTimer, model, preds) -> None:
+def _instrument(timer: ExclusiveTimer, model, preds) -> None:
     kernel = "_rk4" if hasattr(model, "_rk4") else "_simulate"  # HydrostatModel: the scalar kernel proper
     object.__setattr__(model, kernel, timer.wrap("rk4_kernel", getattr(model, kernel)))
     object.__setattr__(model, "simulate", timer.wrap("model_call", model.simulate))
@@ -383,7 +385,7 @@ def profile_drivetrain(samples: int = 300) -> dict:
     dn = SequentialDNMPC(models[0], DNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0], param_owner=(0, 1))
     cn = CentralNEPSAC(models[1], CNMPCConfig(), u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
     th = CentralNEPSAC(models[2], THESIS_CNMPC, u_min=12.0, u_max=100.0, u0=[40.0, 40.0])
-    timers = [_ExclusiveTimer(), _ExclusiveTimer(), _ExclusiveTimer()]
+    timers = [ExclusiveTimer(), ExclusiveTimer(), ExclusiveTimer()]
     _instrument(timers[0], models[0], [a.pred for a in dn.agents])
     _instrument(timers[1], models[1], [cn.pred])
     _instrument(timers[2], models[2], [th.pred])
