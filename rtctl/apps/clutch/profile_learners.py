@@ -207,6 +207,9 @@ class _ProfileLearner(Learner):
     def initial(self) -> dict[str, float]:
         return self._issue(self._next())
 
+    def _search_done(self) -> bool:
+        return self.search.done  # GASearch / PGPESearch
+
     def commands(self) -> dict[str, float]:
         """The load selection of the engagement issued last: the pre-test's factor or 1."""
         return {cs.LEARNER_LOAD: self.pretest_load_factor if self.stage == "pretest" else 1.0}
@@ -283,9 +286,6 @@ class GALearner(_ProfileLearner):
     def _next(self) -> np.ndarray:
         return self.search.result.best_theta.copy() if self.search.done else self.search.ask()
 
-    def _search_done(self) -> bool:
-        return self.search.done
-
     def _tell(self, sc: ProfileScore) -> str:
         if self.search.done:
             return "; search done: the best chromosome is played"
@@ -312,9 +312,6 @@ class PGPELearner(_ProfileLearner):
 
     def _next(self) -> np.ndarray:
         return from_unit(self.search.mu) if self.search.done else self.search.ask()
-
-    def _search_done(self) -> bool:
-        return self.search.done
 
     def _tell(self, sc: ProfileScore) -> str:
         if self.search.done:
